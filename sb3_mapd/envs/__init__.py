@@ -1,0 +1,1 @@
+"""PettingZoo environments of sb3_mapd and their SuperSuit vectorisation."""
