@@ -1,0 +1,151 @@
+"""Plots of policy-distance matrices: heatmap, dendrogram, and average-linkage clustering of agents.
+
+Figures are built with the object-oriented matplotlib API (no pyplot state), so they work under the Agg backend
+and inside training callbacks.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+from scipy.cluster.hierarchy import dendrogram, fcluster, linkage
+from scipy.spatial.distance import squareform
+
+#: Colors of agent groups (tab10).
+GROUP_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf")
+
+
+def _square(matrix: np.ndarray | Sequence[Sequence[float]]) -> np.ndarray:
+    m = np.asarray(matrix, dtype=np.float64)
+    if m.ndim != 2 or m.shape[0] != m.shape[1] or m.shape[0] == 0:
+        raise ValueError(f"Expected a non-empty square distance matrix, got shape {m.shape}")
+    if not np.isfinite(m).all():
+        raise ValueError("Distance matrix contains NaN or infinite values")
+    return m
+
+
+def condensed_distances(matrix: np.ndarray | Sequence[Sequence[float]]) -> np.ndarray:
+    """Symmetrise a distance matrix, zero its diagonal and return scipy's condensed form.
+
+    :param matrix: distances ``[N, N]``
+    :return: condensed distances ``[N (N - 1) / 2]``
+    """
+    m = _square(matrix)
+    sym = 0.5 * (m + m.T)  # [N, N]
+    np.fill_diagonal(sym, 0.0)
+    return squareform(np.clip(sym, 0.0, None), checks=False)
+
+
+def _labels(labels: Sequence[str] | None, n: int) -> list[str]:
+    labels = [str(i) for i in range(n)] if labels is None else [str(x) for x in labels]
+    if len(labels) != n:
+        raise ValueError(f"Got {len(labels)} labels for {n} agents")
+    return labels
+
+
+def _axes(ax: Axes | None, size: tuple[float, float]) -> tuple[Figure, Axes]:
+    if ax is not None:
+        return ax.figure, ax
+    fig = Figure(figsize=size, layout="constrained")
+    return fig, fig.add_subplot()
+
+
+def plot_distance_heatmap(
+    matrix: np.ndarray | Sequence[Sequence[float]],
+    groups: Sequence[int] | None = None,
+    labels: Sequence[str] | None = None,
+    ax: Axes | None = None,
+    title: str = "Policy distance",
+    annotate: bool | None = None,
+    cmap: str = "viridis",
+) -> Figure:
+    """Heatmap of a policy-distance matrix with agent labels.
+
+    :param matrix: distances ``[N, N]``
+    :param groups: optional group id per agent (e.g. color); tick labels are colored by group and lines separate
+        consecutive agents of different groups
+    :param labels: agent names; default ``0 … N-1``
+    :param ax: axes to draw into; a new figure is created if omitted
+    :param title: axes title
+    :param annotate: write the values into the cells; default when ``N <= 12``
+    :param cmap: colormap name
+    :return: the figure
+    """
+    m = _square(matrix)
+    n = m.shape[0]
+    names = _labels(labels, n)
+    fig, ax = _axes(ax, (1.0 + 0.45 * n, 0.6 + 0.4 * n))
+    image = ax.imshow(m, cmap=cmap, vmin=0.0)
+    fig.colorbar(image, ax=ax, shrink=0.8)
+    ax.set_xticks(range(n), names, rotation=90)
+    ax.set_yticks(range(n), names)
+    ax.set_title(title)
+
+    if groups is not None:
+        group_ids = np.asarray(groups)
+        if group_ids.shape != (n,):
+            raise ValueError(f"groups must hold one id per agent ({n}), got shape {group_ids.shape}")
+        _, codes = np.unique(group_ids, return_inverse=True)
+        for tick_labels in (ax.get_xticklabels(), ax.get_yticklabels()):
+            for tick, code in zip(tick_labels, codes):
+                tick.set_color(GROUP_COLORS[code % len(GROUP_COLORS)])
+        for boundary in np.flatnonzero(group_ids[1:] != group_ids[:-1]):
+            ax.axhline(boundary + 0.5, color="white", linewidth=1.5)
+            ax.axvline(boundary + 0.5, color="white", linewidth=1.5)
+
+    if annotate if annotate is not None else n <= 12:
+        threshold = 0.5 * (m.max() + m.min())
+        for i in range(n):
+            for j in range(n):
+                color = "black" if m[i, j] > threshold else "white"
+                ax.text(j, i, f"{m[i, j]:.2f}", ha="center", va="center", fontsize=7, color=color)
+    return fig
+
+
+def plot_dendrogram(
+    matrix: np.ndarray | Sequence[Sequence[float]],
+    labels: Sequence[str] | None = None,
+    ax: Axes | None = None,
+    title: str = "Average-linkage clustering of policies",
+) -> Figure:
+    """Dendrogram of agents from average linkage on the (symmetrised, zero-diagonal) distance matrix.
+
+    :param matrix: distances ``[N, N]``, ``N >= 2``
+    :param labels: agent names; default ``0 … N-1``
+    :param ax: axes to draw into; a new figure is created if omitted
+    :param title: axes title
+    :return: the figure
+    """
+    condensed = condensed_distances(matrix)
+    n = np.asarray(matrix).shape[0]
+    if n < 2:
+        raise ValueError("A dendrogram needs at least 2 agents")
+    fig, ax = _axes(ax, (max(4.0, 0.4 * n), 3.5))
+    dendrogram(linkage(condensed, method="average"), labels=_labels(labels, n), ax=ax, color_threshold=None)
+    ax.set_ylabel("policy distance")
+    ax.set_title(title)
+    return fig
+
+
+def cluster_agents(matrix: np.ndarray | Sequence[Sequence[float]], n_clusters: int) -> np.ndarray:
+    """Cluster agents into ``n_clusters`` groups by average linkage on the distance matrix.
+
+    Labels are renumbered in order of first appearance, so agent 0 is always in cluster 0.
+
+    :param matrix: distances ``[N, N]``
+    :param n_clusters: number of clusters, in ``[1, N]``
+    :return: integer cluster label per agent ``[N]``
+    """
+    m = _square(matrix)
+    n = m.shape[0]
+    if isinstance(n_clusters, bool) or not 1 <= n_clusters <= n:
+        raise ValueError(f"n_clusters must be in [1, {n}], got {n_clusters!r}")
+    if n == 1:
+        return np.zeros(1, dtype=np.int64)
+    raw = fcluster(linkage(condensed_distances(m), method="average"), t=n_clusters, criterion="maxclust")  # [N]
+    _, first = np.unique(raw, return_index=True)
+    order = {raw[i]: rank for rank, i in enumerate(sorted(first))}
+    return np.array([order[c] for c in raw], dtype=np.int64)
