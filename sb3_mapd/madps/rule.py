@@ -1,0 +1,295 @@
+"""The MADPS fusion / division rule: one round of sharing changes as a pure function of the distances.
+
+Given the ``N x N`` policy distances between agents and the agent -> copy assignments of the two actor layer
+groups (``shallow``: observation -> features, ``deep``: features -> action head), one round of the rule
+decides which agents change copies. It touches no parameters: the caller applies the returned operations,
+in order, to the policy (a division copies the parameters of the copy the agent leaves into the fresh copy).
+
+A round, in this order:
+
+1. **Shallow division.** A shallow copy holding two agents further apart than ``epsilon2`` is divided. Among
+   its members that lie further than ``epsilon2`` from some other member, the one with the largest mean
+   distance to the other members (ties: the highest agent index) leaves for a fresh copy; this repeats on the
+   remaining members until no pair of them is further apart than ``epsilon2``. Copies are visited in
+   ascending copy index, and every leaver gets its own fresh copy: the lowest copy index in ``[0, N)`` that no
+   agent uses at that moment (the same choice :meth:`ParameterSharing.divide` makes).
+2. **Shallow fusion.** Pairs of agents on different shallow copies closer than ``epsilon1`` are visited once,
+   closest first (ties: lower first agent, then lower second agent). The agent on the smaller copy moves onto
+   the other's copy; for copies of equal size the higher-indexed agent moves, or the lower-indexed one if the
+   higher cannot. A move is made only if the mover is still unchanged this round and it would not create a
+   pair further apart than ``epsilon2`` on the target copy (the mover must lie within ``epsilon2`` of every
+   member), so a fusion can never be undone by a division on the same distances.
+3. **Deep fusion.** The same procedure on the deep assignment with threshold ``epsilon0``, for pairs that
+   share a shallow copy (after steps 1-2) and sit on different deep copies; the mover must lie within
+   ``epsilon1`` of every member of the target deep copy. Deep copies are never divided, and no fresh deep
+   copies are created.
+
+**At most one change per agent per round, over both groups**: an agent whose shallow or deep copy changed in
+this round (division or fusion) is not moved again until the next round. Being the target of a fusion does not
+count as a change. Distances between the thresholds (``epsilon1 <= d <= epsilon2`` for the shallow group,
+``d >= epsilon0`` for the deep one) change nothing.
+
+On a fixed matrix that satisfies the metric axioms, repeated rounds reach a fixed point and never oscillate:
+divisions remove at least one over-``epsilon2`` pair from a copy each time, fusions never create one, and each
+fusion moves an agent onto a copy at least as large as the one it leaves, which strictly increases the sum of
+squared copy sizes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal, NamedTuple
+
+import numpy as np
+
+GroupName = Literal["shallow", "deep"]
+OperationKind = Literal["divide", "fuse"]
+
+
+@dataclass(frozen=True)
+class SharingThresholds:
+    """The distance thresholds of MADPS.
+
+    ``epsilon1`` is the shallow fusion threshold, ``epsilon2`` the shallow division threshold and ``epsilon0``
+    the deep fusion threshold. Defaults follow the paper: ``epsilon2 = 2 * epsilon1`` and
+    ``epsilon0 = epsilon1 / 2``.
+
+    Why the triangle inequality demands ``epsilon2 >= 2 * epsilon1``: if agents ``a`` and ``b`` both lie within
+    ``epsilon1`` of agent ``c``, both are fused with ``c`` onto one copy, yet nothing bounds ``d_ab`` except the
+    triangle inequality, ``d_ab <= d_ac + d_cb < 2 * epsilon1``. A division threshold below ``2 * epsilon1``
+    could therefore split, on the very next round, a copy that fusion has just formed, and fusion would form it
+    again after that: fusion and division would oscillate. With ``epsilon2 >= 2 * epsilon1`` every copy grown
+    around one agent by fusions is safe from division.
+
+    :param epsilon1: shallow fusion threshold, ``> 0``.
+    :param epsilon2: shallow division threshold, ``>= 2 * epsilon1``; ``None`` means ``2 * epsilon1``.
+    :param epsilon0: deep fusion threshold, ``> 0``; ``None`` means ``epsilon1 / 2``.
+    :raises ValueError: if a threshold is not finite, not positive, or ``epsilon2 < 2 * epsilon1``.
+    """
+
+    epsilon1: float = 0.5
+    epsilon2: float | None = None
+    epsilon0: float | None = None
+
+    def __post_init__(self) -> None:
+        epsilon1 = float(self.epsilon1)
+        if not np.isfinite(epsilon1) or epsilon1 <= 0:
+            raise ValueError(f"epsilon1 must be a finite number > 0, got {self.epsilon1!r}")
+        epsilon2 = 2.0 * epsilon1 if self.epsilon2 is None else float(self.epsilon2)
+        epsilon0 = epsilon1 / 2.0 if self.epsilon0 is None else float(self.epsilon0)
+        if not np.isfinite(epsilon0) or epsilon0 <= 0:
+            raise ValueError(f"epsilon0 must be a finite number > 0, got {self.epsilon0!r}")
+        if not np.isfinite(epsilon2) or epsilon2 < 2.0 * epsilon1:
+            raise ValueError(
+                f"epsilon2 must be >= 2 * epsilon1 (triangle inequality), got epsilon2={epsilon2!r} "
+                f"with epsilon1={epsilon1!r} (2 * epsilon1 = {2.0 * epsilon1!r})"
+            )
+        object.__setattr__(self, "epsilon1", epsilon1)
+        object.__setattr__(self, "epsilon2", epsilon2)
+        object.__setattr__(self, "epsilon0", epsilon0)
+
+
+class SharingOperation(NamedTuple):
+    """One change of the sharing scheme, to be applied in list order.
+
+    ``("divide", group, agent, copy)``: ``agent`` leaves its copy for the fresh ``copy``, which receives the
+    parameters of the copy it leaves. ``("fuse", group, agent, copy)``: ``agent`` moves onto the existing
+    ``copy``.
+    """
+
+    kind: OperationKind
+    group: GroupName
+    agent: int
+    copy: int
+
+
+@dataclass(frozen=True)
+class SharingDecision:
+    """The outcome of one round of the rule.
+
+    :param shallow: new shallow assignment ``[N]`` (int64).
+    :param deep: new deep assignment ``[N]`` (int64).
+    :param operations: the changes that turn the old assignments into the new ones, in application order.
+    """
+
+    shallow: np.ndarray
+    deep: np.ndarray
+    operations: tuple[SharingOperation, ...] = field(default_factory=tuple)
+
+    @property
+    def changed(self) -> bool:
+        """:return: whether the round changed anything."""
+        return len(self.operations) > 0
+
+
+def apply_sharing_rule(
+    distances: np.ndarray,
+    shallow: np.ndarray,
+    deep: np.ndarray,
+    thresholds: SharingThresholds | None = None,
+) -> SharingDecision:
+    """Run one round of MADPS fusion / division (see the module docstring for the exact semantics).
+
+    :param distances: policy distances between agents ``[N, N]``: finite, non-negative, symmetric up to
+        rounding (it is symmetrised); the diagonal is ignored.
+    :param shallow: shallow copy index of each agent ``[N]``, integers in ``[0, N)``.
+    :param deep: deep copy index of each agent ``[N]``, integers in ``[0, N)``.
+    :param thresholds: the thresholds; ``None`` means the paper's defaults.
+    :return: the new assignments and the operations leading to them. The inputs are not modified.
+    :raises ValueError: on a malformed distance matrix or assignment, naming the offending value.
+    """
+    thresholds = SharingThresholds() if thresholds is None else thresholds
+    dist = _validate_distances(distances)  # [N, N]
+    n_agents = dist.shape[0]
+    shallow = _validate_assignment(shallow, n_agents, "shallow")  # [N]
+    deep = _validate_assignment(deep, n_agents, "deep")  # [N]
+
+    changed = np.zeros(n_agents, dtype=bool)  # [N] agents already changed this round
+    operations: list[SharingOperation] = []
+    operations += _divide(dist, shallow, changed, thresholds.epsilon2)
+    operations += _fuse(dist, shallow, changed, "shallow", thresholds.epsilon1, thresholds.epsilon2, None)
+    operations += _fuse(dist, deep, changed, "deep", thresholds.epsilon0, thresholds.epsilon1, shallow)
+    return SharingDecision(shallow=shallow, deep=deep, operations=tuple(operations))
+
+
+def _validate_distances(distances: np.ndarray) -> np.ndarray:
+    """:return: the distance matrix as a symmetric float64 ``[N, N]`` copy with a zero diagonal."""
+    dist = np.asarray(distances)
+    if dist.ndim != 2 or dist.shape[0] != dist.shape[1] or dist.shape[0] == 0:
+        raise ValueError(f"distances must be a non-empty square [N, N] matrix, got shape {dist.shape}")
+    if not np.issubdtype(dist.dtype, np.number) or np.issubdtype(dist.dtype, np.complexfloating):
+        raise ValueError(f"distances must be real numbers, got dtype {dist.dtype}")
+    dist = dist.astype(np.float64)
+    if not np.isfinite(dist).all():
+        row, col = np.argwhere(~np.isfinite(dist))[0]
+        raise ValueError(f"distances must be finite, got {dist[row, col]!r} at [{row}, {col}]")
+    off_diagonal = ~np.eye(dist.shape[0], dtype=bool)  # [N, N]
+    if (dist[off_diagonal] < 0).any():
+        row, col = np.argwhere((dist < 0) & off_diagonal)[0]
+        raise ValueError(f"distances must be non-negative, got {dist[row, col]!r} at [{row}, {col}]")
+    asymmetry = np.abs(dist - dist.T)  # [N, N]
+    tolerance = 1e-6 + 1e-4 * np.abs(dist)  # [N, N]
+    if (asymmetry > tolerance).any():
+        row, col = np.argwhere(asymmetry > tolerance)[0]
+        raise ValueError(
+            f"distances must be symmetric, got {dist[row, col]!r} at [{row}, {col}] but {dist[col, row]!r} at [{col}, {row}]"
+        )
+    dist = (dist + dist.T) / 2.0
+    np.fill_diagonal(dist, 0.0)
+    return dist
+
+
+def _validate_assignment(assignment: np.ndarray, n_agents: int, name: str) -> np.ndarray:
+    """:return: the assignment as an int64 ``[N]`` copy."""
+    values = np.asarray(assignment)
+    if values.shape != (n_agents,):
+        raise ValueError(f"{name} assignment must have shape ({n_agents},) to match distances, got {values.shape}")
+    if values.dtype == np.bool_ or not np.issubdtype(values.dtype, np.integer):
+        raise ValueError(f"{name} assignment must hold integers, got dtype {values.dtype}")
+    bad = (values < 0) | (values >= n_agents)  # [N]
+    if bad.any():
+        agent = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"{name} assignment must lie in [0, {n_agents}), got {values[agent]!r} for agent {agent}")
+    return values.astype(np.int64).copy()
+
+
+def _divide(dist: np.ndarray, shallow: np.ndarray, changed: np.ndarray, epsilon2: float) -> list[SharingOperation]:
+    """Divide every shallow copy until none holds a pair further apart than ``epsilon2`` (in place).
+
+    :return: the division operations.
+    """
+    n_agents = dist.shape[0]
+    operations: list[SharingOperation] = []
+    for copy in np.unique(shallow):
+        members = np.flatnonzero(shallow == copy)  # [M]
+        while members.size > 1:
+            within = dist[np.ix_(members, members)]  # [M, M]
+            has_far_partner = (within > epsilon2).any(axis=1)  # [M]
+            if not has_far_partner.any():
+                break
+            mean_distance = within.sum(axis=1) / (members.size - 1)  # [M] (the diagonal is 0)
+            score = np.where(has_far_partner, mean_distance, -np.inf)  # [M]
+            leaver = int(members[score == score.max()].max())
+            fresh = int(np.flatnonzero(np.bincount(shallow, minlength=n_agents) == 0)[0])
+            shallow[leaver] = fresh
+            changed[leaver] = True
+            operations.append(SharingOperation("divide", "shallow", leaver, fresh))
+            members = members[members != leaver]
+    return operations
+
+
+def _fuse(
+    dist: np.ndarray,
+    assignment: np.ndarray,
+    changed: np.ndarray,
+    group: GroupName,
+    threshold: float,
+    guard: float,
+    same_copy_in: np.ndarray | None,
+) -> list[SharingOperation]:
+    """Fuse agents of one group closer than ``threshold``, closest pairs first (in place).
+
+    :param dist: distances ``[N, N]``.
+    :param assignment: the group's assignment ``[N]``, updated in place.
+    :param changed: agents already changed this round ``[N]``, updated in place.
+    :param group: the group's name, for the operations.
+    :param threshold: pairs strictly closer than this are candidates.
+    :param guard: the mover must lie within this distance (inclusive) of every member of the target copy.
+    :param same_copy_in: if given ``[N]``, only pairs with equal entries here are candidates.
+    :return: the fusion operations.
+    """
+    n_agents = dist.shape[0]
+    first, second = np.triu_indices(n_agents, k=1)  # [P], [P]
+    pair_distance = dist[first, second]  # [P]
+    candidate = pair_distance < threshold  # [P]
+    if same_copy_in is not None:
+        candidate &= same_copy_in[first] == same_copy_in[second]
+    order = np.flatnonzero(candidate)
+    order = order[np.lexsort((second[order], first[order], pair_distance[order]))]  # closest first, then by index
+    first, second = first[order], second[order]  # [C], [C]
+    if first.size == 0:
+        return []
+
+    # max_to_copy[x, k]: largest distance from agent x to a member of copy k (-inf for an empty copy).
+    max_to_copy = np.full((n_agents, n_agents), -np.inf)  # [N, N]
+    for copy in np.unique(assignment):
+        max_to_copy[:, copy] = _max_distance_to_members(dist, assignment, copy)
+
+    operations: list[SharingOperation] = []
+    start = 0
+    while start < first.size:
+        size = np.bincount(assignment, minlength=n_agents)  # [N]
+        copy_first, copy_second = assignment[first[start:]], assignment[second[start:]]  # [C'], [C']
+        apart = copy_first != copy_second  # [C']
+        size_first, size_second = size[copy_first], size[copy_second]  # [C'], [C']
+        # the second (higher-indexed) agent moves onto the first's copy, or the other way round
+        second_moves = (
+            apart & (size_second <= size_first) & ~changed[second[start:]] & (max_to_copy[second[start:], copy_first] <= guard)
+        )
+        first_moves = (
+            apart & (size_first <= size_second) & ~changed[first[start:]] & (max_to_copy[first[start:], copy_second] <= guard)
+        )
+        applicable = np.flatnonzero(second_moves | first_moves)
+        if applicable.size == 0:
+            break
+        position = int(applicable[0])
+        if second_moves[position]:
+            mover, target = int(second[start + position]), int(copy_first[position])
+        else:
+            mover, target = int(first[start + position]), int(copy_second[position])
+        source = int(assignment[mover])
+        assignment[mover] = target
+        changed[mover] = True
+        operations.append(SharingOperation("fuse", group, mover, target))
+        for copy in (source, target):
+            max_to_copy[:, copy] = _max_distance_to_members(dist, assignment, copy)
+        start += position + 1
+    return operations
+
+
+def _max_distance_to_members(dist: np.ndarray, assignment: np.ndarray, copy: int) -> np.ndarray:
+    """:return: for every agent, its largest distance to a member of ``copy`` ``[N]`` (-inf if the copy is empty)."""
+    members = assignment == copy  # [N]
+    if not members.any():
+        return np.full(dist.shape[0], -np.inf)
+    return dist[:, members].max(axis=1)
