@@ -1,0 +1,69 @@
+"""Rollout buffer whose minibatches carry the agent index of every row.
+
+SB3 flattens ``[n_steps, n_envs]`` to row ``slot * n_steps + t`` and then shuffles rows. The slot -> agent map
+is fixed for the life of a vec env, so the agent of a flattened row is ``slot_agent_ids[row // n_steps]``:
+it survives any permutation without storing an extra array per step.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import RolloutBuffer
+from stable_baselines3.common.vec_env import VecNormalize
+
+
+class MultiAgentRolloutBufferSamples(NamedTuple):
+    observations: th.Tensor
+    actions: th.Tensor
+    old_values: th.Tensor
+    old_log_prob: th.Tensor
+    advantages: th.Tensor
+    returns: th.Tensor
+    agent_ids: th.Tensor
+
+
+class MultiAgentRolloutBuffer(RolloutBuffer):
+    """SB3 ``RolloutBuffer`` that also yields ``agent_ids`` (long ``[batch]``) with each minibatch.
+
+    :param buffer_size: steps per slot (``n_steps``).
+    :param observation_space: observation space.
+    :param action_space: action space.
+    :param slot_agent_ids: agent index of each vec-env slot ``[n_envs]``.
+    :param kwargs: passed on to ``RolloutBuffer`` (device, gamma, gae_lambda, n_envs).
+    """
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        slot_agent_ids: np.ndarray | None = None,
+        **kwargs,
+    ):
+        super().__init__(buffer_size, observation_space, action_space, **kwargs)
+        if slot_agent_ids is None:
+            raise ValueError("slot_agent_ids is required: the agent index of each vec-env slot")
+        slot_agent_ids = np.asarray(slot_agent_ids, dtype=np.int64)
+        if slot_agent_ids.shape != (self.n_envs,):
+            raise ValueError(f"slot_agent_ids has shape {slot_agent_ids.shape}: expected ({self.n_envs},), one per slot")
+        self.slot_agent_ids = slot_agent_ids  # [S]
+
+    def row_agent_ids(self, batch_inds: np.ndarray) -> np.ndarray:
+        """Agent index of flattened rows (valid once the buffer is flattened by ``get``)."""
+        return self.slot_agent_ids[batch_inds // self.buffer_size]
+
+    def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> MultiAgentRolloutBufferSamples:
+        data = (
+            self.observations[batch_inds],
+            self.actions[batch_inds],
+            self.values[batch_inds].flatten(),
+            self.log_probs[batch_inds].flatten(),
+            self.advantages[batch_inds].flatten(),
+            self.returns[batch_inds].flatten(),
+            self.row_agent_ids(batch_inds),
+        )
+        return MultiAgentRolloutBufferSamples(*tuple(map(self.to_torch, data)))

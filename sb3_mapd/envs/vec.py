@@ -1,0 +1,225 @@
+"""SuperSuit vectorisation of PettingZoo parallel envs for Stable-Baselines3, with the gaps of its SB3 wrapper fixed.
+
+SuperSuit turns a parallel env with ``N`` agents into a vector env of ``N`` slots
+(``pettingzoo_env_to_vec_env_v1``) and concatenates ``n_envs`` cloudpickled copies of it
+(``concat_vec_envs_v1``). Slot ``k`` is copy ``k // N``, agent ``k % N``. Its SB3 wrapper has gaps that
+:class:`MultiAgentVecEnv` closes in one place:
+
+- ``seed()`` is missing, so ``PPO(..., seed=0)`` crashes; here it stores one seed per copy for the next reset.
+- copies are clones: an env owning its RNG gives identical copies unless each is seeded; here every copy is
+  always seeded distinctly on the first reset (from ``seed`` or from fresh entropy).
+- ``TimeLimit.truncated`` is never set, so SB3 never bootstraps truncated episodes; here it is.
+- dones are ``uint8``; here they are ``bool``.
+- ``get_attr`` / ``env_method`` / ``set_attr`` crash; here they reach the PettingZoo env of the slot's copy.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+import supersuit as ss
+from gymnasium import spaces
+from pettingzoo.utils.env import ParallelEnv
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
+
+EnvSource = str | ParallelEnv | Callable[..., ParallelEnv]
+
+
+class MultiAgentVecEnv(VecEnvWrapper):
+    """SB3 vector env over SuperSuit slots that knows which agent each slot holds.
+
+    :param venv: the output of ``concat_vec_envs_v1(..., base_class="stable_baselines3")``.
+    :param prototype: the parallel env that SuperSuit cloned into every copy (read for ``possible_agents`` and,
+        with multiprocessing, for ``get_attr``).
+    :param n_copies: how many copies SuperSuit concatenated.
+    """
+
+    def __init__(self, venv: VecEnv, prototype: ParallelEnv, n_copies: int):
+        n_agents = len(prototype.possible_agents)
+        if venv.num_envs != n_agents * n_copies:
+            raise ValueError(f"vec env has {venv.num_envs} slots, expected n_agents * n_copies = {n_agents} * {n_copies}")
+        self._prototype = prototype
+        self.n_agents = n_agents
+        self.n_copies = n_copies
+        self.possible_agents: list[str] = list(prototype.possible_agents)
+        # slot k holds agent k % N of copy k // N
+        self.agent_ids = np.arange(venv.num_envs, dtype=np.int64) % n_agents  # [S]
+        self.copy_ids = np.arange(venv.num_envs, dtype=np.int64) // n_agents  # [S]
+        self._copy_seeds: list[int] | None = None
+        self._has_reset = False
+        super().__init__(venv)
+
+    # -- the gym-style vector env under SuperSuit's SB3 wrapper: it still separates terminations and truncations
+    @property
+    def _gym_venv(self) -> Any:
+        return self.venv.venv
+
+    def _copy_envs(self) -> list[ParallelEnv] | None:
+        """The PettingZoo env of each copy when they live in this process, else ``None``."""
+        vec_envs = getattr(self._gym_venv, "vec_envs", None)
+        if vec_envs is None:
+            return None
+        return [vec_env.par_env for vec_env in vec_envs]
+
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """Seed every copy distinctly at the next reset: copy ``c`` gets ``seed + c``.
+
+        :param seed: base seed; ``None`` draws one from fresh entropy.
+        :return: the seed of each slot's copy.
+        """
+        if seed is None:
+            seed = int(np.random.SeedSequence().generate_state(1)[0])
+        self._copy_seeds = [int(seed) + copy for copy in range(self.n_copies)]
+        return [self._copy_seeds[copy] for copy in self.copy_ids]
+
+    def reset(self) -> np.ndarray:
+        if self._copy_seeds is None and not self._has_reset:
+            self.seed(None)  # clones must not stay identical
+        seed = None if self._copy_seeds is None else self._copy_seeds[0]
+        observations, infos = self._gym_venv.reset(seed=seed)
+        self.reset_infos = list(infos)
+        self.venv.reset_infos = self.reset_infos
+        self._copy_seeds = None
+        self._has_reset = True
+        return observations
+
+    def step_wait(self) -> VecEnvStepReturn:
+        observations, rewards, terminations, truncations, infos = self._gym_venv.step_wait()
+        terminations = np.asarray(terminations, dtype=bool)  # [S]
+        truncations = np.asarray(truncations, dtype=bool)  # [S]
+        dones = terminations | truncations
+        for slot in np.flatnonzero(dones):
+            infos[slot]["TimeLimit.truncated"] = bool(truncations[slot] and not terminations[slot])
+        return observations, np.asarray(rewards, dtype=np.float32), dones, list(infos)
+
+    def _slot_envs(self, indices: VecEnvIndices) -> tuple[list[int], list[ParallelEnv] | None]:
+        slots = list(self._get_indices(indices))
+        copies = self._copy_envs()
+        if copies is None:
+            return slots, None
+        return slots, [copies[self.copy_ids[slot]] for slot in slots]
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        """Attribute of the PettingZoo env behind each slot (the unwrapped env if the wrapper lacks it).
+
+        With multiprocessing (``num_cpus > 1``) the copies live in other processes and the value is read from
+        the prototype env, which holds the construction-time configuration.
+        """
+        slots, envs = self._slot_envs(indices)
+        if envs is None:
+            envs = [self._prototype] * len(slots)
+        return [_env_attr(env, attr_name) for env in envs]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        slots, envs = self._slot_envs(indices)
+        if envs is None:
+            raise NotImplementedError("set_attr needs the copies in this process: build the vec env with num_cpus=0")
+        for env in {id(env): env for env in envs}.values():
+            setattr(env.unwrapped, attr_name, value)
+
+    def env_method(
+        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any
+    ) -> list[Any]:
+        slots, envs = self._slot_envs(indices)
+        if envs is None:
+            raise NotImplementedError("env_method needs the copies in this process: build the vec env with num_cpus=0")
+        return [_env_attr(env, method_name)(*method_args, **method_kwargs) for env in envs]
+
+    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        copies = self._copy_envs()
+        if copies is None:
+            return [None] * self.num_envs
+        return [copies[copy].render() for copy in self.copy_ids]
+
+
+def _env_attr(env: ParallelEnv, name: str) -> Any:
+    if hasattr(env, name):
+        return getattr(env, name)
+    return getattr(env.unwrapped, name)
+
+
+def _make_parallel_env(source: EnvSource, env_kwargs: dict[str, Any]) -> ParallelEnv:
+    if isinstance(source, str):
+        from sb3_mapd.envs import colored_spread_v0
+
+        return colored_spread_v0.parallel_env(scenario=source, **env_kwargs)
+    if isinstance(source, ParallelEnv):
+        if env_kwargs:
+            raise ValueError(f"env_kwargs {sorted(env_kwargs)} given with an already built env; pass an env factory instead")
+        return source
+    if callable(source):
+        env = source(**env_kwargs)
+        if not isinstance(env, ParallelEnv):
+            raise ValueError(f"the env factory returned {type(env).__name__}, expected a PettingZoo ParallelEnv")
+        return env
+    raise ValueError(f"scenario_or_env_fn={source!r}: expected a scenario name, a ParallelEnv or a factory of one")
+
+
+def find_multi_agent_vec_env(venv: VecEnv) -> MultiAgentVecEnv | None:
+    """The :class:`MultiAgentVecEnv` inside a stack of SB3 vec-env wrappers, or ``None``."""
+    while True:
+        if isinstance(venv, MultiAgentVecEnv):
+            return venv
+        if not isinstance(venv, VecEnvWrapper):
+            return None
+        venv = venv.venv
+
+
+def make_vec_env(
+    scenario_or_env_fn: EnvSource = "15a_3c",
+    n_envs: int = 8,
+    seed: int | None = None,
+    num_cpus: int = 0,
+    pad: bool = False,
+    monitor: bool = True,
+    **env_kwargs: Any,
+) -> VecEnv:
+    """Vectorise a PettingZoo parallel env for SB3 through SuperSuit, one slot per agent of each copy.
+
+    :param scenario_or_env_fn: a colored-spread scenario name (``"15a_3c"``), a ``ParallelEnv`` or a factory
+        returning one (called with ``env_kwargs``).
+    :param n_envs: number of env copies; the vec env has ``n_envs * n_agents`` slots.
+    :param seed: base seed; copy ``c`` is reset with ``seed + c``. ``None`` seeds copies from fresh entropy.
+    :param num_cpus: worker processes for SuperSuit (0 or 1: all copies in this process).
+    :param pad: pad heterogeneous observation and action spaces to a common space (SuperSuit's
+        ``pad_observations_v0`` and ``pad_action_space_v0``), the paper's padded space :math:`O_P`.
+    :param monitor: wrap with SB3's ``VecMonitor`` so episode returns reach the logger (``ep_rew_mean`` is then
+        per agent-slot).
+    :param env_kwargs: keyword arguments for the env (e.g. ``continuous_actions=True``).
+    :return: an SB3 ``VecEnv`` exposing ``n_agents``, ``agent_ids`` (agent index of each slot) and ``n_copies``.
+    """
+    if not isinstance(n_envs, int | np.integer) or n_envs < 1:
+        raise ValueError(f"n_envs={n_envs!r}: expected a positive integer")
+    if not isinstance(num_cpus, int | np.integer) or num_cpus < 0:
+        raise ValueError(f"num_cpus={num_cpus!r}: expected a non-negative integer")
+    env = _make_parallel_env(scenario_or_env_fn, env_kwargs)
+    if pad:
+        env = ss.pad_action_space_v0(ss.pad_observations_v0(env))
+    _check_homogeneous(env, pad)
+    slots = ss.pettingzoo_env_to_vec_env_v1(env)
+    stacked = ss.concat_vec_envs_v1(slots, int(n_envs), num_cpus=int(num_cpus), base_class="stable_baselines3")
+    venv: VecEnv = MultiAgentVecEnv(stacked, env, int(n_envs))
+    if seed is not None:
+        venv.seed(seed)
+    if monitor:
+        venv = VecMonitor(venv)
+    return venv
+
+
+def _check_homogeneous(env: ParallelEnv, pad: bool) -> None:
+    agents = env.possible_agents
+    obs_spaces = [env.observation_space(agent) for agent in agents]
+    act_spaces = [env.action_space(agent) for agent in agents]
+    for name, per_agent in (("observation", obs_spaces), ("action", act_spaces)):
+        for agent, space in zip(agents, per_agent):
+            if space != per_agent[0]:
+                hint = "" if pad else "; pass pad=True to pad them to a common space"
+                raise ValueError(f"{name} space of {agent} is {space}, differs from {agents[0]}'s {per_agent[0]}{hint}")
+            if name == "observation" and not isinstance(space, spaces.Box):
+                raise ValueError(f"observation space of {agent} is {space}: expected a Box")

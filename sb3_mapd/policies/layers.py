@@ -1,0 +1,147 @@
+"""Stacked parameter copies of a small MLP, applied to agent-major batches with one batched matmul per layer.
+
+A layer group holds ``C`` parameter copies stacked on a leading axis (``weight [C, in, out]``) and an
+agent -> copy assignment. Inputs are laid out agent-major, ``[N, B, in]`` (row ``n`` holds agent ``n``'s
+inputs), so one ``torch.baddbmm`` with the gathered weights ``weight[assignment]`` (``[N, in, out]``) runs
+every agent's own copy. Cost is O(N) in agents, never every agent's network on every agent's input.
+Gathering makes a copy shared by agents i and j receive both their gradients; a copy no agent points at
+receives a zero gradient.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch as th
+from torch import nn
+
+
+class StackedLinear(nn.Module):
+    """``C`` independent affine maps ``in -> out`` stored as one tensor.
+
+    :param n_copies: number of parameter copies ``C``.
+    :param in_features: input width.
+    :param out_features: output width.
+    """
+
+    def __init__(self, n_copies: int, in_features: int, out_features: int):
+        super().__init__()
+        self.n_copies = n_copies
+        self.in_features = in_features
+        self.out_features = out_features
+        self.weight = nn.Parameter(th.empty(n_copies, in_features, out_features))  # [C, in, out]
+        self.bias = nn.Parameter(th.zeros(n_copies, out_features))  # [C, out]
+        self.reset_parameters(gain=math.sqrt(2))
+
+    def reset_parameters(self, gain: float, same: bool = False) -> None:
+        """Orthogonal weights (SB3's default initialisation) and zero biases.
+
+        :param gain: orthogonal gain.
+        :param same: give every copy the weights of copy 0.
+        """
+        with th.no_grad():
+            for copy in range(self.n_copies):
+                # nn.init.orthogonal_ works on [out, in]; store transposed as [in, out]
+                weight = th.empty(self.out_features, self.in_features)
+                nn.init.orthogonal_(weight, gain=gain)
+                self.weight[copy].copy_(weight.T)
+            if same:
+                self.weight.copy_(self.weight[:1].expand_as(self.weight))
+            self.bias.zero_()
+
+    def forward(self, x: th.Tensor, copy_of_agent: th.Tensor) -> th.Tensor:
+        """
+        :param x: agent-major inputs ``[N, B, in]``.
+        :param copy_of_agent: copy index of each agent ``[N]`` (long).
+        :return: ``[N, B, out]``.
+        """
+        weight = self.weight[copy_of_agent]  # [N, in, out]
+        bias = self.bias[copy_of_agent].unsqueeze(1)  # [N, 1, out]
+        return th.baddbmm(bias, x, weight)  # [N, B, out]
+
+    def extra_repr(self) -> str:
+        return f"n_copies={self.n_copies}, in_features={self.in_features}, out_features={self.out_features}"
+
+
+class StackedMLP(nn.Module):
+    """A chain of :class:`StackedLinear` layers with an activation between them.
+
+    :param n_copies: number of parameter copies.
+    :param sizes: layer widths, input first (``[in, h1, ..., out]``).
+    :param activation_fn: activation class applied after each layer but the last unless ``activate_last``.
+    :param activate_last: also apply the activation after the last layer.
+    """
+
+    def __init__(
+        self,
+        n_copies: int,
+        sizes: Sequence[int],
+        activation_fn: type[nn.Module] = nn.ReLU,
+        activate_last: bool = False,
+    ):
+        super().__init__()
+        if len(sizes) < 2:
+            raise ValueError(f"sizes={list(sizes)}: expected at least an input and an output width")
+        self.layers = nn.ModuleList(StackedLinear(n_copies, i, o) for i, o in zip(sizes[:-1], sizes[1:]))
+        self.activation = activation_fn()
+        self.activate_last = activate_last
+        self.out_features = int(sizes[-1])
+
+    def forward(self, x: th.Tensor, copy_of_agent: th.Tensor) -> th.Tensor:
+        """
+        :param x: ``[N, B, in]``.
+        :param copy_of_agent: ``[N]``.
+        :return: ``[N, B, out]``.
+        """
+        last = len(self.layers) - 1
+        for index, layer in enumerate(self.layers):
+            x = layer(x, copy_of_agent)
+            if index < last or self.activate_last:
+                x = self.activation(x)
+        return x
+
+
+@dataclass(frozen=True)
+class AgentMajorLayout:
+    """How rows of a flat batch map into an agent-major padded batch ``[N, B_max, ...]``.
+
+    Built once per forward pass and reused by every layer group: ``to_agent_major`` scatters rows so that
+    agent ``n``'s rows fill ``[n, :count_n]`` (padding rows are zero and discarded on the way back).
+
+    :param n_agents: number of agents ``N``.
+    :param max_rows: ``B_max``, the largest number of rows of one agent.
+    :param flat_index: position of each input row in the flattened ``[N * B_max]`` layout ``[B]``.
+    """
+
+    n_agents: int
+    max_rows: int
+    flat_index: th.Tensor
+
+    @classmethod
+    def from_agent_ids(cls, agent_ids: th.Tensor, n_agents: int) -> AgentMajorLayout:
+        """
+        :param agent_ids: agent index of each row ``[B]`` (long, in ``[0, N)``).
+        :param n_agents: ``N``.
+        """
+        n_rows = agent_ids.shape[0]
+        counts = th.bincount(agent_ids, minlength=n_agents)  # [N]
+        starts = th.cumsum(counts, 0) - counts  # [N]
+        order = th.argsort(agent_ids, stable=True)  # [B]
+        sorted_agents = agent_ids[order]  # [B]
+        rank_in_agent = th.arange(n_rows, device=agent_ids.device) - starts[sorted_agents]  # [B]
+        max_rows = int(counts.max().item()) if n_rows else 0
+        flat_index = th.empty_like(agent_ids)
+        flat_index[order] = sorted_agents * max_rows + rank_in_agent
+        return cls(n_agents=n_agents, max_rows=max_rows, flat_index=flat_index)
+
+    def to_agent_major(self, rows: th.Tensor) -> th.Tensor:
+        """``[B, D]`` -> ``[N, B_max, D]``."""
+        padded = rows.new_zeros(self.n_agents * self.max_rows, *rows.shape[1:])  # [N * B_max, D]
+        padded[self.flat_index] = rows
+        return padded.view(self.n_agents, self.max_rows, *rows.shape[1:])
+
+    def from_agent_major(self, padded: th.Tensor) -> th.Tensor:
+        """``[N, B_max, D]`` -> ``[B, D]``."""
+        return padded.reshape(self.n_agents * self.max_rows, *padded.shape[2:])[self.flat_index]

@@ -1,0 +1,364 @@
+"""``MultiAgentPolicy``: an SB3 actor-critic whose agents each run their own copy of every layer group.
+
+Actor: a *shallow* group (obs -> 64 -> 64) then a *deep* group (64 -> 64 -> action head); critic: its own
+group (obs -> 64 -> 64 -> 1) whose assignment follows the deep group by default, as in the paper's reference
+code. Every method takes the agent index of each observation row (``agent_ids``); rows are regrouped
+agent-major once per call so each layer is one batched matmul over the agents' gathered copies.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.distributions import CategoricalDistribution, DiagGaussianDistribution, Distribution
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from torch import nn
+
+from sb3_mapd.policies.layers import AgentMajorLayout, StackedLinear, StackedMLP
+from sb3_mapd.policies.sharing import GROUP_NAMES, LayerGroup, ParameterSharing, validate_assignment
+
+SHARING_MODES = ("nps", "fps", "fps_id", "madps")
+INIT_MODES = ("same", "different")
+CRITIC_FOLLOWS = ("deep", "shallow", None)
+
+SharingSpec = str | Mapping[str, Sequence[int] | np.ndarray]
+
+
+def initial_assignments(sharing: SharingSpec, n_agents: int) -> dict[str, np.ndarray]:
+    """Shallow and deep assignment arrays of a sharing mode name or an explicit mapping.
+
+    :param sharing: ``"nps"`` (all independent), ``"fps"`` / ``"fps_id"`` (one copy for all), ``"madps"``
+        (shallow shared, deep independent), or ``{"shallow": [...], "deep": [...], "critic": [...]}`` (critic
+        optional).
+    :param n_agents: ``N``.
+    :return: ``{"shallow": [N], "deep": [N]}`` and ``"critic"`` if given explicitly.
+    """
+    independent = np.arange(n_agents, dtype=np.int64)
+    shared = np.zeros(n_agents, dtype=np.int64)
+    if isinstance(sharing, str):
+        modes = {
+            "nps": (independent, independent),
+            "fps": (shared, shared),
+            "fps_id": (shared, shared),
+            "madps": (shared, independent),
+        }
+        if sharing not in modes:
+            raise ValueError(
+                f"sharing={sharing!r}: expected one of {list(modes)} or a mapping of assignment arrays "
+                "(SePS grouping is built by MultiAgentPPO from a pretraining phase)"
+            )
+        shallow, deep = modes[sharing]
+        return {"shallow": shallow.copy(), "deep": deep.copy()}
+    if not isinstance(sharing, Mapping):
+        raise ValueError(f"sharing={sharing!r}: expected a mode name {list(SHARING_MODES)} or a mapping of assignment arrays")
+    unknown = set(sharing) - set(GROUP_NAMES)
+    if unknown or not {"shallow", "deep"} <= set(sharing):
+        raise ValueError(f"sharing keys {sorted(sharing)}: expected 'shallow' and 'deep' (and optionally 'critic')")
+    return {name: validate_assignment(sharing[name], n_agents, n_agents, name) for name in sharing}
+
+
+class MultiAgentPolicy(ActorCriticPolicy):
+    """Actor-critic policy with per-agent layer groups for ``N`` agents.
+
+    :param observation_space: one agent's observation space (a ``Box``).
+    :param action_space: one agent's action space (``Discrete`` or ``Box``).
+    :param lr_schedule: learning-rate schedule.
+    :param n_agents: number of agents ``N``.
+    :param sharing: ``"nps" | "fps" | "fps_id" | "madps"`` or explicit assignment arrays (see
+        :func:`initial_assignments`).
+    :param init: ``"same"``: all copies of a group start from identical weights (the paper's case study);
+        ``"different"``: each copy is initialised independently.
+    :param one_hot_id: append a one-hot agent id to the observation (default: only for ``"fps_id"``).
+    :param shallow_arch: hidden widths of the shallow group (obs -> ...).
+    :param deep_arch: hidden widths of the deep group before the action head.
+    :param critic_arch: hidden widths of the critic (obs -> ... -> 1).
+    :param critic_follows: ``"deep"`` (default), ``"shallow"`` or ``None`` (independent; starts as the deep
+        assignment unless ``sharing`` gives ``"critic"``).
+    :param activation_fn: activation between layers (ReLU, as the paper).
+    :param ortho_init: orthogonal initialisation with SB3's gains (sqrt(2) hidden, 0.01 policy head, 1 value).
+    :param log_std_init: initial log standard deviation for continuous actions (one per copy and action).
+    :param kwargs: passed on to SB3's ``ActorCriticPolicy`` (optimizer class and kwargs, features extractor).
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        lr_schedule: Schedule,
+        n_agents: int = 1,
+        sharing: SharingSpec = "nps",
+        init: str = "same",
+        one_hot_id: bool | None = None,
+        shallow_arch: Sequence[int] = (64, 64),
+        deep_arch: Sequence[int] = (64,),
+        critic_arch: Sequence[int] = (64, 64),
+        critic_follows: str | None = "deep",
+        activation_fn: type[nn.Module] = nn.ReLU,
+        ortho_init: bool = True,
+        log_std_init: float = 0.0,
+        use_sde: bool = False,
+        net_arch: Any = None,
+        **kwargs: Any,
+    ):
+        if not isinstance(n_agents, int | np.integer) or n_agents < 1:
+            raise ValueError(f"n_agents={n_agents!r}: expected a positive integer")
+        if not isinstance(action_space, spaces.Discrete | spaces.Box):
+            raise ValueError(f"action space {action_space} is not supported: expected Discrete or Box")
+        if isinstance(action_space, spaces.Box) and len(action_space.shape) != 1:
+            raise ValueError(f"Box action space of shape {action_space.shape} is not supported: expected a 1-D Box")
+        if not isinstance(observation_space, spaces.Box):
+            raise ValueError(f"observation space {observation_space} is not supported: expected a Box")
+        if use_sde:
+            raise ValueError("use_sde=True is not supported by MultiAgentPolicy: expected use_sde=False")
+        if net_arch is not None:
+            raise ValueError(f"net_arch={net_arch!r} is not used: set shallow_arch, deep_arch and critic_arch instead")
+        if init not in INIT_MODES:
+            raise ValueError(f"init={init!r}: expected one of {list(INIT_MODES)}")
+        if critic_follows not in CRITIC_FOLLOWS:
+            raise ValueError(f"critic_follows={critic_follows!r}: expected one of {list(CRITIC_FOLLOWS)}")
+        for name, arch in (("shallow_arch", shallow_arch), ("deep_arch", deep_arch), ("critic_arch", critic_arch)):
+            if any(int(width) < 1 for width in arch):
+                raise ValueError(f"{name}={list(arch)}: expected positive layer widths")
+        if len(shallow_arch) == 0:
+            raise ValueError("shallow_arch=[]: expected at least one hidden layer in the shallow group")
+        self.n_agents = int(n_agents)
+        self.sharing_spec = sharing
+        self._initial = initial_assignments(sharing, self.n_agents)
+        self.init = init
+        self.one_hot_id = bool(sharing == "fps_id") if one_hot_id is None else bool(one_hot_id)
+        self.shallow_arch = [int(w) for w in shallow_arch]
+        self.deep_arch = [int(w) for w in deep_arch]
+        self.critic_arch = [int(w) for w in critic_arch]
+        self.critic_follows = critic_follows
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            activation_fn=activation_fn,
+            ortho_init=ortho_init,
+            log_std_init=log_std_init,
+            use_sde=False,
+            **kwargs,
+        )
+
+    # -- construction
+    def _build(self, lr_schedule: Schedule) -> None:
+        n, act = self.n_agents, self.activation_fn
+        in_dim = self.features_dim + (n if self.one_hot_id else 0)
+        continuous = isinstance(self.action_dist, DiagGaussianDistribution)
+        action_dim = int(self.action_space.shape[0]) if continuous else int(self.action_space.n)
+
+        shallow = StackedMLP(n, [in_dim, *self.shallow_arch], act, activate_last=True)
+        deep_modules: dict[str, nn.Module] = {}
+        width = self.shallow_arch[-1]
+        if self.deep_arch:
+            deep_modules["body"] = StackedMLP(n, [width, *self.deep_arch], act, activate_last=True)
+            width = self.deep_arch[-1]
+        deep_modules["head"] = StackedLinear(n, width, action_dim)
+        extras = {"log_std": nn.Parameter(th.full((n, action_dim), float(self.log_std_init)))} if continuous else None
+        critic = StackedMLP(n, [in_dim, *self.critic_arch, 1], act)
+
+        critic_assignment = self._initial.get("critic")
+        if critic_assignment is None:
+            critic_assignment = self._initial["shallow" if self.critic_follows == "shallow" else "deep"]
+        elif self.critic_follows is not None and not np.array_equal(critic_assignment, self._initial[self.critic_follows]):
+            raise ValueError(
+                f"critic assignment {critic_assignment.tolist()} differs from the {self.critic_follows} assignment it "
+                f"follows ({self._initial[self.critic_follows].tolist()}); pass critic_follows=None for an independent critic"
+            )
+        self.groups = nn.ModuleDict(
+            {
+                "shallow": LayerGroup({"body": shallow}, self._initial["shallow"]),
+                "deep": LayerGroup(deep_modules, self._initial["deep"], extras),
+                "critic": LayerGroup({"body": critic}, critic_assignment),
+            }
+        )
+        self._initialise_weights()
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+
+    def _initialise_weights(self) -> None:
+        same = self.init == "same"
+        hidden_gain = math.sqrt(2) if self.ortho_init else 1.0
+        for group in self.groups.values():
+            for module in group.modules():
+                if isinstance(module, StackedLinear):
+                    module.reset_parameters(gain=hidden_gain, same=same)
+        if self.ortho_init:
+            self.groups["deep"].nets["head"].reset_parameters(gain=0.01, same=same)
+            self.groups["critic"].nets["body"].layers[-1].reset_parameters(gain=1.0, same=same)
+
+    @property
+    def sharing(self) -> ParameterSharing:
+        """The sharing scheme: assignment arrays and the fuse / divide operations."""
+        followers = {self.critic_follows: ("critic",)} if self.critic_follows else {}
+        return ParameterSharing(self.groups, followers, lambda: getattr(self, "optimizer", None))
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        for key in ("net_arch", "use_sde", "squash_output", "full_std", "use_expln"):
+            data.pop(key, None)
+        sharing = self.sharing_spec
+        if not isinstance(sharing, str):
+            sharing = {name: np.asarray(value).tolist() for name, value in sharing.items()}
+        data.update(
+            n_agents=self.n_agents,
+            sharing=sharing,
+            init=self.init,
+            one_hot_id=self.one_hot_id,
+            shallow_arch=self.shallow_arch,
+            deep_arch=self.deep_arch,
+            critic_arch=self.critic_arch,
+            critic_follows=self.critic_follows,
+        )
+        return data
+
+    # -- core computation
+    def _agent_ids_for(self, n_rows: int, agent_ids: th.Tensor | np.ndarray | int | None) -> th.Tensor:
+        """Agent index of each row: given, broadcast from one int, or SuperSuit slot order (row % N)."""
+        if agent_ids is None:
+            if n_rows % self.n_agents != 0:
+                raise ValueError(
+                    f"{n_rows} observation rows are not a whole number of the {self.n_agents} agents' slots: pass agent_ids"
+                )
+            return th.arange(n_rows, device=self.device) % self.n_agents
+        ids = th.as_tensor(agent_ids, device=self.device).long().reshape(-1)
+        if ids.numel() == 1 and n_rows != 1:
+            ids = ids.expand(n_rows)
+        if ids.numel() != n_rows:
+            raise ValueError(f"agent_ids has {ids.numel()} entries for {n_rows} observation rows")
+        if n_rows and (int(ids.min()) < 0 or int(ids.max()) >= self.n_agents):
+            raise ValueError(f"agent_ids {ids.unique().tolist()} out of range: expected 0 <= id < {self.n_agents}")
+        return ids
+
+    def _agent_inputs(self, obs: PyTorchObs, agent_ids: th.Tensor) -> th.Tensor:
+        features = self.extract_features(obs, self.features_extractor)  # [B, D]
+        if self.one_hot_id:
+            features = th.cat([features, nn.functional.one_hot(agent_ids, self.n_agents).to(features.dtype)], dim=1)
+        return features
+
+    def _actor_heads(self, x: th.Tensor) -> tuple[th.Tensor, th.Tensor | None]:
+        """Agent-major actor: ``x [N, B, D]`` -> action logits or means ``[N, B, A]`` and log std ``[N, 1, A]``."""
+        shallow, deep = self.groups["shallow"], self.groups["deep"]
+        latent = shallow.nets["body"](x, shallow.assignment)  # [N, B, H]
+        if "body" in deep.nets:
+            latent = deep.nets["body"](latent, deep.assignment)  # [N, B, H']
+        out = deep.nets["head"](latent, deep.assignment)  # [N, B, A]
+        log_std = deep.extras["log_std"][deep.assignment].unsqueeze(1) if "log_std" in deep.extras else None  # [N, 1, A]
+        return out, log_std
+
+    def _critic(self, x: th.Tensor) -> th.Tensor:
+        critic = self.groups["critic"]
+        return critic.nets["body"](x, critic.assignment)  # [N, B, 1]
+
+    def _distribution(self, out: th.Tensor, log_std: th.Tensor | None) -> Distribution:
+        if isinstance(self.action_dist, CategoricalDistribution):
+            return self.action_dist.proba_distribution(action_logits=out)
+        return self.action_dist.proba_distribution(out, log_std.expand_as(out))
+
+    def _flat_heads(
+        self,
+        obs: PyTorchObs,
+        agent_ids: th.Tensor | np.ndarray | int | None,
+        with_actor: bool = True,
+        with_critic: bool = True,
+    ) -> tuple[th.Tensor | None, th.Tensor | None, th.Tensor | None]:
+        """Actor outputs ``[B, A]``, log std ``[B, A]`` and values ``[B, 1]`` for a flat batch."""
+        n_rows = obs.shape[0]
+        ids = self._agent_ids_for(n_rows, agent_ids)
+        layout = AgentMajorLayout.from_agent_ids(ids, self.n_agents)
+        x = layout.to_agent_major(self._agent_inputs(obs, ids))  # [N, B_max, D]
+        out = log_std = values = None
+        if with_actor:
+            out_major, log_std_major = self._actor_heads(x)
+            out = layout.from_agent_major(out_major)  # [B, A]
+            if log_std_major is not None:
+                log_std = layout.from_agent_major(log_std_major.expand_as(out_major))  # [B, A]
+        if with_critic:
+            values = layout.from_agent_major(self._critic(x))  # [B, 1]
+        return out, log_std, values
+
+    # -- SB3 interface, with the agent index of each row
+    def forward(
+        self, obs: PyTorchObs, deterministic: bool = False, agent_ids: th.Tensor | np.ndarray | int | None = None
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        out, log_std, values = self._flat_heads(obs, agent_ids)
+        distribution = self._distribution(out, log_std)
+        actions = distribution.get_actions(deterministic=deterministic)
+        log_prob = distribution.log_prob(actions)
+        actions = actions.reshape((-1, *self.action_space.shape))  # type: ignore[misc]
+        return actions, values, log_prob
+
+    def evaluate_actions(
+        self, obs: PyTorchObs, actions: th.Tensor, agent_ids: th.Tensor | np.ndarray | int | None = None
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
+        out, log_std, values = self._flat_heads(obs, agent_ids)
+        distribution = self._distribution(out, log_std)
+        return values, distribution.log_prob(actions), distribution.entropy()
+
+    def get_distribution(self, obs: PyTorchObs, agent_ids: th.Tensor | np.ndarray | int | None = None) -> Distribution:
+        out, log_std, _ = self._flat_heads(obs, agent_ids, with_critic=False)
+        return self._distribution(out, log_std)
+
+    def predict_values(self, obs: PyTorchObs, agent_ids: th.Tensor | np.ndarray | int | None = None) -> th.Tensor:
+        _, _, values = self._flat_heads(obs, agent_ids, with_actor=False)
+        return values
+
+    def _predict(
+        self, observation: PyTorchObs, deterministic: bool = False, agent_ids: th.Tensor | np.ndarray | int | None = None
+    ) -> th.Tensor:
+        return self.get_distribution(observation, agent_ids).get_actions(deterministic=deterministic)
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+        agent_ids: np.ndarray | int | None = None,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """Actions for observations of the vec env (rows in slot order) or of given agents.
+
+        :param observation: ``[B, D]`` rows of the vec env (agent ``row % N`` when ``agent_ids`` is None), or one
+            observation ``[D]`` with ``agent_ids`` an int.
+        :param agent_ids: agent index of each row (``[B]``) or one int for all rows: act as that agent.
+        :return: actions and the (unused) state.
+        """
+        self.set_training_mode(False)
+        obs_tensor, vectorized = self.obs_to_tensor(observation)
+        if not vectorized and agent_ids is None:
+            raise ValueError("one unbatched observation needs agent_ids: the agent to act as")
+        with th.no_grad():
+            actions = self._predict(obs_tensor, deterministic=deterministic, agent_ids=agent_ids)
+        actions = actions.cpu().numpy().reshape((-1, *self.action_space.shape))  # type: ignore[misc]
+        if isinstance(self.action_space, spaces.Box):
+            actions = np.clip(actions, self.action_space.low, self.action_space.high)
+        if not vectorized:
+            actions = actions.squeeze(axis=0)
+        return actions, state
+
+    # -- every agent on one observation set (MAPD)
+    def agent_features(self, obs: th.Tensor | np.ndarray) -> th.Tensor:
+        """Every agent's action distribution on every observation: the policy features MAPD encodes.
+
+        :param obs: pooled observations ``[M, D]``.
+        :return: ``[N, M, A]`` action probabilities (discrete) or ``[N, M, 2A]`` means and standard deviations
+            (continuous).
+        """
+        obs_tensor = th.as_tensor(obs, dtype=th.float32, device=self.device)
+        with th.no_grad():
+            features = self.extract_features(obs_tensor, self.features_extractor)  # [M, D]
+            n, m = self.n_agents, features.shape[0]
+            x = features.unsqueeze(0).expand(n, m, features.shape[1])  # [N, M, D]
+            if self.one_hot_id:
+                one_hot = th.eye(n, dtype=features.dtype, device=features.device)  # [N, N]
+                x = th.cat([x, one_hot.unsqueeze(1).expand(n, m, n)], dim=2)  # [N, M, D + N]
+            out, log_std = self._actor_heads(x.contiguous())  # [N, M, A], [N, 1, A]
+            if log_std is None:
+                return th.softmax(out, dim=-1)
+            return th.cat([out, log_std.exp().expand_as(out)], dim=-1)

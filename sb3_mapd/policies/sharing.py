@@ -1,0 +1,235 @@
+"""Agent -> copy assignments of the layer groups of a policy, and the fuse / divide operations on them.
+
+Every layer group (``"shallow"``, ``"deep"``, ``"critic"``) holds ``N`` parameter copies (enough for fully
+independent agents) and an assignment ``[N]``: agents with the same entry share that copy. The assignment
+is a registered buffer of the group module, so it is saved and loaded with the policy's ``state_dict``.
+
+Optimizer rule (Adam and any optimizer whose per-parameter state holds tensors shaped like the parameter):
+
+- **divide** copies the parameters *and* the optimizer moments of the copy the agent leaves into the fresh
+  copy, so right after a division both copies are identical in every respect and move apart only as their
+  gradients differ.
+- a copy that no agent points at any more (after a **fuse**, or a reassignment) has its optimizer moments
+  cleared. Its gradient is zero from then on, so with zero moments Adam's update ``m / (sqrt(v) + eps)`` is
+  exactly zero: unused copies receive no updates.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+
+import numpy as np
+import torch as th
+from torch import nn
+
+GROUP_NAMES = ("shallow", "deep", "critic")
+
+
+class LayerGroup(nn.Module):
+    """Modules whose parameters all carry a leading copy axis ``C``, plus the agent -> copy assignment.
+
+    :param modules: the group's stacked modules (every parameter shaped ``[C, ...]``).
+    :param assignment: initial copy index of each agent ``[N]``.
+    :param extra_parameters: further stacked parameters (e.g. a per-copy ``log_std`` ``[C, A]``).
+    """
+
+    def __init__(
+        self,
+        modules: Mapping[str, nn.Module],
+        assignment: Sequence[int] | np.ndarray,
+        extra_parameters: Mapping[str, nn.Parameter] | None = None,
+    ):
+        super().__init__()
+        self.nets = nn.ModuleDict(modules)
+        self.extras = nn.ParameterDict(extra_parameters or {})
+        self.register_buffer("assignment", th.as_tensor(np.asarray(assignment), dtype=th.long).clone())
+        n_copies = {p.shape[0] for p in self.parameters()}
+        if len(n_copies) != 1:
+            raise ValueError(f"parameters of a layer group must share one leading copy axis, got sizes {sorted(n_copies)}")
+        self.n_copies = n_copies.pop()
+
+    @property
+    def n_agents(self) -> int:
+        return int(self.assignment.shape[0])
+
+
+class ParameterSharing:
+    """Public handle on a policy's sharing scheme: ``policy.sharing``.
+
+    ``sharing.shallow``, ``sharing.deep`` and ``sharing.critic`` are copies of the assignment arrays (numpy
+    int, length ``N``). :meth:`fuse` and :meth:`divide` change them together with the parameters and the
+    optimizer state. Groups listed as followers of another (by default the critic follows the deep group)
+    mirror every operation on it, so their assignments stay equal.
+
+    :param groups: the layer groups by name.
+    :param followers: ``{leader: (follower, ...)}``.
+    :param optimizer_getter: returns the optimizer holding the groups' parameters (or ``None`` before it exists).
+    """
+
+    def __init__(
+        self,
+        groups: Mapping[str, LayerGroup],
+        followers: Mapping[str, Sequence[str]],
+        optimizer_getter: Callable[[], th.optim.Optimizer | None],
+    ):
+        self._groups = dict(groups)
+        self._followers = {leader: tuple(names) for leader, names in followers.items()}
+        self._optimizer_getter = optimizer_getter
+
+    # -- reading
+    @property
+    def group_names(self) -> tuple[str, ...]:
+        return tuple(self._groups)
+
+    @property
+    def n_agents(self) -> int:
+        return next(iter(self._groups.values())).n_agents
+
+    def assignment(self, group: str) -> np.ndarray:
+        """Copy index of each agent in ``group`` (a copy, ``[N]`` int64)."""
+        return self._group(group).assignment.detach().cpu().numpy().copy()
+
+    @property
+    def shallow(self) -> np.ndarray:
+        return self.assignment("shallow")
+
+    @property
+    def deep(self) -> np.ndarray:
+        return self.assignment("deep")
+
+    @property
+    def critic(self) -> np.ndarray:
+        return self.assignment("critic")
+
+    def n_copies(self, group: str) -> int:
+        """Number of distinct copies in use in ``group``."""
+        return int(np.unique(self.assignment(group)).size)
+
+    def as_dict(self) -> dict[str, np.ndarray]:
+        return {name: self.assignment(name) for name in self._groups}
+
+    def __repr__(self) -> str:
+        body = ", ".join(f"{name}={self.assignment(name).tolist()}" for name in self._groups)
+        return f"ParameterSharing({body})"
+
+    # -- changing
+    def fuse(self, group: str, agent: int, copy: int) -> None:
+        """Point ``agent`` at ``copy`` in ``group`` (and in its followers).
+
+        :param group: layer group name.
+        :param agent: agent index.
+        :param copy: a copy already used by another agent of the group.
+        """
+        layer_group = self._group(group)
+        agent = self._check_agent(layer_group, agent)
+        users = np.flatnonzero(self.assignment(group) == copy)
+        if copy < 0 or copy >= layer_group.n_copies or users[users != agent].size == 0:
+            raise ValueError(
+                f"copy={copy} of group {group!r} is used by no other agent; fuse onto a copy in use: "
+                f"{sorted(set(self.assignment(group).tolist()) - {int(self.assignment(group)[agent])})}"
+            )
+        for name in (group, *self._followers.get(group, ())):
+            self._reassign(self._group(name), agent, int(copy))
+
+    def fuse_agents(self, group: str, agent: int, onto_agent: int) -> None:
+        """Make ``agent`` share ``onto_agent``'s copy in ``group``."""
+        layer_group = self._group(group)
+        onto_agent = self._check_agent(layer_group, onto_agent)
+        self.fuse(group, agent, int(layer_group.assignment[onto_agent]))
+
+    def divide(self, group: str, agent: int) -> int:
+        """Give ``agent`` a fresh copy in ``group`` (and its followers), copying the parameters and optimizer
+        moments of the copy it leaves.
+
+        :param group: layer group name.
+        :param agent: an agent that shares its copy with at least one other agent.
+        :return: the index of the new copy (the lowest unused one).
+        """
+        layer_group = self._group(group)
+        agent = self._check_agent(layer_group, agent)
+        assignment = self.assignment(group)
+        source = int(assignment[agent])
+        if np.count_nonzero(assignment == source) < 2:
+            raise ValueError(f"agent {agent} is alone on copy {source} of group {group!r}: there is nothing to divide")
+        free = np.setdiff1d(np.arange(layer_group.n_copies), assignment)
+        target = int(free[0])
+        for name in self._followers.get(group, ()):
+            if np.any(self.assignment(name) == target):
+                raise ValueError(
+                    f"group {name!r} follows {group!r} but no longer mirrors it ({self.assignment(name).tolist()} vs "
+                    f"{assignment.tolist()}): copy {target} is in use there"
+                )
+        for name in (group, *self._followers.get(group, ())):
+            follower = self._group(name)
+            follower_source = int(follower.assignment[agent])
+            self._copy_slot(follower, follower_source, target)
+            self._reassign(follower, agent, target)
+        return target
+
+    def set_assignment(self, group: str, assignment: Sequence[int] | np.ndarray) -> None:
+        """Replace the whole assignment of ``group`` (and its followers), e.g. with a SePS clustering.
+
+        Parameters are not moved: agents pointed at a copy use its current parameters. Copies left unused have
+        their optimizer moments cleared.
+        """
+        for name in (group, *self._followers.get(group, ())):
+            layer_group = self._group(name)
+            new = validate_assignment(assignment, layer_group.n_agents, layer_group.n_copies, name)
+            layer_group.assignment.copy_(th.as_tensor(new))
+            self._clear_unused(layer_group)
+
+    # -- internals
+    def _group(self, name: str) -> LayerGroup:
+        if name not in self._groups:
+            raise ValueError(f"unknown layer group {name!r}; expected one of {list(self._groups)}")
+        return self._groups[name]
+
+    @staticmethod
+    def _check_agent(group: LayerGroup, agent: int) -> int:
+        if not 0 <= int(agent) < group.n_agents:
+            raise ValueError(f"agent={agent} out of range: expected 0 <= agent < {group.n_agents}")
+        return int(agent)
+
+    def _reassign(self, group: LayerGroup, agent: int, copy: int) -> None:
+        group.assignment[agent] = copy
+        self._clear_unused(group)
+
+    def _clear_unused(self, group: LayerGroup) -> None:
+        optimizer = self._optimizer_getter()
+        if optimizer is None:
+            return
+        in_use = th.zeros(group.n_copies, dtype=th.bool, device=group.assignment.device)
+        in_use[group.assignment] = True
+        unused = ~in_use  # [C]
+        for parameter in group.parameters():
+            for value in optimizer.state.get(parameter, {}).values():
+                if isinstance(value, th.Tensor) and value.shape == parameter.shape:
+                    value[unused] = 0.0
+
+    def _copy_slot(self, group: LayerGroup, source: int, target: int) -> None:
+        optimizer = self._optimizer_getter()
+        with th.no_grad():
+            for parameter in group.parameters():
+                parameter[target] = parameter[source]
+                if optimizer is None:
+                    continue
+                for value in optimizer.state.get(parameter, {}).values():
+                    if isinstance(value, th.Tensor) and value.shape == parameter.shape:
+                        value[target] = value[source]
+
+
+def validate_assignment(assignment: Sequence[int] | np.ndarray, n_agents: int, n_copies: int, name: str) -> np.ndarray:
+    """Check an assignment array: length ``n_agents``, integer copy indices in ``[0, n_copies)``.
+
+    :return: the assignment as int64 ``[N]``.
+    """
+    array = np.asarray(assignment)
+    if array.ndim != 1 or array.shape[0] != n_agents:
+        raise ValueError(
+            f"{name} assignment {array.tolist()} has shape {array.shape}: expected ({n_agents},), one copy per agent"
+        )
+    if not np.issubdtype(array.dtype, np.integer):
+        raise ValueError(f"{name} assignment {array.tolist()} must hold integer copy indices")
+    if array.size and (array.min() < 0 or array.max() >= n_copies):
+        raise ValueError(f"{name} assignment {array.tolist()} has copy indices out of range: expected 0 <= copy < {n_copies}")
+    return array.astype(np.int64)

@@ -1,0 +1,285 @@
+"""``MultiAgentPPO``: SB3's PPO with one policy per agent and any pattern of parameter sharing between them.
+
+Built the way sb3-contrib builds its PPO variants: it subclasses ``PPO``, declares ``policy_aliases``,
+swaps the rollout buffer in ``_setup_model`` and overrides only what differs: ``collect_rollouts`` and
+``train`` pass the agent index of every row to the policy.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3 import PPO
+from stable_baselines3.common.buffers import RolloutBuffer
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.utils import explained_variance, obs_as_tensor
+from stable_baselines3.common.vec_env import VecEnv
+from torch.nn import functional as F
+
+from sb3_mapd.buffers import MultiAgentRolloutBuffer
+from sb3_mapd.envs.vec import find_multi_agent_vec_env
+from sb3_mapd.policies.policy import MultiAgentPolicy, SharingSpec, initial_assignments
+
+
+def resolve_slot_agents(
+    env: VecEnv | None, n_agents: int | None, agent_ids: Any = None
+) -> tuple[int | None, np.ndarray | None]:
+    """Number of agents and agent index of each slot, from the vec env or from explicit arguments.
+
+    :param env: the (possibly wrapped) training vec env.
+    :param n_agents: explicit number of agents, for a vec env not built by :func:`sb3_mapd.make_vec_env`.
+    :param agent_ids: explicit agent index of each slot (default: SuperSuit order, ``slot % n_agents``).
+    :return: ``(n_agents, slot_agent_ids [S])``; ``(n_agents, None)`` when there is no env yet.
+    """
+    found = find_multi_agent_vec_env(env) if env is not None else None
+    if found is not None:
+        if n_agents is not None and int(n_agents) != found.n_agents:
+            raise ValueError(f"n_agents={n_agents} but the vec env holds {found.n_agents} agents")
+        if agent_ids is not None and not np.array_equal(np.asarray(agent_ids), found.agent_ids):
+            raise ValueError("agent_ids differ from the vec env's slot -> agent map; leave agent_ids unset")
+        return found.n_agents, found.agent_ids.copy()
+    if n_agents is None:
+        if env is None:
+            return None, None
+        raise ValueError(
+            f"the vec env ({type(env).__name__}) carries no agent information: build it with sb3_mapd.make_vec_env, "
+            "or pass n_agents= (and agent_ids= if its slots are not in SuperSuit order, slot k = agent k % N)"
+        )
+    if not isinstance(n_agents, int | np.integer) or n_agents < 1:
+        raise ValueError(f"n_agents={n_agents!r}: expected a positive integer")
+    if env is None:
+        return int(n_agents), None if agent_ids is None else np.asarray(agent_ids, dtype=np.int64)
+    if agent_ids is None:
+        if env.num_envs % n_agents != 0:
+            raise ValueError(f"the vec env has {env.num_envs} slots, not a multiple of n_agents={n_agents}")
+        agent_ids = np.arange(env.num_envs) % n_agents
+    ids = np.asarray(agent_ids)
+    if ids.shape != (env.num_envs,) or not np.issubdtype(ids.dtype, np.integer) or ids.min() < 0 or ids.max() >= n_agents:
+        raise ValueError(f"agent_ids={ids.tolist()}: expected {env.num_envs} integers in [0, {n_agents})")
+    return int(n_agents), ids.astype(np.int64)
+
+
+class MultiAgentPPO(PPO):
+    """PPO over a multi-agent vec env where each agent runs its own copies of the policy's layer groups.
+
+    :param policy: ``"MultiAgentPolicy"`` (alias ``"MlpPolicy"``) or the class.
+    :param env: a vec env from :func:`sb3_mapd.make_vec_env` (or any vec env with ``n_agents`` given).
+    :param sharing: ``"nps" | "fps" | "fps_id" | "madps"`` or explicit ``{"shallow": [...], "deep": [...]}``.
+    :param init: ``"same"`` (independent copies start identical) or ``"different"``.
+    :param n_agents: number of agents, only for a vec env that does not carry it.
+    :param agent_ids: agent index of each slot, only with ``n_agents`` and a non-SuperSuit slot order.
+    :param kwargs: every other ``PPO`` argument (``n_steps``, ``batch_size``, ``policy_kwargs``, ``seed``, ...).
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MultiAgentPolicy": MultiAgentPolicy,
+        "MlpPolicy": MultiAgentPolicy,
+    }
+    policy: MultiAgentPolicy
+    rollout_buffer: MultiAgentRolloutBuffer
+
+    def __init__(
+        self,
+        policy: str | type[MultiAgentPolicy] = "MultiAgentPolicy",
+        env: VecEnv | None = None,
+        sharing: SharingSpec = "nps",
+        init: str = "same",
+        n_agents: int | None = None,
+        agent_ids: Any = None,
+        **kwargs: Any,
+    ):
+        if env is not None and not isinstance(env, VecEnv):
+            raise ValueError(f"env is a {type(env).__name__}: expected an SB3 VecEnv, e.g. from sb3_mapd.make_vec_env")
+        self.n_agents, self.slot_agent_ids = resolve_slot_agents(env, n_agents, agent_ids)
+        if self.n_agents is not None:
+            initial_assignments(sharing, self.n_agents)  # fail now on a bad spec, not after the first rollout
+        self.initial_sharing = sharing
+        self.init = init
+        if kwargs.get("rollout_buffer_class") not in (None, MultiAgentRolloutBuffer):
+            raise ValueError("MultiAgentPPO needs its MultiAgentRolloutBuffer: leave rollout_buffer_class unset")
+        super().__init__(policy, env, **kwargs)
+
+    def _setup_model(self) -> None:
+        if self.env is not None:
+            self.n_agents, self.slot_agent_ids = resolve_slot_agents(self.env, self.n_agents)
+        if self.n_agents is None or self.slot_agent_ids is None:
+            raise ValueError("MultiAgentPPO needs an env with agent information before it can set up the model")
+        self.rollout_buffer_class = MultiAgentRolloutBuffer
+        self.rollout_buffer_kwargs = {**(self.rollout_buffer_kwargs or {}), "slot_agent_ids": self.slot_agent_ids}
+        self.policy_kwargs = {
+            **self.policy_kwargs,
+            "n_agents": self.n_agents,
+            "sharing": self.initial_sharing,
+            "init": self.init,
+        }
+        super()._setup_model()
+
+    def set_env(self, env: VecEnv, force_reset: bool = True) -> None:
+        n_agents, slot_agent_ids = resolve_slot_agents(env, self.n_agents)
+        if n_agents != self.n_agents:
+            raise ValueError(f"the new env holds {n_agents} agents, the model was built for {self.n_agents}")
+        super().set_env(env, force_reset=force_reset)
+        self.slot_agent_ids = slot_agent_ids
+        self.rollout_buffer_kwargs = {**(self.rollout_buffer_kwargs or {}), "slot_agent_ids": slot_agent_ids}
+        if self.rollout_buffer.n_envs != env.num_envs or not np.array_equal(
+            self.rollout_buffer.slot_agent_ids, slot_agent_ids
+        ):
+            self.rollout_buffer = MultiAgentRolloutBuffer(
+                self.n_steps,
+                self.observation_space,
+                self.action_space,
+                device=self.device,
+                gamma=self.gamma,
+                gae_lambda=self.gae_lambda,
+                n_envs=env.num_envs,
+                slot_agent_ids=slot_agent_ids,
+            )
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+        agent_ids: np.ndarray | int | None = None,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """Actions for vec-env observations (rows in slot order) or, with ``agent_ids``, as given agents.
+
+        :param observation: ``[B, D]`` vec-env observations, or one ``[D]`` observation with ``agent_ids`` an int.
+        :param agent_ids: agent index per row, or one int to act as that agent.
+        """
+        return self.policy.predict(observation, state, episode_start, deterministic, agent_ids=agent_ids)
+
+    def collect_rollouts(
+        self,
+        env: VecEnv,
+        callback: BaseCallback,
+        rollout_buffer: RolloutBuffer,
+        n_rollout_steps: int,
+    ) -> bool:
+        """SB3's rollout loop with the agent index of each slot passed to the policy, and truncated episodes
+        bootstrapped in one batched value call."""
+        assert self._last_obs is not None, "No previous observation was provided"
+        self.policy.set_training_mode(False)
+        slot_agents = th.as_tensor(self.slot_agent_ids, device=self.device)  # [S]
+        n_steps = 0
+        rollout_buffer.reset()
+        callback.on_rollout_start()
+
+        while n_steps < n_rollout_steps:
+            with th.no_grad():
+                obs_tensor = obs_as_tensor(self._last_obs, self.device)  # [S, D]
+                actions, values, log_probs = self.policy(obs_tensor, agent_ids=slot_agents)
+            actions = actions.cpu().numpy()
+            clipped_actions = actions
+            if isinstance(self.action_space, spaces.Box):
+                clipped_actions = np.clip(actions, self.action_space.low, self.action_space.high)
+
+            new_obs, rewards, dones, infos = env.step(clipped_actions)
+            self.num_timesteps += env.num_envs
+            callback.update_locals(locals())
+            if not callback.on_step():
+                return False
+            self._update_info_buffer(infos, dones)
+            n_steps += 1
+
+            if isinstance(self.action_space, spaces.Discrete):
+                actions = actions.reshape(-1, 1)
+
+            truncated = [
+                slot
+                for slot in np.flatnonzero(dones)
+                if infos[slot].get("terminal_observation") is not None and infos[slot].get("TimeLimit.truncated", False)
+            ]
+            if truncated:
+                terminal_obs = np.stack([infos[slot]["terminal_observation"] for slot in truncated])  # [T, D]
+                with th.no_grad():
+                    terminal_values = self.policy.predict_values(
+                        obs_as_tensor(terminal_obs, self.device), agent_ids=slot_agents[truncated]
+                    )  # [T, 1]
+                rewards[truncated] += self.gamma * terminal_values.flatten().cpu().numpy()
+
+            rollout_buffer.add(self._last_obs, actions, rewards, self._last_episode_starts, values, log_probs)
+            self._last_obs = new_obs
+            self._last_episode_starts = dones
+
+        with th.no_grad():
+            values = self.policy.predict_values(obs_as_tensor(new_obs, self.device), agent_ids=slot_agents)  # [S, 1]
+        rollout_buffer.compute_returns_and_advantage(last_values=values, dones=dones)
+        callback.update_locals(locals())
+        callback.on_rollout_end()
+        return True
+
+    def train(self) -> None:
+        """PPO's clipped-surrogate update, with the agent index of every minibatch row passed to the policy."""
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+        clip_range = self.clip_range(self._current_progress_remaining)
+        clip_range_vf = None if self.clip_range_vf is None else self.clip_range_vf(self._current_progress_remaining)
+
+        entropy_losses, pg_losses, value_losses, clip_fractions, approx_kl_divs = [], [], [], [], []
+        continue_training = True
+        loss = th.zeros(())
+        for epoch in range(self.n_epochs):
+            approx_kl_divs = []
+            for batch in self.rollout_buffer.get(self.batch_size):
+                actions = batch.actions.long().flatten() if isinstance(self.action_space, spaces.Discrete) else batch.actions
+                values, log_prob, entropy = self.policy.evaluate_actions(
+                    batch.observations, actions, agent_ids=batch.agent_ids
+                )
+                values = values.flatten()  # [B]
+                advantages = batch.advantages  # [B]
+                if self.normalize_advantage and len(advantages) > 1:
+                    advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+
+                ratio = th.exp(log_prob - batch.old_log_prob)  # [B]
+                policy_loss = -th.min(advantages * ratio, advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range)).mean()
+                if clip_range_vf is None:
+                    values_pred = values
+                else:
+                    values_pred = batch.old_values + th.clamp(values - batch.old_values, -clip_range_vf, clip_range_vf)
+                value_loss = F.mse_loss(batch.returns, values_pred)
+                entropy_loss = -th.mean(-log_prob) if entropy is None else -th.mean(entropy)
+                loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss
+
+                pg_losses.append(policy_loss.item())
+                value_losses.append(value_loss.item())
+                entropy_losses.append(entropy_loss.item())
+                clip_fractions.append(th.mean((th.abs(ratio - 1) > clip_range).float()).item())
+                with th.no_grad():
+                    log_ratio = log_prob - batch.old_log_prob
+                    approx_kl_div = th.mean((th.exp(log_ratio) - 1) - log_ratio).cpu().numpy()
+                    approx_kl_divs.append(approx_kl_div)
+                if self.target_kl is not None and approx_kl_div > 1.5 * self.target_kl:
+                    continue_training = False
+                    if self.verbose >= 1:
+                        print(f"Early stopping at step {epoch} due to reaching max kl: {approx_kl_div:.2f}")
+                    break
+
+                self.policy.optimizer.zero_grad()
+                loss.backward()
+                th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+                self.policy.optimizer.step()
+            self._n_updates += 1
+            if not continue_training:
+                break
+
+        explained_var = explained_variance(self.rollout_buffer.values.flatten(), self.rollout_buffer.returns.flatten())
+        self.logger.record("train/entropy_loss", np.mean(entropy_losses))
+        self.logger.record("train/policy_gradient_loss", np.mean(pg_losses))
+        self.logger.record("train/value_loss", np.mean(value_losses))
+        self.logger.record("train/approx_kl", np.mean(approx_kl_divs))
+        self.logger.record("train/clip_fraction", np.mean(clip_fractions))
+        self.logger.record("train/loss", loss.item())
+        self.logger.record("train/explained_variance", explained_var)
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/clip_range", clip_range)
+        if clip_range_vf is not None:
+            self.logger.record("train/clip_range_vf", clip_range_vf)
+        sharing = self.policy.sharing
+        for group in sharing.group_names:
+            self.logger.record(f"sharing/{group}_copies", sharing.n_copies(group))
