@@ -12,16 +12,17 @@ A round, in this order:
    distance to the other members (ties: the highest agent index) leaves for a fresh copy; this repeats on the
    remaining members until no pair of them is further apart than ``epsilon2``. Copies are visited in
    ascending copy index, and every leaver gets its own fresh copy: the lowest copy index in ``[0, N)`` that no
-   agent uses at that moment (the same choice :meth:`ParameterSharing.divide` makes).
+   agent uses at that moment (the same choice
+   :meth:`sb3_mapd.policies.sharing.ParameterSharing.divide` makes).
 2. **Shallow fusion.** Pairs of agents on different shallow copies closer than ``epsilon1`` are visited once,
    closest first (ties: lower first agent, then lower second agent). The agent on the smaller copy moves onto
    the other's copy; for copies of equal size the higher-indexed agent moves, or the lower-indexed one if the
    higher cannot. A move is made only if the mover is still unchanged this round and it would not create a
-   pair further apart than ``epsilon2`` on the target copy (the mover must lie within ``epsilon2`` of every
-   member), so a fusion can never be undone by a division on the same distances.
+   pair further apart than ``epsilon2`` on the target copy (the mover must lie no further than ``epsilon2`` from
+   every member), so a fusion can never be undone by a division on the same distances.
 3. **Deep fusion.** The same procedure on the deep assignment with threshold ``epsilon0``, for pairs that
-   share a shallow copy (after steps 1-2) and sit on different deep copies; the mover must lie within
-   ``epsilon1`` of every member of the target deep copy. Deep copies are never divided, and no fresh deep
+   share a shallow copy (after steps 1-2) and sit on different deep copies; the mover must lie no further than
+   ``epsilon1`` from every member of the target deep copy. Deep copies are never divided, and no fresh deep
    copies are created.
 
 **At most one change per agent per round, over both groups**: an agent whose shallow or deep copy changed in
@@ -33,6 +34,11 @@ On a fixed matrix that satisfies the metric axioms, repeated rounds reach a fixe
 divisions remove at least one over-``epsilon2`` pair from a copy each time, fusions never create one, and each
 fusion moves an agent onto a copy at least as large as the one it leaves, which strictly increases the sum of
 squared copy sizes.
+
+Compared with the authors' reference implementation, which scans pairs ``i < j`` in index order, always moves
+``j`` and treats the agent whose index equals a copy's index as that copy's representative, this rule visits
+pairs closest first, chooses the mover by copy size and checks a fusion against every member of the target
+copy, so its outcome does not depend on how agents or copies happen to be numbered.
 """
 
 from __future__ import annotations
@@ -162,17 +168,18 @@ def _validate_distances(distances: np.ndarray) -> np.ndarray:
     dist = dist.astype(np.float64)
     if not np.isfinite(dist).all():
         row, col = np.argwhere(~np.isfinite(dist))[0]
-        raise ValueError(f"distances must be finite, got {dist[row, col]!r} at [{row}, {col}]")
+        raise ValueError(f"distances must be finite, got {float(dist[row, col])!r} at [{row}, {col}]")
     off_diagonal = ~np.eye(dist.shape[0], dtype=bool)  # [N, N]
     if (dist[off_diagonal] < 0).any():
         row, col = np.argwhere((dist < 0) & off_diagonal)[0]
-        raise ValueError(f"distances must be non-negative, got {dist[row, col]!r} at [{row}, {col}]")
+        raise ValueError(f"distances must be non-negative, got {float(dist[row, col])!r} at [{row}, {col}]")
     asymmetry = np.abs(dist - dist.T)  # [N, N]
     tolerance = 1e-6 + 1e-4 * np.abs(dist)  # [N, N]
     if (asymmetry > tolerance).any():
         row, col = np.argwhere(asymmetry > tolerance)[0]
         raise ValueError(
-            f"distances must be symmetric, got {dist[row, col]!r} at [{row}, {col}] but {dist[col, row]!r} at [{col}, {row}]"
+            f"distances must be symmetric, got {float(dist[row, col])!r} at [{row}, {col}] "
+            f"but {float(dist[col, row])!r} at [{col}, {row}]"
         )
     dist = (dist + dist.T) / 2.0
     np.fill_diagonal(dist, 0.0)
@@ -189,7 +196,7 @@ def _validate_assignment(assignment: np.ndarray, n_agents: int, name: str) -> np
     bad = (values < 0) | (values >= n_agents)  # [N]
     if bad.any():
         agent = int(np.flatnonzero(bad)[0])
-        raise ValueError(f"{name} assignment must lie in [0, {n_agents}), got {values[agent]!r} for agent {agent}")
+        raise ValueError(f"{name} assignment must lie in [0, {n_agents}), got {int(values[agent])} for agent {agent}")
     return values.astype(np.int64).copy()
 
 

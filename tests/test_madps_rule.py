@@ -1,0 +1,304 @@
+"""Tests of the MADPS fusion / division rule on hand-made distance matrices."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.sparse.csgraph import shortest_path
+
+from sb3_mapd.madps import SharingOperation, SharingThresholds, apply_sharing_rule
+
+DEFAULT = SharingThresholds()  # epsilon1 = 0.5, epsilon2 = 1.0, epsilon0 = 0.25
+
+
+def matrix(n_agents: int, entries: dict[tuple[int, int], float], fill: float = 0.7) -> np.ndarray:
+    """:return: a symmetric ``[N, N]`` matrix with ``fill`` off the diagonal except the given upper entries."""
+    dist = np.full((n_agents, n_agents), fill)
+    for (row, col), value in entries.items():
+        dist[row, col] = dist[col, row] = value
+    np.fill_diagonal(dist, 0.0)
+    return dist
+
+
+def replay(shallow: np.ndarray, deep: np.ndarray, operations: tuple[SharingOperation, ...]) -> dict[str, np.ndarray]:
+    """Apply operations one by one the way a caller would, checking each against the state it meets.
+
+    :return: the resulting assignments by group.
+    """
+    state = {"shallow": np.array(shallow), "deep": np.array(deep)}
+    n_agents = len(shallow)
+    for kind, group, agent, copy in operations:
+        assignment = state[group]
+        if kind == "divide":
+            assert np.sum(assignment == assignment[agent]) > 1, "only a shared copy can be divided"
+            assert copy == int(np.flatnonzero(np.bincount(assignment, minlength=n_agents) == 0)[0])
+        else:
+            assert kind == "fuse"
+            assert copy != assignment[agent] and (assignment == copy).any(), "fusion moves onto another used copy"
+        assignment[agent] = copy
+    return state
+
+
+CASES = {
+    "division above epsilon2: the agent with the largest mean distance leaves": (
+        matrix(3, {(0, 1): 0.3, (0, 2): 1.2, (1, 2): 1.1}),
+        [0, 0, 0],
+        [0, 1, 2],
+        [("divide", "shallow", 2, 1)],
+    ),
+    "division takes the lowest unused copy": (
+        matrix(3, {(0, 1): 0.3, (0, 2): 1.2, (1, 2): 1.1}),
+        [1, 1, 1],
+        [0, 1, 2],
+        [("divide", "shallow", 2, 0)],
+    ),
+    "division on a mean-distance tie: the higher index leaves": (
+        matrix(2, {(0, 1): 1.5}),
+        [0, 0],
+        [0, 1],
+        [("divide", "shallow", 1, 1)],
+    ),
+    "division repeats until no far pair remains, one fresh copy per leaver": (
+        matrix(3, {(0, 1): 2.0, (0, 2): 2.0, (1, 2): 2.0}),
+        [0, 0, 0],
+        [0, 1, 2],
+        [("divide", "shallow", 2, 1), ("divide", "shallow", 1, 2)],
+    ),
+    "fusion below epsilon1: the higher index moves onto the other's copy": (
+        matrix(3, {(0, 1): 0.3}),
+        [0, 1, 2],
+        [0, 1, 2],
+        [("fuse", "shallow", 1, 0)],
+    ),
+    "fusion: the agent on the smaller copy moves": (
+        matrix(3, {(0, 2): 0.3}),
+        [0, 1, 1],
+        [0, 1, 2],
+        [("fuse", "shallow", 0, 1)],
+    ),
+    "fusion: closest pair first": (
+        matrix(3, {(0, 1): 0.4, (0, 2): 0.45, (1, 2): 0.3}),
+        [0, 1, 2],
+        [0, 1, 2],
+        [("fuse", "shallow", 2, 1), ("fuse", "shallow", 0, 1)],
+    ),
+    "fusion: agents close to one hub all join it in one round": (
+        matrix(4, {(0, 1): 0.3, (0, 2): 0.3, (0, 3): 0.3}),
+        [0, 1, 2, 3],
+        [0, 1, 2, 3],
+        [("fuse", "shallow", 1, 0), ("fuse", "shallow", 2, 0), ("fuse", "shallow", 3, 0)],
+    ),
+    "an unchanged fusion target may still fuse its deep copy in the same round": (
+        matrix(3, {(0, 1): 0.2, (0, 2): 0.2, (1, 2): 0.3}),
+        [0, 1, 2],
+        [0, 1, 2],
+        [("fuse", "shallow", 1, 0), ("fuse", "shallow", 2, 0), ("fuse", "deep", 0, 1)],
+    ),
+    "deep fusion below epsilon0 on a shared shallow copy": (
+        matrix(3, {(0, 1): 0.1}),
+        [0, 0, 1],
+        [0, 1, 2],
+        [("fuse", "deep", 1, 0)],
+    ),
+    "no deep fusion across shallow copies: shallow fusion first, deep fusion by the other agent": (
+        matrix(2, {(0, 1): 0.1}),
+        [0, 1],
+        [0, 1],
+        [("fuse", "shallow", 1, 0), ("fuse", "deep", 0, 1)],
+    ),
+    "no deep fusion between epsilon0 and epsilon1": (
+        matrix(2, {(0, 1): 0.3}),
+        [0, 0],
+        [0, 1],
+        [],
+    ),
+    "chain a-b, b-c close, a-c far but within 2 * epsilon1: all three fuse": (
+        matrix(3, {(0, 1): 0.3, (1, 2): 0.3, (0, 2): 0.6}),
+        [0, 1, 2],
+        [0, 1, 2],
+        [("fuse", "shallow", 1, 0), ("fuse", "shallow", 2, 0)],
+    ),
+    "chain that breaks the triangle inequality: c may not join a copy it would have to leave": (
+        matrix(3, {(0, 1): 0.3, (1, 2): 0.3, (0, 2): 1.2}),
+        [0, 1, 2],
+        [0, 1, 2],
+        [("fuse", "shallow", 1, 0)],
+    ),
+    "between thresholds nothing changes (shared)": (
+        matrix(4, {}, fill=0.7),
+        [0, 0, 0, 0],
+        [0, 1, 2, 3],
+        [],
+    ),
+    "between thresholds nothing changes (independent)": (
+        matrix(4, {}, fill=0.7),
+        [0, 1, 2, 3],
+        [0, 1, 2, 3],
+        [],
+    ),
+    "the thresholds themselves change nothing (strict inequalities)": (
+        matrix(3, {(0, 1): 0.5, (0, 2): 1.0, (1, 2): 0.5}),
+        [0, 1, 0],
+        [0, 1, 2],
+        [],
+    ),
+    "a divided agent is not fused in the same round; its partner moves instead": (
+        matrix(3, {(0, 1): 1.5, (0, 2): 1.4, (1, 2): 0.2}),
+        [0, 0, 1],
+        [0, 1, 2],
+        [("divide", "shallow", 1, 2), ("fuse", "shallow", 2, 2)],
+    ),
+    "deep fusion once the shallow copies agree (the round after the previous case)": (
+        matrix(3, {(0, 1): 1.5, (0, 2): 1.4, (1, 2): 0.2}),
+        [0, 2, 2],
+        [0, 1, 2],
+        [("fuse", "deep", 2, 1)],
+    ),
+    "single agent": (np.zeros((1, 1)), [0], [0], []),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES), ids=list(CASES))
+def test_rule_table(case: str) -> None:
+    distances, shallow, deep, expected = CASES[case]
+    shallow, deep = np.array(shallow), np.array(deep)
+    decision = apply_sharing_rule(distances, shallow, deep, DEFAULT)
+    assert [tuple(op) for op in decision.operations] == expected
+    assert decision.changed == bool(expected)
+    replayed = replay(shallow, deep, decision.operations)
+    np.testing.assert_array_equal(decision.shallow, replayed["shallow"])
+    np.testing.assert_array_equal(decision.deep, replayed["deep"])
+
+
+def test_round_sequence_until_stable() -> None:
+    """A divided agent and its close partner end up sharing shallow, then deep, over three rounds."""
+    distances = matrix(3, {(0, 1): 1.5, (0, 2): 1.4, (1, 2): 0.2})
+    shallow, deep = np.array([0, 0, 1]), np.array([0, 1, 2])
+    history = []
+    for _ in range(4):
+        decision = apply_sharing_rule(distances, shallow, deep)
+        history.append([tuple(op) for op in decision.operations])
+        shallow, deep = decision.shallow, decision.deep
+    assert history == [
+        [("divide", "shallow", 1, 2), ("fuse", "shallow", 2, 2)],
+        [("fuse", "deep", 2, 1)],
+        [],
+        [],
+    ]
+    np.testing.assert_array_equal(shallow, [0, 2, 2])
+    np.testing.assert_array_equal(deep, [0, 1, 1])
+
+
+def test_inputs_are_not_modified() -> None:
+    distances = matrix(3, {(0, 1): 0.1, (0, 2): 1.2, (1, 2): 1.2})
+    shallow, deep = np.array([0, 0, 0]), np.array([0, 1, 2])
+    before = (distances.copy(), shallow.copy(), deep.copy())
+    apply_sharing_rule(distances, shallow, deep)
+    for original, now in zip(before, (distances, shallow, deep)):
+        np.testing.assert_array_equal(original, now)
+
+
+def test_custom_thresholds_change_the_decision() -> None:
+    distances = matrix(2, {(0, 1): 1.5})
+    assert not apply_sharing_rule(distances, np.array([0, 0]), np.array([0, 1]), SharingThresholds(1.0)).changed
+    assert apply_sharing_rule(distances, np.array([0, 0]), np.array([0, 1]), SharingThresholds(0.5)).changed
+
+
+def test_threshold_defaults() -> None:
+    assert (DEFAULT.epsilon1, DEFAULT.epsilon2, DEFAULT.epsilon0) == (0.5, 1.0, 0.25)
+    custom = SharingThresholds(epsilon1=0.2, epsilon2=0.7, epsilon0=0.05)
+    assert (custom.epsilon1, custom.epsilon2, custom.epsilon0) == (0.2, 0.7, 0.05)
+    with pytest.raises(AttributeError):
+        custom.epsilon1 = 0.3  # type: ignore[misc]
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"epsilon1": 0.0}, "0.0"),
+        ({"epsilon1": -0.5}, "-0.5"),
+        ({"epsilon1": float("nan")}, "nan"),
+        ({"epsilon1": 0.5, "epsilon0": 0.0}, "epsilon0"),
+        ({"epsilon1": 0.5, "epsilon0": -0.1}, "-0.1"),
+        ({"epsilon1": 0.5, "epsilon2": 0.9}, "0.9"),
+        ({"epsilon1": 0.5, "epsilon2": 0.0}, "epsilon2=0.0"),
+    ],
+)
+def test_bad_thresholds_raise(kwargs: dict[str, float], message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        SharingThresholds(**kwargs)
+
+
+GOOD = matrix(3, {})
+
+
+@pytest.mark.parametrize(
+    ("distances", "shallow", "deep", "message"),
+    [
+        (np.zeros((2, 3)), [0, 0], [0, 1], r"\(2, 3\)"),
+        (np.zeros(3), [0, 0, 0], [0, 1, 2], r"\(3,\)"),
+        (np.zeros((0, 0)), [], [], r"\(0, 0\)"),
+        (GOOD, [0, 0], [0, 1, 2], r"shallow.*\(2,\)"),
+        (GOOD, [0, 0, 0], [0, 1], r"deep.*\(2,\)"),
+        (GOOD, [0, 0, 3], [0, 1, 2], "got 3 for agent 2"),
+        (GOOD, [0, 0, 0], [-1, 1, 2], "got -1 for agent 0"),
+        (GOOD, [0.0, 0.0, 0.0], [0, 1, 2], "float64"),
+        (matrix(3, {(0, 1): np.nan}), [0, 0, 0], [0, 1, 2], "nan"),
+        (matrix(3, {(0, 2): np.inf}), [0, 0, 0], [0, 1, 2], "inf"),
+        (matrix(3, {(1, 2): -0.2}), [0, 0, 0], [0, 1, 2], "-0.2"),
+        (np.array([[0.0, 0.3, 0.7], [0.4, 0.0, 0.7], [0.7, 0.7, 0.0]]), [0, 0, 0], [0, 1, 2], "0.3"),
+    ],
+)
+def test_bad_inputs_raise(distances: np.ndarray, shallow: list, deep: list, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        apply_sharing_rule(distances, np.array(shallow), np.array(deep))
+
+
+def test_rounding_asymmetry_is_accepted() -> None:
+    distances = matrix(2, {(0, 1): 0.3})
+    distances[0, 1] += 1e-9
+    decision = apply_sharing_rule(distances, np.array([0, 1]), np.array([0, 1]))
+    assert [tuple(op) for op in decision.operations] == [("fuse", "shallow", 1, 0)]
+
+
+@st.composite
+def metric_problems(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, np.ndarray, SharingThresholds]:
+    """A metric distance matrix (Euclidean points or shortest paths of a random graph), assignments, thresholds."""
+    n_agents = draw(st.integers(1, 8))
+    if draw(st.booleans()):
+        dim = draw(st.integers(1, 3))
+        coords = st.floats(0.0, 2.0, allow_nan=False, allow_infinity=False)
+        points = np.array(draw(st.lists(st.lists(coords, min_size=dim, max_size=dim), min_size=n_agents, max_size=n_agents)))
+        distances = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=-1)  # [N, N]
+    else:
+        weights = st.sampled_from([0.1, 0.2, 0.3, 0.45, 0.55, 0.8, 1.05, 1.5])
+        edges = draw(st.lists(weights, min_size=n_agents * n_agents, max_size=n_agents * n_agents))
+        graph = np.triu(np.array(edges).reshape(n_agents, n_agents), k=1)  # [N, N]
+        distances = shortest_path(graph + graph.T, directed=False)  # [N, N], a metric
+    copies = st.lists(st.integers(0, n_agents - 1), min_size=n_agents, max_size=n_agents)
+    shallow, deep = np.array(draw(copies)), np.array(draw(copies))
+    epsilon1 = draw(st.sampled_from([0.25, 0.5, 0.8]))
+    epsilon2 = draw(st.sampled_from([2.0 * epsilon1, 2.5 * epsilon1]))
+    return distances, shallow, deep, SharingThresholds(epsilon1=epsilon1, epsilon2=epsilon2)
+
+
+@settings(max_examples=300, deadline=None)
+@given(metric_problems())
+def test_repeated_rounds_converge_on_a_metric(problem: tuple[np.ndarray, np.ndarray, np.ndarray, SharingThresholds]) -> None:
+    """On a fixed metric, at most N rounds change anything; every round changes each agent at most once."""
+    distances, shallow, deep, thresholds = problem
+    n_agents = len(shallow)
+    for _ in range(n_agents):
+        decision = apply_sharing_rule(distances, shallow, deep, thresholds)
+        agents = [op.agent for op in decision.operations]
+        assert len(agents) == len(set(agents)), "an agent changed twice in one round"
+        replayed = replay(shallow, deep, decision.operations)
+        np.testing.assert_array_equal(decision.shallow, replayed["shallow"])
+        np.testing.assert_array_equal(decision.deep, replayed["deep"])
+        shallow, deep = decision.shallow, decision.deep
+    assert not apply_sharing_rule(distances, shallow, deep, thresholds).changed, "no fixed point after N rounds"
+    for copy in np.unique(shallow):
+        members = np.flatnonzero(shallow == copy)
+        assert distances[np.ix_(members, members)].max() <= thresholds.epsilon2
