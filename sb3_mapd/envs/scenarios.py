@@ -1,0 +1,184 @@
+"""Scenario names of the colored multi-agent spread family and what they stand for.
+
+A scenario name reads ``{N}a_{C}c[_super][_shuffle]``: ``N`` agents split into ``C`` color groups by index
+blocks (agents ``0 … n_0 - 1`` get color 0, the next ``n_1`` color 1, and so on), one landmark per color.
+
+* Without ``_super`` the groups are as equal as possible: every group gets ``N // C`` agents and the first
+  ``N % C`` groups one more (``15a_3c`` → ``[5, 5, 5]``, ``16a_3c`` → ``[6, 5, 5]``).
+* With ``_super`` the groups are uneven, in proportion to the weights ``C, C - 1, …, 1``: the real-valued
+  shares ``N · w_g / Σ w`` are rounded by the largest-remainder method (floors first, then one extra agent
+  to the groups with the largest fractional parts, ties to the lower group index). A group that would end
+  up empty takes one agent from the currently largest group (the last one among equally large groups), so
+  every group has at least one agent and the sizes never increase with the group index
+  (``30a_5c_super`` → ``[10, 8, 6, 4, 2]``, ``5a_5c_super`` → ``[1, 1, 1, 1, 1]``).
+* ``_shuffle`` gives every color group its own fixed permutation of the observation entries
+  (see :func:`observation_permutations`), so groups see different observation layouts.
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+SCENARIOS: tuple[str, ...] = ("15a_3c", "30a_3c", "30a_5c", "30a_5c_super", "15a_3c_shuffle", "30a_3c_shuffle")
+"""The scenarios of the paper's experiments."""
+
+SCENARIO_PATTERN = "{N}a_{C}c[_super][_shuffle]"
+"""Human-readable form of the accepted scenario names."""
+
+_SCENARIO_REGEX = re.compile(r"^(?P<n_agents>\d+)a_(?P<n_colors>\d+)c(?P<super>_super)?(?P<shuffle>_shuffle)?$")
+
+SHUFFLE_SEED = 20240506
+"""Root seed of the per-group observation permutations; fixed so that a scenario always means the same layout."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A colored spread scenario: how many agents of which color, and whether observations are shuffled.
+
+    :param name: the scenario name (``15a_3c``, … or a descriptive name for explicit groups)
+    :param groups: number of agents of every color, in agent-index order
+    :param shuffle: whether every color group sees its own fixed permutation of the observation entries
+    """
+
+    name: str
+    groups: tuple[int, ...]
+    shuffle: bool
+
+    @property
+    def n_agents(self) -> int:
+        """:return: the total number of agents"""
+        return sum(self.groups)
+
+    @property
+    def n_colors(self) -> int:
+        """:return: the number of colors, which is also the number of landmarks"""
+        return len(self.groups)
+
+
+def equal_groups(n_agents: int, n_colors: int) -> tuple[int, ...]:
+    """Split ``n_agents`` into ``n_colors`` blocks as equal as possible, the larger blocks first.
+
+    :param n_agents: total number of agents, at least ``n_colors``
+    :param n_colors: number of groups, at least 1
+    :return: the group sizes
+    """
+    _check_counts(n_agents, n_colors)
+    base, extra = divmod(n_agents, n_colors)
+    return tuple(base + 1 if g < extra else base for g in range(n_colors))
+
+
+def super_groups(n_agents: int, n_colors: int) -> tuple[int, ...]:
+    """Split ``n_agents`` into ``n_colors`` groups in proportion to the weights ``C, C - 1, …, 1``.
+
+    Largest-remainder rounding; every group keeps at least one agent (see the module docstring).
+
+    :param n_agents: total number of agents, at least ``n_colors``
+    :param n_colors: number of groups, at least 1
+    :return: the group sizes
+    """
+    _check_counts(n_agents, n_colors)
+    weights = np.arange(n_colors, 0, -1, dtype=np.float64)  # [C]
+    shares = n_agents * weights / weights.sum()  # [C]
+    sizes = np.floor(shares).astype(np.int64)  # [C]
+    remainders = shares - sizes  # [C]
+    missing = n_agents - int(sizes.sum())
+    sizes[np.argsort(-remainders, kind="stable")[:missing]] += 1
+    for g in np.flatnonzero(sizes == 0):
+        largest = n_colors - 1 - int(np.argmax(sizes[::-1]))  # the last of the equally largest groups
+        sizes[largest] -= 1
+        sizes[g] = 1
+    return tuple(int(s) for s in sizes)
+
+
+def parse_scenario(name: str) -> Scenario:
+    """Parse a scenario name of the form ``{N}a_{C}c[_super][_shuffle]``.
+
+    :param name: e.g. ``"15a_3c"``, ``"30a_5c_super"``, ``"15a_3c_shuffle"``
+    :return: the scenario
+    :raises ValueError: if the name does not follow the pattern, or ``N < C``, or ``C < 1``
+    """
+    if not isinstance(name, str):
+        raise ValueError(f"scenario name must be a string of the form {SCENARIO_PATTERN!r}, got {name!r}")
+    match = _SCENARIO_REGEX.match(name)
+    if match is None:
+        raise ValueError(
+            f"unknown scenario {name!r}: expected a name of the form {SCENARIO_PATTERN!r} (e.g. one of {', '.join(SCENARIOS)})"
+        )
+    n_agents, n_colors = int(match["n_agents"]), int(match["n_colors"])
+    try:
+        groups = super_groups(n_agents, n_colors) if match["super"] else equal_groups(n_agents, n_colors)
+    except ValueError as error:
+        raise ValueError(f"invalid scenario {name!r}: {error} (pattern {SCENARIO_PATTERN!r})") from None
+    return Scenario(name=name, groups=groups, shuffle=match["shuffle"] is not None)
+
+
+def resolve_scenario(scenario: str, groups: Sequence[int] | None, shuffle_obs: bool | None) -> Scenario:
+    """The scenario an environment runs: the named one, with explicit group sizes and shuffling overriding it.
+
+    Explicit groups get the descriptive name ``groups_{n_0}-{n_1}-…[_shuffle]``.
+
+    :param scenario: a scenario name (parsed, hence validated, even when ``groups`` overrides its sizes)
+    :param groups: explicit group sizes, or ``None`` for those of ``scenario``
+    :param shuffle_obs: whether to shuffle observations, or ``None`` for the choice of the scenario name
+    :return: the scenario
+    :raises ValueError: on an unknown scenario name, or groups that are not a non-empty list of positive integers
+    """
+    named = parse_scenario(scenario)
+    shuffle = named.shuffle if shuffle_obs is None else bool(shuffle_obs)
+    if groups is None:
+        return Scenario(name=named.name, groups=named.groups, shuffle=shuffle)
+    if isinstance(groups, str | bytes) or not isinstance(groups, Sequence | np.ndarray) or len(groups) == 0:
+        raise ValueError(f"groups must be a non-empty list of positive group sizes, got {groups!r}")
+    sizes: list[int] = []
+    for size in groups:
+        try:
+            if isinstance(size, bool):
+                raise TypeError
+            value = operator.index(size)
+        except TypeError:
+            raise ValueError(f"groups must contain positive integers, got {size!r} in {groups!r}") from None
+        if value < 1:
+            raise ValueError(f"groups must contain positive integers, got {size!r} in {groups!r}")
+        sizes.append(value)
+    name = "groups_" + "-".join(str(s) for s in sizes) + ("_shuffle" if shuffle else "")
+    return Scenario(name=name, groups=tuple(sizes), shuffle=shuffle)
+
+
+def observation_permutations(n_colors: int, obs_dim: int) -> np.ndarray:
+    """The fixed observation permutation of every color group of a shuffled scenario.
+
+    Group ``g`` draws its permutation from ``numpy.random.default_rng([SHUFFLE_SEED, g])``, so the layout
+    depends only on the group index and the observation size, never on the reset seed. Every group, group 0
+    included, is permuted; a draw that repeats an earlier group's permutation is redrawn from the same
+    generator, so (whenever ``obs_dim! >= n_colors``) no two groups share a layout.
+    A shuffled observation of an agent of group ``g`` is ``raw_observation[permutations[g]]``.
+
+    :param n_colors: number of color groups
+    :param obs_dim: length of one observation
+    :return: int64 array ``[n_colors, obs_dim]``, row ``g`` a permutation of ``range(obs_dim)``
+    """
+    permutations = np.empty((n_colors, obs_dim), dtype=np.int64)  # [C, D]
+    n_layouts = math.factorial(obs_dim)
+    seen: set[tuple[int, ...]] = set()
+    for g in range(n_colors):
+        rng = np.random.default_rng([SHUFFLE_SEED, g])
+        permutation = rng.permutation(obs_dim)  # [D]
+        while tuple(permutation) in seen and len(seen) < n_layouts:
+            permutation = rng.permutation(obs_dim)
+        seen.add(tuple(permutation))
+        permutations[g] = permutation
+    return permutations
+
+
+def _check_counts(n_agents: int, n_colors: int) -> None:
+    """:raises ValueError: unless ``n_agents >= n_colors >= 1``"""
+    if n_colors < 1:
+        raise ValueError(f"the number of colors C must be at least 1, got C={n_colors}")
+    if n_agents < n_colors:
+        raise ValueError(f"the number of agents N must be at least the number of colors C, got N={n_agents} < C={n_colors}")
