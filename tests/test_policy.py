@@ -53,7 +53,13 @@ def test_fps_outputs_equal_a_plain_mlp_with_the_same_weights(continuous):
         return layer
 
     actor = nn.Sequential(
-        linear(shallow[0]), nn.ReLU(), linear(shallow[1]), nn.ReLU(), linear(deep["body"].layers[0]), nn.ReLU(), linear(deep["head"])
+        linear(shallow[0]),
+        nn.ReLU(),
+        linear(shallow[1]),
+        nn.ReLU(),
+        linear(deep["body"].layers[0]),
+        nn.ReLU(),
+        linear(deep["head"]),
     )
     value = nn.Sequential(linear(critic[0]), nn.ReLU(), linear(critic[1]), nn.ReLU(), linear(critic[2]))
     obs, agent_ids = random_batch()

@@ -1,0 +1,123 @@
+"""MultiAgentPPO end to end on the colored spread env (sb3-contrib test_run / test_save_load style)."""
+
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from sb3_mapd import MultiAgentPPO, make_vec_env
+from sb3_mapd.buffers import MultiAgentRolloutBuffer
+
+SMALL = {"n_steps": 16, "batch_size": 64, "n_epochs": 2}
+
+
+def small_env(continuous=False, n_envs=2, seed=0):
+    return make_vec_env("6a_2c", n_envs=n_envs, seed=seed, continuous_actions=continuous)
+
+
+@pytest.mark.parametrize("continuous", [False, True])
+@pytest.mark.parametrize(
+    "sharing", ["nps", "fps", "fps_id", "madps", {"shallow": [0, 0, 0, 1, 1, 1], "deep": [0, 1, 2, 3, 4, 5]}]
+)
+def test_every_sharing_mode_learns(sharing, continuous):
+    model = MultiAgentPPO(env=small_env(continuous), sharing=sharing, seed=0, **SMALL)
+    before = {k: v.clone() for k, v in model.policy.state_dict().items()}
+    model.learn(400)
+    assert model.num_timesteps >= 400
+    changed = [k for k, v in model.policy.state_dict().items() if not th.equal(v, before[k])]
+    assert any("shallow" in k for k in changed) and any("critic" in k for k in changed)
+    actions, _ = model.predict(model.env.reset())
+    assert actions.shape == ((12,) if not continuous else (12, 5))
+
+
+def test_minibatch_rows_keep_their_agent_through_shuffling():
+    n_steps, n_agents, n_copies = 5, 3, 4
+    ids = np.arange(n_agents * n_copies) % n_agents
+    buffer = MultiAgentRolloutBuffer(
+        n_steps, spaces.Box(-1, 1, (1,)), spaces.Discrete(2), slot_agent_ids=ids, n_envs=n_agents * n_copies
+    )
+    for _ in range(n_steps):
+        obs = np.arange(n_agents * n_copies, dtype=np.float32)[:, None]  # observation = slot index
+        buffer.add(obs, np.zeros(12), np.zeros(12), np.zeros(12), th.zeros(12), th.zeros(12))
+    buffer.compute_returns_and_advantage(th.zeros(12), np.zeros(12))
+    seen = 0
+    for batch in buffer.get(7):
+        slots = batch.observations[:, 0].long()
+        assert th.equal(batch.agent_ids, slots % n_agents)
+        seen += len(slots)
+    assert seen == n_steps * n_agents * n_copies
+
+
+def test_rollout_uses_each_slots_own_agent():
+    model = MultiAgentPPO(env=small_env(), sharing="nps", init="different", seed=0, **SMALL)
+    obs = model.env.reset()
+    with th.no_grad():
+        _, values, _ = model.policy(th.as_tensor(obs), agent_ids=th.as_tensor(model.slot_agent_ids))
+        per_slot = th.stack([model.policy.predict_values(th.as_tensor(obs[k : k + 1]), k % 6)[0] for k in range(12)])
+    assert th.allclose(values, per_slot, atol=1e-6)
+
+
+def test_save_load_round_trip_after_restructuring(tmp_path):
+    env = small_env()
+    model = MultiAgentPPO(env=env, sharing="madps", seed=0, **SMALL)
+    model.learn(200)
+    model.policy.sharing.divide("shallow", 4)
+    model.policy.sharing.fuse("deep", 5, 0)
+    model.learn(200, reset_num_timesteps=False)
+    path = tmp_path / "model.zip"
+    model.save(path)
+    loaded = MultiAgentPPO.load(path, env=env)
+    obs = env.reset()
+    assert np.array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
+    for group in ("shallow", "deep", "critic"):
+        assert np.array_equal(model.policy.sharing.assignment(group), loaded.policy.sharing.assignment(group))
+    head = "groups.deep.nets.head.weight"
+    saved_moments = model.policy.optimizer.state_dict()["state"]
+    loaded_moments = loaded.policy.optimizer.state_dict()["state"]
+    assert all(th.equal(saved_moments[k]["exp_avg"], loaded_moments[k]["exp_avg"]) for k in saved_moments)
+    assert head in dict(loaded.policy.named_parameters())
+    loaded.learn(100, reset_num_timesteps=False)
+    assert loaded.num_timesteps > model.num_timesteps
+    no_env = MultiAgentPPO.load(path)
+    assert np.array_equal(no_env.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+
+
+def test_same_seed_gives_identical_parameters():
+    def run():
+        model = MultiAgentPPO(env=small_env(seed=None), sharing="nps", seed=7, **SMALL)
+        model.learn(300)
+        return model.policy.state_dict()
+
+    first, second = run(), run()
+    assert all(th.equal(first[k], second[k]) for k in first)
+
+
+def test_explicit_n_agents_for_a_users_own_pipeline():
+    import supersuit as ss
+
+    from sb3_mapd.envs import colored_spread_v0
+
+    raw = ss.pettingzoo_env_to_vec_env_v1(colored_spread_v0.parallel_env(groups=[2, 2]))
+    venv = ss.concat_vec_envs_v1(raw, 2, base_class="stable_baselines3")
+    model = MultiAgentPPO(env=venv, n_agents=4, sharing="nps", **SMALL)
+    assert model.slot_agent_ids.tolist() == [0, 1, 2, 3] * 2
+    with pytest.raises(ValueError, match="not a multiple of n_agents=3"):
+        MultiAgentPPO(env=venv, n_agents=3)
+
+
+def test_bad_input_raises_clear_errors():
+    env = small_env()
+    with pytest.raises(ValueError, match="sharing='everything'"):
+        MultiAgentPPO(env=env, sharing="everything")
+    with pytest.raises(ValueError, match="has shape"):
+        MultiAgentPPO(env=env, sharing={"shallow": [0, 0], "deep": [0, 1]})
+    with pytest.raises(ValueError, match="out of range"):
+        MultiAgentPPO(env=env, sharing={"shallow": [0] * 6, "deep": [0, 1, 2, 3, 4, 6]})
+    with pytest.raises(ValueError, match="n_agents=5 but the vec env holds 6"):
+        MultiAgentPPO(env=env, n_agents=5)
+    plain = DummyVecEnv([lambda: __import__("gymnasium").make("CartPole-v1")])
+    with pytest.raises(ValueError, match="carries no agent information"):
+        MultiAgentPPO(env=plain)
+    with pytest.raises(ValueError, match="expected an SB3 VecEnv"):
+        MultiAgentPPO(env=object())
