@@ -160,6 +160,7 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
         self._group_of: list[int] = self.agent_group.tolist()
         self._group_sizes = np.asarray(groups_, dtype=np.float64)  # [C]
         self._agent_index = np.arange(n_agents)  # [N]
+        self._own_landmark_index = self._agent_index * self.n_colors + self.agent_group  # [N] into a flat [N, L]
         same_group = self.agent_group[:, None] == self.agent_group[None, :]  # [N, N]
         self._other_group = ~same_group  # [N, N]
         self._same_group_pairs = same_group & ~np.eye(n_agents, dtype=bool)  # [N, N]
@@ -171,6 +172,7 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
             rows = permutations[self.agent_group] + self.obs_dim * self._agent_index[:, None]  # [N, D]
             self._shuffle_index = rows.reshape(-1)  # [N * D] flat gather index
         self._continuous_columns = (np.array([2, 4]), np.array([1, 3]))
+        self._discrete_force = DISCRETE_MOVES * self.sensitivity  # [5, 2]
 
         self._observation_spaces: dict[AgentID, spaces.Box] = {
             agent: spaces.Box(-np.inf, np.inf, shape=(self.obs_dim,), dtype=np.float32) for agent in self.possible_agents
@@ -312,9 +314,9 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
             move = (action[:, plus] - action[:, minus]).astype(np.float64)  # [N, 2]
             return move * self.sensitivity
         action = np.asarray(values)  # [N]
-        if action.shape != (len(agents),) or action.dtype.kind not in "iu" or ((action < 0) | (action >= N_ACTIONS)).any():
+        if action.shape != (len(agents),) or action.dtype.kind not in "iu" or action.min() < 0 or action.max() >= N_ACTIONS:
             self._raise_for_bad_discrete_action(values)
-        return DISCRETE_MOVES[action] * self.sensitivity  # [N, 2]
+        return self._discrete_force[action]  # [N, 2]
 
     def _ordered_actions(self, actions: dict[AgentID, Action]) -> list[Action]:
         """:param actions: an action dict in any key order
@@ -373,7 +375,7 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
         :param landmark_dist: distance of every agent to every landmark ``[N, L]``
         :return: rewards ``[N]`` float64
         """
-        own_dist = landmark_dist[self._agent_index, self.agent_group]  # [N]
+        own_dist = landmark_dist.take(self._own_landmark_index)  # [N]
         reward = -own_dist  # [N]
         arrived = own_dist < self.gather_radius  # [N]
         check_gathering = self.gather_bonus and arrived.any()
