@@ -1,0 +1,69 @@
+"""Evaluation of a multi-agent model on a SuperSuit vec env: mean episode return per agent."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_mapd.envs.vec import find_multi_agent_vec_env
+
+
+@dataclass(frozen=True)
+class EvaluationResult:
+    """Episode returns of an evaluation.
+
+    :param episode_returns: return of each agent in each finished episode ``[E, N]`` (E episodes per copy, stacked).
+    """
+
+    episode_returns: np.ndarray
+
+    @property
+    def per_agent(self) -> np.ndarray:
+        """Mean episode return of each agent ``[N]``."""
+        return self.episode_returns.mean(axis=0)
+
+    @property
+    def mean(self) -> float:
+        """Mean episode return over agents and episodes."""
+        return float(self.episode_returns.mean())
+
+    @property
+    def std(self) -> float:
+        """Standard deviation over episodes of the agent-mean episode return."""
+        return float(self.episode_returns.mean(axis=1).std())
+
+
+def evaluate_multi_agent(
+    model: BaseAlgorithm, env: VecEnv, n_episodes: int = 8, deterministic: bool = True
+) -> EvaluationResult:
+    """Run ``model`` on ``env`` until every copy finished ``ceil(n_episodes / n_copies)`` episodes.
+
+    :param model: a model whose ``predict`` takes vec-env observations (``MultiAgentPPO`` or SB3's ``PPO``).
+    :param env: a vec env from :func:`sb3_mapd.make_vec_env` (all agents of a copy end their episode together).
+    :param n_episodes: at least this many episodes in total (over copies).
+    :param deterministic: act with the mode of each policy.
+    :return: the per-agent episode returns.
+    """
+    if n_episodes < 1:
+        raise ValueError(f"n_episodes={n_episodes}: expected a positive integer")
+    multi = find_multi_agent_vec_env(env)
+    if multi is None:
+        raise ValueError("evaluate_multi_agent needs a vec env from sb3_mapd.make_vec_env")
+    n_agents, n_copies = multi.n_agents, multi.n_copies
+    rounds = -(-n_episodes // n_copies)
+    obs = env.reset()
+    running = np.zeros(env.num_envs)  # [S]
+    finished: list[np.ndarray] = []
+    while len(finished) < rounds * n_copies:
+        actions, _ = model.predict(obs, deterministic=deterministic)
+        obs, rewards, dones, _ = env.step(actions)
+        running += rewards
+        if dones.any():
+            per_copy = running.reshape(n_copies, n_agents)  # [E, N]
+            done_copies = dones.reshape(n_copies, n_agents).all(axis=1)  # [E]
+            finished.extend(per_copy[done_copies].copy())
+            running.reshape(n_copies, n_agents)[done_copies] = 0.0
+    return EvaluationResult(np.stack(finished[: rounds * n_copies]))

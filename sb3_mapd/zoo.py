@@ -1,0 +1,243 @@
+"""RL-Zoo-format hyperparameter files for sb3_mapd: one YAML per algorithm, keyed by scenario name.
+
+Same keys and semantics as rl-zoo3's ``hyperparams/*.yml``: ``n_envs``, ``n_timesteps``, ``policy``,
+``policy_kwargs`` (a mapping or a ``"dict(...)"`` string), ``env_kwargs``, ``callback`` (a class path, a
+``{class path: kwargs}`` mapping or a list of them), linear schedules written ``lin_<value>``, and every
+other key passed on to :class:`sb3_mapd.MultiAgentPPO`. Write floats as ``0.001`` or ``!!float 1e-3``:
+PyYAML reads a bare ``1e-3`` as a string.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch as th
+import yaml
+from stable_baselines3.common.callbacks import BaseCallback
+from torch import nn
+
+ALGOS = ("madps", "nps", "fps", "fps_id", "seps")
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "zoo_configs"
+
+# keys consumed by the runner, not by the model
+RUNNER_KEYS = ("n_envs", "n_timesteps", "env_kwargs", "callback", "policy")
+MODEL_KEYS = (
+    "learning_rate",
+    "n_steps",
+    "batch_size",
+    "n_epochs",
+    "gamma",
+    "gae_lambda",
+    "clip_range",
+    "clip_range_vf",
+    "normalize_advantage",
+    "ent_coef",
+    "vf_coef",
+    "max_grad_norm",
+    "target_kl",
+    "stats_window_size",
+    "policy_kwargs",
+    "sharing",
+    "init",
+    "seps_kwargs",
+)
+SCHEDULE_KEYS = ("learning_rate", "clip_range", "clip_range_vf")
+NUMERIC_KEYS = (
+    *SCHEDULE_KEYS,
+    "n_envs",
+    "n_timesteps",
+    "n_steps",
+    "batch_size",
+    "n_epochs",
+    "gamma",
+    "gae_lambda",
+    "ent_coef",
+    "vf_coef",
+    "max_grad_norm",
+    "target_kl",
+    "stats_window_size",
+)
+
+
+class ConfigError(ValueError):
+    """A hyperparameter file or override that cannot be used; the message says what and where."""
+
+
+@dataclass
+class RunConfig:
+    """Everything needed to build and train one run.
+
+    :param n_envs: env copies.
+    :param n_timesteps: training budget in agent-steps (SB3 timesteps: one per slot per step).
+    :param env_kwargs: keyword arguments of the env.
+    :param model_kwargs: keyword arguments of :class:`sb3_mapd.MultiAgentPPO`.
+    :param callbacks: callback instances to pass to ``learn``.
+    :param policy: policy name or class.
+    """
+
+    n_envs: int
+    n_timesteps: int
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    model_kwargs: dict[str, Any] = field(default_factory=dict)
+    callbacks: list[BaseCallback] = field(default_factory=list)
+    policy: str = "MultiAgentPolicy"
+
+
+def config_path(algo: str, conf: str | Path | None = None) -> Path:
+    """The YAML file for ``algo``: ``conf`` if given, else ``zoo_configs/<algo>.yml``."""
+    if algo not in ALGOS:
+        raise ConfigError(f"unknown algo {algo!r}: expected one of {list(ALGOS)}")
+    path = Path(conf) if conf is not None else CONFIG_DIR / f"{algo}.yml"
+    if not path.is_file():
+        raise ConfigError(f"config file {str(path)!r} does not exist")
+    return path
+
+
+def read_hyperparams(path: Path, env: str) -> dict[str, Any]:
+    """The hyperparameters of ``env`` in the YAML file at ``path``."""
+    try:
+        content = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as error:
+        raise ConfigError(f"config file {str(path)!r} is not valid YAML: {error}") from None
+    if not isinstance(content, Mapping):
+        raise ConfigError(
+            f"config file {str(path)!r} must map scenario names to hyperparameters, got {type(content).__name__}"
+        )
+    if env not in content:
+        raise ConfigError(f"scenario {env!r} not in config file {str(path)!r}; it has {sorted(content)}")
+    params = content[env]
+    if not isinstance(params, Mapping):
+        raise ConfigError(f"hyperparameters of {env!r} in {str(path)!r} must be a mapping, got {params!r}")
+    return dict(params)
+
+
+def parse_overrides(items: list[str] | None) -> dict[str, Any]:
+    """``["key:value", ...]`` -> ``{key: yaml value}`` (rl-zoo's ``--params``)."""
+    overrides: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, value = item.partition(":")
+        if not sep or not key:
+            raise ConfigError(f"--params entry {item!r}: expected key:value")
+        try:
+            overrides[key] = yaml.safe_load(value)
+        except yaml.YAMLError as error:
+            raise ConfigError(f"--params entry {item!r}: value is not valid YAML ({error})") from None
+    return overrides
+
+
+def linear_schedule(initial: float) -> Callable[[float], float]:
+    """Linear decay from ``initial`` to 0 over training (SB3 passes the remaining progress, 1 -> 0)."""
+
+    def schedule(progress_remaining: float) -> float:
+        return progress_remaining * initial
+
+    return schedule
+
+
+def _number(key: str, value: Any) -> Any:
+    if key not in NUMERIC_KEYS:
+        return value
+    if isinstance(value, str) and value.startswith("lin_"):
+        if key not in SCHEDULE_KEYS:
+            raise ConfigError(f"{key}={value!r}: linear schedules apply only to {list(SCHEDULE_KEYS)}")
+        try:
+            return linear_schedule(float(value[len("lin_") :]))
+        except ValueError:
+            raise ConfigError(f"{key}={value!r}: expected lin_<number>, e.g. lin_0.0003") from None
+    if isinstance(value, str):
+        try:
+            return float(value)  # PyYAML reads 1e-3 as a string
+        except ValueError:
+            raise ConfigError(f"{key}={value!r}: expected a number") from None
+    if value is not None and (isinstance(value, bool) or not isinstance(value, int | float)):
+        raise ConfigError(f"{key}={value!r}: expected a number")
+    return value
+
+
+def _policy_kwargs(value: Any) -> dict[str, Any]:
+    if isinstance(value, Mapping):
+        kwargs = dict(value)
+    elif isinstance(value, str):
+        namespace = {"dict": dict, "nn": nn, "th": th, "__builtins__": {}}
+        try:
+            kwargs = eval(value, namespace)  # rl-zoo's convention: "dict(shallow_arch=[64, 64])"
+        except Exception as error:
+            raise ConfigError(f"policy_kwargs={value!r} cannot be evaluated: {error}") from None
+        if not isinstance(kwargs, dict):
+            raise ConfigError(f"policy_kwargs={value!r}: expected a dict")
+    else:
+        raise ConfigError(f"policy_kwargs={value!r}: expected a mapping or a 'dict(...)' string")
+    if isinstance(kwargs.get("activation_fn"), str):
+        name = kwargs["activation_fn"]
+        if not hasattr(nn, name):
+            raise ConfigError(f"policy_kwargs activation_fn={name!r} is not a torch.nn activation")
+        kwargs["activation_fn"] = getattr(nn, name)
+    return kwargs
+
+
+def _callbacks(value: Any) -> list[BaseCallback]:
+    entries = value if isinstance(value, list) else [value]
+    callbacks = []
+    for entry in entries:
+        if isinstance(entry, str):
+            path, kwargs = entry, {}
+        elif isinstance(entry, Mapping) and len(entry) == 1:
+            path, kwargs = next(iter(entry.items()))
+            kwargs = dict(kwargs or {})
+        else:
+            raise ConfigError(f"callback entry {entry!r}: expected 'module.Class' or {{'module.Class': {{kwargs}}}}")
+        module_name, _, class_name = str(path).rpartition(".")
+        try:
+            cls = getattr(importlib.import_module(module_name), class_name)
+        except (ImportError, AttributeError, ValueError):
+            raise ConfigError(f"callback {path!r} cannot be imported") from None
+        try:
+            callbacks.append(cls(**kwargs))
+        except (TypeError, ValueError) as error:
+            raise ConfigError(f"callback {path!r} with {kwargs}: {error}") from None
+    return callbacks
+
+
+def build_run_config(
+    algo: str, env: str, conf: str | Path | None = None, overrides: Mapping[str, Any] | None = None
+) -> RunConfig:
+    """Read, merge and check the hyperparameters of one run.
+
+    :param algo: one of :data:`ALGOS`; sets ``sharing`` unless the file does.
+    :param env: scenario name (the YAML key).
+    :param conf: a YAML file to use instead of ``zoo_configs/<algo>.yml``.
+    :param overrides: values that replace the file's (``--params``).
+    :return: the run configuration, callbacks instantiated.
+    """
+    params = read_hyperparams(config_path(algo, conf), env)
+    params.update(overrides or {})
+    unknown = sorted(set(params) - set(RUNNER_KEYS) - set(MODEL_KEYS))
+    if unknown:
+        raise ConfigError(f"unknown hyperparameter key(s) {unknown}; expected keys among {sorted(RUNNER_KEYS + MODEL_KEYS)}")
+    for key in ("n_envs", "n_timesteps"):
+        if key not in params:
+            raise ConfigError(f"hyperparameters of {env!r} lack {key!r}")
+    try:
+        n_envs, n_timesteps = (
+            int(_number("n_envs", params.pop("n_envs"))),
+            int(_number("n_timesteps", params.pop("n_timesteps"))),
+        )
+    except (TypeError, ValueError):
+        raise ConfigError("n_envs and n_timesteps must be numbers") from None
+    if n_envs < 1 or n_timesteps < 1:
+        raise ConfigError(f"n_envs={n_envs}, n_timesteps={n_timesteps}: expected positive values")
+    env_kwargs = params.pop("env_kwargs", None) or {}
+    if not isinstance(env_kwargs, Mapping):
+        raise ConfigError(f"env_kwargs={env_kwargs!r}: expected a mapping")
+    callbacks = _callbacks(params.pop("callback")) if params.get("callback") else []
+    params.pop("callback", None)
+    policy = params.pop("policy", "MultiAgentPolicy")
+    model_kwargs = {key: _number(key, value) for key, value in params.items() if key not in ("policy_kwargs", "sharing")}
+    if "policy_kwargs" in params:
+        model_kwargs["policy_kwargs"] = _policy_kwargs(params["policy_kwargs"])
+    model_kwargs["sharing"] = params.get("sharing", algo)
+    return RunConfig(n_envs, n_timesteps, dict(env_kwargs), model_kwargs, callbacks, policy)
