@@ -172,7 +172,7 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
             rows = permutations[self.agent_group] + self.obs_dim * self._agent_index[:, None]  # [N, D]
             self._shuffle_index = rows.reshape(-1)  # [N * D] flat gather index
         self._continuous_columns = (np.array([2, 4]), np.array([1, 3]))
-        self._discrete_force = DISCRETE_MOVES * self.sensitivity  # [5, 2]
+        self._discrete_force = _as_complex(DISCRETE_MOVES * self.sensitivity)  # [5] complex
 
         self._observation_spaces: dict[AgentID, spaces.Box] = {
             agent: spaces.Box(-np.inf, np.inf, shape=(self.obs_dim,), dtype=np.float32) for agent in self.possible_agents
@@ -186,9 +186,11 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
         self.state_space = spaces.Box(-np.inf, np.inf, shape=(4 * n_agents + 2 * self.n_colors,), dtype=np.float32)
 
         self._rng, _ = seeding.np_random()
-        self._agent_pos = np.zeros((n_agents, 2))  # [N, 2]
-        self._agent_vel = np.zeros((n_agents, 2))  # [N, 2]
-        self._landmark_pos = np.zeros((self.n_colors, 2))  # [L, 2]
+        # points of the plane are stored as complex numbers x + iy: a pairwise difference and its modulus are
+        # then one numpy operation each, and `.view(np.float64)` gives the (x, y) layout without a copy
+        self._agent_pos = np.zeros(n_agents, dtype=np.complex128)  # [N]
+        self._agent_vel = np.zeros(n_agents, dtype=np.complex128)  # [N]
+        self._landmark_pos = np.zeros(self.n_colors, dtype=np.complex128)  # [L]
         self._steps = 0
         self._has_reset = False
 
@@ -236,19 +238,18 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
             for agent, child in zip(self.possible_agents, np.random.SeedSequence(seed).spawn(self.max_num_agents)):
                 self._action_spaces[agent].seed(int(child.generate_state(1)[0]))
         n_agents = self.max_num_agents
-        self._agent_pos = self._rng.uniform(-1.0, 1.0, (n_agents, 2))  # [N, 2]
-        self._agent_vel = np.zeros((n_agents, 2))  # [N, 2]
-        self._landmark_pos = self._rng.uniform(-3.0, 3.0, (self.n_colors, 2))  # [L, 2]
+        agent_pos = self._rng.uniform(-1.0, 1.0, (n_agents, 2))  # [N, 2]
+        landmark_pos = self._rng.uniform(-3.0, 3.0, (self.n_colors, 2))  # [L, 2]
         start = starting_state_from_options(options, n_agents, self.n_colors)
-        self._agent_pos = start.get("agent_pos", self._agent_pos)  # [N, 2]
-        self._agent_vel = start.get("agent_vel", self._agent_vel)  # [N, 2]
-        self._landmark_pos = start.get("landmark_pos", self._landmark_pos)  # [L, 2]
+        self._agent_pos = _as_complex(start.get("agent_pos", agent_pos))  # [N]
+        self._agent_vel = _as_complex(start.get("agent_vel", np.zeros((n_agents, 2))))  # [N]
+        self._landmark_pos = _as_complex(start.get("landmark_pos", landmark_pos))  # [L]
         self._steps = 0
         self._has_reset = True
         self.agents = self.possible_agents[:]
-        landmark_dist = _pairwise_distances(self._agent_pos, self._landmark_pos)  # [N, L]
-        observations = dict(zip(self.agents, self._observe()))
-        return observations, self._infos(landmark_dist)
+        landmark_offset = self._landmark_pos[None, :] - self._agent_pos[:, None]  # [N, L]
+        observations = dict(zip(self.agents, self._observe(landmark_offset)))
+        return observations, self._infos(np.abs(landmark_offset))
 
     def step(
         self, actions: dict[AgentID, Action]
@@ -265,18 +266,20 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
         :return: observations, rewards, terminations, truncations and infos of the agents that were alive
         :raises ValueError: on an action for an agent that is not alive, a missing action, or an invalid action
         """
-        force = self._action_force(actions)  # [N, 2]
+        force = self._action_force(actions)  # [N]
 
+        # mpe2's World.integrate_state, every component on its own (complex times real is exact per component)
         self._agent_pos += self._agent_vel * self.dt
         self._agent_vel *= 1 - self.damping
         self._agent_vel += (force / self.mass) * self.dt
         self._steps += 1
 
-        landmark_dist = _pairwise_distances(self._agent_pos, self._landmark_pos)  # [N, L]
+        landmark_offset = self._landmark_pos[None, :] - self._agent_pos[:, None]  # [N, L]
+        landmark_dist = np.abs(landmark_offset)  # [N, L]
         rewards = self._rewards(landmark_dist)  # [N]
 
         agents = self.agents
-        observations = dict(zip(agents, self._observe()))
+        observations = dict(zip(agents, self._observe(landmark_offset)))
         truncated = self._steps >= self.max_cycles
         step_result = (
             observations,
@@ -293,7 +296,7 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
         """Turn the action dict into the force on every agent, validating it.
 
         :param actions: one action per live agent
-        :return: force ``[N, 2]``, sensitivity applied
+        :return: force ``[N]`` as complex ``f_x + i f_y``, sensitivity applied
         """
         agents = self.agents
         if list(actions) == agents and agents:
@@ -312,11 +315,11 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
             action = np.clip(action, 0.0, 1.0)  # [N, 5], dtype kept
             plus, minus = self._continuous_columns
             move = (action[:, plus] - action[:, minus]).astype(np.float64)  # [N, 2]
-            return move * self.sensitivity
+            return _as_complex(move * self.sensitivity)  # [N]
         action = np.asarray(values)  # [N]
         if action.shape != (len(agents),) or action.dtype.kind not in "iu" or action.min() < 0 or action.max() >= N_ACTIONS:
             self._raise_for_bad_discrete_action(values)
-        return self._discrete_force[action]  # [N, 2]
+        return self._discrete_force[action]  # [N]
 
     def _ordered_actions(self, actions: dict[AgentID, Action]) -> list[Action]:
         """:param actions: an action dict in any key order
@@ -357,14 +360,15 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
                 raise ValueError(f"invalid action {value!r} for {agent}: expected finite values in [0, 1], got NaN or inf")
         raise ValueError(f"invalid continuous actions {values!r}: expected one array of shape ({N_ACTIONS},) per agent")
 
-    def _observe(self) -> np.ndarray:
-        """:return: observations ``[N, D]`` float32, shuffled per group if the scenario says so"""
+    def _observe(self, landmark_offset: np.ndarray) -> np.ndarray:
+        """:param landmark_offset: ``L_k − p_i`` as complex numbers ``[N, L]``
+        :return: observations ``[N, D]`` float32, shuffled per group if the scenario says so
+        """
         n_agents = len(self._agent_pos)
         observation = np.empty((n_agents, self.obs_dim), dtype=np.float32)  # [N, D]
-        observation[:, 0:2] = self._agent_vel
-        observation[:, 2:4] = self._agent_pos
-        landmark_offset = self._landmark_pos[None, :, :] - self._agent_pos[:, None, :]  # [N, L, 2]
-        observation[:, 4:] = landmark_offset.reshape(n_agents, -1)
+        observation[:, 0:2] = _as_xy(self._agent_vel)
+        observation[:, 2:4] = _as_xy(self._agent_pos)
+        observation[:, 4:] = landmark_offset.view(np.float64)  # [N, 2L]: x_0, y_0, x_1, y_1, …
         if self._shuffle_index is not None:
             observation = observation.reshape(-1)[self._shuffle_index].reshape(n_agents, self.obs_dim)  # [N, D]
         return observation
@@ -381,7 +385,7 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
         check_gathering = self.gather_bonus and arrived.any()
         if not (self.collisions or check_gathering):
             return reward
-        agent_dist = _pairwise_distances(self._agent_pos, self._agent_pos)  # [N, N]
+        agent_dist = np.abs(self._agent_pos[:, None] - self._agent_pos[None, :])  # [N, N]
         if self.collisions:
             overlaps = ((agent_dist < 2.0 * self.agent_size) & self._other_group).sum(axis=1)  # [N]
             reward -= self.collision_penalty * overlaps
@@ -413,8 +417,10 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
         """
         if not self._has_reset:
             raise RuntimeError("state() called before reset()")
-        return np.concatenate([self._agent_pos.ravel(), self._agent_vel.ravel(), self._landmark_pos.ravel()]).astype(
-            np.float32
+        return (
+            np.concatenate([_as_xy(self._agent_pos), _as_xy(self._agent_vel), _as_xy(self._landmark_pos)])
+            .ravel()
+            .astype(np.float32)
         )
 
     def render(self) -> np.ndarray | None:
@@ -425,7 +431,12 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
         if not self._has_reset:
             raise RuntimeError("render() called before reset()")
         return render_frame(
-            self._agent_pos, self._landmark_pos, self.agent_group, self.agent_size, self.gather_radius, RENDER_SIZE
+            _as_xy(self._agent_pos),
+            _as_xy(self._landmark_pos),
+            self.agent_group,
+            self.agent_size,
+            self.gather_radius,
+            RENDER_SIZE,
         )
 
     def close(self) -> None:
@@ -463,17 +474,18 @@ def starting_state_from_options(options: dict[str, Any] | None, n_agents: int, n
     return start
 
 
-def _pairwise_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Euclidean distances, computed per coordinate as ``sqrt(dx² + dy²)`` (same rounding as mpe2's per-pair
-    ``sqrt(sum(square(a_i − b_j)))``, without a reduction over a length-2 axis).
-
-    :param a: points ``[n, 2]``
-    :param b: points ``[m, 2]``
-    :return: ``‖a_i − b_j‖``, ``[n, m]``
+def _as_complex(xy: np.ndarray) -> np.ndarray:
+    """:param xy: points ``[n, 2]``
+    :return: the points as complex numbers ``x + iy``, ``[n]`` (a view when ``xy`` is C-contiguous float64)
     """
-    dx = a[:, 0, None] - b[None, :, 0]  # [n, m]
-    dy = a[:, 1, None] - b[None, :, 1]  # [n, m]
-    return np.sqrt(dx * dx + dy * dy)
+    return np.ascontiguousarray(xy, dtype=np.float64).view(np.complex128)[:, 0]
+
+
+def _as_xy(points: np.ndarray) -> np.ndarray:
+    """:param points: complex points ``[n]``, contiguous
+    :return: the same memory as ``[n, 2]`` float64 ``(x, y)`` rows
+    """
+    return points.view(np.float64).reshape(-1, 2)
 
 
 # ---------------------------------------------------------------------------------------------- rendering
