@@ -9,7 +9,8 @@ the same number of agents ``N`` (and ``N`` landmarks), both with 50-step episode
   monitor), the same pipeline for both environments.
 
 Random actions are drawn before the clock starts; episode resets inside the timed loop are counted. Every
-setting is timed ``--repeats`` times and the median rate is reported.
+setting is timed ``--repeats`` times, the two environments alternating, and the median rate and the median of
+the per-repeat ratios are reported.
 
 Usage::
 
@@ -95,19 +96,36 @@ def time_vec_env(make_env: Callable[[], ParallelEnv], n_envs: int, n_steps: int,
     return n_steps * venv.num_envs, elapsed
 
 
-def measure(run: Callable[[int], tuple[int, float]], repeats: int) -> dict[str, Any]:
-    """:param run: timed run, called with the repeat index as seed
-    :param repeats: number of runs
-    :return: agent-steps per run, seconds and rates of every run, and the median rate
+def measure_pair(runs: dict[str, Callable[[int], tuple[int, float]]], repeats: int) -> dict[str, Any]:
+    """Time every run ``repeats`` times, interleaved (all runs of repeat 0, then of repeat 1, …), so that a
+    change of machine load hits all of them alike.
+
+    :param runs: timed runs by env name, each called with the repeat index as seed
+    :param repeats: number of runs of each
+    :return: per env: agent-steps per run, seconds and rate of every run and the median rate; and the median
+        over repeats of the rate ratio of the first env to the second
     """
-    agent_steps, seconds = zip(*(run(repeat) for repeat in range(repeats)))
-    rates = [steps / elapsed for steps, elapsed in zip(agent_steps, seconds)]
-    return {"agent_steps": agent_steps[0], "seconds": list(seconds), "rates": rates, "median_rate": statistics.median(rates)}
+    timings: dict[str, list[tuple[int, float]]] = {name: [] for name in runs}
+    for repeat in range(repeats):
+        for name, run in runs.items():
+            timings[name].append(run(repeat))
+    result: dict[str, Any] = {}
+    for name, measured in timings.items():
+        rates = [steps / elapsed for steps, elapsed in measured]
+        result[name] = {
+            "agent_steps": measured[0][0],
+            "seconds": [elapsed for _, elapsed in measured],
+            "rates": rates,
+            "median_rate": statistics.median(rates),
+        }
+    first, second = list(runs)
+    result["median_ratio"] = statistics.median(a / b for a, b in zip(result[first]["rates"], result[second]["rates"]))
+    return result
 
 
 def markdown_table(results: list[dict[str, Any]]) -> str:
     """:param results: one entry per (N, setting)
-    :return: a markdown table of the median rates and the colored-spread / mpe2 ratio
+    :return: a markdown table of the median rates and the median colored-spread / mpe2 ratio
     """
     lines = [
         "| N | setting | colored_spread_v0 (agent-steps/s) | mpe2 simple_spread_v3 (agent-steps/s) | ratio |",
@@ -115,7 +133,8 @@ def markdown_table(results: list[dict[str, Any]]) -> str:
     ]
     for entry in results:
         colored, mpe2 = entry["colored_spread_v0"]["median_rate"], entry["simple_spread_v3"]["median_rate"]
-        lines.append(f"| {entry['n_agents']} | {entry['setting']} | {colored:,.0f} | {mpe2:,.0f} | {colored / mpe2:,.0f}× |")
+        row = f"| {entry['n_agents']} | {entry['setting']} | {colored:,.0f} | {mpe2:,.0f} | {entry['median_ratio']:,.0f}× |"
+        lines.append(row)
     return "\n".join(lines)
 
 
@@ -131,27 +150,35 @@ def main() -> None:
     args = parser.parse_args()
 
     results: list[dict[str, Any]] = []
+    load_before = os.getloadavg()
     for n_agents in args.agents:
         envs = {"colored_spread_v0": colored_spread_factory(n_agents), "simple_spread_v3": simple_spread_factory(n_agents)}
         steps = {"colored_spread_v0": args.steps, "simple_spread_v3": args.baseline_steps}
-        raw = {"n_agents": n_agents, "setting": "raw ParallelEnv"}
-        vec = {"n_agents": n_agents, "setting": f"SuperSuit, {args.n_envs} copies"}
-        for name, make_env in envs.items():
-            # the raw env does as many agent-steps as the vec env: n_envs env steps per vec step
-            raw[name] = measure(
-                lambda seed, f=make_env, s=steps[name]: time_parallel_env(f, s * args.n_envs, seed), args.repeats
-            )
-            vec[name] = measure(lambda seed, f=make_env, s=steps[name]: time_vec_env(f, args.n_envs, s, seed), args.repeats)
-        results += [raw, vec]
+        # the raw env does as many agent-steps as the vec env: n_envs env steps per vec step
+        raw_runs = {
+            name: (lambda seed, f=make_env, s=steps[name]: time_parallel_env(f, s * args.n_envs, seed))
+            for name, make_env in envs.items()
+        }
+        vec_runs = {
+            name: (lambda seed, f=make_env, s=steps[name]: time_vec_env(f, args.n_envs, s, seed))
+            for name, make_env in envs.items()
+        }
+        results.append({"n_agents": n_agents, "setting": "raw ParallelEnv", **measure_pair(raw_runs, args.repeats)})
+        results.append(
+            {"n_agents": n_agents, "setting": f"SuperSuit, {args.n_envs} copies", **measure_pair(vec_runs, args.repeats)}
+        )
         print(f"N = {n_agents} done", flush=True)
+    load_after = os.getloadavg()
 
     table = markdown_table(results)
     print(table)
+    print(f"load average (1, 5, 15 min) before: {load_before}, after: {load_after}")
     report = {
         "benchmark": "env_throughput",
         "args": vars(args),
         "max_cycles": MAX_CYCLES,
         "machine": {"cpu_count": os.cpu_count(), "processor": platform.processor(), "python": platform.python_version()},
+        "load_average_1_5_15_min": {"before": load_before, "after": load_after},
         "numpy": np.__version__,
         "results": results,
         "table": table,
