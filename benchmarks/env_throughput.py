@@ -103,7 +103,7 @@ def measure_pair(runs: dict[str, Callable[[int], tuple[int, float]]], repeats: i
     :param runs: timed runs by env name, each called with the repeat index as seed
     :param repeats: number of runs of each
     :return: per env: agent-steps per run, seconds and rate of every run and the median rate; and the median
-        over repeats of the rate ratio of the first env to the second
+        over repeats of the rate ratio of the first env to the second (and every repeat's ratio)
     """
     timings: dict[str, list[tuple[int, float]]] = {name: [] for name in runs}
     for repeat in range(repeats):
@@ -119,22 +119,26 @@ def measure_pair(runs: dict[str, Callable[[int], tuple[int, float]]], repeats: i
             "median_rate": statistics.median(rates),
         }
     first, second = list(runs)
-    result["median_ratio"] = statistics.median(a / b for a, b in zip(result[first]["rates"], result[second]["rates"]))
+    ratios = [a / b for a, b in zip(result[first]["rates"], result[second]["rates"])]
+    result["ratios"] = ratios
+    result["median_ratio"] = statistics.median(ratios)
     return result
 
 
 def markdown_table(results: list[dict[str, Any]]) -> str:
     """:param results: one entry per (N, setting)
-    :return: a markdown table of the median rates and the median colored-spread / mpe2 ratio
+    :return: a markdown table of the median rates and of the per-repeat colored-spread / mpe2 ratios
     """
     lines = [
-        "| N | setting | colored_spread_v0 (agent-steps/s) | mpe2 simple_spread_v3 (agent-steps/s) | ratio |",
-        "|---:|---|---:|---:|---:|",
+        "| N | setting | colored_spread_v0 (agent-steps/s) | mpe2 simple_spread_v3 (agent-steps/s) "
+        "| ratio (median) | ratio (min–max) |",
+        "|---:|---|---:|---:|---:|---:|",
     ]
     for entry in results:
         colored, mpe2 = entry["colored_spread_v0"]["median_rate"], entry["simple_spread_v3"]["median_rate"]
-        row = f"| {entry['n_agents']} | {entry['setting']} | {colored:,.0f} | {mpe2:,.0f} | {entry['median_ratio']:,.0f}× |"
-        lines.append(row)
+        spread = f"{min(entry['ratios']):,.0f}–{max(entry['ratios']):,.0f}×"
+        ratio = f"{entry['median_ratio']:,.0f}×"
+        lines.append(f"| {entry['n_agents']} | {entry['setting']} | {colored:,.0f} | {mpe2:,.0f} | {ratio} | {spread} |")
     return "\n".join(lines)
 
 
