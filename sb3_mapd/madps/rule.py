@@ -38,7 +38,7 @@ squared copy sizes.
 Compared with the authors' reference implementation, which scans pairs ``i < j`` in index order, always moves
 ``j`` and treats the agent whose index equals a copy's index as that copy's representative, this rule visits
 pairs closest first, chooses the mover by copy size and checks a fusion against every member of the target
-copy, so its outcome does not depend on how agents or copies happen to be numbered.
+copy, so agent and copy numbering matter only to break ties.
 """
 
 from __future__ import annotations
