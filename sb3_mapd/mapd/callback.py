@@ -1,0 +1,379 @@
+"""``MAPDCallback``: measure the policy distances of a :class:`~sb3_mapd.MultiAgentPPO` while it trains.
+
+**Data.** The callback keeps a ring buffer of the last ``window`` env steps of every slot, filled in ``_on_step``
+from the rollout loop: the observation every slot acted on at step ``t`` (the model's ``_last_obs``, i.e. what the
+policy saw, normalised if a ``VecNormalize`` is used) and, in customized mode, the customized feature ``c^{t+1}``
+read from the ``infos`` of that step. Pairs whose step ended the episode are marked invalid: SuperSuit resets a copy
+inside ``step``, so its ``infos`` then describe the first state of the next episode. The ring buffer (rather than
+the rollout buffer at ``_on_rollout_end``) lets the window span several rollouts, e.g. 100 steps with
+``n_steps = 50``. Observations in the window may come from older policies; distances are always computed with the
+current one.
+
+**Measurement.** At the end of the first rollout after every ``every`` agent-steps (SB3 timesteps), the pooled set
+``O'`` (every slot's observations in the window, a seeded random subset of ``n_samples`` of them) is fed to every
+agent's policy, one CVAE is fitted and the ``N × N`` matrix computed (:func:`~sb3_mapd.mapd.measure_policy_distance`);
+in customized mode the CVAE learns ``(π_i(a|o_i^t), o_i^t) → c_i^{t+1}`` on each slot's own pairs of the window
+(:func:`~sb3_mapd.mapd.measure_customized_distance`). The callback only measures; it never changes the sharing.
+
+**Outputs.** ``mapd/mean_distance``, ``mapd/same_group_mean`` and ``mapd/cross_group_mean`` (when the env exposes
+``agent_group``), ``mapd/seconds``, optional per-pair scalars, and a heatmap figure for TensorBoard; the list
+:attr:`MAPDCallback.history`, :meth:`MAPDCallback.save`, and :attr:`MAPDCallback.latest` /
+:attr:`MAPDCallback.latest_timestep` for other callbacks.
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import Figure, TensorBoardOutputFormat
+
+from sb3_mapd.mapd.features import as_tensor
+from sb3_mapd.mapd.info_features import FeatureFn, InfoFeature
+from sb3_mapd.mapd.measure import MAPDConfig, MAPDResult, measure_customized_distance, measure_policy_distance
+from sb3_mapd.mapd.plots import plot_distance_heatmap
+from sb3_mapd.mapd.sb3_features import own_agent_features
+from sb3_mapd.ppo import MultiAgentPPO
+
+#: Default measurement interval in agent-steps (SB3 timesteps), of the order of the paper's MADPS round.
+DEFAULT_EVERY = 1_000_000
+#: Default window: the last 100 env steps of every slot (the paper's "100 steps of data").
+DEFAULT_WINDOW = 100
+#: Default number of pooled observations ``|O'|`` per measurement (a seeded random subset of the window).
+DEFAULT_N_SAMPLES = 500
+
+#: Output formats that cannot show figures.
+FIGURE_EXCLUDE = ("stdout", "log", "json", "csv")
+
+FeaturesFn = Callable[[np.ndarray], Any]
+
+
+@dataclass
+class MAPDRecord:
+    """One measurement of the callback.
+
+    :param timestep: the model's ``num_timesteps`` (agent-steps) at the measurement
+    :param matrix: distances ``[N, N]``
+    :param mean_distance: mean over ordered pairs ``i ≠ j``
+    :param same_group_mean: mean over pairs ``i ≠ j`` of the same group (NaN without groups or such pairs)
+    :param cross_group_mean: mean over pairs of different groups (NaN without groups or such pairs)
+    :param seconds: wall time of the measurement
+    """
+
+    timestep: int
+    matrix: np.ndarray
+    mean_distance: float
+    same_group_mean: float = float("nan")
+    cross_group_mean: float = float("nan")
+    seconds: float = 0.0
+
+
+def group_means(matrix: np.ndarray, groups: np.ndarray | None) -> tuple[float, float]:
+    """Mean distance over same-group and over cross-group pairs.
+
+    :param matrix: distances ``[N, N]``
+    :param groups: group of each agent ``[N]``, or ``None``
+    :return: ``(same_group_mean, cross_group_mean)``; NaN where there is no such pair
+    """
+    if groups is None:
+        return float("nan"), float("nan")
+    groups = np.asarray(groups)
+    same = groups[:, None] == groups[None, :]  # [N, N]
+    off_diagonal = ~np.eye(len(groups), dtype=bool)  # [N, N]
+    within, across = matrix[same & off_diagonal], matrix[~same]
+    return (float(within.mean()) if within.size else float("nan"), float(across.mean()) if across.size else float("nan"))
+
+
+class MAPDCallback(BaseCallback):
+    """Measure the ``N × N`` multi-agent policy distance matrix periodically during training.
+
+    :param every: measure at the end of the first rollout after every ``every`` agent-steps (> 0)
+    :param window: env steps of every slot kept for the measurement (> 0)
+    :param n_samples: size of the pooled observation set ``O'``, a random subset of the window's ``window × S``
+        observations (all of them when fewer); ``None`` uses all
+    :param config: CVAE and distance settings (:class:`~sb3_mapd.mapd.MAPDConfig`); the paper's by default
+    :param customized: ``None`` for normal MAPD, an ``infos`` key (e.g. ``"landmark_distances"``) or a function
+        ``fn(info_of_slot, agent) -> array`` for customized MAPD with ``c^{t+1}`` as the decoder target
+    :param feature_index: entries of the ``infos`` array to keep (e.g. ``0`` for the distance to landmark 0)
+    :param by_group: keep the entry at each slot's group instead (e.g. the distance to the agent's own landmark)
+    :param features_fn: policy features of every agent on observations, ``fn(obs [M, D]) -> [N, M, P]``; defaults
+        to ``model.policy.agent_features``
+    :param groups: group of each agent ``[N]`` for the same/cross-group means; read from the env's
+        ``agent_group`` when ``None``
+    :param log_pairs: also log one scalar per unordered pair ``mapd/d_i_j`` (``N (N − 1) / 2`` scalars)
+    :param log_figure: log a heatmap figure when a TensorBoard output is configured
+    :param prefix: logger key prefix
+    :param seed: seed of the observation subsets
+    :param verbose: 1 prints one line per measurement
+    """
+
+    def __init__(
+        self,
+        every: int = DEFAULT_EVERY,
+        window: int = DEFAULT_WINDOW,
+        n_samples: int | None = DEFAULT_N_SAMPLES,
+        config: MAPDConfig | None = None,
+        customized: str | FeatureFn | None = None,
+        feature_index: int | Sequence[int] | None = None,
+        by_group: bool = False,
+        features_fn: FeaturesFn | None = None,
+        groups: Sequence[int] | np.ndarray | None = None,
+        log_pairs: bool = False,
+        log_figure: bool = True,
+        prefix: str = "mapd",
+        seed: int = 0,
+        verbose: int = 0,
+    ) -> None:
+        super().__init__(verbose)
+        self.every = _positive_int("every", every)
+        self.window = _positive_int("window", window)
+        self.n_samples = None if n_samples is None else _positive_int("n_samples", n_samples)
+        if config is not None and not isinstance(config, MAPDConfig):
+            raise ValueError(f"config={config!r}: expected a MAPDConfig or None")
+        self.config = config or MAPDConfig()
+        if customized is None and (feature_index is not None or by_group):
+            raise ValueError(f"feature_index={feature_index!r} / by_group={by_group!r} need customized= (an infos key)")
+        self.feature = None if customized is None else InfoFeature(customized, feature_index, by_group)
+        if features_fn is not None and not callable(features_fn):
+            raise ValueError(f"features_fn={features_fn!r}: expected a function obs [M, D] -> features [N, M, P]")
+        self.features_fn = features_fn
+        self.groups = None if groups is None else _int_array("groups", groups)
+        if not isinstance(prefix, str) or not prefix:
+            raise ValueError(f"prefix={prefix!r}: expected a non-empty string")
+        self.prefix = prefix
+        self.log_pairs = bool(log_pairs)
+        self.log_figure = bool(log_figure)
+        self.seed = int(seed)
+        self.history: list[MAPDRecord] = []
+        self.last_result: MAPDResult | None = None
+        self._rng = np.random.default_rng(self.seed)
+        self._last_measure_timestep = 0
+        self._pos = 0
+        self._count = 0
+
+    # -- what other callbacks read
+    @property
+    def latest(self) -> np.ndarray | None:
+        """:return: the latest distance matrix ``[N, N]`` (a copy), or ``None`` before the first measurement"""
+        return None if not self.history else self.history[-1].matrix.copy()
+
+    @property
+    def latest_timestep(self) -> int | None:
+        """:return: ``num_timesteps`` at the latest measurement, or ``None`` before the first one"""
+        return None if not self.history else self.history[-1].timestep
+
+    @property
+    def n_stored(self) -> int:
+        """:return: env steps currently held in the window"""
+        return self._count
+
+    # -- SB3 hooks
+    def _init_callback(self) -> None:
+        if not isinstance(self.model, MultiAgentPPO):
+            raise TypeError(
+                f"MAPDCallback needs a sb3_mapd.MultiAgentPPO model, got {type(self.model).__name__}: it evaluates every "
+                "agent's policy on the pooled observations"
+            )
+        self.n_agents = int(self.model.n_agents)
+        self.slot_agents = np.asarray(self.model.slot_agent_ids, dtype=np.int64)  # [S]
+        n_slots = self.slot_agents.shape[0]
+        self.obs_dim = int(np.prod(self.model.observation_space.shape))
+        if self.groups is None:
+            self.groups = _env_groups(self.training_env, self.n_agents)
+        elif self.groups.shape != (self.n_agents,):
+            raise ValueError(f"groups={self.groups.tolist()}: expected one group per agent ({self.n_agents})")
+        self.slot_groups = None if self.groups is None else self.groups[self.slot_agents]  # [S]
+        self._obs = np.zeros((self.window, n_slots, self.obs_dim), dtype=np.float32)  # [W, S, D]
+        self._custom: np.ndarray | None = None  # [W, S, C], allocated at the first step
+        self._valid = np.zeros((self.window, n_slots), dtype=bool)  # [W, S]
+        self._pos = self._count = 0
+
+    def _on_training_start(self) -> None:
+        self._last_measure_timestep = int(self.model.num_timesteps)
+
+    def _on_step(self) -> bool:
+        obs = np.asarray(self.model._last_obs, dtype=np.float32).reshape(self.slot_agents.shape[0], self.obs_dim)  # [S, D]
+        row = self._pos
+        self._obs[row] = obs
+        if self.feature is not None:
+            custom = self.feature.read(self.locals["infos"], self.slot_agents, self.slot_groups)  # [S, C]
+            if self._custom is None:
+                self._custom = np.zeros((self.window, *custom.shape), dtype=np.float32)  # [W, S, C]
+            elif custom.shape != self._custom.shape[1:]:
+                raise ValueError(f"customized feature changed shape from {self._custom.shape[1:]} to {custom.shape}")
+            self._custom[row] = custom
+            self._valid[row] = ~np.asarray(self.locals["dones"], dtype=bool)  # c^{t+1} of a reset copy is not o^t's
+        self._pos = (row + 1) % self.window
+        self._count = min(self._count + 1, self.window)
+        return True
+
+    def _on_rollout_end(self) -> None:
+        if self.num_timesteps - self._last_measure_timestep >= self.every and self._count > 0:
+            self.measure()
+
+    # -- measurement
+    def _agent_features(self, obs: np.ndarray) -> th.Tensor:
+        """Every agent's policy features on ``obs [M, D]`` → ``[N, M, P]``."""
+        if self.features_fn is None:
+            return self.model.policy.agent_features(obs)
+        features = as_tensor(self.features_fn(obs), "features_fn output")  # [N, M, P]
+        if features.dim() != 3 or features.shape[:2] != (self.n_agents, obs.shape[0]):
+            raise ValueError(f"features_fn must return [{self.n_agents}, {obs.shape[0]}, P], got {tuple(features.shape)}")
+        return features
+
+    def _own_features(self, obs: np.ndarray, agents: np.ndarray) -> th.Tensor:
+        """Each row's own agent's policy features ``[K, P]`` for ``obs [K, D]`` and ``agents [K]``."""
+        if self.features_fn is not None:
+            return self._agent_features(obs)[th.as_tensor(agents), th.arange(obs.shape[0])]  # [K, P]
+        return own_agent_features(self.model.policy, obs, agents)
+
+    def measure(self) -> MAPDResult:
+        """Measure now on the current window, record the result in :attr:`history` and log it.
+
+        :return: the full result of the measurement
+        :raises ValueError: when the window is empty (or holds no valid customized pair)
+        """
+        if self._count == 0:
+            raise ValueError("the window is empty: MAPDCallback.measure needs at least one recorded step")
+        start = time.perf_counter()
+        count, n_slots = self._count, self.slot_agents.shape[0]
+        obs = self._obs[:count].reshape(count * n_slots, self.obs_dim)  # [W·S, D]
+        keep = self._subset(obs.shape[0])
+        pooled = obs if keep is None else obs[keep]  # [M, D]
+        features = self._agent_features(pooled)  # [N, M, P]
+        if self.feature is None:
+            result = measure_policy_distance(features, pooled, self.config)
+        else:
+            valid = self._valid[:count].reshape(-1)  # [W·S]
+            if not valid.any():
+                raise ValueError("no valid (o^t, c^(t+1)) pair in the window: every recorded step ended an episode")
+            own_obs = obs[valid]  # [K, D]
+            own_agent = np.tile(self.slot_agents, count)[valid]  # [K]
+            c_next = self._custom[:count].reshape(count * n_slots, -1)[valid]  # [K, C]
+            own_features = self._own_features(own_obs, own_agent)  # [K, P]
+            result = measure_customized_distance(own_features, own_obs, own_agent, c_next, features, pooled, self.config)
+        seconds = time.perf_counter() - start
+        same, cross = group_means(result.matrix, self.groups)
+        record = MAPDRecord(int(self.num_timesteps), result.matrix, result.mean_distance, same, cross, seconds)
+        self.history.append(record)
+        self.last_result = result
+        self._last_measure_timestep = int(self.num_timesteps)
+        self._log(record)
+        return result
+
+    def _subset(self, n_obs: int) -> np.ndarray | None:
+        if self.n_samples is None or n_obs <= self.n_samples:
+            return None
+        return np.sort(self._rng.choice(n_obs, size=self.n_samples, replace=False))  # [n_samples]
+
+    def _log(self, record: MAPDRecord) -> None:
+        p = self.prefix
+        self.logger.record(f"{p}/mean_distance", record.mean_distance)
+        if self.groups is not None:
+            self.logger.record(f"{p}/same_group_mean", record.same_group_mean)
+            self.logger.record(f"{p}/cross_group_mean", record.cross_group_mean)
+        self.logger.record(f"{p}/seconds", record.seconds)
+        if self.log_pairs:
+            for i, j in zip(*np.triu_indices(self.n_agents, k=1)):
+                self.logger.record(f"{p}/d_{i}_{j}", float(record.matrix[i, j]))
+        if self.log_figure and any(isinstance(f, TensorBoardOutputFormat) for f in self.logger.output_formats):
+            title = f"{p} at {record.timestep} steps" + (f" ({self.feature.name})" if self.feature else "")
+            figure = plot_distance_heatmap(record.matrix, groups=self.groups, title=title)
+            self.logger.record(f"{p}/heatmap", Figure(figure, close=True), exclude=FIGURE_EXCLUDE)
+        if self.verbose >= 1:
+            groups = ""
+            if self.groups is not None:
+                groups = f", same {record.same_group_mean:.3f}, cross {record.cross_group_mean:.3f}"
+            print(f"{p} at {record.timestep}: mean {record.mean_distance:.3f}{groups} ({record.seconds:.2f} s)")
+
+    # -- persistence
+    def save(self, path: str | Path) -> tuple[Path, Path]:
+        """Write the history to ``<path>.npz`` and ``<path>.csv`` (a ``.npz`` / ``.csv`` suffix is replaced).
+
+        The archive holds ``timesteps [R]``, ``matrices [R, N, N]``, ``mean_distance``, ``same_group_mean``,
+        ``cross_group_mean``, ``seconds`` ``[R]`` and ``groups [N]`` (if known); the CSV one row per record and
+        ordered pair: ``timestep, agent_i, agent_j, distance``.
+
+        :param path: output path
+        :return: ``(npz_path, csv_path)``
+        """
+        base = Path(path)
+        if base.suffix in (".npz", ".csv"):
+            base = base.with_suffix("")
+        base.parent.mkdir(parents=True, exist_ok=True)
+        npz_path, csv_path = base.with_name(base.name + ".npz"), base.with_name(base.name + ".csv")
+        n = self.history[0].matrix.shape[0] if self.history else getattr(self, "n_agents", 0)
+        arrays = {
+            "timesteps": np.asarray([r.timestep for r in self.history], dtype=np.int64),
+            "matrices": np.asarray([r.matrix for r in self.history], dtype=np.float64).reshape(len(self.history), n, n),
+            "mean_distance": np.asarray([r.mean_distance for r in self.history], dtype=np.float64),
+            "same_group_mean": np.asarray([r.same_group_mean for r in self.history], dtype=np.float64),
+            "cross_group_mean": np.asarray([r.cross_group_mean for r in self.history], dtype=np.float64),
+            "seconds": np.asarray([r.seconds for r in self.history], dtype=np.float64),
+        }
+        if self.groups is not None:
+            arrays["groups"] = self.groups
+        np.savez(npz_path, **arrays)
+        with open(csv_path, "w", newline="") as handle:
+            writer = csv.writer(handle)
+            writer.writerow(["timestep", "agent_i", "agent_j", "distance"])
+            for record in self.history:
+                for (i, j), value in np.ndenumerate(record.matrix):
+                    writer.writerow([record.timestep, i, j, f"{value:.10g}"])
+        return npz_path, csv_path
+
+    @staticmethod
+    def load_history(path: str | Path) -> list[MAPDRecord]:
+        """Read a history written by :meth:`save`.
+
+        :param path: the ``.npz`` file (or its path without suffix)
+        :return: the records
+        """
+        path = Path(path)
+        if path.suffix != ".npz":
+            path = path.with_name(path.name + ".npz")
+        with np.load(path) as data:
+            return [
+                MAPDRecord(int(t), m, float(mean), float(same), float(cross), float(sec))
+                for t, m, mean, same, cross, sec in zip(
+                    data["timesteps"],
+                    data["matrices"],
+                    data["mean_distance"],
+                    data["same_group_mean"],
+                    data["cross_group_mean"],
+                    data["seconds"],
+                )
+            ]
+
+
+def _positive_int(name: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value <= 0:
+        raise ValueError(f"{name}={value!r}: expected a positive integer")
+    return int(value)
+
+
+def _int_array(name: str, value: Sequence[int] | np.ndarray) -> np.ndarray:
+    array = np.asarray(value)
+    if array.ndim != 1 or not np.issubdtype(array.dtype, np.integer):
+        raise ValueError(f"{name}={value!r}: expected a 1-D sequence of integers")
+    return array.astype(np.int64)
+
+
+def _env_groups(env: Any, n_agents: int) -> np.ndarray | None:
+    """The env's ``agent_group`` (group of each agent ``[N]``), or ``None`` when it has none."""
+    if env is None:
+        return None
+    try:
+        groups = np.asarray(env.get_attr("agent_group", indices=[0])[0])
+    except (AttributeError, NotImplementedError, IndexError, TypeError):
+        return None
+    if groups.shape != (n_agents,) or not np.issubdtype(groups.dtype, np.integer):
+        return None
+    return groups.astype(np.int64)
