@@ -13,6 +13,7 @@ from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
 from sb3_mapd.envs import colored_spread_v0, mpe2_scenario
 from sb3_mapd.envs.colored_spread_v0 import ColoredSpreadEnv
 from sb3_mapd.envs.scenarios import SCENARIOS, observation_permutations, parse_scenario
+from sb3_mapd.envs.vec import make_vec_env
 
 TOLERANCE = 1e-6
 
@@ -495,8 +496,7 @@ def test_unknown_agent_space_raises() -> None:
 
 
 def test_vectorised_through_supersuit() -> None:
-    vec = pytest.importorskip("sb3_mapd.envs.vec")
-    venv = vec.make_vec_env("30a_5c_super", n_envs=2, seed=0)
+    venv = make_vec_env("30a_5c_super", n_envs=2, seed=0)
     obs = venv.reset()
     assert obs.shape == (60, 14) and obs.dtype == np.float32
     assert venv.n_agents == 30
