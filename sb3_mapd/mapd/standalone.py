@@ -1,0 +1,238 @@
+"""Measure trained models outside training: collect a short rollout, then compute (customized) MAPD on it.
+
+Works for a :class:`~sb3_mapd.MultiAgentPPO` (any sharing scheme) and for a list of separately trained
+single-agent SB3 models, one per agent, acting in the slots of their agent::
+
+    rollout = collect_observations(model, "15a_3c", steps=100, seed=0, info_key="landmark_distances")
+    measurement = measure_trained(model, rollout)
+    measurement.result.matrix             # [N, N]
+    measurement.same_group_mean, measurement.cross_group_mean
+
+The pooled set ``O'`` is every slot's observations of the rollout (``steps × n_envs × N``), optionally a seeded
+subset of ``n_samples``; customized MAPD trains on each slot's own ``(o^t, c^{t+1})`` pairs of the rollout, the
+pairs whose step ended the episode excluded.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
+
+from sb3_mapd.envs.vec import find_multi_agent_vec_env, make_vec_env
+from sb3_mapd.mapd.callback import group_means
+from sb3_mapd.mapd.features import as_tensor
+from sb3_mapd.mapd.info_features import FeatureFn, InfoFeature
+from sb3_mapd.mapd.measure import MAPDConfig, MAPDResult, measure_customized_distance, measure_policy_distance
+from sb3_mapd.mapd.sb3_features import own_agent_features, sb3_models_features
+from sb3_mapd.ppo import MultiAgentPPO
+
+Models = MultiAgentPPO | Sequence[BaseAlgorithm]
+
+
+@dataclass
+class Rollout:
+    """Observations (and customized features) of every slot over a short rollout.
+
+    :param obs: observation every slot acted on ``[T, S, D]``
+    :param slot_agents: agent index of each slot ``[S]``
+    :param n_agents: number of agents ``N``
+    :param groups: group of each agent ``[N]`` (the env's ``agent_group``), or ``None``
+    :param custom: customized feature ``c^{t+1}`` after each step ``[T, S, C]``, or ``None``
+    :param valid: ``[T, S]`` True where ``c^{t+1}`` belongs to the episode of ``o^t``
+    """
+
+    obs: np.ndarray
+    slot_agents: np.ndarray
+    n_agents: int
+    groups: np.ndarray | None = None
+    custom: np.ndarray | None = None
+    valid: np.ndarray | None = None
+
+    @property
+    def pooled_obs(self) -> np.ndarray:
+        """:return: all observations of the rollout ``[T·S, D]`` (the pooled set ``O'``)"""
+        return self.obs.reshape(-1, self.obs.shape[-1])
+
+
+@dataclass
+class Measurement:
+    """A (customized) MAPD measurement of trained models.
+
+    :param result: the MAPD result (matrix ``[N, N]``, diagnostics)
+    :param groups: group of each agent ``[N]`` or ``None``
+    :param same_group_mean: mean distance over same-group pairs ``i ≠ j`` (NaN without groups)
+    :param cross_group_mean: mean distance over cross-group pairs (NaN without groups)
+    """
+
+    result: MAPDResult
+    groups: np.ndarray | None
+    same_group_mean: float
+    cross_group_mean: float
+
+    @property
+    def ratio(self) -> float:
+        """:return: ``cross_group_mean / same_group_mean`` (NaN without groups, inf if the same-group mean is 0)"""
+        if not np.isfinite(self.same_group_mean) or not np.isfinite(self.cross_group_mean):
+            return float("nan")
+        return float("inf") if self.same_group_mean == 0 else self.cross_group_mean / self.same_group_mean
+
+
+def _n_agents(model: Models) -> int:
+    if isinstance(model, MultiAgentPPO):
+        return int(model.n_agents)
+    if isinstance(model, Sequence) and not isinstance(model, str | bytes):
+        if len(model) == 0:
+            raise ValueError("model: got an empty list, expected one SB3 model per agent")
+        return len(model)
+    raise ValueError(f"model is a {type(model).__name__}: expected a MultiAgentPPO or a list of SB3 models, one per agent")
+
+
+def features_function(model: Models) -> Any:
+    """Every agent's policy features on shared observations.
+
+    :param model: a :class:`~sb3_mapd.MultiAgentPPO` or a list of SB3 models, one per agent
+    :return: ``fn(obs [M, D]) -> [N, M, P]``
+    """
+    if isinstance(model, MultiAgentPPO):
+        return model.policy.agent_features
+    _n_agents(model)
+    return sb3_models_features(list(model))
+
+
+def _act(model: Models, obs: np.ndarray, slot_agents: np.ndarray, deterministic: bool) -> np.ndarray:
+    """Actions of every slot ``[S, ...]`` for observations ``[S, D]``."""
+    if isinstance(model, MultiAgentPPO):
+        actions, _ = model.predict(obs, deterministic=deterministic, agent_ids=slot_agents)
+        return actions
+    per_agent = [
+        model[agent].predict(obs[slot_agents == agent], deterministic=deterministic)[0] for agent in range(len(model))
+    ]
+    actions = np.empty((obs.shape[0], *np.shape(per_agent[0])[1:]), dtype=np.asarray(per_agent[0]).dtype)
+    for agent, agent_actions in enumerate(per_agent):
+        actions[slot_agents == agent] = agent_actions
+    return actions
+
+
+def collect_observations(
+    model: Models,
+    env_name: str,
+    steps: int = 100,
+    seed: int = 0,
+    n_envs: int = 8,
+    info_key: str | FeatureFn | None = None,
+    feature_index: int | Sequence[int] | None = None,
+    by_group: bool = False,
+    deterministic: bool = False,
+    **env_kwargs: Any,
+) -> Rollout:
+    """Run the model in a fresh vec env and record what every slot observed.
+
+    :param model: a :class:`~sb3_mapd.MultiAgentPPO` or a list of SB3 models, one per agent
+    :param env_name: scenario name (e.g. ``"15a_3c"``) or anything :func:`~sb3_mapd.make_vec_env` accepts
+    :param steps: env steps to run (> 0); the rollout holds ``steps × n_envs × N`` observations
+    :param seed: seed of the env copies
+    :param n_envs: env copies
+    :param info_key: also record a customized feature: an ``infos`` key or ``fn(info, agent) -> array``
+    :param feature_index: entries of the ``infos`` array to keep
+    :param by_group: keep the entry at each agent's group (e.g. the distance to its own landmark)
+    :param deterministic: act greedily instead of sampling
+    :param env_kwargs: passed to the env (e.g. ``continuous_actions=True``)
+    :return: the rollout
+    :raises ValueError: on ``steps <= 0`` or an env whose agent count differs from the model's
+    """
+    if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps <= 0:
+        raise ValueError(f"steps={steps!r}: expected a positive integer")
+    if info_key is None and (feature_index is not None or by_group):
+        raise ValueError("feature_index / by_group select entries of a customized feature: pass info_key")
+    feature = None if info_key is None else InfoFeature(info_key, feature_index, by_group)
+    n_agents = _n_agents(model)
+    venv = make_vec_env(env_name, n_envs=n_envs, seed=seed, monitor=False, **env_kwargs)
+    try:
+        inner = find_multi_agent_vec_env(venv)
+        if inner.n_agents != n_agents:
+            raise ValueError(f"the env {env_name!r} has {inner.n_agents} agents but the model has {n_agents}")
+        slot_agents = inner.agent_ids.copy()  # [S]
+        groups = _groups(venv, n_agents)
+        slot_groups = None if groups is None else groups[slot_agents]  # [S]
+        obs = np.asarray(venv.reset(), dtype=np.float32)  # [S, D]
+        all_obs = np.empty((steps, *obs.shape), dtype=np.float32)  # [T, S, D]
+        custom_rows: list[np.ndarray] = []
+        valid = np.ones((steps, obs.shape[0]), dtype=bool)  # [T, S]
+        for t in range(steps):
+            all_obs[t] = obs
+            obs, _, dones, infos = venv.step(_act(model, obs, slot_agents, deterministic))
+            if feature is not None:
+                custom_rows.append(feature.read(infos, slot_agents, slot_groups))  # [S, C]
+                valid[t] = ~np.asarray(dones, dtype=bool)
+    finally:
+        venv.close()
+    custom = np.stack(custom_rows) if feature is not None else None  # [T, S, C]
+    return Rollout(all_obs, slot_agents, n_agents, groups, custom, valid if feature is not None else None)
+
+
+def _groups(venv: Any, n_agents: int) -> np.ndarray | None:
+    try:
+        groups = np.asarray(venv.get_attr("agent_group", indices=[0])[0])
+    except (AttributeError, NotImplementedError, IndexError, TypeError):
+        return None
+    return groups.astype(np.int64) if groups.shape == (n_agents,) else None
+
+
+def measure_trained(
+    model: Models,
+    data: Rollout | np.ndarray | th.Tensor,
+    config: MAPDConfig | None = None,
+    n_samples: int | None = None,
+    groups: Sequence[int] | np.ndarray | None = None,
+    seed: int = 0,
+) -> Measurement:
+    """MAPD (or customized MAPD, when the rollout holds a customized feature) of trained models.
+
+    :param model: a :class:`~sb3_mapd.MultiAgentPPO` or a list of SB3 models, one per agent
+    :param data: a :class:`Rollout` from :func:`collect_observations`, or pooled observations ``[M, D]``
+    :param config: CVAE and distance settings; the paper's by default
+    :param n_samples: use a seeded random subset of this many pooled observations (all if ``None`` or fewer)
+    :param groups: group of each agent ``[N]``; defaults to the rollout's
+    :param seed: seed of the observation subset
+    :return: the measurement
+    """
+    n_agents = _n_agents(model)
+    rollout = data if isinstance(data, Rollout) else None
+    pooled = rollout.pooled_obs if rollout is not None else as_tensor(data, "obs").numpy()  # [M, D]
+    if pooled.ndim != 2 or pooled.shape[0] == 0:
+        raise ValueError(f"observations must have shape [M, D] with M > 0, got {tuple(pooled.shape)}")
+    if n_samples is not None and pooled.shape[0] > n_samples:
+        keep = np.sort(np.random.default_rng(seed).choice(pooled.shape[0], size=n_samples, replace=False))
+        pooled_subset = pooled[keep]  # [n_samples, D]
+    else:
+        pooled_subset = pooled
+    features = features_function(model)(pooled_subset)  # [N, M, P]
+    if rollout is not None and rollout.custom is not None:
+        valid = rollout.valid.reshape(-1)  # [T·S]
+        own_obs = pooled[valid]  # [K, D]
+        own_agent = np.tile(rollout.slot_agents, rollout.obs.shape[0])[valid]  # [K]
+        c_next = rollout.custom.reshape(-1, rollout.custom.shape[-1])[valid]  # [K, C]
+        own_features = _own_features(model, own_obs, own_agent)  # [K, P]
+        result = measure_customized_distance(own_features, own_obs, own_agent, c_next, features, pooled_subset, config)
+    else:
+        result = measure_policy_distance(features, pooled_subset, config)
+    if groups is not None:
+        group_ids = np.asarray(groups, dtype=np.int64)
+        if group_ids.shape != (n_agents,):
+            raise ValueError(f"groups={np.asarray(groups).tolist()}: expected one group per agent ({n_agents})")
+    else:
+        group_ids = rollout.groups if rollout is not None else None
+    same, cross = group_means(result.matrix, group_ids)
+    return Measurement(result, group_ids, same, cross)
+
+
+def _own_features(model: Models, obs: np.ndarray, agents: np.ndarray) -> th.Tensor:
+    if isinstance(model, MultiAgentPPO):
+        return own_agent_features(model.policy, obs, agents)  # [K, P]
+    per_agent = sb3_models_features(list(model))(obs)  # [N, K, P]
+    return per_agent[th.as_tensor(agents), th.arange(obs.shape[0])]  # [K, P]
