@@ -1,0 +1,138 @@
+"""``python -m sb3_mapd measure``: policy distances of a trained model on a short rollout.
+
+Writes the heatmap (``--out``), a dendrogram next to it (``<stem>_dendrogram.png``) and the matrix
+(``<stem>.npz``, ``<stem>.csv``), and prints the mean same-group and cross-group distances.
+"""
+
+from __future__ import annotations
+
+import argparse
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.save_util import load_from_zip_file
+
+from sb3_mapd.envs.scenarios import parse_scenario
+from sb3_mapd.mapd.plots import cluster_agents, plot_dendrogram, plot_distance_heatmap
+from sb3_mapd.mapd.standalone import collect_observations, measure_trained
+from sb3_mapd.policies.policy import MultiAgentPolicy
+from sb3_mapd.ppo import MultiAgentPPO
+from sb3_mapd.zoo import ConfigError
+
+DEFAULT_STEPS = 100
+DEFAULT_ENV = "15a_3c"
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("measure", help="measure the policy distances of a trained model (MAPD)")
+    parser.add_argument("model", help="a model saved by MultiAgentPPO.save (model.zip)")
+    parser.add_argument("--env", default=DEFAULT_ENV, help=f"scenario to collect observations on (default {DEFAULT_ENV})")
+    parser.add_argument("--steps", type=int, default=DEFAULT_STEPS, help=f"env steps of data (default {DEFAULT_STEPS})")
+    parser.add_argument("--n-envs", type=int, default=8, help="env copies run in parallel (default 8)")
+    parser.add_argument("--out", default="distances.png", help="heatmap PNG; the other outputs are written next to it")
+    parser.add_argument("--customized", default=None, metavar="INFOS_KEY", help="customized MAPD on this infos key")
+    parser.add_argument("--feature-index", type=int, nargs="+", default=None, help="entries of the customized feature")
+    parser.add_argument("--own-group", action="store_true", help="customized entry at each agent's group (own landmark)")
+    parser.add_argument("--n-samples", type=int, default=None, help="pooled observations to use (default: all)")
+    parser.add_argument("--deterministic", action="store_true", help="act greedily while collecting")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (small MLPs run fastest on one)")
+    parser.set_defaults(run=run)
+
+
+def load_model(path: str | Path) -> MultiAgentPPO:
+    """Load a saved :class:`~sb3_mapd.MultiAgentPPO`, with one-line errors for the user.
+
+    :param path: the ``.zip`` file
+    :return: the model
+    :raises ConfigError: if the file is missing, unreadable, or not a saved sb3_mapd model
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"model file {str(path)!r} does not exist")
+    try:
+        data, _, _ = load_from_zip_file(path, device="cpu")
+    except (zipfile.BadZipFile, ValueError, KeyError, OSError, EOFError) as error:
+        raise ConfigError(f"{str(path)!r} is not a saved sb3_mapd model: {error}") from None
+    policy_class = (data or {}).get("policy_class")
+    if not (isinstance(policy_class, type) and issubclass(policy_class, MultiAgentPolicy)):
+        name = getattr(policy_class, "__name__", repr(policy_class))
+        raise ConfigError(f"{str(path)!r} is not a saved sb3_mapd model (its policy is {name}, not MultiAgentPolicy)")
+    try:
+        return MultiAgentPPO.load(path, device="cpu")
+    except (ValueError, TypeError, KeyError, RuntimeError) as error:
+        raise ConfigError(f"cannot load {str(path)!r} as a MultiAgentPPO: {error}") from None
+
+
+def _check_args(args: argparse.Namespace) -> None:
+    try:
+        parse_scenario(args.env)
+    except ValueError as error:
+        raise ConfigError(str(error)) from None
+    for name in ("steps", "n_envs", "threads"):
+        if getattr(args, name) <= 0:
+            raise ConfigError(f"--{name.replace('_', '-')}={getattr(args, name)}: expected a positive integer")
+    if args.n_samples is not None and args.n_samples <= 0:
+        raise ConfigError(f"--n-samples={args.n_samples}: expected a positive integer")
+    if args.customized is None and (args.feature_index is not None or args.own_group):
+        raise ConfigError("--feature-index / --own-group select entries of a customized feature: pass --customized")
+    if args.feature_index is not None and args.own_group:
+        raise ConfigError("--feature-index and --own-group both select entries: pass one of them")
+    if Path(args.out).suffix.lower() != ".png":
+        raise ConfigError(f"--out={args.out!r}: expected a .png path")
+
+
+def run(args: argparse.Namespace) -> int:
+    _check_args(args)
+    th.set_num_threads(args.threads)
+    model = load_model(args.model)
+    try:
+        rollout = collect_observations(
+            model,
+            args.env,
+            steps=args.steps,
+            seed=args.seed,
+            n_envs=args.n_envs,
+            info_key=args.customized,
+            feature_index=args.feature_index,
+            by_group=args.own_group,
+            deterministic=args.deterministic,
+        )
+        if rollout.obs.shape[-1] != int(np.prod(model.observation_space.shape)):
+            raise ValueError(
+                f"the env {args.env!r} gives observations of size {rollout.obs.shape[-1]}, the model expects "
+                f"{model.observation_space.shape}"
+            )
+        measurement = measure_trained(model, rollout, n_samples=args.n_samples, seed=args.seed)
+    except ValueError as error:
+        raise ConfigError(str(error)) from None
+
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    stem = out.with_suffix("")
+    result, groups = measurement.result, measurement.groups
+    kind = f"customized MAPD ({args.customized})" if args.customized else "MAPD"
+    title = f"{kind} on {args.env}, {args.steps} steps"
+    plot_distance_heatmap(result.matrix, groups=groups, title=title).savefig(out, dpi=120)
+    dendrogram_path = stem.with_name(stem.name + "_dendrogram.png")
+    plot_dendrogram(result.matrix).savefig(dendrogram_path, dpi=120)
+    npz_path, csv_path = stem.with_name(stem.name + ".npz"), stem.with_name(stem.name + ".csv")
+    result.save_npz(npz_path)
+    result.to_csv(csv_path)
+
+    n_agents = result.n_agents
+    print(f"{kind} of {n_agents} agents on {args.env}: {result.n_samples} pooled observations ({args.steps} steps)")
+    print(f"  mean distance        {result.mean_distance:.4f}")
+    if groups is not None:
+        print(f"  same-group mean      {measurement.same_group_mean:.4f}")
+        print(f"  cross-group mean     {measurement.cross_group_mean:.4f}")
+        print(f"  cross / same         {measurement.ratio:.2f}")
+        n_groups = int(np.unique(groups).size)
+        if 1 < n_groups <= n_agents:
+            clusters = cluster_agents(result.matrix, n_groups)
+            print(f"  average-linkage clusters ({n_groups}): {clusters.tolist()}  (groups: {groups.tolist()})")
+    for path in (out, dendrogram_path, npz_path, csv_path):
+        print(f"wrote {path}")
+    return 0
