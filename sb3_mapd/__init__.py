@@ -1,9 +1,24 @@
 """sb3_mapd: multi-agent policy distance (MAPD) and dynamic parameter sharing (MADPS) for Stable-Baselines3."""
 
 from sb3_mapd.envs.vec import MultiAgentVecEnv, make_vec_env
+from sb3_mapd.madps.callback import MADPSCallback
+from sb3_mapd.mapd.callback import MAPDCallback
+from sb3_mapd.mapd.measure import MAPDConfig, MAPDResult, measure_customized_distance, measure_policy_distance
 from sb3_mapd.policies.policy import MultiAgentPolicy
 from sb3_mapd.ppo import MultiAgentPPO
 
 __version__ = "0.1.0"
 
-__all__ = ["MultiAgentPPO", "MultiAgentPolicy", "MultiAgentVecEnv", "make_vec_env", "__version__"]
+__all__ = [
+    "MADPSCallback",
+    "MAPDCallback",
+    "MAPDConfig",
+    "MAPDResult",
+    "MultiAgentPPO",
+    "MultiAgentPolicy",
+    "MultiAgentVecEnv",
+    "__version__",
+    "make_vec_env",
+    "measure_customized_distance",
+    "measure_policy_distance",
+]

@@ -1,5 +1,15 @@
-"""Multi-agent dynamic parameter sharing (MADPS): the fusion / division rule on policy distances."""
+"""Multi-agent dynamic parameter sharing (MADPS): the fusion / division rule on policy distances and its callback."""
 
+from sb3_mapd.madps.callback import MADPSCallback, MADPSRecord
+from sb3_mapd.madps.plots import plot_sharing_timeline
 from sb3_mapd.madps.rule import SharingDecision, SharingOperation, SharingThresholds, apply_sharing_rule
 
-__all__ = ["SharingDecision", "SharingOperation", "SharingThresholds", "apply_sharing_rule"]
+__all__ = [
+    "MADPSCallback",
+    "MADPSRecord",
+    "SharingDecision",
+    "SharingOperation",
+    "SharingThresholds",
+    "apply_sharing_rule",
+    "plot_sharing_timeline",
+]

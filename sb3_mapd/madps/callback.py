@@ -1,0 +1,201 @@
+"""``MADPSCallback``: multi-agent dynamic parameter sharing during SB3 training (§5.1 of the paper).
+
+Every ``every`` agent-steps a *round* takes the latest MAPD matrix and applies the fusion / division rule of
+:func:`sb3_mapd.madps.apply_sharing_rule` to the shallow and deep groups of ``model.policy.sharing``: a
+shared shallow copy is divided when two of its agents are farther apart than ``epsilon2`` (the leaver's new
+copy starts from the parameters and optimizer moments of the one it leaves), agents on different shallow
+copies are fused below ``epsilon1``, deep copies below ``epsilon0``; at most one change per agent per round.
+The critic follows the deep group (the policy's ``critic_follows``).
+
+**Timing.** A round runs at the start of a rollout, so the policy never changes in the middle of the data PPO
+trains on: the rollout after a round is collected and trained with the new structure. The distance matrix is
+measured right then on the MAPD window (the last ``window`` env steps of every slot), with the current policy.
+
+**Initial scheme.** MADPS restructures whatever sharing the model starts with: ``sharing="madps"`` (shallow
+shared, deep independent, the paper's choice), ``"fps"`` (fully shared), ``"nps"`` (independent) or ``"seps"``
+(the SePS grouping).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.figure import Figure
+from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_mapd.madps.plots import plot_sharing_timeline
+from sb3_mapd.madps.rule import SharingOperation, SharingThresholds, apply_sharing_rule
+from sb3_mapd.mapd.callback import MAPDCallback
+from sb3_mapd.ppo import MultiAgentPPO
+
+#: Default round interval in agent-steps (SB3 timesteps).
+DEFAULT_EVERY = 200_000
+
+
+@dataclass
+class MADPSRecord:
+    """One round of MADPS.
+
+    :param timestep: ``num_timesteps`` at the round.
+    :param matrix: the distances the rule saw ``[N, N]``.
+    :param shallow: shallow assignment after the round ``[N]``.
+    :param deep: deep assignment after the round ``[N]``.
+    :param operations: what the round changed, in order.
+    """
+
+    timestep: int
+    matrix: np.ndarray
+    shallow: np.ndarray
+    deep: np.ndarray
+    operations: tuple[SharingOperation, ...]
+
+    @property
+    def mean_distance(self) -> float:
+        n = self.matrix.shape[0]
+        return float(self.matrix.sum() / max(n * (n - 1), 1))
+
+
+class MADPSCallback(BaseCallback):
+    """Fuse and divide layer-group copies of a :class:`sb3_mapd.MultiAgentPPO` as policy distances cross thresholds.
+
+    :param epsilon: the shallow fusion threshold ``epsilon1`` (the paper's single hyperparameter).
+    :param epsilon2: shallow division threshold; default ``2 * epsilon``. Must be ``>= 2 * epsilon``: see
+        :class:`sb3_mapd.madps.SharingThresholds` for why the triangle inequality demands it.
+    :param epsilon0: deep fusion threshold; default ``epsilon / 2``.
+    :param every: agent-steps between rounds (> 0).
+    :param warmup: no round before this many agent-steps (>= 0): with ``init="same"`` every independent copy
+        starts identical (distance 0), so a round before the policies have diverged fuses them all.
+    :param mapd: a :class:`sb3_mapd.MAPDCallback` (also passed to ``learn``) whose window and latest matrix the
+        rounds use; ``None`` builds an internal one from ``mapd_kwargs``.
+    :param mapd_kwargs: arguments of the internal MAPD callback (``window``, ``n_samples``, ``config``, ...).
+    :param verbose: 1 prints one line per round.
+    """
+
+    def __init__(
+        self,
+        epsilon: float = 0.5,
+        epsilon2: float | None = None,
+        epsilon0: float | None = None,
+        every: int = DEFAULT_EVERY,
+        warmup: int = 0,
+        mapd: MAPDCallback | None = None,
+        mapd_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+    ):
+        super().__init__(verbose)
+        self.thresholds = SharingThresholds(epsilon, epsilon2, epsilon0)
+        if isinstance(every, bool) or not isinstance(every, int | np.integer) or every <= 0:
+            raise ValueError(f"every={every!r}: expected a positive number of agent-steps")
+        self.every = int(every)
+        if isinstance(warmup, bool) or not isinstance(warmup, int | np.integer) or warmup < 0:
+            raise ValueError(f"warmup={warmup!r}: expected a non-negative number of agent-steps")
+        self.warmup = int(warmup)
+        if mapd is not None and not isinstance(mapd, MAPDCallback):
+            raise ValueError(f"mapd={mapd!r}: expected a MAPDCallback or None")
+        if mapd is not None and mapd_kwargs:
+            raise ValueError("pass either mapd= or mapd_kwargs=, not both")
+        self._owns_mapd = mapd is None
+        # the internal measurement runs only when a round asks for it
+        self.mapd = mapd if mapd is not None else MAPDCallback(**{**(mapd_kwargs or {}), "every": 2**62, "log_figure": False})
+        self.history: list[MADPSRecord] = []
+        self._last_round = 0
+
+    # -- SB3 hooks
+    def _init_callback(self) -> None:
+        if not isinstance(self.model, MultiAgentPPO):
+            raise TypeError(
+                f"MADPSCallback needs a sb3_mapd.MultiAgentPPO model, got {type(self.model).__name__}: it restructures "
+                "the per-agent layer groups of MultiAgentPolicy"
+            )
+        if self._owns_mapd:
+            self.mapd.init_callback(self.model)
+
+    def _on_training_start(self) -> None:
+        if not self._owns_mapd and getattr(self.mapd, "model", None) is not self.model:
+            raise ValueError("the MAPDCallback given to MADPSCallback must also be passed to learn(), before it")
+        if self._owns_mapd:
+            self.mapd.on_training_start(self.locals, self.globals)
+        self._last_round = int(self.model.num_timesteps)
+        self._log_structure()
+
+    def _on_step(self) -> bool:
+        if self._owns_mapd:
+            self.mapd.update_locals(self.locals)
+            self.mapd.on_step()
+        return True
+
+    def _on_rollout_start(self) -> None:
+        due = self.num_timesteps - self._last_round >= self.every and self.num_timesteps >= self.warmup
+        if due and self.mapd.n_stored > 0:
+            self.run_round()
+
+    # -- a round
+    def run_round(self) -> MADPSRecord:
+        """Measure (or reuse a fresh measurement), apply the rule to the policy, record and log the round."""
+        fresh = self.mapd.latest_timestep is not None and self.mapd.latest_timestep > self._last_round
+        matrix = self.mapd.latest if fresh else self.mapd.measure().matrix  # [N, N]
+        sharing = self.model.policy.sharing
+        decision = apply_sharing_rule(matrix, sharing.shallow, sharing.deep, self.thresholds)
+        for operation in decision.operations:
+            if operation.kind == "divide":
+                new_copy = sharing.divide(operation.group, operation.agent)
+                if new_copy != operation.copy:
+                    raise RuntimeError(f"division gave copy {new_copy}, the rule planned {operation.copy}")
+            else:
+                sharing.fuse(operation.group, operation.agent, operation.copy)
+        if not (np.array_equal(sharing.shallow, decision.shallow) and np.array_equal(sharing.deep, decision.deep)):
+            raise RuntimeError("the policy's sharing does not match the rule's decision after applying it")
+        record = MADPSRecord(int(self.num_timesteps), matrix, sharing.shallow, sharing.deep, decision.operations)
+        self.history.append(record)
+        self._last_round = int(self.num_timesteps)
+        self._log_structure(record)
+        return record
+
+    def _log_structure(self, record: MADPSRecord | None = None) -> None:
+        sharing = self.model.policy.sharing
+        self.logger.record("madps/shallow_copies", sharing.n_copies("shallow"))
+        self.logger.record("madps/deep_copies", sharing.n_copies("deep"))
+        self.logger.record("madps/shallow_assignment", " ".join(map(str, sharing.shallow)), exclude=("tensorboard",))
+        self.logger.record("madps/deep_assignment", " ".join(map(str, sharing.deep)), exclude=("tensorboard",))
+        if record is not None:
+            self.logger.record("madps/changes", len(record.operations))
+            self.logger.record("madps/mean_distance", record.mean_distance)
+            if self.verbose >= 1:
+                print(
+                    f"MADPS round at {record.timestep}: mean distance {record.mean_distance:.3f}, "
+                    f"{len(record.operations)} changes, shallow {sharing.shallow.tolist()}, deep {sharing.deep.tolist()}"
+                )
+
+    # -- persistence
+    def save(self, path: str | Path) -> Path:
+        """Write the rounds to ``<path>.npz``: ``timesteps [R]``, ``matrices [R, N, N]``, ``shallow [R, N]``,
+        ``deep [R, N]``, ``changes [R]``."""
+        path = Path(path)
+        path = path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        n = self.model.n_agents if self.model is not None else 0
+        rounds = len(self.history)
+        np.savez(
+            path,
+            timesteps=np.asarray([r.timestep for r in self.history], dtype=np.int64),
+            matrices=np.asarray([r.matrix for r in self.history], dtype=np.float64).reshape(rounds, n, n),
+            shallow=np.asarray([r.shallow for r in self.history], dtype=np.int64).reshape(rounds, n),
+            deep=np.asarray([r.deep for r in self.history], dtype=np.int64).reshape(rounds, n),
+            changes=np.asarray([len(r.operations) for r in self.history], dtype=np.int64),
+        )
+        return path
+
+    def plot(self, groups: np.ndarray | None = None) -> Figure:
+        """The sharing timeline of the rounds so far (:func:`sb3_mapd.madps.plots.plot_sharing_timeline`)."""
+        if not self.history:
+            raise ValueError("no MADPS round yet: nothing to plot")
+        return plot_sharing_timeline(
+            [r.timestep for r in self.history],
+            np.stack([r.shallow for r in self.history]),
+            np.stack([r.deep for r in self.history]),
+            [r.mean_distance for r in self.history],
+            groups=self.mapd.groups if groups is None else groups,
+        )

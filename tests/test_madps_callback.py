@@ -1,0 +1,112 @@
+"""MADPSCallback on MultiAgentPPO: rounds restructure the policy, history and plots, bad input."""
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3 import PPO
+
+from sb3_mapd import MADPSCallback, MAPDCallback, MultiAgentPPO, make_vec_env
+from sb3_mapd.mapd import CVAEConfig, MAPDConfig
+
+SMALL = {"n_steps": 8, "batch_size": 96, "n_epochs": 1}
+ROLLOUT = 8 * 12  # agent-steps of one rollout: 8 steps x 2 copies x 6 agents
+FAST_MAPD = {"window": 8, "n_samples": 64, "config": MAPDConfig(cvae=CVAEConfig(epochs=2))}
+
+
+def two_identical_groups_model() -> MultiAgentPPO:
+    """Shallow shared; deep copies 0-2 identical to copy 0 and 3-5 identical to copy 3; learning frozen (lr 0)."""
+    env = make_vec_env("6a_2c", n_envs=2, seed=0)
+    model = MultiAgentPPO(env=env, sharing="madps", init="different", learning_rate=0.0, seed=0, **SMALL)
+    deep = model.policy.groups["deep"]
+    with th.no_grad():
+        for parameter in deep.parameters():
+            parameter[1:3] = parameter[0]
+            parameter[4:6] = parameter[3]
+            parameter[3:6] += 0.5 * th.randn_like(parameter[3])  # the two groups act differently
+    return model
+
+
+def test_rounds_fuse_agents_with_identical_policies_and_keep_the_groups_apart():
+    model = two_identical_groups_model()
+    callback = MADPSCallback(epsilon=0.02, epsilon0=0.01, every=ROLLOUT, mapd_kwargs=FAST_MAPD)
+    model.learn(ROLLOUT * 12, callback=callback)
+    assert len(callback.history) >= 3
+    deep = model.policy.sharing.deep
+    assert len(set(deep[:3])) == 1 and len(set(deep[3:])) == 1 and deep[0] != deep[3]
+    assert model.policy.sharing.n_copies("deep") == 2  # fusion reduced 6 copies to 2
+    assert np.array_equal(model.policy.sharing.critic, deep)  # the critic follows the deep group
+    shallow = model.policy.sharing.shallow  # cross-group distances exceed epsilon2: the shared shallow copy is divided
+    assert len(set(shallow[:3])) == 1 and len(set(shallow[3:])) == 1 and shallow[0] != shallow[3]
+    first = callback.history[0]
+    assert first.matrix.shape == (6, 6) and first.operations
+
+
+def test_a_large_distance_divides_a_shared_shallow_copy():
+    model = two_identical_groups_model()
+    callback = MADPSCallback(epsilon=1e-4, every=ROLLOUT, mapd_kwargs=FAST_MAPD)  # every cross-group pair is > 2e-4
+    model.learn(ROLLOUT * 4, callback=callback)
+    assert model.policy.sharing.n_copies("shallow") >= 2
+    divisions = [op for record in callback.history for op in record.operations if op.kind == "divide"]
+    assert divisions and all(op.group == "shallow" for op in divisions)
+
+
+def test_history_save_plot_and_save_load_after_restructuring(tmp_path):
+    model = two_identical_groups_model()
+    callback = MADPSCallback(epsilon=0.02, epsilon0=0.01, every=ROLLOUT, mapd_kwargs=FAST_MAPD)
+    model.learn(ROLLOUT * 6, callback=callback)
+    path = callback.save(tmp_path / "madps")
+    with np.load(path) as data:
+        assert data["shallow"].shape == (len(callback.history), 6)
+        assert np.array_equal(data["deep"][-1], model.policy.sharing.deep)
+    figure = callback.plot()
+    figure.savefig(tmp_path / "timeline.png")
+    assert (tmp_path / "timeline.png").stat().st_size > 0
+    model.save(tmp_path / "model.zip")
+    loaded = MultiAgentPPO.load(tmp_path / "model.zip", env=model.env)
+    assert loaded.policy.sharing.as_dict().keys() == model.policy.sharing.as_dict().keys()
+    for group, assignment in model.policy.sharing.as_dict().items():
+        assert np.array_equal(loaded.policy.sharing.assignment(group), assignment)
+    obs = model.env.reset()
+    assert np.array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+
+
+def test_an_external_mapd_callback_is_reused_and_must_be_passed_to_learn():
+    model = two_identical_groups_model()
+    mapd = MAPDCallback(every=ROLLOUT, **FAST_MAPD)
+    madps = MADPSCallback(epsilon=0.02, epsilon0=0.01, every=ROLLOUT, mapd=mapd)
+    model.learn(ROLLOUT * 4, callback=[mapd, madps])
+    assert len(mapd.history) >= len(madps.history) >= 1
+    assert np.array_equal(madps.history[0].matrix, mapd.history[0].matrix)
+    lonely = MADPSCallback(every=ROLLOUT, mapd=MAPDCallback(every=ROLLOUT, **FAST_MAPD))
+    with pytest.raises(ValueError, match="must also be passed to learn"):
+        two_identical_groups_model().learn(2 * ROLLOUT, callback=lonely)
+
+
+def test_warmup_delays_the_first_round():
+    model = two_identical_groups_model()
+    callback = MADPSCallback(epsilon=0.02, every=ROLLOUT, warmup=ROLLOUT * 5, mapd_kwargs=FAST_MAPD)
+    model.learn(ROLLOUT * 8, callback=callback)
+    assert callback.history and callback.history[0].timestep >= ROLLOUT * 5
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"epsilon": 0.0}, "epsilon1 must be a finite number > 0"),
+        ({"epsilon": -1.0}, "epsilon1 must be a finite number > 0"),
+        ({"epsilon": 0.5, "epsilon2": 0.9}, r"epsilon2 must be >= 2 \* epsilon1"),
+        ({"epsilon0": 0.0}, "epsilon0 must be a finite number > 0"),
+        ({"every": 0}, "every=0"),
+        ({"warmup": -5}, "warmup=-5"),
+        ({"mapd": "yes"}, "expected a MAPDCallback"),
+    ],
+)
+def test_bad_arguments_raise_value_errors(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        MADPSCallback(**kwargs)
+
+
+def test_a_model_that_is_not_multi_agent_ppo_is_rejected():
+    model = PPO("MlpPolicy", make_vec_env("6a_2c", n_envs=1), n_steps=16, batch_size=48)
+    with pytest.raises(TypeError, match="needs a sb3_mapd.MultiAgentPPO"):
+        model.learn(16, callback=MADPSCallback())
