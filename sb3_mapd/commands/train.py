@@ -16,7 +16,7 @@ from sb3_mapd.evaluation import evaluate_multi_agent
 from sb3_mapd.ppo import MultiAgentPPO
 from sb3_mapd.zoo import ALGOS, ConfigError, build_run_config, parse_overrides
 
-DEFAULT_ALGO = "nps"
+DEFAULT_ALGO = "madps"
 DEFAULT_ENV = "15a_3c"
 
 

@@ -1,0 +1,38 @@
+# MADPS: starts with the shallow group shared and the deep group independent; every round measures MAPD on
+# the last 100 env steps of every slot and fuses / divides copies (epsilon1 = 0.5, epsilon2 = 1.0, epsilon0 = 0.25).
+# Budgets are agent-steps (SB3 timesteps: one per agent slot per env step).
+default: &default
+  n_envs: 8
+  n_timesteps: !!float 2e6
+  policy: MultiAgentPolicy
+  n_steps: 50
+  batch_size: 1200
+  n_epochs: 5
+  learning_rate: 0.001
+  gamma: 0.95
+  gae_lambda: 0.95
+  ent_coef: 0.01
+  clip_range: 0.2
+  init: same
+  callback:
+    - sb3_mapd.MADPSCallback:
+        epsilon: 0.5
+        every: 200000
+        warmup: 400000
+        mapd_kwargs: {window: 100, n_samples: 1000}
+  policy_kwargs: "dict(shallow_arch=[64, 64], deep_arch=[64], critic_arch=[64, 64])"
+
+15a_3c: *default
+15a_3c_shuffle: *default
+30a_3c:
+  <<: *default
+  n_timesteps: !!float 4e6
+30a_5c:
+  <<: *default
+  n_timesteps: !!float 4e6
+30a_5c_super:
+  <<: *default
+  n_timesteps: !!float 4e6
+30a_3c_shuffle:
+  <<: *default
+  n_timesteps: !!float 4e6
