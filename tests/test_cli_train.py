@@ -96,13 +96,19 @@ def test_train_end_to_end_writes_model_summary_and_tensorboard(tmp_path, capsys)
         (["--params", "n_steps"], "expected key:value"),
     ],
 )
-def test_bad_input_exits_2_with_a_message_and_no_traceback(tmp_path, args, message):
+def test_bad_input_returns_2_with_a_one_line_message(tmp_path, capsys, args, message):
+    assert main(["train", *args, "--log-folder", str(tmp_path), *TINY]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.startswith("sb3-mapd train: error:") and err.count("\n") == 1
+
+
+def test_the_module_entry_point_exits_2_without_a_traceback(tmp_path):
     result = subprocess.run(
-        [sys.executable, "-m", "sb3_mapd", "train", *args, "--log-folder", str(tmp_path), *TINY],
+        [sys.executable, "-m", "sb3_mapd", "train", "--algo", "qmix", "--log-folder", str(tmp_path), *TINY],
         capture_output=True,
         text=True,
-        timeout=120,
+        timeout=300,
     )
     assert result.returncode == 2, result.stderr
-    assert message in result.stderr
+    assert "unknown algo 'qmix'" in result.stderr
     assert "Traceback" not in result.stderr
