@@ -1,0 +1,145 @@
+"""``python -m sb3_mapd record``: one episode of a trained model on a colored spread scenario, as an animated GIF.
+
+Every agent acts with its own policy through one vectorised ``model.predict(obs_rows, agent_ids=...)`` call per
+step; the frames are the environment's ``rgb_array`` renders (agents as disks in their color, landmarks as a dot
+inside a light disk of the gathering radius), with the step and the mean return so far written in a corner.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from PIL import Image, ImageDraw, ImageFont
+
+from sb3_mapd.commands.measure import load_model
+from sb3_mapd.envs import colored_spread_v0
+from sb3_mapd.envs.scenarios import parse_scenario
+from sb3_mapd.ppo import MultiAgentPPO
+from sb3_mapd.zoo import ConfigError
+
+DEFAULT_ENV = "15a_3c"
+DEFAULT_STEPS = 50
+DEFAULT_FPS = 10
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("record", help="record one episode of a trained model as an animated GIF")
+    parser.add_argument("model", help="a model saved by MultiAgentPPO.save (model.zip)")
+    parser.add_argument("--env", default=DEFAULT_ENV, help=f"scenario to run (default {DEFAULT_ENV})")
+    parser.add_argument("--out", default="run.gif", help="the GIF to write (default run.gif)")
+    parser.add_argument("--steps", type=int, default=DEFAULT_STEPS, help=f"episode length (default {DEFAULT_STEPS})")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the starting positions (default 0)")
+    parser.add_argument("--fps", type=float, default=DEFAULT_FPS, help=f"frames per second of the GIF (default {DEFAULT_FPS})")
+    parser.add_argument("--deterministic", action="store_true", help="act greedily instead of sampling")
+    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (small MLPs run fastest on one)")
+    parser.set_defaults(run=run)
+
+
+def _check_args(args: argparse.Namespace) -> None:
+    try:
+        parse_scenario(args.env)
+    except ValueError as error:
+        raise ConfigError(str(error)) from None
+    for name in ("steps", "threads"):
+        if getattr(args, name) <= 0:
+            raise ConfigError(f"--{name}={getattr(args, name)}: expected a positive integer")
+    if not args.fps > 0:
+        raise ConfigError(f"--fps={args.fps}: expected a positive number")
+    if Path(args.out).suffix.lower() != ".gif":
+        raise ConfigError(f"--out={args.out!r}: expected a .gif path")
+
+
+def record_episode(
+    model: MultiAgentPPO, env_name: str, steps: int = DEFAULT_STEPS, seed: int = 0, deterministic: bool = False
+) -> tuple[list[np.ndarray], np.ndarray]:
+    """Run one episode of ``steps`` env steps and keep every rendered frame.
+
+    :param model: a trained :class:`~sb3_mapd.MultiAgentPPO`
+    :param env_name: colored spread scenario name (e.g. ``"15a_3c"``)
+    :param steps: episode length (the env's ``max_cycles``), > 0
+    :param seed: seed of the episode's starting state
+    :param deterministic: act with the mode of each policy
+    :return: ``steps + 1`` frames ``[H, W, 3]`` uint8 (the start and after every step), and the cumulative mean
+        per-agent return after every step ``[steps]``
+    :raises ValueError: if the env's agents or spaces do not match the model's
+    """
+    continuous = isinstance(model.action_space, spaces.Box)
+    env = colored_spread_v0.parallel_env(
+        scenario=env_name, max_cycles=steps, continuous_actions=continuous, render_mode="rgb_array"
+    )
+    try:
+        n_agents = env.max_num_agents
+        if n_agents != model.n_agents:
+            raise ValueError(f"the env {env_name!r} has {n_agents} agents but the model has {model.n_agents}")
+        obs_size = env.observation_space(env.possible_agents[0]).shape
+        if obs_size != model.observation_space.shape:
+            raise ValueError(
+                f"the env {env_name!r} gives observations of shape {obs_size}, the model expects "
+                f"{model.observation_space.shape}"
+            )
+        agent_ids = np.arange(n_agents)  # [N]
+        observations, _ = env.reset(seed=seed)
+        frames = [env.render()]
+        returns = np.zeros(n_agents)  # [N]
+        mean_returns = np.zeros(steps)  # [T]
+        for t in range(steps):
+            obs_rows = np.stack([observations[agent] for agent in env.agents])  # [N, D]
+            actions, _ = model.predict(obs_rows, deterministic=deterministic, agent_ids=agent_ids)  # [N, ...]
+            observations, rewards, _, _, _ = env.step(dict(zip(env.agents, actions)))
+            returns += np.array([rewards[agent] for agent in env.possible_agents])
+            mean_returns[t] = returns.mean()
+            frames.append(env.render())
+    finally:
+        env.close()
+    return frames, mean_returns
+
+
+def write_gif(frames: list[np.ndarray], path: str | Path, fps: float = DEFAULT_FPS, captions: list[str] | None = None) -> Path:
+    """Write frames as a looping GIF with Pillow, optionally a caption in the top-left corner of each.
+
+    :param frames: ``[H, W, 3]`` uint8 images
+    :param path: the ``.gif`` file
+    :param fps: frames per second
+    :param captions: one text per frame, or ``None``
+    :return: the path written
+    """
+    if not frames:
+        raise ValueError("no frames to write")
+    if captions is not None and len(captions) != len(frames):
+        raise ValueError(f"got {len(captions)} captions for {len(frames)} frames")
+    font = ImageFont.load_default(size=max(10, frames[0].shape[0] // 30))
+    images = []
+    for index, frame in enumerate(frames):
+        image = Image.fromarray(frame)
+        if captions is not None:
+            ImageDraw.Draw(image).text((8, 6), captions[index], fill=(40, 40, 40), font=font)
+        # an adaptive palette per frame: the renders use a handful of flat colors, so this is lossless in practice
+        images.append(image.quantize(colors=64, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    duration = max(int(round(1000.0 / fps)), 20)
+    images[0].save(path, save_all=True, append_images=images[1:], duration=duration, loop=0, optimize=True)
+    return path
+
+
+def run(args: argparse.Namespace) -> int:
+    _check_args(args)
+    th.set_num_threads(args.threads)
+    model = load_model(args.model)
+    try:
+        frames, mean_returns = record_episode(model, args.env, args.steps, args.seed, args.deterministic)
+    except ValueError as error:
+        raise ConfigError(str(error)) from None
+    captions = [f"{args.env}  step 0"] + [
+        f"{args.env}  step {t + 1}  mean return {mean_returns[t]:.1f}" for t in range(args.steps)
+    ]
+    path = write_gif(frames, args.out, args.fps, captions)
+    actions = "greedy" if args.deterministic else "sampled"
+    print(f"recorded {args.steps} steps of {args.env} (seed {args.seed}, {actions} actions)")
+    print(f"  mean episode return per agent {mean_returns[-1]:.2f}")
+    print(f"wrote {path} ({len(frames)} frames, {path.stat().st_size / 1024:.0f} KiB)")
+    return 0

@@ -1,0 +1,138 @@
+"""The ``record`` and ``compare`` subcommands: outputs, and exit code 2 with one line on bad input."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from sb3_mapd import MultiAgentPPO, make_vec_env
+from sb3_mapd.cli import main
+from sb3_mapd.commands.compare import BENCHMARK_PATH
+from sb3_mapd.commands.record import record_episode, write_gif
+
+TINY_METHODS = ["nps[n_envs=1,batch_size=750]", "fps[n_envs=1,batch_size=750]"]  # one rollout of 15a_3c: 750 agent-steps
+
+
+@pytest.fixture(scope="module")
+def model_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An untrained 6-agent model, saved: recording only needs a policy per agent."""
+    env = make_vec_env("6a_2c", n_envs=1, seed=0)
+    model = MultiAgentPPO("MultiAgentPolicy", env, sharing="nps", n_steps=8, batch_size=48, seed=0)
+    path = tmp_path_factory.mktemp("model") / "model.zip"
+    model.save(path)
+    return path
+
+
+def run_cli(*argv: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "sb3_mapd", *argv], capture_output=True, text=True, check=False)
+
+
+def test_record_writes_an_animated_gif(model_path: Path, tmp_path: Path, capsys: pytest.CaptureFixture):
+    out = tmp_path / "gifs" / "run.gif"
+    code = main(["record", str(model_path), "--env", "6a_2c", "--out", str(out), "--steps", "6", "--fps", "5"])
+    assert code == 0
+    with Image.open(out) as gif:
+        assert gif.n_frames == 7 > 1  # the start and one frame per step
+        assert gif.info["duration"] == 200 and gif.info["loop"] == 0
+        gif.seek(3)
+        assert gif.convert("RGB").size == (400, 400)
+    assert f"wrote {out}" in capsys.readouterr().out
+
+
+def test_record_episode_acts_for_every_agent_and_is_reproducible(model_path: Path):
+    model = MultiAgentPPO.load(model_path, device="cpu")
+    frames, returns = record_episode(model, "6a_2c", steps=4, seed=3, deterministic=True)
+    again, returns_again = record_episode(model, "6a_2c", steps=4, seed=3, deterministic=True)
+    assert len(frames) == 5 and frames[0].shape == (400, 400, 3) and frames[0].dtype == np.uint8
+    assert not np.array_equal(frames[0], frames[-1])  # the agents moved
+    np.testing.assert_array_equal(returns, returns_again)
+    assert all(np.array_equal(a, b) for a, b in zip(frames, again))
+
+
+def test_write_gif_checks_its_input(tmp_path: Path):
+    with pytest.raises(ValueError, match="no frames"):
+        write_gif([], tmp_path / "a.gif")
+    with pytest.raises(ValueError, match="2 captions for 1 frames"):
+        write_gif([np.zeros((8, 8, 3), dtype=np.uint8)], tmp_path / "a.gif", captions=["a", "b"])
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--env", "7a_9c"], "at least the number of colors"),
+        (["--env", "nonsense"], "unknown scenario 'nonsense'"),
+        (["--env", "15a_3c"], "has 15 agents but the model has 6"),
+        (["--steps", "0"], "--steps=0: expected a positive integer"),
+        (["--steps", "-3"], "--steps=-3: expected a positive integer"),
+        (["--fps", "0"], "--fps=0"),
+        (["--out", "run.png"], "expected a .gif path"),
+    ],
+)
+def test_record_bad_arguments_exit_2(model_path: Path, extra: list[str], message: str, capsys: pytest.CaptureFixture):
+    argv = ["record", str(model_path), "--env", "6a_2c", "--out", "run.gif", *extra]
+    assert main(argv) == 2
+    error = capsys.readouterr().err
+    assert error.startswith("sb3-mapd record: error:") and error.count("\n") == 1
+    assert re.search(message, error)
+
+
+def test_record_rejects_missing_and_foreign_files(tmp_path: Path, capsys: pytest.CaptureFixture):
+    assert main(["record", str(tmp_path / "missing.zip"), "--out", str(tmp_path / "run.gif")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    not_a_model = tmp_path / "notes.zip"
+    not_a_model.write_text("hello")
+    result = run_cli("record", str(not_a_model), "--out", str(tmp_path / "run.gif"))
+    assert result.returncode == 2
+    assert "is not a saved sb3_mapd model" in result.stderr and "Traceback" not in result.stderr
+    assert result.stderr.count("\n") == 1
+    assert not (tmp_path / "run.gif").exists()
+
+
+def test_compare_runs_the_benchmark_and_writes_its_table(tmp_path: Path):
+    assert BENCHMARK_PATH.is_file()
+    out, runs = tmp_path / "out", tmp_path / "runs"
+    argv = ["compare", "--env", "15a_3c", "--methods", *TINY_METHODS, "--seeds", "1", "--n-timesteps", "750"]
+    result = run_cli(*argv, "--eval-episodes", "1", "--jobs", "2", "--out", str(out), "--runs", str(runs))
+    assert result.returncode == 0, result.stderr
+    table = (out / "final_returns.md").read_text()
+    for method in TINY_METHODS:
+        assert f"| {method} |" in table
+    assert len(list((out / "curves").glob("*_s0.csv"))) == 2  # one learning curve per run
+    assert (out / "learning_curves.png").is_file() and (out / "final_returns.json").is_file()
+    assert f"results in {out}" in result.stdout
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--methods", "nps", "ppo"], "unknown method 'ppo'"),
+        (["--methods", "nps", "nps"], "listed twice"),
+        (["--methods", "madps[bogus=1]"], "unknown override key"),
+        (["--methods", "nps[oops]"], "is not key=value"),
+        (["--env", "6a_2c"], "scenario '6a_2c' not in config file"),
+        (["--env", "bad"], "unknown scenario 'bad'"),
+        (["--seeds", "0"], "--seeds=0: expected a positive integer"),
+        (["--n-timesteps", "-5"], "--n-timesteps=-5"),
+    ],
+)
+def test_compare_bad_arguments_exit_2_before_any_run(
+    extra: list[str], message: str, tmp_path: Path, capsys: pytest.CaptureFixture
+):
+    argv = ["compare", "--methods", "nps", "--seeds", "1", "--out", str(tmp_path / "out"), *extra]
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    assert captured.err.startswith("sb3-mapd compare: error:") and captured.err.count("\n") == 1
+    assert message in captured.err
+    assert "comparing" not in captured.out and not (tmp_path / "out").exists()
+
+
+def test_compare_bad_input_has_no_traceback_from_the_shell():
+    result = run_cli("compare", "--methods", "nps", "fps_idd", "--seeds", "1")
+    assert result.returncode == 2
+    assert "unknown method 'fps_idd'" in result.stderr and "Traceback" not in result.stderr
