@@ -56,7 +56,7 @@ def plot_sharing_timeline(
             boundaries = np.flatnonzero(np.diff(np.asarray(groups))) + 0.5
             for boundary in boundaries:
                 ax.axhline(boundary, color="white", linewidth=1.5)
-    tick_rounds = np.linspace(0, n_rounds - 1, min(n_rounds, 8)).round().astype(int)
+    tick_rounds = np.arange(0, n_rounds, -(-n_rounds // 8))  # at most 8 labels, evenly spaced rounds
     axes[-1].set_xticks(tick_rounds)
     axes[-1].set_xticklabels([f"{timesteps[r] / 1e3:.0f}k" for r in tick_rounds])
     axes[-1].set_xlabel("agent-steps at round")

@@ -110,6 +110,7 @@ def plot_dendrogram(
     labels: Sequence[str] | None = None,
     ax: Axes | None = None,
     title: str = "Average-linkage clustering of policies",
+    groups: Sequence[int] | None = None,
 ) -> Figure:
     """Dendrogram of agents from average linkage on the (symmetrised, zero-diagonal) distance matrix.
 
@@ -117,14 +118,27 @@ def plot_dendrogram(
     :param labels: agent names; default ``0 … N-1``
     :param ax: axes to draw into; a new figure is created if omitted
     :param title: axes title
+    :param groups: optional group id per agent (e.g. color); leaf labels are colored by group as in
+        :func:`plot_distance_heatmap` and the links are drawn in gray, so the only colors are the groups'
     :return: the figure
     """
     condensed = condensed_distances(matrix)
     n = np.asarray(matrix).shape[0]
     if n < 2:
         raise ValueError("A dendrogram needs at least 2 agents")
+    names = _labels(labels, n)
     fig, ax = _axes(ax, (max(4.0, 0.4 * n), 3.5))
-    dendrogram(linkage(condensed, method="average"), labels=_labels(labels, n), ax=ax, color_threshold=None)
+    if groups is None:
+        dendrogram(linkage(condensed, method="average"), labels=names, ax=ax, color_threshold=None)
+    else:
+        group_ids = np.asarray(groups)
+        if group_ids.shape != (n,):
+            raise ValueError(f"groups must hold one id per agent ({n}), got shape {group_ids.shape}")
+        _, codes = np.unique(group_ids, return_inverse=True)
+        dendrogram(linkage(condensed, method="average"), labels=names, ax=ax, link_color_func=lambda _: "#555555")
+        color_of = {name: GROUP_COLORS[code % len(GROUP_COLORS)] for name, code in zip(names, codes)}
+        for tick in ax.get_xticklabels():
+            tick.set_color(color_of.get(tick.get_text(), "black"))
     ax.set_ylabel("policy distance")
     ax.set_title(title)
     return fig
