@@ -1,0 +1,256 @@
+"""``learn()`` throughput in agent-steps per second: ``MultiAgentPPO`` vs SB3's ``PPO`` on the same vec env.
+
+Every run builds a fresh vec env (:func:`sb3_mapd.make_vec_env`, ``--n-envs`` copies of the scenario, with
+``VecMonitor``) and a fresh model with the hyperparameters of ``zoo_configs/nps.yml`` (``n_steps`` 50,
+``batch_size`` 1200, 5 epochs, lr 1e-3, gamma 0.95, ``ent_coef`` 0.01), then times ``learn(--timesteps)``:
+
+* ``nps`` / ``fps``: :class:`sb3_mapd.MultiAgentPPO` with ``sharing="nps"`` (``N`` independent copies) or ``"fps"``;
+* ``sb3``: stock ``stable_baselines3.PPO("MlpPolicy")`` with the same widths and activation
+  (``net_arch=dict(pi=[64, 64, 64], vf=[64, 64])``, ReLU): one network for every slot.
+
+Each repeat (one per seed) builds fresh models of every variant and trains them in alternation, one ``learn``
+iteration (one rollout of ``n_steps`` x slots agent-steps and one update) at a time, so a change of machine load
+hits every variant alike. A callback splits the time into rollout collection (``on_rollout_start`` to
+``on_rollout_end``, GAE included) and the rest (the PPO update, logging). Reported: median agent-steps/s over
+repeats, the median over all iterations of the per-iteration throughput ratio to SB3 (with quartiles), and
+medians over repeats of the rollout and update time ratios. ``torch.set_num_threads(--threads)`` is set first.
+
+Usage::
+
+    python benchmarks/learn_throughput.py --timesteps 90000 --seeds 0 1 2 3 4 --out benchmarks/results
+    python benchmarks/learn_throughput.py --quick
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import time
+from pathlib import Path
+from typing import Any
+
+import torch as th
+from stable_baselines3 import PPO
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+from torch import nn
+
+from sb3_mapd import MultiAgentPPO, make_vec_env
+from sb3_mapd.zoo import build_run_config
+
+VARIANTS = ("nps", "fps", "sb3")
+
+
+class PhaseTimer(BaseCallback):
+    """Wall time spent collecting rollouts and between rollouts (the update), from ``learn``'s callback hooks."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.rollout_seconds = 0.0
+        self.update_seconds = 0.0
+        self._mark = 0.0
+
+    def _on_training_start(self) -> None:
+        self._mark = time.perf_counter()
+
+    def _on_rollout_start(self) -> None:
+        now = time.perf_counter()
+        self.update_seconds += now - self._mark
+        self._mark = now
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        now = time.perf_counter()
+        self.rollout_seconds += now - self._mark
+        self._mark = now
+
+    def _on_training_end(self) -> None:
+        self.update_seconds += time.perf_counter() - self._mark
+
+
+def build_model(variant: str, scenario: str, n_envs: int, seed: int) -> BaseAlgorithm:
+    """A fresh vec env and model for one timed run.
+
+    :param variant: ``"nps"``, ``"fps"`` or ``"sb3"``.
+    :param scenario: colored spread scenario name.
+    :param n_envs: env copies.
+    :param seed: seed of the env copies and of the model.
+    """
+    config = build_run_config("nps", scenario)
+    kwargs = {key: value for key, value in config.model_kwargs.items() if key not in ("sharing", "init", "policy_kwargs")}
+    env = make_vec_env(scenario, n_envs=n_envs, seed=seed)
+    if variant == "sb3":
+        policy_kwargs = dict(net_arch=dict(pi=[64, 64, 64], vf=[64, 64]), activation_fn=nn.ReLU)
+        return PPO("MlpPolicy", env, seed=seed, policy_kwargs=policy_kwargs, **kwargs)
+    return MultiAgentPPO(
+        config.policy,
+        env,
+        sharing=variant,
+        init=config.model_kwargs.get("init", "same"),
+        policy_kwargs=config.model_kwargs.get("policy_kwargs"),
+        seed=seed,
+        **kwargs,
+    )
+
+
+def time_interleaved(
+    variants: list[str], scenario: str, n_envs: int, timesteps: int, seed: int, shift: int
+) -> tuple[dict[str, dict[str, float]], list[dict[str, float]]]:
+    """Fresh models of every variant, trained in alternation one ``learn`` iteration (one rollout and one update)
+    at a time until each did ``timesteps`` agent-steps; only ``learn`` is timed.
+
+    Alternating at this granularity means a change of machine load hits every variant alike.
+
+    :param variants: models to time.
+    :param scenario: colored spread scenario name.
+    :param n_envs: env copies.
+    :param timesteps: agent-steps per model.
+    :param seed: seed of the env copies and of the models.
+    :param shift: rotation of the variant order.
+    :return: per variant: agent-steps, total, rollout and update seconds and agent-steps per second; and per
+        iteration the seconds of each variant.
+    """
+    order = variants[shift % len(variants) :] + variants[: shift % len(variants)]
+    models = {variant: build_model(variant, scenario, n_envs, seed) for variant in order}
+    timers = {variant: PhaseTimer() for variant in order}
+    seconds = dict.fromkeys(order, 0.0)
+    iterations: list[dict[str, float]] = []
+    chunk = models[order[0]].n_steps * models[order[0]].env.num_envs
+    done = 0
+    while done < timesteps:
+        per_iteration = {}
+        for variant in order:
+            model = models[variant]
+            start = time.perf_counter()
+            model.learn(chunk, callback=timers[variant], reset_num_timesteps=done == 0)
+            per_iteration[variant] = time.perf_counter() - start
+            seconds[variant] += per_iteration[variant]
+        iterations.append(per_iteration)
+        done += chunk
+    result = {}
+    for variant in order:
+        models[variant].env.close()
+        steps = int(models[variant].num_timesteps)
+        result[variant] = {
+            "agent_steps": steps,
+            "seconds": seconds[variant],
+            "rollout_seconds": timers[variant].rollout_seconds,
+            "update_seconds": timers[variant].update_seconds,
+            "rate": steps / seconds[variant],
+        }
+    return result, iterations
+
+
+def summarise(runs: dict[str, list[dict[str, float]]], iterations: list[dict[str, float]]) -> dict[str, Any]:
+    """Medians per variant over repeats; medians over all iterations of the per-iteration throughput ratio to
+    ``sb3`` (the same agent-steps per iteration, so the inverse time ratio), and over repeats of the rollout and
+    update time ratios."""
+    summary: dict[str, Any] = {}
+    for variant, measured in runs.items():
+        summary[variant] = {
+            "median_rate": statistics.median(run["rate"] for run in measured),
+            "median_seconds": statistics.median(run["seconds"] for run in measured),
+            "median_rollout_seconds": statistics.median(run["rollout_seconds"] for run in measured),
+            "median_update_seconds": statistics.median(run["update_seconds"] for run in measured),
+            "median_rollout_share": statistics.median(run["rollout_seconds"] / run["seconds"] for run in measured),
+        }
+        if variant != "sb3" and "sb3" in runs:
+            pairs = list(zip(measured, runs["sb3"]))
+            ratios = [iteration["sb3"] / iteration[variant] for iteration in iterations]
+            summary[variant]["median_rate_ratio_to_sb3"] = statistics.median(ratios)
+            summary[variant]["rate_ratio_to_sb3_quartiles"] = statistics.quantiles(ratios, n=4) if len(ratios) > 1 else ratios
+            summary[variant]["median_run_rate_ratio_to_sb3"] = statistics.median(a["rate"] / b["rate"] for a, b in pairs)
+            summary[variant]["median_rollout_ratio_to_sb3"] = statistics.median(
+                a["rollout_seconds"] / b["rollout_seconds"] for a, b in pairs
+            )
+            summary[variant]["median_update_ratio_to_sb3"] = statistics.median(
+                a["update_seconds"] / b["update_seconds"] for a, b in pairs
+            )
+    return summary
+
+
+def markdown_table(summary: dict[str, Any], timesteps: int) -> str:
+    """:param summary: output of :func:`summarise`.
+    :param timesteps: agent-steps per run.
+    """
+    names = {"nps": "MultiAgentPPO nps", "fps": "MultiAgentPPO fps", "sb3": 'SB3 PPO("MlpPolicy")'}
+    lines = [
+        f"| model ({timesteps:,} agent-steps per run) | agent-steps/s | vs SB3 PPO | vs SB3 (quartiles) "
+        "| rollout s | update s "
+        "| rollout share | rollout time vs SB3 | update time vs SB3 |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for variant, values in summary.items():
+        ratio = values.get("median_rate_ratio_to_sb3")
+        rollout = values.get("median_rollout_ratio_to_sb3")
+        update = values.get("median_update_ratio_to_sb3")
+        quartiles = values.get("rate_ratio_to_sb3_quartiles")
+        spread = "–" if quartiles is None else f"{quartiles[0]:.2f}–{quartiles[-1]:.2f}×"
+        lines.append(
+            f"| {names[variant]} | {values['median_rate']:,.0f} | {'1' if ratio is None else f'{ratio:.2f}'}× | {spread} "
+            f"| {values['median_rollout_seconds']:.2f} | {values['median_update_seconds']:.2f} "
+            f"| {100 * values['median_rollout_share']:.0f}% | {'1' if rollout is None else f'{rollout:.2f}'}× "
+            f"| {'1' if update is None else f'{update:.2f}'}× |"
+        )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    """Run the benchmark, print the table and write the JSON results."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--timesteps", type=int, default=90_000, help="agent-steps of learn() per run")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4], help="one repeat per seed")
+    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=VARIANTS, help="models to time")
+    parser.add_argument("--scenario", default="15a_3c", help="colored spread scenario")
+    parser.add_argument("--n-envs", type=int, default=8, help="env copies")
+    parser.add_argument("--threads", type=int, default=1, help="torch.set_num_threads")
+    parser.add_argument("--out", default="benchmarks/results", help="output directory")
+    parser.add_argument("--quick", action="store_true", help="smoke check: 12k agent-steps, one seed")
+    args = parser.parse_args()
+    if args.quick:
+        args.timesteps, args.seeds = 12_000, [0]
+    th.set_num_threads(args.threads)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    load_before = os.getloadavg()
+    build_model("nps", args.scenario, args.n_envs, 0).learn(2 * args.n_envs * 50 * 15)  # warm up imports and kernels
+    runs: dict[str, list[dict[str, float]]] = {variant: [] for variant in args.variants}
+    iterations: list[dict[str, float]] = []
+    for repeat, seed in enumerate(args.seeds):
+        measured, per_iteration = time_interleaved(args.variants, args.scenario, args.n_envs, args.timesteps, seed, repeat)
+        iterations.extend(per_iteration)
+        for variant in args.variants:
+            runs[variant].append(measured[variant])
+        rates = ", ".join(f"{variant} {measured[variant]['rate']:,.0f}" for variant in args.variants)
+        print(f"seed {seed}: agent-steps/s {rates}", flush=True)
+    load_after = os.getloadavg()
+    summary = summarise(runs, iterations)
+    table = markdown_table(summary, args.timesteps)
+    print(f"torch threads: {th.get_num_threads()}")
+    print(table)
+    print(f"load average (1, 5, 15 min) before: {load_before}, after: {load_after}")
+    report = {
+        "benchmark": "learn_throughput",
+        "args": vars(args),
+        "torch_threads": th.get_num_threads(),
+        "torch": th.__version__,
+        "machine": {"cpu_count": os.cpu_count(), "processor": platform.processor(), "python": platform.python_version()},
+        "load_average_1_5_15_min": {"before": load_before, "after": load_after},
+        "runs": runs,
+        "iteration_seconds": iterations,
+        "summary": summary,
+        "table": table,
+    }
+    name = "learn_throughput_quick.json" if args.quick else "learn_throughput.json"
+    with open(out / name, "w") as file:
+        json.dump(report, file, indent=2)
+
+
+if __name__ == "__main__":
+    main()
