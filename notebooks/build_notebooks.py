@@ -215,6 +215,9 @@ print(f"SND of the team: {system_neural_diversity(probs).value:.3f}")"""
 colors, and clustering recovers the colors. In one run of 900,000 agent-steps (seed 0) we measured a mean of 0.91 \
 within colors and 2.99 across colors, and the clustering matched the colors exactly; the paper reports below 1.1 \
 and above 2.1.
+* The vanilla distances show the same blocks, less contrasted: in a run of 300,000 agent-steps (seed 0) the ratio \
+of different-color to same-color distance was 3.8 for MAPD, 2.9 for the vanilla Hellinger distance and 2.7 for the \
+vanilla Wasserstein distance.
 * The paper reports the same when every color sees its observations in a different order: try \
 `SCENARIO = "15a_3c_shuffle"`.
 * From the command line: `python -m sb3_mapd train --algo nps`, then \
@@ -425,8 +428,8 @@ class LearningCurve(BaseCallback):
 
 All three use the hyperparameters of their `zoo_configs/<algo>.yml`. MADPS starts with the shallow layers shared and \
 the deep layers independent, and runs a round of fusion and division every `every` agent-steps after a warm-up; the \
-zoo config uses `every=200000`, `warmup=400000` for 2M agent-steps, and here both scale with the budget. Each round \
-fits the conditional VAE on the last 100 env steps of every agent."""
+zoo config uses `every=200000`, `warmup=400000`; here they shrink with budgets below 2M agent-steps so that rounds \
+happen at all. Each round fits the conditional VAE on the last 100 env steps of every agent."""
         ),
         new_code_cell(
             """\
@@ -439,8 +442,8 @@ from sb3_mapd.zoo import build_run_config
 rollout_size = 8 * 50 * 15  # env copies x n_steps x agents (zoo_configs): agent-steps per rollout
 madps = MADPSCallback(
     epsilon=0.5,  # epsilon2 = 1.0, epsilon0 (deep fusion) = 0.25
-    every=max(STEPS // 10, rollout_size),
-    warmup=STEPS // 5,
+    every=min(200_000, max(STEPS // 10, rollout_size)),  # the zoo config's values from 2M agent-steps on
+    warmup=min(400_000, STEPS // 5),
     mapd_kwargs={"window": 100, "n_samples": 1000},
     verbose=1,
 )
@@ -491,7 +494,9 @@ What to look for: with `init="same"` all independent copies start identical, so 
 diverged yet sees small distances and fuses many agents; later, as the colors' policies drift apart, distances above \
 the division threshold split agents off again. Agents fused early keep training one copy and stay alike, so an early \
 fusion across colors can persist: this is why the zoo config waits 400,000 agent-steps before the first round. At \
-the default budget there are only a few rounds on nearly untrained policies, so expect fusion only."""
+the default budget there are only a few rounds on nearly untrained policies, so expect everything to fuse: MADPS \
+then trains like FPS. Rounds that come too early have the same effect at any budget, which is why the warm-up should \
+not shrink much below the zoo config's 400,000 agent-steps in real use."""
         ),
         new_code_cell(
             """\
