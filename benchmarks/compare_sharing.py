@@ -187,9 +187,9 @@ def run_one(spec: str, scenario: str, seed: int, timesteps: int | None, eval_epi
     env = make_vec_env(scenario, n_envs=config.n_envs, seed=seed, **config.env_kwargs)
     model = MultiAgentPPO(config.policy, env, seed=seed, verbose=0, **config.model_kwargs)
     monitor = ReturnMonitor()
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     model.learn(config.n_timesteps, callback=[monitor, *config.callbacks], progress_bar=False)
-    train_seconds = time.perf_counter() - start
+    train_seconds, cpu_seconds = time.perf_counter() - start, time.process_time() - cpu_start
     model.save(run_dir / "model.zip")
     with open(run_dir / "monitor.csv", "w", newline="") as handle:
         writer = csv.writer(handle)
@@ -207,6 +207,8 @@ def run_one(spec: str, scenario: str, seed: int, timesteps: int | None, eval_epi
         "n_timesteps": int(model.num_timesteps),
         "train_seconds": train_seconds,
         "agent_steps_per_second": model.num_timesteps / train_seconds,
+        "cpu_seconds": cpu_seconds,
+        "agent_steps_per_cpu_second": model.num_timesteps / cpu_seconds,
         "eval_mean_return": evaluation.mean,
         "eval_episodes": int(evaluation.episode_returns.shape[0]),
         "copies": {name: int(sharing.n_copies(name)) for name in sharing.group_names},
@@ -288,6 +290,7 @@ def last_fraction_return(curve: list[tuple[int, float, float, int]], total: int,
 def summarise(results: list[dict[str, Any]], methods: list[str]) -> list[dict[str, Any]]:
     """One table row per method."""
     fps_speed = {r["seed"]: r["agent_steps_per_second"] for r in results if r["method"] == "fps"}
+    fps_cpu = {r["seed"]: r.get("agent_steps_per_cpu_second") for r in results if r["method"] == "fps"}
     rows = []
     for method in methods:
         runs = sorted((r for r in results if r["method"] == method), key=lambda r: r["seed"])
@@ -296,6 +299,11 @@ def summarise(results: list[dict[str, Any]], methods: list[str]) -> list[dict[st
         eval_mean, eval_ci = mean_ci([r["eval_mean_return"] for r in runs])
         last_mean, last_ci = mean_ci([last_fraction_return(r["curve"], r["n_timesteps"]) for r in runs])
         ratios = [r["agent_steps_per_second"] / fps_speed[r["seed"]] for r in runs if r["seed"] in fps_speed]
+        cpu_ratios = [
+            r["agent_steps_per_cpu_second"] / fps_cpu[r["seed"]]
+            for r in runs
+            if fps_cpu.get(r["seed"]) and r.get("agent_steps_per_cpu_second")
+        ]
         row: dict[str, Any] = {
             "method": method,
             "seeds": [r["seed"] for r in runs],
@@ -307,6 +315,8 @@ def summarise(results: list[dict[str, Any]], methods: list[str]) -> list[dict[st
             "agent_steps_per_second_median": statistics.median(r["agent_steps_per_second"] for r in runs),
             "speed_vs_fps_median": statistics.median(ratios) if ratios else None,
             "speed_vs_fps_range": [min(ratios), max(ratios)] if ratios else None,
+            "cpu_speed_vs_fps_median": statistics.median(cpu_ratios) if cpu_ratios else None,
+            "cpu_speed_vs_fps_range": [min(cpu_ratios), max(cpu_ratios)] if cpu_ratios else None,
             "shallow_copies": [r["copies"].get("shallow") for r in runs],
             "deep_copies": [r["copies"].get("deep") for r in runs],
         }
@@ -324,18 +334,21 @@ def _fmt(mean: float, ci: float) -> str:
 def markdown_table(rows: list[dict[str, Any]]) -> str:
     lines = [
         "| method | final eval return | last-10% training return | shallow / deep copies at end | agent-steps/s (median) "
-        "| speed vs fps (median, min–max) |",
-        "|---|---:|---:|---|---:|---:|",
+        "| speed vs fps, wall (median, min–max) | speed vs fps, CPU time (median, min–max) |",
+        "|---|---:|---:|---|---:|---:|---:|",
     ]
     for row in rows:
         copies = ", ".join(f"{s}/{d}" for s, d in zip(row["shallow_copies"], row["deep_copies"]))
-        speed = "–"
+        speed = cpu_speed = "–"
         if row["speed_vs_fps_median"] is not None:
             low, high = row["speed_vs_fps_range"]
             speed = f"{row['speed_vs_fps_median']:.2f}× ({low:.2f}–{high:.2f})"
+        if row["cpu_speed_vs_fps_median"] is not None:
+            low, high = row["cpu_speed_vs_fps_range"]
+            cpu_speed = f"{row['cpu_speed_vs_fps_median']:.2f}× ({low:.2f}–{high:.2f})"
         lines.append(
             f"| {row['method']} | {_fmt(row['eval_mean'], row['eval_ci95'])} | {_fmt(row['last10_mean'], row['last10_ci95'])} "
-            f"| {copies} | {row['agent_steps_per_second_median']:,.0f} | {speed} |"
+            f"| {copies} | {row['agent_steps_per_second_median']:,.0f} | {speed} | {cpu_speed} |"
         )
     return "\n".join(lines) + "\n"
 

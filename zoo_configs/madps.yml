@@ -1,5 +1,7 @@
-# MADPS: starts with the shallow group shared and the deep group independent; every round measures MAPD on
-# the last 100 env steps of every slot and fuses / divides copies (epsilon1 = 0.5, epsilon2 = 1.0, epsilon0 = 0.25).
+# MADPS: starts from independent copies (sharing: nps, init: same) and, every 200k agent-steps after a 200k warmup,
+# measures MAPD on the last 100 env steps of every slot (1000 pooled observations, the paper's CVAE) and fuses /
+# divides copies with epsilon1 = 1.0 (epsilon2 = 2.0, epsilon0 = 0.5). See BENCHMARKS.md, "Sharing methods compared",
+# for the sweep that chose these values.
 # Budgets are agent-steps (SB3 timesteps: one per agent slot per env step).
 default: &default
   n_envs: 8
@@ -14,11 +16,12 @@ default: &default
   ent_coef: 0.01
   clip_range: 0.2
   init: same
+  sharing: nps
   callback:
     - sb3_mapd.MADPSCallback:
-        epsilon: 0.5
+        epsilon: 1.0
         every: 200000
-        warmup: 400000
+        warmup: 200000
         mapd_kwargs: {window: 100, n_samples: 1000}
   policy_kwargs: "dict(shallow_arch=[64, 64], deep_arch=[64], critic_arch=[64, 64])"
 
