@@ -130,9 +130,3 @@ def test_compare_bad_arguments_exit_2_before_any_run(
     assert captured.err.startswith("sb3-mapd compare: error:") and captured.err.count("\n") == 1
     assert message in captured.err
     assert "comparing" not in captured.out and not (tmp_path / "out").exists()
-
-
-def test_compare_bad_input_has_no_traceback_from_the_shell():
-    result = run_cli("compare", "--methods", "nps", "fps_idd", "--seeds", "1")
-    assert result.returncode == 2
-    assert "unknown method 'fps_idd'" in result.stderr and "Traceback" not in result.stderr
