@@ -426,10 +426,11 @@ class LearningCurve(BaseCallback):
             """\
 ## Three runs: FPS, NPS and MADPS
 
-All three use the hyperparameters of their `zoo_configs/<algo>.yml`. MADPS starts with the shallow layers shared and \
-the deep layers independent, and runs a round of fusion and division every `every` agent-steps after a warm-up; the \
-zoo config uses `every=200000`, `warmup=400000`; here they shrink with budgets below 2M agent-steps so that rounds \
-happen at all. Each round fits the conditional VAE on the last 100 env steps of every agent."""
+All three use the hyperparameters of their `zoo_configs/<algo>.yml`, MADPS also its starting structure and its \
+`MADPSCallback` settings (printed below): a round of fusion and division every `every` agent-steps after a warm-up, \
+each round fitting the conditional VAE on the last 100 env steps of every agent. The zoo config's schedule is meant \
+for 2M agent-steps; with smaller budgets the notebook shrinks `every` and `warmup` in proportion so that rounds \
+happen at all."""
         ),
         new_code_cell(
             """\
@@ -439,21 +440,26 @@ from sb3_mapd import MADPSCallback, MultiAgentPPO, make_vec_env
 from sb3_mapd.evaluation import evaluate_multi_agent
 from sb3_mapd.zoo import build_run_config
 
+zoo = build_run_config("madps", SCENARIO).callbacks[0]  # the MADPSCallback of zoo_configs/madps.yml
+scale = min(1.0, STEPS / 2_000_000)
 rollout_size = 8 * 50 * 15  # env copies x n_steps x agents (zoo_configs): agent-steps per rollout
 madps = MADPSCallback(
-    epsilon=0.5,  # epsilon2 = 1.0, epsilon0 (deep fusion) = 0.25
-    every=min(200_000, max(STEPS // 10, rollout_size)),  # the zoo config's values from 2M agent-steps on
-    warmup=min(400_000, STEPS // 5),
-    mapd_kwargs={"window": 100, "n_samples": 1000},
+    epsilon=zoo.thresholds.epsilon1,  # epsilon2 = 2 epsilon1, epsilon0 (deep fusion) = epsilon1 / 2
+    every=max(int(zoo.every * scale), rollout_size),
+    warmup=int(zoo.warmup * scale),
+    mapd_kwargs={"window": zoo.mapd.window, "n_samples": zoo.mapd.n_samples},
     verbose=1,
 )
+thresholds = madps.thresholds
+print(f"epsilon1 {thresholds.epsilon1}, epsilon2 {thresholds.epsilon2}, epsilon0 {thresholds.epsilon0}")
+print(f"rounds every {madps.every:,} agent-steps after {madps.warmup:,}")
 runs = {}
 for algo in ("fps", "nps", "madps"):
     config = build_run_config(algo, SCENARIO, overrides={"n_timesteps": STEPS})
     model = MultiAgentPPO(config.policy, make_vec_env(SCENARIO, n_envs=config.n_envs, seed=0), seed=0, **config.model_kwargs)
     curve = LearningCurve()
     start = time.perf_counter()
-    # the MADPS run uses the callback above instead of the zoo config's (every=200000, warmup=400000)
+    # the MADPS run uses the callback above instead of the zoo config's own instance
     model.learn(config.n_timesteps, callback=[curve, madps] if algo == "madps" else curve)
     seconds = time.perf_counter() - start
     evaluation = evaluate_multi_agent(model, make_vec_env(SCENARIO, n_envs=8, seed=10_000), n_episodes=8)
@@ -493,10 +499,11 @@ The bottom panel is the mean MAPD distance the round saw.
 What to look for: with `init="same"` all independent copies start identical, so a round on policies that have not \
 diverged yet sees small distances and fuses many agents; later, as the colors' policies drift apart, distances above \
 the division threshold split agents off again. Agents fused early keep training one copy and stay alike, so an early \
-fusion across colors can persist: this is why the zoo config waits 400,000 agent-steps before the first round. At \
-the default budget there are only a few rounds on nearly untrained policies, so expect everything to fuse: MADPS \
-then trains like FPS. Rounds that come too early have the same effect at any budget, which is why the warm-up should \
-not shrink much below the zoo config's 400,000 agent-steps in real use."""
+fusion across colors can persist: this is why the zoo config waits before the first round. At the default budget \
+there are only a few rounds on nearly untrained policies, so expect fusions only: most of the network ends up shared, \
+close to FPS. \
+Rounds that come too early have the same effect at any budget, so in real use keep the warm-up near the zoo \
+config's."""
         ),
         new_code_cell(
             """\
@@ -517,7 +524,7 @@ for record in madps.history:
 
 * MADPS needs no prior knowledge of which agents belong together: the MAPD matrix, measured on 100 env steps of \
 data per round, decides which agents share which part of the network.
-* The rounds are cheap next to training; the single hyperparameter `ε1` (here 0.5) is the same for every scenario.
+* The rounds are cheap next to training; the single hyperparameter `ε1` is the same for every scenario.
 * For a real comparison, train every method with several seeds at the full budget:
 
 ```bash
