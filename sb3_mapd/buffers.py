@@ -3,10 +3,17 @@
 SB3 flattens ``[n_steps, n_envs]`` to row ``slot * n_steps + t`` and then shuffles rows. The slot -> agent map
 is fixed for the life of a vec env, so the agent of a flattened row is ``slot_agent_ids[row // n_steps]``:
 it survives any permutation without storing an extra array per step.
+
+Minibatches are *stratified by agent* when every agent holds the same number of slots and ``batch_size`` is a
+multiple of ``N``: each minibatch takes ``batch_size / N`` rows of every agent, drawn without replacement from
+an independent random permutation of that agent's rows, and lists them agent by agent. Every row is still used
+once per epoch; the agent-major order lets the policy reshape the batch to ``[N, batch_size / N, D]`` instead of
+scattering it into a padded layout. Otherwise minibatches are SB3's uniform permutation.
 """
 
 from __future__ import annotations
 
+from collections.abc import Generator
 from typing import NamedTuple
 
 import numpy as np
@@ -51,6 +58,27 @@ class MultiAgentRolloutBuffer(RolloutBuffer):
         if slot_agent_ids.shape != (self.n_envs,):
             raise ValueError(f"slot_agent_ids has shape {slot_agent_ids.shape}: expected ({self.n_envs},), one per slot")
         self.slot_agent_ids = slot_agent_ids  # [S]
+
+    def get(self, batch_size: int | None = None) -> Generator[MultiAgentRolloutBufferSamples, None, None]:
+        n_agents = int(self.slot_agent_ids.max()) + 1
+        slots_per_agent = np.bincount(self.slot_agent_ids, minlength=n_agents)  # [N]
+        n_rows = self.buffer_size * self.n_envs
+        batch_size = n_rows if batch_size is None else batch_size
+        if batch_size % n_agents != 0 or np.any(slots_per_agent != slots_per_agent[0]):
+            yield from super().get(batch_size)
+            return
+        assert self.full, ""
+        if not self.generator_ready:
+            for name in ("observations", "actions", "values", "log_probs", "advantages", "returns"):
+                self.__dict__[name] = self.swap_and_flatten(self.__dict__[name])
+            self.generator_ready = True
+        slots = np.argsort(self.slot_agent_ids, kind="stable").reshape(n_agents, -1)  # [N, E] slots of each agent
+        rows = (slots[:, :, None] * self.buffer_size + np.arange(self.buffer_size)).reshape(n_agents, -1)  # [N, E * T]
+        shuffle = np.argsort(np.random.random_sample(rows.shape), axis=1)  # [N, E * T] one permutation per agent
+        rows = np.take_along_axis(rows, shuffle, axis=1)
+        per_agent = batch_size // n_agents
+        for start in range(0, rows.shape[1], per_agent):
+            yield self._get_samples(rows[:, start : start + per_agent].reshape(-1))  # agent 0's rows, agent 1's, ...
 
     def row_agent_ids(self, batch_inds: np.ndarray) -> np.ndarray:
         """Agent index of flattened rows (valid once the buffer is flattened by ``get``)."""

@@ -230,3 +230,30 @@ def test_unsupported_action_space_is_rejected():
     obs_space = spaces.Box(-1, 1, (OBS_DIM,), np.float32)
     with pytest.raises(ValueError, match="MultiBinary"):
         MultiAgentPolicy(obs_space, spaces.MultiBinary(3), lambda _: 3e-4, n_agents=2)
+
+
+@pytest.mark.parametrize("kind", ["interleaved", "blocked"])
+def test_reshape_layouts_match_the_scatter_layout(kind):
+    n_rows = 6 * N_AGENTS
+    rows = th.randn(n_rows, 3)
+    agent_ids = th.arange(n_rows) % N_AGENTS if kind == "interleaved" else th.arange(n_rows) // 6
+    fast = AgentMajorLayout.from_agent_ids(agent_ids, N_AGENTS)
+    assert fast.kind == kind
+    general = AgentMajorLayout.from_agent_ids(agent_ids[th.randperm(n_rows)], N_AGENTS)
+    assert general.kind == "scatter"
+    padded = fast.to_agent_major(rows)
+    for agent in range(N_AGENTS):
+        assert th.equal(padded[agent], rows[agent_ids == agent])
+    assert th.equal(fast.from_agent_major(padded), rows)
+
+
+@pytest.mark.parametrize("sharing", ["nps", "fps", {"shallow": [0, 0, 1, 1], "deep": [3, 2, 1, 0]}])
+def test_outputs_do_not_depend_on_the_row_layout(sharing):
+    policy = make_policy(sharing, init="different")
+    obs, _ = random_batch(4 * N_AGENTS)
+    blocked = th.arange(4 * N_AGENTS) // 4
+    order = th.randperm(4 * N_AGENTS)
+    out_blocked, _, values_blocked = policy._flat_heads(obs, blocked)
+    out_shuffled, _, values_shuffled = policy._flat_heads(obs[order], blocked[order])
+    assert th.allclose(out_blocked[order], out_shuffled, atol=1e-6)
+    assert th.allclose(values_blocked[order], values_shuffled, atol=1e-6)

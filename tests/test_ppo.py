@@ -49,6 +49,24 @@ def test_minibatch_rows_keep_their_agent_through_shuffling():
     assert seen == n_steps * n_agents * n_copies
 
 
+def test_minibatches_are_stratified_by_agent_and_cover_every_row_once():
+    n_steps, n_agents, n_copies = 6, 3, 4
+    ids = np.arange(n_agents * n_copies) % n_agents
+    buffer = MultiAgentRolloutBuffer(
+        n_steps, spaces.Box(-1, 1, (1,)), spaces.Discrete(2), slot_agent_ids=ids, n_envs=n_agents * n_copies
+    )
+    for t in range(n_steps):
+        obs = (np.arange(n_agents * n_copies) * n_steps + t).astype(np.float32)[:, None]  # observation = flat row index
+        buffer.add(obs, np.zeros(12), np.zeros(12), np.zeros(12), th.zeros(12), th.zeros(12))
+    buffer.compute_returns_and_advantage(th.zeros(12), np.zeros(12))
+    rows = []
+    for batch in buffer.get(9):
+        assert th.equal(batch.agent_ids, th.arange(n_agents).repeat_interleave(3))  # 3 rows of each agent, in order
+        assert th.equal(batch.agent_ids, (batch.observations[:, 0].long() // n_steps) % n_agents)
+        rows.extend(batch.observations[:, 0].long().tolist())
+    assert sorted(rows) == list(range(n_steps * n_agents * n_copies))
+
+
 def test_rollout_uses_each_slots_own_agent():
     model = MultiAgentPPO(env=small_env(), sharing="nps", init="different", seed=0, **SMALL)
     obs = model.env.reset()

@@ -51,15 +51,23 @@ class StackedLinear(nn.Module):
                 self.weight.copy_(self.weight[:1].expand_as(self.weight))
             self.bias.zero_()
 
-    def forward(self, x: th.Tensor, copy_of_agent: th.Tensor) -> th.Tensor:
+    def forward(self, x: th.Tensor, copy_of_agent: th.Tensor | CopyPlan) -> th.Tensor:
         """
         :param x: agent-major inputs ``[N, B, in]``.
-        :param copy_of_agent: copy index of each agent ``[N]`` (long).
+        :param copy_of_agent: copy index of each agent ``[N]`` (long), or its :class:`CopyPlan`.
         :return: ``[N, B, out]``.
         """
-        weight = self.weight[copy_of_agent]  # [N, in, out]
-        bias = self.bias[copy_of_agent].unsqueeze(1)  # [N, 1, out]
-        return th.baddbmm(bias, x, weight)  # [N, B, out]
+        plan = copy_of_agent if isinstance(copy_of_agent, CopyPlan) else CopyPlan.of(copy_of_agent, self.n_copies)
+        if plan.identity:  # every agent on its own copy, copy n for agent n: no gather
+            weight, bias = self.weight, self.bias  # [N, in, out], [N, out]
+        elif plan.single is not None:  # one copy for all: a broadcast view, its gradient summed once
+            n = plan.copy_of_agent.shape[0]
+            weight = self.weight[plan.single].expand(n, self.in_features, self.out_features)  # [N, in, out]
+            bias = self.bias[plan.single].expand(n, self.out_features)  # [N, out]
+        else:
+            weight = self.weight[plan.copy_of_agent]  # [N, in, out]
+            bias = self.bias[plan.copy_of_agent]  # [N, out]
+        return th.baddbmm(bias.unsqueeze(1), x, weight)  # [N, B, out]
 
     def extra_repr(self) -> str:
         return f"n_copies={self.n_copies}, in_features={self.in_features}, out_features={self.out_features}"
@@ -89,18 +97,45 @@ class StackedMLP(nn.Module):
         self.activate_last = activate_last
         self.out_features = int(sizes[-1])
 
-    def forward(self, x: th.Tensor, copy_of_agent: th.Tensor) -> th.Tensor:
+    def forward(self, x: th.Tensor, copy_of_agent: th.Tensor | CopyPlan) -> th.Tensor:
         """
         :param x: ``[N, B, in]``.
-        :param copy_of_agent: ``[N]``.
+        :param copy_of_agent: ``[N]``, or its :class:`CopyPlan`.
         :return: ``[N, B, out]``.
         """
+        n_copies = self.layers[0].n_copies
+        plan = copy_of_agent if isinstance(copy_of_agent, CopyPlan) else CopyPlan.of(copy_of_agent, n_copies)
+        copy_of_agent = plan
         last = len(self.layers) - 1
         for index, layer in enumerate(self.layers):
             x = layer(x, copy_of_agent)
             if index < last or self.activate_last:
                 x = self.activation(x)
         return x
+
+
+@dataclass(frozen=True)
+class CopyPlan:
+    """How a layer reaches each agent's copy: directly (identity assignment), by broadcasting one copy, or by
+    gathering. Built once per forward pass per layer group.
+
+    :param copy_of_agent: copy index of each agent ``[N]``.
+    :param identity: agent ``n`` uses copy ``n`` and there are exactly ``N`` copies.
+    :param single: the one copy every agent uses, or ``None``.
+    """
+
+    copy_of_agent: th.Tensor
+    identity: bool
+    single: int | None
+
+    @classmethod
+    def of(cls, copy_of_agent: th.Tensor, n_copies: int) -> CopyPlan:
+        n = copy_of_agent.shape[0]
+        first = int(copy_of_agent[0])
+        if bool((copy_of_agent == first).all()):
+            return cls(copy_of_agent, identity=n == 1 and n_copies == 1, single=first)
+        identity = n == n_copies and bool((copy_of_agent == th.arange(n, device=copy_of_agent.device)).all())
+        return cls(copy_of_agent, identity=identity, single=None)
 
 
 @dataclass(frozen=True)
@@ -112,20 +147,33 @@ class AgentMajorLayout:
 
     :param n_agents: number of agents ``N``.
     :param max_rows: ``B_max``, the largest number of rows of one agent.
-    :param flat_index: position of each input row in the flattened ``[N * B_max]`` layout ``[B]``.
+    :param flat_index: position of each input row in the flattened ``[N * B_max]`` layout ``[B]`` (scatter kind).
+    :param kind: ``"scatter"`` (general), ``"interleaved"`` or ``"blocked"`` (reshapes, no padding).
     """
 
     n_agents: int
     max_rows: int
-    flat_index: th.Tensor
+    flat_index: th.Tensor | None
+    kind: str = "scatter"
 
     @classmethod
     def from_agent_ids(cls, agent_ids: th.Tensor, n_agents: int) -> AgentMajorLayout:
         """
         :param agent_ids: agent index of each row ``[B]`` (long, in ``[0, N)``).
         :param n_agents: ``N``.
+
+        Two layouts need no scatter: ``"interleaved"`` rows (vec-env slot order, row ``k`` is agent ``k % N``)
+        and ``"blocked"`` rows (``B / N`` rows of agent 0, then of agent 1, ..., as
+        :class:`sb3_mapd.buffers.MultiAgentRolloutBuffer` yields minibatches); both are reshapes.
         """
         n_rows = agent_ids.shape[0]
+        if n_rows and n_rows % n_agents == 0:
+            per_agent = n_rows // n_agents
+            rows = th.arange(n_rows, device=agent_ids.device)  # [B]
+            if bool((agent_ids == rows % n_agents).all()):
+                return cls(n_agents=n_agents, max_rows=per_agent, flat_index=None, kind="interleaved")
+            if bool((agent_ids == rows // per_agent).all()):
+                return cls(n_agents=n_agents, max_rows=per_agent, flat_index=None, kind="blocked")
         counts = th.bincount(agent_ids, minlength=n_agents)  # [N]
         starts = th.cumsum(counts, 0) - counts  # [N]
         order = th.argsort(agent_ids, stable=True)  # [B]
@@ -138,10 +186,18 @@ class AgentMajorLayout:
 
     def to_agent_major(self, rows: th.Tensor) -> th.Tensor:
         """``[B, D]`` -> ``[N, B_max, D]``."""
+        if self.kind == "interleaved":
+            return rows.view(self.max_rows, self.n_agents, *rows.shape[1:]).transpose(0, 1)  # [N, B/N, D]
+        if self.kind == "blocked":
+            return rows.view(self.n_agents, self.max_rows, *rows.shape[1:])  # [N, B/N, D]
         padded = rows.new_zeros(self.n_agents * self.max_rows, *rows.shape[1:])  # [N * B_max, D]
         padded[self.flat_index] = rows
         return padded.view(self.n_agents, self.max_rows, *rows.shape[1:])
 
     def from_agent_major(self, padded: th.Tensor) -> th.Tensor:
         """``[N, B_max, D]`` -> ``[B, D]``."""
+        if self.kind == "interleaved":
+            return padded.transpose(0, 1).reshape(self.n_agents * self.max_rows, *padded.shape[2:])  # [B, D]
+        if self.kind == "blocked":
+            return padded.reshape(self.n_agents * self.max_rows, *padded.shape[2:])  # [B, D]
         return padded.reshape(self.n_agents * self.max_rows, *padded.shape[2:])[self.flat_index]
