@@ -60,10 +60,10 @@ class StackedLinear(nn.Module):
         plan = copy_of_agent if isinstance(copy_of_agent, CopyPlan) else CopyPlan.of(copy_of_agent, self.n_copies)
         if plan.identity:  # every agent on its own copy, copy n for agent n: no gather
             weight, bias = self.weight, self.bias  # [N, in, out], [N, out]
-        elif plan.single is not None:  # one copy for all: a broadcast view, its gradient summed once
-            n = plan.copy_of_agent.shape[0]
-            weight = self.weight[plan.single].expand(n, self.in_features, self.out_features)  # [N, in, out]
-            bias = self.bias[plan.single].expand(n, self.out_features)  # [N, out]
+        elif plan.single is not None:  # one copy for all: one plain matmul over every row
+            n, rows = x.shape[0], x.shape[1]
+            flat = th.addmm(self.bias[plan.single], x.reshape(n * rows, self.in_features), self.weight[plan.single])
+            return flat.view(n, rows, self.out_features)  # [N, B, out]
         else:
             weight = self.weight[plan.copy_of_agent]  # [N, in, out]
             bias = self.bias[plan.copy_of_agent]  # [N, out]
