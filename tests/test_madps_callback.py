@@ -110,3 +110,11 @@ def test_a_model_that_is_not_multi_agent_ppo_is_rejected():
     model = PPO("MlpPolicy", make_vec_env("6a_2c", n_envs=1), n_steps=16, batch_size=48)
     with pytest.raises(TypeError, match="needs a sb3_mapd.MultiAgentPPO"):
         model.learn(16, callback=MADPSCallback())
+
+
+def test_mapd_settings_can_come_from_a_zoo_style_mapping():
+    callback = MADPSCallback(mapd_kwargs={"config": {"cvae": {"epochs": 3, "latent_dim": 4}, "distance": "hellinger"}})
+    assert callback.mapd.config.cvae.epochs == 3 and callback.mapd.config.cvae.latent_dim == 4
+    assert callback.mapd.config.distance == "hellinger"
+    with pytest.raises(ValueError, match="config="):
+        MAPDCallback(config={"cvae": {"epoch": 3}})

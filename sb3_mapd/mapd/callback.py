@@ -35,6 +35,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import Figure, TensorBoardOutputFormat
 
+from sb3_mapd.mapd.cvae import CVAEConfig
 from sb3_mapd.mapd.features import as_tensor
 from sb3_mapd.mapd.info_features import FeatureFn, InfoFeature
 from sb3_mapd.mapd.measure import MAPDConfig, MAPDResult, measure_customized_distance, measure_policy_distance
@@ -98,7 +99,8 @@ class MAPDCallback(BaseCallback):
     :param window: env steps of every slot kept for the measurement (> 0)
     :param n_samples: size of the pooled observation set ``O'``, a random subset of the window's ``window × S``
         observations (all of them when fewer); ``None`` uses all
-    :param config: CVAE and distance settings (:class:`~sb3_mapd.mapd.MAPDConfig`); the paper's by default
+    :param config: CVAE and distance settings (:class:`~sb3_mapd.mapd.MAPDConfig`, or a mapping of its fields with
+        ``cvae`` a mapping of :class:`~sb3_mapd.mapd.CVAEConfig` fields); the paper's by default
     :param customized: ``None`` for normal MAPD, an ``infos`` key (e.g. ``"landmark_distances"``) or a function
         ``fn(info_of_slot, agent) -> array`` for customized MAPD with ``c^{t+1}`` as the decoder target
     :param feature_index: entries of the ``infos`` array to keep (e.g. ``0`` for the distance to landmark 0)
@@ -135,8 +137,13 @@ class MAPDCallback(BaseCallback):
         self.every = _positive_int("every", every)
         self.window = _positive_int("window", window)
         self.n_samples = None if n_samples is None else _positive_int("n_samples", n_samples)
+        if isinstance(config, dict):  # e.g. from a zoo YAML: {cvae: {epochs: 20}, distance: hellinger}
+            try:
+                config = MAPDConfig(**{**config, "cvae": CVAEConfig(**config.get("cvae", {}))})
+            except TypeError as error:
+                raise ValueError(f"config={config!r}: {error}") from None
         if config is not None and not isinstance(config, MAPDConfig):
-            raise ValueError(f"config={config!r}: expected a MAPDConfig or None")
+            raise ValueError(f"config={config!r}: expected a MAPDConfig, a mapping of its fields, or None")
         self.config = config or MAPDConfig()
         if customized is None and (feature_index is not None or by_group):
             raise ValueError(f"feature_index={feature_index!r} / by_group={by_group!r} need customized= (an infos key)")
