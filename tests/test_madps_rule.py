@@ -302,3 +302,17 @@ def test_repeated_rounds_converge_on_a_metric(problem: tuple[np.ndarray, np.ndar
     for copy in np.unique(shallow):
         members = np.flatnonzero(shallow == copy)
         assert distances[np.ix_(members, members)].max() <= thresholds.epsilon2
+
+
+def test_dividing_a_copy_shared_by_three_clear_groups_gives_one_copy_per_group():
+    groups = np.repeat([0, 1, 2], 3)  # [9]
+    distances = np.where(groups[:, None] == groups[None, :], 0.2, 3.0)  # same group 0.2, others 3.0
+    np.fill_diagonal(distances, 0.0)
+    shared = np.zeros(9, dtype=np.int64)
+    decision = apply_sharing_rule(distances, shared, np.arange(9), SharingThresholds(epsilon1=0.5))
+    shallow = decision.shallow
+    assert len(np.unique(shallow)) == 3
+    for group in range(3):
+        assert len(np.unique(shallow[groups == group])) == 1
+    kinds = [op.kind for op in decision.operations if op.group == "shallow"]
+    assert kinds.count("divide") == 2 and kinds.count("fuse") == 4  # two fresh copies, four leavers join them

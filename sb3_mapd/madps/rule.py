@@ -11,9 +11,11 @@ A round, in this order:
    its members that lie further than ``epsilon2`` from some other member, the one with the largest mean
    distance to the other members (ties: the highest agent index) leaves for a fresh copy; this repeats on the
    remaining members until no pair of them is further apart than ``epsilon2``. Copies are visited in
-   ascending copy index, and every leaver gets its own fresh copy: the lowest copy index in ``[0, N)`` that no
-   agent uses at that moment (the same choice
-   :meth:`sb3_mapd.policies.sharing.ParameterSharing.divide` makes).
+   ascending copy index. A leaver closer than ``epsilon1`` to every agent on a fresh copy already split off the
+   same copy in this round joins it (a ``fuse``: that copy holds the same parameters it had); otherwise it gets
+   its own fresh copy, the lowest copy index in ``[0, N)`` that no agent uses at that moment (the same choice
+   :meth:`sb3_mapd.policies.sharing.ParameterSharing.divide` makes). Dividing a copy shared by several clear
+   groups thus yields one copy per group, not one singleton per leaver.
 2. **Shallow fusion.** Pairs of agents on different shallow copies closer than ``epsilon1`` are visited once,
    closest first (ties: lower first agent, then lower second agent). The agent on the smaller copy moves onto
    the other's copy; for copies of equal size the higher-indexed agent moves, or the lower-indexed one if the
@@ -152,7 +154,7 @@ def apply_sharing_rule(
 
     changed = np.zeros(n_agents, dtype=bool)  # [N] agents already changed this round
     operations: list[SharingOperation] = []
-    operations += _divide(dist, shallow, changed, thresholds.epsilon2)
+    operations += _divide(dist, shallow, changed, thresholds.epsilon2, thresholds.epsilon1)
     operations += _fuse(dist, shallow, changed, "shallow", thresholds.epsilon1, thresholds.epsilon2, None)
     operations += _fuse(dist, deep, changed, "deep", thresholds.epsilon0, thresholds.epsilon1, shallow)
     return SharingDecision(shallow=shallow, deep=deep, operations=tuple(operations))
@@ -200,15 +202,22 @@ def _validate_assignment(assignment: np.ndarray, n_agents: int, name: str) -> np
     return values.astype(np.int64).copy()
 
 
-def _divide(dist: np.ndarray, shallow: np.ndarray, changed: np.ndarray, epsilon2: float) -> list[SharingOperation]:
+def _divide(
+    dist: np.ndarray, shallow: np.ndarray, changed: np.ndarray, epsilon2: float, epsilon1: float
+) -> list[SharingOperation]:
     """Divide every shallow copy until none holds a pair further apart than ``epsilon2`` (in place).
 
-    :return: the division operations.
+    A leaver closer than ``epsilon1`` to every agent that already left the same copy for one fresh copy this
+    round joins that copy (a ``fuse`` onto it) instead of taking a fresh copy of its own, so that dividing a copy
+    shared by several clear groups yields one copy per group rather than singletons.
+
+    :return: the division operations (and the joins of leavers onto fresh copies).
     """
     n_agents = dist.shape[0]
     operations: list[SharingOperation] = []
     for copy in np.unique(shallow):
         members = np.flatnonzero(shallow == copy)  # [M]
+        fresh_copies: list[int] = []  # copies created by dividing this copy, this round
         while members.size > 1:
             within = dist[np.ix_(members, members)]  # [M, M]
             has_far_partner = (within > epsilon2).any(axis=1)  # [M]
@@ -217,10 +226,16 @@ def _divide(dist: np.ndarray, shallow: np.ndarray, changed: np.ndarray, epsilon2
             mean_distance = within.sum(axis=1) / (members.size - 1)  # [M] (the diagonal is 0)
             score = np.where(has_far_partner, mean_distance, -np.inf)  # [M]
             leaver = int(members[score == score.max()].max())
-            fresh = int(np.flatnonzero(np.bincount(shallow, minlength=n_agents) == 0)[0])
-            shallow[leaver] = fresh
+            joinable = [c for c in fresh_copies if (dist[leaver, shallow == c] < epsilon1).all()]
+            if joinable:
+                target = min(joinable, key=lambda c: dist[leaver, shallow == c].mean())
+                operations.append(SharingOperation("fuse", "shallow", leaver, target))
+            else:
+                target = int(np.flatnonzero(np.bincount(shallow, minlength=n_agents) == 0)[0])
+                fresh_copies.append(target)
+                operations.append(SharingOperation("divide", "shallow", leaver, target))
+            shallow[leaver] = target
             changed[leaver] = True
-            operations.append(SharingOperation("divide", "shallow", leaver, fresh))
             members = members[members != leaver]
     return operations
 
