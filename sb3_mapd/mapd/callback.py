@@ -43,8 +43,10 @@ from sb3_mapd.mapd.plots import plot_distance_heatmap
 from sb3_mapd.mapd.sb3_features import own_agent_features
 from sb3_mapd.ppo import MultiAgentPPO
 
-#: Default measurement interval in agent-steps (SB3 timesteps), of the order of the paper's MADPS round.
-DEFAULT_EVERY = 1_000_000
+#: Default measurement interval in agent-steps (SB3 timesteps), of the order of the paper's MADPS round (2000 A2C
+#: updates of 8 × 5 env steps: 1.2M agent-steps at N = 15). At N = 30 a default measurement then costs < 3 % of the
+#: training time (see BENCHMARKS.md); a 20k interval would spend more time measuring than training.
+DEFAULT_EVERY = 1_500_000
 #: Default window: the last 100 env steps of every slot (the paper's "100 steps of data").
 DEFAULT_WINDOW = 100
 #: Default number of pooled observations ``|O'|`` per measurement (a seeded random subset of the window).
