@@ -228,14 +228,18 @@ def measure_cost(scenario: str, train_timesteps: int, every: int, n_samples_list
     timings = []
     for n_samples in n_samples_list:
         callback.n_samples = n_samples
-        start = time.perf_counter()
-        callback.measure()
-        seconds = time.perf_counter() - start
+        repeats = []
+        for _ in range(3):
+            start = time.perf_counter()
+            callback.measure()
+            repeats.append(time.perf_counter() - start)
+        seconds = float(np.median(repeats))
         timings.append(
             {
                 "n_samples": n_samples,
                 "pooled_observations": int(callback.last_result.n_samples),
                 "seconds": seconds,
+                "seconds_repeats": repeats,
                 "share_of_interval": seconds / (interval_seconds + seconds),
             }
         )
@@ -338,7 +342,7 @@ def markdown_tables(out: Path) -> str:
             f"interval {cost['every']:,} agent-steps = {cost['interval_train_seconds']:.1f} s of training; "
             f"window {cost['window_observations']:,} observations.",
             "",
-            "| pooled observations | seconds per measurement | share of training time |",
+            "| pooled observations | seconds per measurement (median of 3) | share of training time |",
             "|---:|---:|---:|",
         ]
         for m in cost["measurements"]:
