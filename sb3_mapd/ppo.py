@@ -166,7 +166,7 @@ class MultiAgentPPO(PPO):
         obs = env.reset()  # [S, D]
         records: dict[str, list[np.ndarray]] = {"obs": [], "actions": [], "next_obs": [], "rewards": []}
         for _ in range(steps):
-            actions = np.stack([self.action_space.sample() for _ in range(env.num_envs)])  # [S] or [S, A]
+            actions = self._random_actions(env.num_envs)  # [S] or [S, A]
             new_obs, rewards, dones, infos = env.step(actions)
             next_obs = new_obs.copy()
             for slot in np.flatnonzero(dones):
@@ -195,6 +195,16 @@ class MultiAgentPPO(PPO):
         self.seps_groups = groups.tolist()
         if self.verbose >= 1:
             print(f"SePS grouped {self.n_agents} agents into {len(set(self.seps_groups))} clusters: {self.seps_groups}")
+
+    def _random_actions(self, n_slots: int) -> np.ndarray:
+        """Uniform random actions for every slot at once, from the action space's own generator."""
+        rng = self.action_space.np_random
+        if isinstance(self.action_space, spaces.Discrete):
+            return self.action_space.start + rng.integers(self.action_space.n, size=n_slots)  # [S]
+        if not self.action_space.is_bounded():  # gymnasium's own sampler handles unbounded dimensions
+            return np.stack([self.action_space.sample() for _ in range(n_slots)])  # [S, A]
+        low, high = self.action_space.low, self.action_space.high
+        return rng.uniform(low, high, size=(n_slots, *self.action_space.shape)).astype(self.action_space.dtype)  # [S, A]
 
     def predict(
         self,
