@@ -27,15 +27,20 @@ default: &default
 
 15a_3c: *default
 15a_3c_shuffle: *default
-30a_3c:
+
+# 30 agents: the same per-agent experience before and between rounds as with 15 agents (200k agent-steps / 15
+# = 400k / 30): a round measures policies only once each agent has acted as often as in the 15-agent scenarios.
+thirty_agents: &thirty_agents
   <<: *default
   n_timesteps: !!float 4e6
-30a_5c:
-  <<: *default
-  n_timesteps: !!float 4e6
-30a_5c_super:
-  <<: *default
-  n_timesteps: !!float 4e6
-30a_3c_shuffle:
-  <<: *default
-  n_timesteps: !!float 4e6
+  callback:
+    - sb3_mapd.MADPSCallback:
+        epsilon: 1.0
+        every: 400000
+        warmup: 400000
+        mapd_kwargs: {window: 100, n_samples: 1000}
+
+30a_3c: *thirty_agents
+30a_5c: *thirty_agents
+30a_5c_super: *thirty_agents
+30a_3c_shuffle: *thirty_agents
