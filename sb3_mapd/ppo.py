@@ -24,6 +24,7 @@ from sb3_mapd.buffers import MultiAgentRolloutBuffer
 from sb3_mapd.envs.vec import find_multi_agent_vec_env
 from sb3_mapd.policies.policy import MultiAgentPolicy, SharingSpec, initial_assignments
 from sb3_mapd.seps import SePSConfig, seps_assignment
+from sb3_mapd.validation import checked_int
 
 
 def resolve_slot_agents(
@@ -50,8 +51,7 @@ def resolve_slot_agents(
             f"the vec env ({type(env).__name__}) carries no agent information: build it with sb3_mapd.make_vec_env, "
             "or pass n_agents= (and agent_ids= if its slots are not in SuperSuit order, slot k = agent k % N)"
         )
-    if not isinstance(n_agents, int | np.integer) or n_agents < 1:
-        raise ValueError(f"n_agents={n_agents!r}: expected a positive integer")
+    n_agents = checked_int("n_agents", n_agents)
     if env is None:
         return int(n_agents), None if agent_ids is None else np.asarray(agent_ids, dtype=np.int64)
     if agent_ids is None:

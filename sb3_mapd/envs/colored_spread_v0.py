@@ -16,7 +16,6 @@ landmarks, vectorised over all agents. The same scenario on mpe2's own engine li
 from __future__ import annotations
 
 import math
-import operator
 from collections.abc import Sequence
 from typing import Any
 
@@ -29,6 +28,7 @@ from pettingzoo.utils import wrappers
 from pettingzoo.utils.conversions import parallel_to_aec
 
 from sb3_mapd.envs.scenarios import observation_permutations, resolve_scenario
+from sb3_mapd.validation import checked_int
 
 AgentID = str
 Action = int | np.integer | np.ndarray
@@ -138,7 +138,7 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
         render_mode: str | None = None,
     ) -> None:
         self.scenario = resolve_scenario(scenario, groups, shuffle_obs)
-        self.max_cycles = _positive_int("max_cycles", max_cycles)
+        self.max_cycles = checked_int("max_cycles", max_cycles)
         self.continuous_actions = bool(continuous_actions)
         self.collisions = bool(collisions)
         self.collision_penalty = _finite_float("collision_penalty", collision_penalty)
@@ -574,21 +574,6 @@ def _paint_disk(frame: np.ndarray, row: float, column: float, radius: float, col
 
 
 # ---------------------------------------------------------------------------------------------- argument checks
-
-
-def _positive_int(name: str, value: int) -> int:
-    """:return: ``value`` as an int
-    :raises ValueError: unless ``value`` is an integer ≥ 1
-    """
-    try:
-        if isinstance(value, bool):
-            raise TypeError
-        result = operator.index(value)
-    except TypeError:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}") from None
-    if result < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    return result
 
 
 def _finite_float(name: str, value: float, positive: bool = False) -> float:

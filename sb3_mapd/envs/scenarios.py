@@ -18,12 +18,13 @@ blocks (agents ``0 … n_0 - 1`` get color 0, the next ``n_1`` color 1, and so o
 from __future__ import annotations
 
 import math
-import operator
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+
+from sb3_mapd.validation import checked_int
 
 SCENARIOS: tuple[str, ...] = ("15a_3c", "30a_3c", "30a_5c", "30a_5c_super", "15a_3c_shuffle", "30a_3c_shuffle")
 """The scenarios of the paper's experiments."""
@@ -138,14 +139,9 @@ def resolve_scenario(scenario: str, groups: Sequence[int] | None, shuffle_obs: b
     sizes: list[int] = []
     for size in groups:
         try:
-            if isinstance(size, bool):
-                raise TypeError
-            value = operator.index(size)
-        except TypeError:
+            sizes.append(checked_int("group size", size))
+        except ValueError:
             raise ValueError(f"groups must contain positive integers, got {size!r} in {groups!r}") from None
-        if value < 1:
-            raise ValueError(f"groups must contain positive integers, got {size!r} in {groups!r}")
-        sizes.append(value)
     name = "groups_" + "-".join(str(s) for s in sizes) + ("_shuffle" if shuffle else "")
     return Scenario(name=name, groups=tuple(sizes), shuffle=shuffle)
 

@@ -25,6 +25,8 @@ from pettingzoo.utils.env import ParallelEnv
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
+from sb3_mapd.validation import checked_int
+
 EnvSource = str | ParallelEnv | Callable[..., ParallelEnv]
 
 
@@ -194,17 +196,15 @@ def make_vec_env(
     :param env_kwargs: keyword arguments for the env (e.g. ``continuous_actions=True``).
     :return: an SB3 ``VecEnv`` exposing ``n_agents``, ``agent_ids`` (agent index of each slot) and ``n_copies``.
     """
-    if not isinstance(n_envs, int | np.integer) or n_envs < 1:
-        raise ValueError(f"n_envs={n_envs!r}: expected a positive integer")
-    if not isinstance(num_cpus, int | np.integer) or num_cpus < 0:
-        raise ValueError(f"num_cpus={num_cpus!r}: expected a non-negative integer")
+    n_envs = checked_int("n_envs", n_envs)
+    num_cpus = checked_int("num_cpus", num_cpus, minimum=0)
     env = _make_parallel_env(scenario_or_env_fn, env_kwargs)
     if pad:
         env = ss.pad_action_space_v0(ss.pad_observations_v0(env))
     _check_homogeneous(env, pad)
     slots = ss.pettingzoo_env_to_vec_env_v1(env)
-    stacked = ss.concat_vec_envs_v1(slots, int(n_envs), num_cpus=int(num_cpus), base_class="stable_baselines3")
-    venv: VecEnv = MultiAgentVecEnv(stacked, env, int(n_envs))
+    stacked = ss.concat_vec_envs_v1(slots, n_envs, num_cpus=num_cpus, base_class="stable_baselines3")
+    venv: VecEnv = MultiAgentVecEnv(stacked, env, n_envs)
     if seed is not None:
         venv.seed(seed)
     if monitor:

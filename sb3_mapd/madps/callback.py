@@ -30,6 +30,7 @@ from sb3_mapd.madps.plots import plot_sharing_timeline
 from sb3_mapd.madps.rule import SharingOperation, SharingThresholds, apply_sharing_rule
 from sb3_mapd.mapd.callback import MAPDCallback
 from sb3_mapd.ppo import MultiAgentPPO
+from sb3_mapd.validation import checked_int
 
 #: Default round interval in agent-steps (SB3 timesteps).
 DEFAULT_EVERY = 200_000
@@ -87,12 +88,8 @@ class MADPSCallback(BaseCallback):
     ):
         super().__init__(verbose)
         self.thresholds = SharingThresholds(epsilon, epsilon2, epsilon0)
-        if isinstance(every, bool) or not isinstance(every, int | np.integer) or every <= 0:
-            raise ValueError(f"every={every!r}: expected a positive number of agent-steps")
-        self.every = int(every)
-        if isinstance(warmup, bool) or not isinstance(warmup, int | np.integer) or warmup < 0:
-            raise ValueError(f"warmup={warmup!r}: expected a non-negative number of agent-steps")
-        self.warmup = int(warmup)
+        self.every = checked_int("every", every)  # agent-steps
+        self.warmup = checked_int("warmup", warmup, minimum=0)  # agent-steps
         if mapd is not None and not isinstance(mapd, MAPDCallback):
             raise ValueError(f"mapd={mapd!r}: expected a MAPDCallback or None")
         if mapd is not None and mapd_kwargs:

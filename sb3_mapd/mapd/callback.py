@@ -42,6 +42,7 @@ from sb3_mapd.mapd.measure import MAPDConfig, MAPDResult, measure_customized_dis
 from sb3_mapd.mapd.plots import plot_distance_heatmap
 from sb3_mapd.mapd.sb3_features import own_agent_features
 from sb3_mapd.ppo import MultiAgentPPO
+from sb3_mapd.validation import checked_int
 
 #: Default measurement interval in agent-steps (SB3 timesteps), of the order of the paper's MADPS round (2000 A2C
 #: updates of 8 × 5 env steps: 1.2M agent-steps at N = 15). At N = 30 a default measurement then costs < 3 % of the
@@ -136,9 +137,9 @@ class MAPDCallback(BaseCallback):
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
-        self.every = _positive_int("every", every)
-        self.window = _positive_int("window", window)
-        self.n_samples = None if n_samples is None else _positive_int("n_samples", n_samples)
+        self.every = checked_int("every", every)
+        self.window = checked_int("window", window)
+        self.n_samples = None if n_samples is None else checked_int("n_samples", n_samples)
         if isinstance(config, dict):  # e.g. from a zoo YAML: {cvae: {epochs: 20}, distance: hellinger}
             try:
                 config = MAPDConfig(**{**config, "cvae": CVAEConfig(**config.get("cvae", {}))})
@@ -360,12 +361,6 @@ class MAPDCallback(BaseCallback):
                     data["seconds"],
                 )
             ]
-
-
-def _positive_int(name: str, value: Any) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value <= 0:
-        raise ValueError(f"{name}={value!r}: expected a positive integer")
-    return int(value)
 
 
 def _int_array(name: str, value: Sequence[int] | np.ndarray) -> np.ndarray:

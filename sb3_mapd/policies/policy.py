@@ -22,6 +22,7 @@ from torch import nn
 
 from sb3_mapd.policies.layers import AgentMajorLayout, StackedLinear, StackedMLP
 from sb3_mapd.policies.sharing import GROUP_NAMES, LayerGroup, ParameterSharing, validate_assignment
+from sb3_mapd.validation import checked_int
 
 SHARING_MODES = ("nps", "fps", "fps_id", "madps", "seps")
 INIT_MODES = ("same", "different")
@@ -105,8 +106,7 @@ class MultiAgentPolicy(ActorCriticPolicy):
         net_arch: Any = None,
         **kwargs: Any,
     ):
-        if not isinstance(n_agents, int | np.integer) or n_agents < 1:
-            raise ValueError(f"n_agents={n_agents!r}: expected a positive integer")
+        n_agents = checked_int("n_agents", n_agents)
         if not isinstance(action_space, spaces.Discrete | spaces.Box):
             raise ValueError(f"action space {action_space} is not supported: expected Discrete or Box")
         if isinstance(action_space, spaces.Box) and len(action_space.shape) != 1:
