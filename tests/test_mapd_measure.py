@@ -23,7 +23,7 @@ from sb3_mapd.mapd import (
     next_step_pairs,
     pool_observations,
 )
-from sb3_mapd.mapd.cvae import reconstruction_loss
+from sb3_mapd.mapd.cvae import DEFAULT_STEPS, reconstruction_loss
 
 N_ACTIONS = 5
 OBS_DIM = 4
@@ -51,13 +51,32 @@ def grouped_policies(
 # ----------------------------------------------------------------------------------------------------------- CVAE
 
 
+def test_cvae_training_length_is_a_step_budget_by_default() -> None:
+    """The default trains a fixed number of Adam steps whatever the data size; ``epochs`` counts passes instead."""
+    assert CVAEConfig().steps == DEFAULT_STEPS and CVAEConfig().epochs is None
+    assert CVAEConfig(epochs=3).steps is None
+    x, o = torch.rand(300, 4), torch.rand(300, 3)
+    # 300 samples, batch 128: 3 batches per pass. 7 steps = 2 full passes + 1 step of a third.
+    _, history = fit_cvae(x, o, x, CVAEConfig(steps=7))
+    assert len(history) == 3
+    _, history = fit_cvae(x, o, x, CVAEConfig(epochs=2))
+    assert len(history) == 2
+    # the same budget on 10x the data: the same number of steps, hence fewer passes
+    _, history = fit_cvae(torch.rand(3000, 4), torch.rand(3000, 3), torch.rand(3000, 4), CVAEConfig(steps=7))
+    assert len(history) == 1
+
+
 def test_cvae_config_validation() -> None:
     with pytest.raises(ValueError, match=r"'huber'.*\['mse', 'kl', 'wasserstein'\]"):
         CVAEConfig(reconstruction="huber")
-    with pytest.raises(ValueError, match="latent_dim must be a positive integer, got 0"):
+    with pytest.raises(ValueError, match="latent_dim=0: expected a positive integer"):
         CVAEConfig(latent_dim=0)
-    with pytest.raises(ValueError, match="batch_size must be a positive integer, got -1"):
+    with pytest.raises(ValueError, match="batch_size=-1: expected a positive integer"):
         CVAEConfig(batch_size=-1)
+    with pytest.raises(ValueError, match="steps=0: expected a positive integer"):
+        CVAEConfig(steps=0)
+    with pytest.raises(ValueError, match=r"give steps \(5\) or epochs \(2\), not both"):
+        CVAEConfig(steps=5, epochs=2)
     with pytest.raises(ValueError, match="lr must be positive"):
         CVAEConfig(lr=0.0)
     with pytest.raises(ValueError, match="'cosine'"):
@@ -117,7 +136,7 @@ def test_fit_cvae_bad_data() -> None:
 
 def test_two_groups_are_separated_and_clustered() -> None:
     obs, probs = grouped_policies(GROUPS, n_obs=200)
-    result = measure_policy_distance(probs, obs)  # the paper's defaults
+    result = measure_policy_distance(probs, obs)  # the paper's CVAE, trained for the default step budget
     d = result.matrix
     same = np.array(GROUPS)[:, None] == np.array(GROUPS)[None, :]
     off = ~np.eye(len(GROUPS), dtype=bool)
@@ -126,7 +145,8 @@ def test_two_groups_are_separated_and_clustered() -> None:
     np.testing.assert_array_equal(cluster_agents(d, 2), GROUPS)
     assert d.dtype == np.float64 and np.array_equal(d, d.T) and np.all(np.diag(d) == 0)
     assert result.mean_distance == pytest.approx(d[off].mean())
-    assert len(result.loss_history) == 10
+    batches_per_pass = -(-len(GROUPS) * 200 // 128)
+    assert len(result.loss_history) == -(-DEFAULT_STEPS // batches_per_pass)
     assert result.latent_mean.shape == (len(GROUPS), 200, 10)
 
 

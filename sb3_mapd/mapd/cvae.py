@@ -27,12 +27,18 @@ from torch import nn
 from torch.nn import functional as F
 
 from sb3_mapd.mapd.features import as_tensor, check_finite, validate_probabilities
+from sb3_mapd.validation import checked_int
 
 #: Reconstruction losses accepted by :class:`CVAEConfig`.
 RECONSTRUCTIONS = ("mse", "kl", "wasserstein")
 
 #: ``log σ²`` is clamped to this range so ``σ`` stays positive and finite in float32.
 LOG_VAR_RANGE = (-20.0, 10.0)
+
+#: Default training length in Adam steps. The scale of MAPD distances follows the number of CVAE gradient steps
+#: (BENCHMARKS.md, "MAPD distance scale"); a fixed step budget makes it independent of the number of agents, the
+#: window and the pooled-set size, and keeps one measurement's cost flat in ``N``.
+DEFAULT_STEPS = 1500
 
 
 @dataclass
@@ -45,7 +51,11 @@ class CVAEConfig:
     :param kl_weight: weight ``β`` of the KL prior-matching term
     :param lr: Adam learning rate
     :param batch_size: minibatch size
-    :param epochs: passes over the training data
+    :param steps: training length in Adam steps (minibatches), whatever the amount of data; the default when
+        neither ``steps`` nor ``epochs`` is given is :data:`DEFAULT_STEPS`
+    :param epochs: training length in passes over the data instead (the reference implementation's 10); the number
+        of steps then grows with the data (``epochs * ceil(T / batch_size)``) and so does the distance scale.
+        Give ``steps`` or ``epochs``, not both.
     :param reconstruction: ``"mse"``, ``"kl"`` or ``"wasserstein"`` (the last two need probability targets)
     :param seed: seed of the initial weights, the minibatch order and the reparameterisation noise
     :param device: torch device to train on
@@ -57,7 +67,8 @@ class CVAEConfig:
     kl_weight: float = 0.01
     lr: float = 3e-4
     batch_size: int = 128
-    epochs: int = 10
+    steps: int | None = None
+    epochs: int | None = None
     reconstruction: str = "mse"
     seed: int = 0
     device: str = "cpu"
@@ -65,10 +76,18 @@ class CVAEConfig:
     def __post_init__(self) -> None:
         if self.reconstruction not in RECONSTRUCTIONS:
             raise ValueError(f"Unknown reconstruction {self.reconstruction!r}; choose one of {list(RECONSTRUCTIONS)}")
-        for name in ("latent_dim", "hidden_dim", "decoder_hidden_layers", "batch_size", "epochs"):
+        if self.steps is not None and self.epochs is not None:
+            raise ValueError(
+                f"CVAEConfig: give steps ({self.steps!r}) or epochs ({self.epochs!r}), not both: "
+                "they set the same training length"
+            )
+        if self.steps is None and self.epochs is None:
+            self.steps = DEFAULT_STEPS
+        for name in ("latent_dim", "hidden_dim", "decoder_hidden_layers", "batch_size", "steps", "epochs"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
-                raise ValueError(f"CVAEConfig.{name} must be a positive integer, got {value!r}")
+            if value is None and name in ("steps", "epochs"):
+                continue
+            setattr(self, name, checked_int(f"CVAEConfig.{name}", value))
         if not self.lr > 0:
             raise ValueError(f"CVAEConfig.lr must be positive, got {self.lr!r}")
         if not self.kl_weight >= 0:
@@ -212,7 +231,8 @@ def fit_cvae(
     targets: torch.Tensor,
     config: CVAEConfig | None = None,
 ) -> tuple[ConditionalVAE, list[float]]:
-    """Train a :class:`ConditionalVAE` with Adam on shuffled minibatches.
+    """Train a :class:`ConditionalVAE` with Adam on shuffled minibatches, for ``config.steps`` Adam steps (passes over
+    reshuffled data, the last one cut short) or ``config.epochs`` full passes.
 
     The run is deterministic given ``config.seed`` (initial weights, minibatch order and noise all derive from it)
     and leaves the global torch RNG untouched.
@@ -221,7 +241,7 @@ def fit_cvae(
     :param obs: observation conditions ``[T, D]``
     :param targets: reconstruction targets ``[T, C]``
     :param config: hyper-parameters; defaults to :class:`CVAEConfig()`
-    :return: the trained model (in eval mode) and the mean per-sample loss of every epoch
+    :return: the trained model (in eval mode) and the mean per-sample loss of every pass (the last one may be partial)
     :raises ValueError: on empty or non-finite data, mismatched sample counts, or non-probability targets for the
         ``"kl"`` / ``"wasserstein"`` reconstructions
     """
@@ -241,12 +261,18 @@ def fit_cvae(
     generator = torch.Generator().manual_seed(config.seed)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr)
 
+    batches_per_pass = -(-n_samples // config.batch_size)
+    total_steps = config.steps if config.steps is not None else config.epochs * batches_per_pass
     history: list[float] = []
     model.train()
-    for _ in range(config.epochs):
+    step = 0
+    while step < total_steps:
         order = torch.randperm(n_samples, generator=generator).to(device)  # [T]
-        epoch_loss = 0.0
+        epoch_loss, seen = 0.0, 0
         for start in range(0, n_samples, config.batch_size):
+            if step == total_steps:
+                break
+            step += 1
             idx = order[start : start + config.batch_size]  # [B]
             noise = torch.randn(len(idx), config.latent_dim, generator=generator).to(device)  # [B, Z]
             recon, mu, log_var = model(x[idx], o[idx], noise)  # [B, C], [B, Z], [B, Z]
@@ -257,6 +283,7 @@ def fit_cvae(
             loss.backward()
             optimizer.step()
             epoch_loss += loss.item() * len(idx)
-        history.append(epoch_loss / n_samples)
+            seen += len(idx)
+        history.append(epoch_loss / seen)
     model.eval()
     return model, history
