@@ -323,7 +323,8 @@ plt.show()"""
 ## The same measurement during training: `MAPDCallback`
 
 To follow an aspect while the agents learn, pass a `MAPDCallback` in customized mode to `learn`. It keeps the last \
-`window` env steps of every agent, measures every `every` agent-steps, logs `<prefix>/same_group_mean`, \
+`window` env steps of every agent, measures every `every` env steps (here agent-steps: `unit="agent_steps"`), \
+logs `<prefix>/same_group_mean`, \
 `<prefix>/cross_group_mean` and a heatmap to TensorBoard, and keeps the history. Here: two more rollouts of training \
 with one measurement of the own-landmark aspect."""
         ),
@@ -333,7 +334,13 @@ from sb3_mapd import MAPDCallback
 
 rollout_size = model.n_steps * model.n_envs  # agent-steps per rollout
 own_landmark = MAPDCallback(
-    every=rollout_size, window=100, n_samples=1000, customized="landmark_distances", by_group=True, prefix="mapd_own"
+    every=rollout_size,
+    unit="agent_steps",
+    window=100,
+    n_samples=1000,
+    customized="landmark_distances",
+    by_group=True,
+    prefix="mapd_own",
 )
 model.learn(2 * rollout_size, callback=own_landmark, reset_num_timesteps=False)
 for record in own_landmark.history:
@@ -427,7 +434,7 @@ class LearningCurve(BaseCallback):
 ## Three runs: FPS, NPS and MADPS
 
 All three use the hyperparameters of their `zoo_configs/<algo>.yml`, MADPS also its starting structure and its \
-`MADPSCallback` settings (printed below): a round of fusion and division every `every` agent-steps after a warm-up, \
+`MADPSCallback` settings (printed below): a round of fusion and division every `every` env steps after a warm-up, \
 each round fitting the conditional VAE on the last 100 env steps of every agent. The zoo config's schedule is meant \
 for 2M agent-steps; with smaller budgets the notebook shrinks `every` and `warmup` in proportion so that rounds \
 happen at all."""
@@ -442,9 +449,10 @@ from sb3_mapd.zoo import build_run_config
 
 zoo = build_run_config("madps", SCENARIO).callbacks[0]  # the MADPSCallback of zoo_configs/madps.yml
 scale = min(1.0, STEPS / 2_000_000)
-rollout_size = 8 * 50 * 15  # env copies x n_steps x agents (zoo_configs): agent-steps per rollout
+rollout_size = 8 * 50  # env copies x n_steps (zoo_configs): env steps per rollout, the schedule's unit
 madps = MADPSCallback(
-    epsilon=zoo.thresholds.epsilon1,  # epsilon2 = 2 epsilon1, epsilon0 (deep fusion) = epsilon1 / 2
+    epsilon=zoo.thresholds.epsilon1,  # epsilon2 = 2 epsilon1; under the layerwise rule epsilon0 (deep) = epsilon1
+    rule=zoo.rule,
     every=max(int(zoo.every * scale), rollout_size),
     warmup=int(zoo.warmup * scale),
     mapd_kwargs={"window": zoo.mapd.window, "n_samples": zoo.mapd.n_samples},
@@ -452,7 +460,7 @@ madps = MADPSCallback(
 )
 thresholds = madps.thresholds
 print(f"epsilon1 {thresholds.epsilon1}, epsilon2 {thresholds.epsilon2}, epsilon0 {thresholds.epsilon0}")
-print(f"rounds every {madps.every:,} agent-steps after {madps.warmup:,}")
+print(f"rounds every {madps.every:,} env steps after {madps.warmup:,}")
 runs = {}
 for algo in ("fps", "nps", "madps"):
     config = build_run_config(algo, SCENARIO, overrides={"n_timesteps": STEPS})

@@ -10,6 +10,7 @@ from sb3_mapd.mapd import CVAEConfig, MAPDConfig
 
 SMALL = {"n_steps": 8, "batch_size": 96, "n_epochs": 1}
 ROLLOUT = 8 * 12  # agent-steps of one rollout: 8 steps x 2 copies x 6 agents
+ROLLOUT_STEPS = ROLLOUT // 6  # the same rollout in env steps (agent-steps per agent), the callbacks' unit
 FAST_MAPD = {"window": 8, "n_samples": 64, "config": MAPDConfig(cvae=CVAEConfig(epochs=2))}
 
 
@@ -28,7 +29,7 @@ def two_identical_groups_model() -> MultiAgentPPO:
 
 def test_rounds_fuse_agents_with_identical_policies_and_keep_the_groups_apart():
     model = two_identical_groups_model()
-    callback = MADPSCallback(epsilon=0.02, epsilon0=0.01, every=ROLLOUT, mapd_kwargs=FAST_MAPD)
+    callback = MADPSCallback(epsilon=0.02, epsilon0=0.01, every=ROLLOUT_STEPS, mapd_kwargs=FAST_MAPD)
     model.learn(ROLLOUT * 12, callback=callback)
     assert len(callback.history) >= 3
     deep = model.policy.sharing.deep
@@ -43,7 +44,7 @@ def test_rounds_fuse_agents_with_identical_policies_and_keep_the_groups_apart():
 
 def test_a_large_distance_divides_a_shared_shallow_copy():
     model = two_identical_groups_model()
-    callback = MADPSCallback(epsilon=1e-4, every=ROLLOUT, mapd_kwargs=FAST_MAPD)  # every cross-group pair is > 2e-4
+    callback = MADPSCallback(epsilon=1e-4, every=ROLLOUT_STEPS, mapd_kwargs=FAST_MAPD)  # every cross-group pair is > 2e-4
     model.learn(ROLLOUT * 4, callback=callback)
     assert model.policy.sharing.n_copies("shallow") >= 2
     divisions = [op for record in callback.history for op in record.operations if op.kind == "divide"]
@@ -52,7 +53,7 @@ def test_a_large_distance_divides_a_shared_shallow_copy():
 
 def test_history_save_plot_and_save_load_after_restructuring(tmp_path):
     model = two_identical_groups_model()
-    callback = MADPSCallback(epsilon=0.02, epsilon0=0.01, every=ROLLOUT, mapd_kwargs=FAST_MAPD)
+    callback = MADPSCallback(epsilon=0.02, epsilon0=0.01, every=ROLLOUT_STEPS, mapd_kwargs=FAST_MAPD)
     model.learn(ROLLOUT * 6, callback=callback)
     path = callback.save(tmp_path / "madps")
     with np.load(path) as data:
@@ -72,19 +73,19 @@ def test_history_save_plot_and_save_load_after_restructuring(tmp_path):
 
 def test_an_external_mapd_callback_is_reused_and_must_be_passed_to_learn():
     model = two_identical_groups_model()
-    mapd = MAPDCallback(every=ROLLOUT, **FAST_MAPD)
-    madps = MADPSCallback(epsilon=0.02, epsilon0=0.01, every=ROLLOUT, mapd=mapd)
+    mapd = MAPDCallback(every=ROLLOUT_STEPS, **FAST_MAPD)
+    madps = MADPSCallback(epsilon=0.02, epsilon0=0.01, every=ROLLOUT_STEPS, mapd=mapd)
     model.learn(ROLLOUT * 4, callback=[mapd, madps])
     assert len(mapd.history) >= len(madps.history) >= 1
     assert np.array_equal(madps.history[0].matrix, mapd.history[0].matrix)
-    lonely = MADPSCallback(every=ROLLOUT, mapd=MAPDCallback(every=ROLLOUT, **FAST_MAPD))
+    lonely = MADPSCallback(every=ROLLOUT_STEPS, mapd=MAPDCallback(every=ROLLOUT_STEPS, **FAST_MAPD))
     with pytest.raises(ValueError, match="must also be passed to learn"):
         two_identical_groups_model().learn(2 * ROLLOUT, callback=lonely)
 
 
 def test_warmup_delays_the_first_round():
     model = two_identical_groups_model()
-    callback = MADPSCallback(epsilon=0.02, every=ROLLOUT, warmup=ROLLOUT * 5, mapd_kwargs=FAST_MAPD)
+    callback = MADPSCallback(epsilon=0.02, every=ROLLOUT_STEPS, warmup=ROLLOUT_STEPS * 5, mapd_kwargs=FAST_MAPD)
     model.learn(ROLLOUT * 8, callback=callback)
     assert callback.history and callback.history[0].timestep >= ROLLOUT * 5
 
@@ -118,3 +119,53 @@ def test_mapd_settings_can_come_from_a_zoo_style_mapping():
     assert callback.mapd.config.distance == "hellinger"
     with pytest.raises(ValueError, match="config="):
         MAPDCallback(config={"cvae": {"epoch": 3}})
+
+
+def _chunked_run(chunks: int, rule: str = "layerwise") -> tuple[MultiAgentPPO, MADPSCallback]:
+    """Six rollouts of training as ``chunks`` calls of ``learn(reset_num_timesteps=False)``, a round every rollout."""
+    model = MultiAgentPPO(env=make_vec_env("6a_2c", n_envs=2, seed=0), sharing="nps", init="different", seed=0, **SMALL)
+    callback = MADPSCallback(epsilon=0.3, every=ROLLOUT_STEPS, rule=rule, mapd_kwargs=FAST_MAPD)
+    for _ in range(chunks):
+        model.learn(ROLLOUT * 6 // chunks, callback=callback, reset_num_timesteps=False)
+    return model, callback
+
+
+def test_chunked_learn_gives_the_rounds_assignments_and_parameters_of_one_learn():
+    whole_model, whole = _chunked_run(1)
+    assert len(whole.history) == 5  # a round at the start of rollouts 2-6
+    for chunks in (2, 6):
+        model, callback = _chunked_run(chunks)
+        assert [r.timestep for r in callback.history] == [r.timestep for r in whole.history]
+        for mine, theirs in zip(callback.history, whole.history):
+            np.testing.assert_array_equal(mine.shallow, theirs.shallow)
+            np.testing.assert_array_equal(mine.deep, theirs.deep)
+            np.testing.assert_allclose(mine.matrix, theirs.matrix, rtol=0, atol=0)
+        for (name, mine), (_, theirs) in zip(model.policy.state_dict().items(), whole_model.policy.state_dict().items()):
+            assert th.equal(mine, theirs), name
+
+
+def test_a_reset_learn_restarts_the_schedule():
+    model, callback = _chunked_run(1)
+    model.learn(ROLLOUT * 2, callback=callback)  # reset_num_timesteps=True: num_timesteps starts again at 0
+    assert [r.timestep for r in callback.history][-1] == ROLLOUT  # a round at the start of the second rollout
+
+
+def test_epsilon0_default_follows_the_rule():
+    assert MADPSCallback(epsilon=0.8).thresholds.epsilon0 == 0.8
+    assert MADPSCallback(epsilon=0.8, rule="paper").thresholds.epsilon0 == 0.4
+    with pytest.raises(ValueError, match=r"rule='fast': expected one of \['paper', 'layerwise'\]"):
+        MADPSCallback(rule="fast")
+    with pytest.raises(ValueError, match=r"unit='updates': expected one of \['env_steps', 'agent_steps'\]"):
+        MADPSCallback(unit="updates")
+
+
+def test_schedule_in_env_steps_gives_the_same_rounds_per_agent_whatever_n():
+    """every=16 env steps: one round per rollout of 8 steps x 2 copies, with 6 agents as with 4."""
+    timesteps = {}
+    for scenario, n_agents in (("6a_2c", 6), ("4a_2c", 4)):
+        small = {**SMALL, "batch_size": 8 * 2 * n_agents}
+        model = MultiAgentPPO(env=make_vec_env(scenario, n_envs=2, seed=0), sharing="nps", init="different", seed=0, **small)
+        callback = MADPSCallback(epsilon=0.3, every=16, mapd_kwargs=FAST_MAPD)
+        model.learn(8 * 2 * n_agents * 4, callback=callback)
+        timesteps[n_agents] = [r.timestep // n_agents for r in callback.history]
+    assert timesteps[6] == timesteps[4] == [16, 32, 48]

@@ -164,7 +164,7 @@ CASES = {
 def test_rule_table(case: str) -> None:
     distances, shallow, deep, expected = CASES[case]
     shallow, deep = np.array(shallow), np.array(deep)
-    decision = apply_sharing_rule(distances, shallow, deep, DEFAULT)
+    decision = apply_sharing_rule(distances, shallow, deep, DEFAULT, rule="paper")
     assert [tuple(op) for op in decision.operations] == expected
     assert decision.changed == bool(expected)
     replayed = replay(shallow, deep, decision.operations)
@@ -178,7 +178,7 @@ def test_round_sequence_until_stable() -> None:
     shallow, deep = np.array([0, 0, 1]), np.array([0, 1, 2])
     history = []
     for _ in range(4):
-        decision = apply_sharing_rule(distances, shallow, deep)
+        decision = apply_sharing_rule(distances, shallow, deep, rule="paper")
         history.append([tuple(op) for op in decision.operations])
         shallow, deep = decision.shallow, decision.deep
     assert history == [
@@ -189,6 +189,37 @@ def test_round_sequence_until_stable() -> None:
     ]
     np.testing.assert_array_equal(shallow, [0, 2, 2])
     np.testing.assert_array_equal(deep, [0, 1, 1])
+
+
+def test_layerwise_rule_fuses_deep_copies_in_the_round_of_the_shallow_fusion() -> None:
+    """The same problem under the layerwise rule: the deep fusion comes in the first round, with the shallow one."""
+    distances = matrix(3, {(0, 1): 1.5, (0, 2): 1.4, (1, 2): 0.2})
+    decision = apply_sharing_rule(distances, np.array([0, 0, 1]), np.array([0, 1, 2]), rule="layerwise")
+    assert [tuple(op) for op in decision.operations] == [
+        ("divide", "shallow", 1, 2),
+        ("fuse", "shallow", 2, 2),
+        ("fuse", "deep", 2, 1),
+    ]
+    assert not apply_sharing_rule(distances, decision.shallow, decision.deep, rule="layerwise").changed
+
+
+def test_layerwise_deep_guard_is_epsilon2() -> None:
+    """Three agents on one shallow copy: 0-1 and 1-2 close, 0-2 between epsilon1 and epsilon2. The paper's deep guard
+    (epsilon1) keeps agent 2 off the deep copy of 0 and 1; the layerwise guard (epsilon2) lets it join."""
+    distances = matrix(3, {(0, 1): 0.1, (1, 2): 0.2, (0, 2): 0.7})
+    thresholds = SharingThresholds(epsilon1=0.5, epsilon0=0.5)
+    shallow, deep = np.zeros(3, dtype=np.int64), np.arange(3)
+    paper, layerwise = deep, deep
+    for _ in range(3):
+        paper = apply_sharing_rule(distances, shallow, paper, thresholds, rule="paper").deep
+        layerwise = apply_sharing_rule(distances, shallow, layerwise, thresholds, rule="layerwise").deep
+    assert len(np.unique(paper)) == 2
+    assert len(np.unique(layerwise)) == 1
+
+
+def test_unknown_rule_raises() -> None:
+    with pytest.raises(ValueError, match=r"rule='greedy': expected one of \['paper', 'layerwise'\]"):
+        apply_sharing_rule(np.zeros((2, 2)), np.array([0, 1]), np.array([0, 1]), rule="greedy")
 
 
 def test_inputs_are_not_modified() -> None:
@@ -285,20 +316,23 @@ def metric_problems(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, np.ndarray
 
 
 @settings(max_examples=300, deadline=None)
-@given(metric_problems())
-def test_repeated_rounds_converge_on_a_metric(problem: tuple[np.ndarray, np.ndarray, np.ndarray, SharingThresholds]) -> None:
-    """On a fixed metric, at most N rounds change anything; every round changes each agent at most once."""
+@given(metric_problems(), st.sampled_from(["paper", "layerwise"]))
+def test_repeated_rounds_converge_on_a_metric(
+    problem: tuple[np.ndarray, np.ndarray, np.ndarray, SharingThresholds], rule: str
+) -> None:
+    """On a fixed metric, at most N rounds change anything; every round changes each agent at most once (per layer
+    group under the layerwise rule)."""
     distances, shallow, deep, thresholds = problem
     n_agents = len(shallow)
     for _ in range(n_agents):
-        decision = apply_sharing_rule(distances, shallow, deep, thresholds)
-        agents = [op.agent for op in decision.operations]
-        assert len(agents) == len(set(agents)), "an agent changed twice in one round"
+        decision = apply_sharing_rule(distances, shallow, deep, thresholds, rule=rule)
+        moves = [op.agent if rule == "paper" else (op.group, op.agent) for op in decision.operations]
+        assert len(moves) == len(set(moves)), "an agent changed twice in one round"
         replayed = replay(shallow, deep, decision.operations)
         np.testing.assert_array_equal(decision.shallow, replayed["shallow"])
         np.testing.assert_array_equal(decision.deep, replayed["deep"])
         shallow, deep = decision.shallow, decision.deep
-    assert not apply_sharing_rule(distances, shallow, deep, thresholds).changed, "no fixed point after N rounds"
+    assert not apply_sharing_rule(distances, shallow, deep, thresholds, rule=rule).changed, "no fixed point after N rounds"
     for copy in np.unique(shallow):
         members = np.flatnonzero(shallow == copy)
         assert distances[np.ix_(members, members)].max() <= thresholds.epsilon2
@@ -316,3 +350,15 @@ def test_dividing_a_copy_shared_by_three_clear_groups_gives_one_copy_per_group()
         assert len(np.unique(shallow[groups == group])) == 1
     kinds = [op.kind for op in decision.operations if op.group == "shallow"]
     assert kinds.count("divide") == 2 and kinds.count("fuse") == 4  # two fresh copies, four leavers join them
+
+
+def test_layerwise_fusion_needs_a_mean_distance_below_the_threshold():
+    """Agents 0-2 share a copy. Agent 3 is close to agent 2 only: the paper's rule lets it join (it is within epsilon2
+    of every member), the layerwise rule does not (its mean distance to the members is above epsilon1)."""
+    distances = matrix(4, {(0, 1): 0.1, (0, 2): 0.1, (1, 2): 0.1, (0, 3): 0.95, (1, 3): 0.95, (2, 3): 0.3})
+    shallow, deep = np.array([0, 0, 0, 3]), np.arange(4)
+    thresholds = SharingThresholds(epsilon1=0.5)
+    paper = apply_sharing_rule(distances, shallow, deep, thresholds, rule="paper")
+    layerwise = apply_sharing_rule(distances, shallow, deep, thresholds, rule="layerwise")
+    assert ("fuse", "shallow", 3, 0) in [tuple(op) for op in paper.operations]
+    assert layerwise.shallow[3] == 3

@@ -23,6 +23,7 @@ GROUPS = [0, 0, 0, 1, 1, 1]
 SMALL = {"n_steps": 16, "batch_size": 96, "n_epochs": 1}
 FAST = MAPDConfig(cvae=CVAEConfig(epochs=2))
 ROLLOUT = 16 * 2 * 6  # agent-steps per rollout: n_steps x n_envs x N
+ROLLOUT_STEPS = ROLLOUT // 6  # the same rollout in env steps (agent-steps per agent), the callbacks' unit
 
 
 @pytest.fixture(autouse=True)
@@ -43,9 +44,9 @@ def trained(tmp_path_factory):
     th.set_num_threads(1)
     log_dir = tmp_path_factory.mktemp("tb")
     model = small_model(tensorboard_log=str(log_dir))
-    normal = MAPDCallback(every=ROLLOUT, window=20, n_samples=120, config=FAST, log_pairs=True)
+    normal = MAPDCallback(every=ROLLOUT_STEPS, window=20, n_samples=120, config=FAST, log_pairs=True)
     custom = MAPDCallback(
-        every=ROLLOUT,
+        every=ROLLOUT_STEPS,
         window=60,
         n_samples=120,
         config=FAST,

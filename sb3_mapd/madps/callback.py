@@ -1,11 +1,16 @@
 """``MADPSCallback``: multi-agent dynamic parameter sharing during SB3 training (§5.1 of the paper).
 
-Every ``every`` agent-steps a *round* takes the latest MAPD matrix and applies the fusion / division rule of
+Every ``every`` env steps (agent-steps per agent; :mod:`sb3_mapd.schedule`) a *round* takes the latest MAPD matrix
+and applies the fusion / division rule of
 :func:`sb3_mapd.madps.apply_sharing_rule` to the shallow and deep groups of ``model.policy.sharing``: a
 shared shallow copy is divided when two of its agents are farther apart than ``epsilon2`` (the leaver's new
 copy starts from the parameters and optimizer moments of the one it leaves), agents on different shallow
-copies are fused below ``epsilon1``, deep copies below ``epsilon0``; at most one change per agent per round.
-The critic follows the deep group (the policy's ``critic_follows``).
+copies are fused below ``epsilon1``, deep copies below ``epsilon0``; at most one change per agent per round and
+layer group (``rule="layerwise"``) or over both groups (``rule="paper"``). The critic follows the deep group (the
+policy's ``critic_follows``).
+
+**Schedule.** Rounds follow ``model.num_timesteps``: ``learn`` in chunks (``reset_num_timesteps=False``) gives the
+same rounds at the same timesteps as one call, and the MAPD window carries over between the calls.
 
 **Timing.** A round runs at the start of a rollout, so the policy never changes in the middle of the data PPO
 trains on: the rollout after a round is collected and trained with the new structure. The distance matrix is
@@ -27,13 +32,14 @@ from matplotlib.figure import Figure
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_mapd.madps.plots import plot_sharing_timeline
-from sb3_mapd.madps.rule import SharingOperation, SharingThresholds, apply_sharing_rule
+from sb3_mapd.madps.rule import RuleName, SharingOperation, SharingThresholds, apply_sharing_rule, checked_rule
 from sb3_mapd.mapd.callback import MAPDCallback
 from sb3_mapd.ppo import MultiAgentPPO
+from sb3_mapd.schedule import ScheduleUnit, checked_unit, clock
 from sb3_mapd.validation import checked_int
 
-#: Default round interval in agent-steps (SB3 timesteps).
-DEFAULT_EVERY = 200_000
+#: Default round interval in env steps (agent-steps per agent): 200k agent-steps at N = 15, 400k at N = 30.
+DEFAULT_EVERY = 15_000
 
 
 @dataclass
@@ -65,10 +71,15 @@ class MADPSCallback(BaseCallback):
     :param epsilon: the shallow fusion threshold ``epsilon1`` (the paper's single hyperparameter).
     :param epsilon2: shallow division threshold; default ``2 * epsilon``. Must be ``>= 2 * epsilon``: see
         :class:`sb3_mapd.madps.SharingThresholds` for why the triangle inequality demands it.
-    :param epsilon0: deep fusion threshold; default ``epsilon / 2``.
-    :param every: agent-steps between rounds (> 0).
-    :param warmup: no round before this many agent-steps (>= 0): with ``init="same"`` every independent copy
+    :param epsilon0: deep fusion threshold; default ``epsilon`` with ``rule="layerwise"``, ``epsilon / 2`` (the
+        paper's) with ``rule="paper"``.
+    :param every: env steps between rounds (> 0).
+    :param warmup: no round before this many env steps (>= 0): with ``init="same"`` every independent copy
         starts identical (distance 0), so a round before the policies have diverged fuses them all.
+    :param unit: the unit of ``every`` and ``warmup``: ``"env_steps"`` (agent-steps per agent, the same experience
+        per agent whatever ``N``) or ``"agent_steps"`` (SB3 timesteps); see :mod:`sb3_mapd.schedule`.
+    :param rule: ``"layerwise"`` (one change per agent per round in each layer group, deep guard ``epsilon2``) or
+        ``"paper"`` (one change per agent per round over both groups); see :mod:`sb3_mapd.madps.rule`.
     :param mapd: a :class:`sb3_mapd.MAPDCallback` (also passed to ``learn``) whose window and latest matrix the
         rounds use; ``None`` builds an internal one from ``mapd_kwargs``.
     :param mapd_kwargs: arguments of the internal MAPD callback (``window``, ``n_samples``, ``config``, ...).
@@ -82,14 +93,20 @@ class MADPSCallback(BaseCallback):
         epsilon0: float | None = None,
         every: int = DEFAULT_EVERY,
         warmup: int = 0,
+        unit: ScheduleUnit = "env_steps",
+        rule: RuleName = "layerwise",
         mapd: MAPDCallback | None = None,
         mapd_kwargs: dict[str, Any] | None = None,
         verbose: int = 0,
     ):
         super().__init__(verbose)
+        self.rule = checked_rule(rule)
+        if epsilon0 is None and rule == "layerwise":
+            epsilon0 = epsilon
         self.thresholds = SharingThresholds(epsilon, epsilon2, epsilon0)
-        self.every = checked_int("every", every)  # agent-steps
-        self.warmup = checked_int("warmup", warmup, minimum=0)  # agent-steps
+        self.every = checked_int("every", every)
+        self.warmup = checked_int("warmup", warmup, minimum=0)
+        self.unit = checked_unit(unit)
         if mapd is not None and not isinstance(mapd, MAPDCallback):
             raise ValueError(f"mapd={mapd!r}: expected a MAPDCallback or None")
         if mapd is not None and mapd_kwargs:
@@ -115,7 +132,8 @@ class MADPSCallback(BaseCallback):
             raise ValueError("the MAPDCallback given to MADPSCallback must also be passed to learn(), before it")
         if self._owns_mapd:
             self.mapd.on_training_start(self.locals, self.globals)
-        self._last_round = int(self.model.num_timesteps)
+        # the schedule follows num_timesteps: a chunked learn(reset_num_timesteps=False) keeps it, a reset restarts it
+        self._last_round = min(self._last_round, int(self.model.num_timesteps))
         self._log_structure()
 
     def _on_step(self) -> bool:
@@ -125,7 +143,9 @@ class MADPSCallback(BaseCallback):
         return True
 
     def _on_rollout_start(self) -> None:
-        due = self.num_timesteps - self._last_round >= self.every and self.num_timesteps >= self.warmup
+        n_agents = self.model.n_agents
+        now = clock(self.num_timesteps, n_agents, self.unit)
+        due = now - clock(self._last_round, n_agents, self.unit) >= self.every and now >= self.warmup
         if due and self.mapd.n_stored > 0:
             self.run_round()
 
@@ -135,7 +155,7 @@ class MADPSCallback(BaseCallback):
         fresh = self.mapd.latest_timestep is not None and self.mapd.latest_timestep > self._last_round
         matrix = self.mapd.latest if fresh else self.mapd.measure().matrix  # [N, N]
         sharing = self.model.policy.sharing
-        decision = apply_sharing_rule(matrix, sharing.shallow, sharing.deep, self.thresholds)
+        decision = apply_sharing_rule(matrix, sharing.shallow, sharing.deep, self.thresholds, rule=self.rule)
         for operation in decision.operations:
             if operation.kind == "divide":
                 new_copy = sharing.divide(operation.group, operation.agent)

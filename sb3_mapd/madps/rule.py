@@ -27,10 +27,21 @@ A round, in this order:
    ``epsilon1`` from every member of the target deep copy. Deep copies are never divided, and no fresh deep
    copies are created.
 
-**At most one change per agent per round, over both groups**: an agent whose shallow or deep copy changed in
-this round (division or fusion) is not moved again until the next round. Being the target of a fusion does not
-count as a change. Distances between the thresholds (``epsilon1 <= d <= epsilon2`` for the shallow group,
-``d >= epsilon0`` for the deep one) change nothing.
+**How many changes per round** is set by ``rule``:
+
+* ``"paper"`` (the paper's rule): at most one change per agent per round, over both groups: an agent whose shallow
+  or deep copy changed in this round (division or fusion) is not moved again until the next round, and a deep
+  mover must lie within ``epsilon1`` of every member of its target copy.
+* ``"layerwise"`` (the default of :class:`sb3_mapd.MADPSCallback`): at most one change per agent per round *in
+  each layer group*, so agents fused onto one shallow copy may fuse their deep copies in the same round, and a deep
+  mover must lie within ``epsilon2`` of every member of its target copy, the shallow group's guard. Deep fusion
+  only ever joins agents that share a shallow copy, so it never joins agents the shallow guard would keep apart.
+  In both groups a fusion also needs the mover's **mean** distance to the members of the target copy below the
+  fusion threshold (average linkage), so that one close pair of agents with different jobs cannot pull an agent
+  onto a copy whose other members are far from it.
+
+Being the target of a fusion does not count as a change. Distances between the thresholds
+(``epsilon1 <= d <= epsilon2`` for the shallow group, ``d >= epsilon0`` for the deep one) change nothing.
 
 On a fixed matrix that satisfies the metric axioms, repeated rounds reach a fixed point and never oscillate:
 divisions remove at least one over-``epsilon2`` pair from a copy each time, fusions never create one, and each
@@ -52,6 +63,20 @@ import numpy as np
 
 GroupName = Literal["shallow", "deep"]
 OperationKind = Literal["divide", "fuse"]
+RuleName = Literal["paper", "layerwise"]
+
+#: The variants of the rule (see the module docstring).
+RULES: tuple[str, ...] = ("paper", "layerwise")
+
+
+def checked_rule(rule: str) -> str:
+    """:return: ``rule`` if it names a variant of the rule.
+
+    :raises ValueError: naming the bad value and the variants.
+    """
+    if rule not in RULES:
+        raise ValueError(f"rule={rule!r}: expected one of {list(RULES)}")
+    return rule
 
 
 @dataclass(frozen=True)
@@ -135,6 +160,7 @@ def apply_sharing_rule(
     shallow: np.ndarray,
     deep: np.ndarray,
     thresholds: SharingThresholds | None = None,
+    rule: RuleName = "layerwise",
 ) -> SharingDecision:
     """Run one round of MADPS fusion / division (see the module docstring for the exact semantics).
 
@@ -143,6 +169,8 @@ def apply_sharing_rule(
     :param shallow: shallow copy index of each agent ``[N]``, integers in ``[0, N)``.
     :param deep: deep copy index of each agent ``[N]``, integers in ``[0, N)``.
     :param thresholds: the thresholds; ``None`` means the paper's defaults.
+    :param rule: ``"paper"`` (one change per agent per round over both groups) or ``"layerwise"`` (one per agent in
+        each layer group; the deep guard is ``epsilon2``).
     :return: the new assignments and the operations leading to them. The inputs are not modified.
     :raises ValueError: on a malformed distance matrix or assignment, naming the offending value.
     """
@@ -152,11 +180,19 @@ def apply_sharing_rule(
     shallow = _validate_assignment(shallow, n_agents, "shallow")  # [N]
     deep = _validate_assignment(deep, n_agents, "deep")  # [N]
 
+    checked_rule(rule)
+
     changed = np.zeros(n_agents, dtype=bool)  # [N] agents already changed this round
     operations: list[SharingOperation] = []
     operations += _divide(dist, shallow, changed, thresholds.epsilon2, thresholds.epsilon1)
-    operations += _fuse(dist, shallow, changed, "shallow", thresholds.epsilon1, thresholds.epsilon2, None)
-    operations += _fuse(dist, deep, changed, "deep", thresholds.epsilon0, thresholds.epsilon1, shallow)
+    if rule == "paper":
+        operations += _fuse(dist, shallow, changed, "shallow", thresholds.epsilon1, thresholds.epsilon2, None)
+        operations += _fuse(dist, deep, changed, "deep", thresholds.epsilon0, thresholds.epsilon1, shallow)
+    else:
+        epsilon1, epsilon0 = thresholds.epsilon1, thresholds.epsilon0
+        operations += _fuse(dist, shallow, changed, "shallow", epsilon1, thresholds.epsilon2, None, mean_below=epsilon1)
+        changed_deep = np.zeros(n_agents, dtype=bool)  # [N] the deep group counts its own changes
+        operations += _fuse(dist, deep, changed_deep, "deep", epsilon0, thresholds.epsilon2, shallow, mean_below=epsilon0)
     return SharingDecision(shallow=shallow, deep=deep, operations=tuple(operations))
 
 
@@ -248,6 +284,7 @@ def _fuse(
     threshold: float,
     guard: float,
     same_copy_in: np.ndarray | None,
+    mean_below: float | None = None,
 ) -> list[SharingOperation]:
     """Fuse agents of one group closer than ``threshold``, closest pairs first (in place).
 
@@ -258,6 +295,7 @@ def _fuse(
     :param threshold: pairs strictly closer than this are candidates.
     :param guard: the mover must lie within this distance (inclusive) of every member of the target copy.
     :param same_copy_in: if given ``[N]``, only pairs with equal entries here are candidates.
+    :param mean_below: if given, the mover's mean distance to the members of the target copy must be below it.
     :return: the fusion operations.
     """
     n_agents = dist.shape[0]
@@ -272,10 +310,13 @@ def _fuse(
     if first.size == 0:
         return []
 
-    # max_to_copy[x, k]: largest distance from agent x to a member of copy k (-inf for an empty copy).
+    # max_to_copy[x, k] / mean_to_copy[x, k]: largest / mean distance from agent x to the members of copy k
+    # (-inf for an empty copy).
     max_to_copy = np.full((n_agents, n_agents), -np.inf)  # [N, N]
+    mean_to_copy = np.full((n_agents, n_agents), -np.inf)  # [N, N]
     for copy in np.unique(assignment):
-        max_to_copy[:, copy] = _max_distance_to_members(dist, assignment, copy)
+        max_to_copy[:, copy], mean_to_copy[:, copy] = _distances_to_members(dist, assignment, copy)
+    mean_limit = np.inf if mean_below is None else mean_below
 
     operations: list[SharingOperation] = []
     start = 0
@@ -286,10 +327,18 @@ def _fuse(
         size_first, size_second = size[copy_first], size[copy_second]  # [C'], [C']
         # the second (higher-indexed) agent moves onto the first's copy, or the other way round
         second_moves = (
-            apart & (size_second <= size_first) & ~changed[second[start:]] & (max_to_copy[second[start:], copy_first] <= guard)
+            apart
+            & (size_second <= size_first)
+            & ~changed[second[start:]]
+            & (max_to_copy[second[start:], copy_first] <= guard)
+            & (mean_to_copy[second[start:], copy_first] < mean_limit)
         )
         first_moves = (
-            apart & (size_first <= size_second) & ~changed[first[start:]] & (max_to_copy[first[start:], copy_second] <= guard)
+            apart
+            & (size_first <= size_second)
+            & ~changed[first[start:]]
+            & (max_to_copy[first[start:], copy_second] <= guard)
+            & (mean_to_copy[first[start:], copy_second] < mean_limit)
         )
         applicable = np.flatnonzero(second_moves | first_moves)
         if applicable.size == 0:
@@ -304,14 +353,16 @@ def _fuse(
         changed[mover] = True
         operations.append(SharingOperation("fuse", group, mover, target))
         for copy in (source, target):
-            max_to_copy[:, copy] = _max_distance_to_members(dist, assignment, copy)
+            max_to_copy[:, copy], mean_to_copy[:, copy] = _distances_to_members(dist, assignment, copy)
         start += position + 1
     return operations
 
 
-def _max_distance_to_members(dist: np.ndarray, assignment: np.ndarray, copy: int) -> np.ndarray:
-    """:return: for every agent, its largest distance to a member of ``copy`` ``[N]`` (-inf if the copy is empty)."""
+def _distances_to_members(dist: np.ndarray, assignment: np.ndarray, copy: int) -> tuple[np.ndarray, np.ndarray]:
+    """:return: for every agent, its largest and its mean distance to the members of ``copy`` ``[N]``, ``[N]``
+    (-inf if the copy is empty)."""
     members = assignment == copy  # [N]
     if not members.any():
-        return np.full(dist.shape[0], -np.inf)
-    return dist[:, members].max(axis=1)
+        return np.full(dist.shape[0], -np.inf), np.full(dist.shape[0], -np.inf)
+    to_members = dist[:, members]  # [N, M]
+    return to_members.max(axis=1), to_members.mean(axis=1)

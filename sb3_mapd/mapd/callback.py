@@ -9,7 +9,8 @@ the rollout buffer at ``_on_rollout_end``) lets the window span several rollouts
 ``n_steps = 50``. Observations in the window may come from older policies; distances are always computed with the
 current one.
 
-**Measurement.** At the end of the first rollout after every ``every`` agent-steps (SB3 timesteps), the pooled set
+**Measurement.** At the end of the first rollout after every ``every`` env steps (or agent-steps with
+``unit="agent_steps"``, see :mod:`sb3_mapd.schedule`), the pooled set
 ``O'`` (every slot's observations in the window, a seeded random subset of ``n_samples`` of them) is fed to every
 agent's policy, one CVAE is fitted and the ``N × N`` matrix computed (:func:`~sb3_mapd.mapd.measure_policy_distance`);
 in customized mode the CVAE learns ``(π_i(a|o_i^t), o_i^t) → c_i^{t+1}`` on each slot's own pairs of the window
@@ -42,12 +43,14 @@ from sb3_mapd.mapd.measure import MAPDConfig, MAPDResult, measure_customized_dis
 from sb3_mapd.mapd.plots import plot_distance_heatmap
 from sb3_mapd.mapd.sb3_features import own_agent_features
 from sb3_mapd.ppo import MultiAgentPPO
+from sb3_mapd.schedule import ScheduleUnit, checked_unit, clock
 from sb3_mapd.validation import checked_int
 
-#: Default measurement interval in agent-steps (SB3 timesteps), of the order of the paper's MADPS round (2000 A2C
-#: updates of 8 × 5 env steps: 1.2M agent-steps at N = 15). At N = 30 a default measurement then costs < 3 % of the
-#: training time (see BENCHMARKS.md); a 20k interval would spend more time measuring than training.
-DEFAULT_EVERY = 1_500_000
+#: Default measurement interval in env steps (agent-steps per agent), of the order of the paper's MADPS round (2000
+#: A2C updates of 8 × 5 env steps = 80,000 env steps): 1.5M agent-steps at N = 15. A measurement then costs a few
+#: percent of the training time (see BENCHMARKS.md); a much shorter interval would spend more time measuring than
+#: training.
+DEFAULT_EVERY = 100_000
 #: Default window: the last 100 env steps of every slot (the paper's "100 steps of data").
 DEFAULT_WINDOW = 100
 #: Default number of pooled observations ``|O'|`` per measurement (a seeded random subset of the window).
@@ -98,7 +101,10 @@ def group_means(matrix: np.ndarray, groups: np.ndarray | None) -> tuple[float, f
 class MAPDCallback(BaseCallback):
     """Measure the ``N × N`` multi-agent policy distance matrix periodically during training.
 
-    :param every: measure at the end of the first rollout after every ``every`` agent-steps (> 0)
+    :param every: measure at the end of the first rollout after every ``every`` env steps (> 0); the schedule follows
+        ``model.num_timesteps``, so chunked or resumed ``learn`` calls keep it
+    :param unit: the unit of ``every``: ``"env_steps"`` (agent-steps per agent, ``num_timesteps / N``) or
+        ``"agent_steps"`` (SB3 timesteps); see :mod:`sb3_mapd.schedule`
     :param window: env steps of every slot kept for the measurement (> 0)
     :param n_samples: size of the pooled observation set ``O'``, a random subset of the window's ``window × S``
         observations (all of them when fewer); ``None`` uses all
@@ -122,6 +128,7 @@ class MAPDCallback(BaseCallback):
     def __init__(
         self,
         every: int = DEFAULT_EVERY,
+        unit: ScheduleUnit = "env_steps",
         window: int = DEFAULT_WINDOW,
         n_samples: int | None = DEFAULT_N_SAMPLES,
         config: MAPDConfig | None = None,
@@ -138,6 +145,7 @@ class MAPDCallback(BaseCallback):
     ) -> None:
         super().__init__(verbose)
         self.every = checked_int("every", every)
+        self.unit = checked_unit(unit)
         self.window = checked_int("window", window)
         self.n_samples = None if n_samples is None else checked_int("n_samples", n_samples)
         if isinstance(config, dict):  # e.g. from a zoo YAML: {cvae: {epochs: 20}, distance: hellinger}
@@ -200,13 +208,18 @@ class MAPDCallback(BaseCallback):
         elif self.groups.shape != (self.n_agents,):
             raise ValueError(f"groups={self.groups.tolist()}: expected one group per agent ({self.n_agents})")
         self.slot_groups = None if self.groups is None else self.groups[self.slot_agents]  # [S]
-        self._obs = np.zeros((self.window, n_slots, self.obs_dim), dtype=np.float32)  # [W, S, D]
+        shape = (self.window, n_slots, self.obs_dim)
+        if getattr(self, "_window_model", None) is self.model and self._obs.shape == shape:
+            return  # a further learn() call on the same model: the window goes on
+        self._window_model = self.model
+        self._obs = np.zeros(shape, dtype=np.float32)  # [W, S, D]
         self._custom: np.ndarray | None = None  # [W, S, C], allocated at the first step
         self._valid = np.zeros((self.window, n_slots), dtype=bool)  # [W, S]
         self._pos = self._count = 0
 
     def _on_training_start(self) -> None:
-        self._last_measure_timestep = int(self.model.num_timesteps)
+        # the schedule follows num_timesteps: a chunked learn(reset_num_timesteps=False) keeps it, a reset restarts it
+        self._last_measure_timestep = min(self._last_measure_timestep, int(self.model.num_timesteps))
 
     def _on_step(self) -> bool:
         obs = np.asarray(self.model._last_obs, dtype=np.float32).reshape(self.slot_agents.shape[0], self.obs_dim)  # [S, D]
@@ -225,7 +238,9 @@ class MAPDCallback(BaseCallback):
         return True
 
     def _on_rollout_end(self) -> None:
-        if self.num_timesteps - self._last_measure_timestep >= self.every and self._count > 0:
+        now = clock(self.num_timesteps, self.n_agents, self.unit)
+        elapsed = now - clock(self._last_measure_timestep, self.n_agents, self.unit)
+        if elapsed >= self.every and self._count > 0:
             self.measure()
 
     # -- measurement
