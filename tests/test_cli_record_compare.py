@@ -13,7 +13,6 @@ from PIL import Image
 
 from sb3_mapd import MultiAgentPPO, make_vec_env
 from sb3_mapd.cli import main
-from sb3_mapd.commands.compare import BENCHMARK_PATH
 from sb3_mapd.commands.record import record_episode, write_gif
 
 TINY_METHODS = ["nps[n_envs=1,batch_size=750]", "fps[n_envs=1,batch_size=750]"]  # one rollout of 15a_3c: 750 agent-steps
@@ -94,18 +93,20 @@ def test_record_rejects_missing_and_foreign_files(tmp_path: Path, capsys: pytest
     assert not (tmp_path / "run.gif").exists()
 
 
-def test_compare_runs_the_benchmark_and_writes_its_table(tmp_path: Path):
-    assert BENCHMARK_PATH.is_file()
+def test_compare_writes_its_table_and_resumes_from_the_cache(tmp_path: Path):
     out, runs = tmp_path / "out", tmp_path / "runs"
     argv = ["compare", "--env", "15a_3c", "--methods", *TINY_METHODS, "--seeds", "1", "--n-timesteps", "750"]
     result = run_cli(*argv, "--eval-episodes", "1", "--jobs", "2", "--out", str(out), "--runs", str(runs))
     assert result.returncode == 0, result.stderr
-    table = (out / "final_returns.md").read_text()
+    table = (out / "results.md").read_text()
     for method in TINY_METHODS:
         assert f"| {method} |" in table
     assert len(list((out / "curves").glob("*_s0.csv"))) == 2  # one learning curve per run
-    assert (out / "learning_curves.png").is_file() and (out / "final_returns.json").is_file()
+    assert (out / "learning_curves.png").is_file() and (out / "results.json").is_file()
+    assert len(list((out / "runs").glob("*_s0.json"))) == 2  # one cached record per run
     assert f"results in {out}" in result.stdout
+    again = run_cli(*argv, "--eval-episodes", "1", "--jobs", "2", "--out", str(out), "--runs", str(runs))
+    assert again.returncode == 0 and "2 runs read from" in again.stdout and "done " not in again.stdout
 
 
 @pytest.mark.parametrize(

@@ -1,0 +1,129 @@
+"""Run a comparison of sharing methods on one scenario: every (method, seed) run in its own process, cached.
+
+:func:`run_comparison` checks every method spec first (nothing starts on a bad one), reads finished runs from the
+cache folder, runs the rest ``jobs`` at a time in spawned processes with one torch thread each (seed-major, so that
+the machine's load falls on all methods alike), stores each record as it finishes, and writes the scenario's tables
+and figures (:func:`sb3_mapd.experiments.report.write_scenario_report`). Interrupted and started again with the same
+arguments, it runs only what is missing.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+from sb3_mapd.envs.scenarios import parse_scenario
+from sb3_mapd.experiments.report import write_scenario_report
+from sb3_mapd.experiments.runs import RunCache, run_one
+from sb3_mapd.experiments.specs import build_config, parse_method
+from sb3_mapd.validation import checked_int
+from sb3_mapd.zoo import ConfigError
+
+#: Methods of the paper's comparison (§6).
+DEFAULT_METHODS = ("nps", "fps", "fps_id", "seps", "madps")
+
+
+def check_comparison(scenario: str, methods: Sequence[str], timesteps: int | None) -> None:
+    """Build every method's run configuration once, so that a bad scenario or spec fails before any run.
+
+    :raises ConfigError: naming the bad scenario, method or value.
+    """
+    try:
+        parse_scenario(scenario)
+    except ValueError as error:
+        raise ConfigError(str(error)) from None
+    if not methods:
+        raise ConfigError("methods: expected at least one method")
+    if len(set(methods)) != len(methods):
+        raise ConfigError(f"methods {' '.join(methods)}: a method is listed twice")
+    for method in methods:
+        try:
+            algo, overrides = parse_method(method)
+            build_config(algo, overrides, scenario, timesteps)
+        except (ValueError, TypeError) as error:
+            raise ConfigError(f"method {method!r} on {scenario}: {error}") from None
+
+
+def run_comparison(
+    scenario: str,
+    methods: Sequence[str] = DEFAULT_METHODS,
+    seeds: int = 3,
+    first_seed: int = 0,
+    timesteps: int | None = None,
+    jobs: int = 2,
+    eval_episodes: int = 32,
+    out: str | Path | None = None,
+    runs_dir: str | Path = "runs/compare",
+    rerun: bool = False,
+    focus: str | None = None,
+    verbose: int = 1,
+) -> list[dict[str, Any]]:
+    """Train (or read from the cache) every (method, seed) run and write the scenario report.
+
+    :param scenario: colored spread scenario name.
+    :param methods: method specs (:func:`sb3_mapd.experiments.parse_method`).
+    :param seeds: runs per method.
+    :param first_seed: seeds are ``first_seed, first_seed + 1, ...``.
+    :param timesteps: budget in agent-steps per run (``None``: each zoo config's).
+    :param jobs: runs in parallel.
+    :param eval_episodes: episodes of each run's final evaluation.
+    :param out: folder of the report and of the run cache (``<out>/runs``); default ``runs/compare/<scenario>``.
+    :param runs_dir: folder of the models and raw per-run files.
+    :param rerun: ignore cached records and run everything again.
+    :param focus: the method whose probability of improvement is reported (default: the first MADPS spec).
+    :param verbose: 1 prints a line per finished run and the table.
+    :return: the run records, in method then seed order.
+    """
+    seeds = checked_int("seeds", seeds)
+    first_seed = checked_int("first_seed", first_seed, minimum=0)
+    jobs = checked_int("jobs", jobs)
+    eval_episodes = checked_int("eval_episodes", eval_episodes)
+    if timesteps is not None:
+        timesteps = checked_int("timesteps", timesteps)
+    methods = list(methods)
+    check_comparison(scenario, methods, timesteps)
+    out = Path(out) if out is not None else Path("runs") / "compare" / scenario
+    cache = RunCache(out / "runs")
+    records: list[dict[str, Any]] = []
+    todo: list[tuple[str, int]] = []
+    for seed in range(first_seed, first_seed + seeds):
+        for method in methods:
+            stored = None if rerun else cache.get(method, seed, timesteps, eval_episodes)
+            if stored is not None:
+                records.append(stored)
+            else:
+                todo.append((method, seed))
+    if verbose and records:
+        print(f"{len(records)} runs read from {cache.folder}, {len(todo)} to run", flush=True)
+    if todo:
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
+            futures = {
+                pool.submit(run_one, method, scenario, seed, timesteps, eval_episodes, str(runs_dir)): (method, seed)
+                for method, seed in todo
+            }
+            for future in as_completed(futures):
+                record = future.result()
+                cache.put(record)
+                records.append(record)
+                if verbose:
+                    print(
+                        f"done {record['method']} s{record['seed']}: eval {record['eval_mean_return']:.2f}, "
+                        f"{record['agent_steps_per_cpu_second']:.0f} agent-steps per CPU-s, copies {record['copies']}",
+                        flush=True,
+                    )
+    records.sort(key=lambda r: (methods.index(r["method"]), r["seed"]))
+    table = write_scenario_report(records, methods, scenario, out, focus)
+    if verbose:
+        print(table)
+    return records
+
+
+def load_records(out: str | Path) -> list[dict[str, Any]]:
+    """Every cached run record under ``<out>/runs``."""
+    import json
+
+    folder = Path(out) / "runs"
+    return [json.loads(path.read_text()) for path in sorted(folder.glob("*.json"))]

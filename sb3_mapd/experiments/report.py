@@ -1,0 +1,254 @@
+"""Tables and figures of a comparison: one scenario (:func:`write_scenario_report`) and several
+(:func:`write_summary`)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import statistics
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_mapd.experiments.specs import method_slug
+from sb3_mapd.experiments.stats import (
+    bootstrap_curve,
+    iqm_with_ci,
+    last_fraction_return,
+    mean_ci,
+    normalise,
+    performance_profiles,
+    probability_of_improvement,
+)
+
+#: Rollouts of the moving average drawn on learning curves.
+SMOOTHING = 5
+
+
+def _scores(records: Sequence[dict[str, Any]], method: str) -> np.ndarray:
+    """Final evaluation returns of a method's runs ``[runs, 1]``."""
+    return np.asarray([[r["eval_mean_return"]] for r in records if r["method"] == method], dtype=np.float64)
+
+
+def _focus(methods: Sequence[str], focus: str | None) -> str | None:
+    if focus is not None:
+        return focus
+    return next((m for m in methods if m.split("[", 1)[0] == "madps"), None)
+
+
+def scenario_rows(records: Sequence[dict[str, Any]], methods: Sequence[str], focus: str | None = None) -> list[dict]:
+    """One table row per method with at least one run.
+
+    :param records: run records of one scenario.
+    :param methods: method specs, in table order.
+    :param focus: the method whose probability of improvement over each other method is reported (default: the
+        first MADPS spec).
+    """
+    focus = _focus(methods, focus)
+    present = [m for m in methods if any(r["method"] == m for r in records)]
+    iqm = iqm_with_ci({m: _scores(records, m) for m in present}) if present else {}
+    fps_cpu = {r["seed"]: r["agent_steps_per_cpu_second"] for r in records if r["method"] == "fps"}
+    rows = []
+    for method in present:
+        runs = sorted((r for r in records if r["method"] == method), key=lambda r: r["seed"])
+        eval_mean, eval_ci = mean_ci([r["eval_mean_return"] for r in runs])
+        last_mean, last_ci = mean_ci([last_fraction_return(r["curve"], r["n_timesteps"]) for r in runs])
+        cpu_ratios = [r["agent_steps_per_cpu_second"] / fps_cpu[r["seed"]] for r in runs if r["seed"] in fps_cpu]
+        row: dict[str, Any] = {
+            "method": method,
+            "seeds": [r["seed"] for r in runs],
+            "iqm": iqm[method][0],
+            "iqm_ci95": list(iqm[method][1:]),
+            "eval_mean": eval_mean,
+            "eval_ci95": eval_ci,
+            "eval_per_seed": [r["eval_mean_return"] for r in runs],
+            "last10_mean": last_mean,
+            "last10_ci95": last_ci,
+            "copies_per_seed": [[r["copies"].get("shallow"), r["copies"].get("deep")] for r in runs],
+            "mixed_copies": sum(sum(r.get("mixed_copies", {}).values()) for r in runs),
+            "cpu_speed_vs_fps_median": statistics.median(cpu_ratios) if cpu_ratios else None,
+            "cpu_speed_vs_fps_range": [min(cpu_ratios), max(cpu_ratios)] if cpu_ratios else None,
+            "commits": sorted({str(r.get("commit")) for r in runs}),
+        }
+        if focus is not None and method != focus and any(r["method"] == focus for r in records):
+            row["focus_improvement"] = list(probability_of_improvement(_scores(records, focus), _scores(records, method)))
+        if any("madps" in r for r in runs):
+            row["madps_rounds"] = [len(r["madps"]["rounds"]) for r in runs]
+        rows.append(row)
+    return rows
+
+
+def _fmt(mean: float, ci: float) -> str:
+    return f"{mean:.2f} ± {ci:.2f}" if math.isfinite(ci) else f"{mean:.2f}"
+
+
+def scenario_markdown(rows: Sequence[dict[str, Any]], focus: str | None) -> str:
+    """The scenario table in markdown."""
+    focus_label = focus or "MADPS"
+    lines = [
+        f"| method | runs | IQM [95% CI] | mean ± 95% CI | last-10% training | P({focus_label} > method) [95% CI] "
+        "| shallow/deep copies per seed | mixed-color copies | CPU speed vs FPS (median, range) |",
+        "|---|---:|---:|---:|---:|---:|---|---:|---:|",
+    ]
+    for row in rows:
+        low, high = row["iqm_ci95"]
+        improvement = "–"
+        if "focus_improvement" in row:
+            p, p_low, p_high = row["focus_improvement"]
+            improvement = f"{p:.2f} [{p_low:.2f}, {p_high:.2f}]"
+        speed = "–"
+        if row["cpu_speed_vs_fps_median"] is not None:
+            s_low, s_high = row["cpu_speed_vs_fps_range"]
+            speed = f"{row['cpu_speed_vs_fps_median']:.2f}× ({s_low:.2f}–{s_high:.2f})"
+        copies = ", ".join(f"{s}/{d}" for s, d in row["copies_per_seed"])
+        lines.append(
+            f"| {row['method']} | {len(row['seeds'])} | {row['iqm']:.2f} [{low:.2f}, {high:.2f}] "
+            f"| {_fmt(row['eval_mean'], row['eval_ci95'])} | {_fmt(row['last10_mean'], row['last10_ci95'])} | {improvement} "
+            f"| {copies} | {row['mixed_copies']} | {speed} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def plot_curves(records: Sequence[dict[str, Any]], methods: Sequence[str], title: str, path: Path) -> None:
+    """Mean training return over runs with a 95% bootstrap band, per method, on the common rollout grid."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axis = plt.subplots(figsize=(8, 5))
+    for method in methods:
+        runs = [r for r in records if r["method"] == method]
+        if not runs:
+            continue
+        length = min(len(r["curve"]) for r in runs)
+        if length == 0:
+            continue
+        width = min(SMOOTHING, length)
+        kernel = np.ones(width) / width
+        steps = np.asarray([row[0] for row in runs[0]["curve"][:length]], dtype=np.float64)[width - 1 :]  # [T']
+        curves = np.stack([np.convolve([row[2] for row in r["curve"][:length]], kernel, mode="valid") for r in runs])
+        mean, band = bootstrap_curve(curves)  # [T'], [2, T']
+        (line,) = axis.plot(steps, mean, label=f"{method} (n={len(runs)})")
+        if len(runs) > 1:
+            axis.fill_between(steps, band[0], band[1], color=line.get_color(), alpha=0.2)
+    axis.set_xlabel("agent-steps")
+    axis.set_ylabel("mean episode return per agent (training)")
+    axis.set_title(f"{title}: mean, 95% bootstrap CI over seeds")
+    axis.grid(alpha=0.3)
+    axis.legend(fontsize=8)
+    figure.tight_layout()
+    figure.savefig(path, dpi=100)
+    plt.close(figure)
+
+
+def write_scenario_report(
+    records: Sequence[dict[str, Any]], methods: Sequence[str], scenario: str, out: str | Path, focus: str | None = None
+) -> str:
+    """Write ``results.md``, ``results.json``, ``learning_curves.png`` and ``curves/<method>_s<seed>.csv``.
+
+    :return: the markdown table.
+    """
+    out = Path(out)
+    (out / "curves").mkdir(parents=True, exist_ok=True)
+    for record in records:
+        with open(out / "curves" / f"{method_slug(record['method'])}_s{record['seed']}.csv", "w", newline="") as handle:
+            writer = csv.writer(handle)
+            writer.writerow(["timesteps", "seconds", "mean_return", "episodes"])
+            writer.writerows((t, f"{s:.2f}", f"{m:.4f}", e) for t, s, m, e in record["curve"])
+    focus = _focus(methods, focus)
+    rows = scenario_rows(records, methods, focus)
+    table = scenario_markdown(rows, focus)
+    plot_curves(records, methods, scenario, out / "learning_curves.png")
+    budgets = sorted({r["n_timesteps"] for r in records})
+    header = (
+        f"# {scenario}\n\nBudget {', '.join(f'{b:,}' for b in budgets)} agent-steps; score = final deterministic evaluation, "
+        f"mean return per agent over {records[0]['eval_episodes'] if records else '?'} episodes; IQM and probability of "
+        "improvement with 95% stratified-bootstrap intervals (rliable); ± = 95% t-interval over seeds.\n\n"
+    )
+    (out / "results.md").write_text(header + table)
+    (out / "results.json").write_text(json.dumps({"scenario": scenario, "methods": list(methods), "rows": rows}, indent=1))
+    return header + table
+
+
+def write_summary(
+    records_by_scenario: dict[str, Sequence[dict[str, Any]]],
+    methods: Sequence[str],
+    out: str | Path,
+    focus: str | None = None,
+) -> str:
+    """Across scenarios: IQM per method and scenario, normalised aggregate IQM, probability of improvement, and
+    performance profiles (``summary.md``, ``summary.json``, ``performance_profiles.png``).
+
+    Only scenarios where every method has the same number of runs enter the aggregate.
+
+    :return: the markdown.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    focus = _focus(methods, focus)
+    lines = ["| method | " + " | ".join(records_by_scenario) + " |", "|---|" + "---:|" * len(records_by_scenario)]
+    per_scenario: dict[str, dict[str, Any]] = {}
+    for scenario, records in records_by_scenario.items():
+        present = [m for m in methods if any(r["method"] == m for r in records)]
+        per_scenario[scenario] = iqm_with_ci({m: _scores(records, m) for m in present}) if present else {}
+    for method in methods:
+        cells = []
+        for scenario in records_by_scenario:
+            value = per_scenario[scenario].get(method)
+            runs = sum(r["method"] == method for r in records_by_scenario[scenario])
+            cells.append("–" if value is None else f"{value[0]:.1f} [{value[1]:.1f}, {value[2]:.1f}] (n={runs})")
+        lines.append(f"| {method} | " + " | ".join(cells) + " |")
+    markdown = "IQM of the final evaluation return [95% CI] per scenario:\n\n" + "\n".join(lines) + "\n"
+
+    complete = [
+        s
+        for s, records in records_by_scenario.items()
+        if len({sum(r["method"] == m for r in records) for m in methods}) == 1
+        and any(r["method"] == methods[0] for r in records)
+    ]
+    payload: dict[str, Any] = {"iqm": {s: {m: list(v) for m, v in d.items()} for s, d in per_scenario.items()}}
+    if complete:
+        raw = {m: np.concatenate([_scores(records_by_scenario[s], m) for s in complete], axis=1) for m in methods}  # [R, T]
+        scores = normalise(raw)
+        aggregate = iqm_with_ci(scores)
+        payload["aggregate_scenarios"] = complete
+        payload["aggregate_iqm"] = {m: list(v) for m, v in aggregate.items()}
+        markdown += (
+            f"\nAcross {', '.join(complete)} (scores normalised per scenario, 0 = worst method mean, 1 = best):\n\n"
+            f"| method | normalised IQM [95% CI] | P({focus} > method) [95% CI] |\n|---|---:|---:|\n"
+        )
+        payload["improvement"] = {}
+        for method in methods:
+            value = aggregate[method]
+            improvement = "–"
+            if focus is not None and method != focus:
+                p = probability_of_improvement(scores[focus], scores[method])
+                payload["improvement"][method] = list(p)
+                improvement = f"{p[0]:.2f} [{p[1]:.2f}, {p[2]:.2f}]"
+            markdown += f"| {method} | {value[0]:.2f} [{value[1]:.2f}, {value[2]:.2f}] | {improvement} |\n"
+        taus = np.linspace(-0.25, 1.25, 61)
+        profiles, bands = performance_profiles(scores, taus)
+        figure, axis = plt.subplots(figsize=(7, 4.5))
+        for method in methods:
+            (line,) = axis.plot(taus, profiles[method], label=method)
+            axis.fill_between(taus, bands[method][0], bands[method][1], color=line.get_color(), alpha=0.15)
+        axis.set_xlabel("normalised score τ")
+        axis.set_ylabel("fraction of runs with score > τ")
+        axis.set_title("performance profiles, 95% stratified-bootstrap bands")
+        axis.grid(alpha=0.3)
+        axis.legend(fontsize=8)
+        figure.tight_layout()
+        figure.savefig(out / "performance_profiles.png", dpi=100)
+        plt.close(figure)
+    (out / "summary.md").write_text(markdown)
+    (out / "summary.json").write_text(json.dumps(payload, indent=1))
+    return markdown

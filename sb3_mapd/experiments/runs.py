@@ -1,0 +1,235 @@
+"""One run of a comparison: train a method on a scenario with one seed, evaluate it, record everything but the model.
+
+A run's record (:func:`run_one`) is a JSON-ready mapping: the method, scenario, seed and budget, the code commit,
+times, the final deterministic evaluation, the copies in use at the end, the learning curve and, for MADPS, every
+round (assignments, operations and the distance matrix it saw). :class:`RunCache` keeps finished records as one JSON
+file each, written atomically, so that a killed comparison restarts where it stopped: a finished run is read back, an
+unfinished one leaves no file and is run again from its start.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_mapd.experiments.specs import build_config, method_slug, parse_method
+
+#: Decimals kept of the distance matrices in a run record.
+MATRIX_DECIMALS = 4
+
+
+class ReturnMonitor(BaseCallback):
+    """Mean per-agent return of the episodes that finished in each rollout (from ``VecMonitor`` infos).
+
+    ``rows`` holds ``(agent-steps, wall seconds since the start, mean return, episodes)`` per rollout.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.rows: list[tuple[int, float, float, int]] = []
+        self._returns: list[float] = []
+        self._start = 0.0
+
+    def _on_training_start(self) -> None:
+        self._start = time.perf_counter()
+
+    def _on_step(self) -> bool:
+        for info in self.locals["infos"]:
+            episode = info.get("episode")
+            if episode is not None:
+                self._returns.append(float(episode["r"]))
+        return True
+
+    def _on_rollout_end(self) -> None:
+        if self._returns:
+            elapsed = time.perf_counter() - self._start
+            self.rows.append((int(self.num_timesteps), elapsed, float(np.mean(self._returns)), len(self._returns)))
+            self._returns = []
+
+
+def code_commit() -> str | None:
+    """:return: the git commit of the checkout the package is imported from (``+dirty`` if it has local changes),
+    or ``None`` outside a checkout."""
+    folder = Path(__file__).resolve().parent
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=folder, capture_output=True, text=True, check=True)
+        status = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", "sb3_mapd", "zoo_configs"],
+            cwd=folder.parent.parent,
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return commit.stdout.strip() + ("+dirty" if status.stdout.strip() else "")
+
+
+def _group_pairs(matrix: np.ndarray, groups: np.ndarray | None) -> dict[str, float | None]:
+    """Same-color mean / max and cross-color min / mean of a matrix ``[N, N]`` (``None`` without colors)."""
+    if groups is None:
+        return {"same_mean": None, "same_max": None, "cross_min": None, "cross_mean": None}
+    same = groups[:, None] == groups[None, :]  # [N, N]
+    off = ~np.eye(len(groups), dtype=bool)  # [N, N]
+    within, across = matrix[same & off], matrix[~same]
+    return {
+        "same_mean": float(within.mean()) if within.size else None,
+        "same_max": float(within.max()) if within.size else None,
+        "cross_min": float(across.min()) if across.size else None,
+        "cross_mean": float(across.mean()) if across.size else None,
+    }
+
+
+def _plain(value: Any) -> Any:
+    return value.item() if isinstance(value, np.generic) else value
+
+
+def run_one(spec: str, scenario: str, seed: int, timesteps: int | None, eval_episodes: int, runs_dir: str) -> dict[str, Any]:
+    """Train, evaluate and record one run, in the calling process (with one torch thread).
+
+    :param spec: method spec (:func:`sb3_mapd.experiments.parse_method`).
+    :param scenario: colored spread scenario name.
+    :param seed: seed of the model and of the training env copies (evaluation uses ``seed + 10000``).
+    :param timesteps: budget in agent-steps (``None``: the zoo config's).
+    :param eval_episodes: episodes of the final deterministic evaluation.
+    :param runs_dir: folder for the model and the raw per-run files (not part of the record).
+    :return: the run's record.
+    """
+    import torch as th
+
+    from sb3_mapd.envs.vec import make_vec_env
+    from sb3_mapd.evaluation import evaluate_multi_agent
+    from sb3_mapd.madps.callback import MADPSCallback
+    from sb3_mapd.ppo import MultiAgentPPO
+
+    th.set_num_threads(1)
+    algo, overrides = parse_method(spec)
+    config = build_config(algo, overrides, scenario, timesteps)
+    run_dir = Path(runs_dir) / scenario / method_slug(spec) / f"s{seed}"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    env = make_vec_env(scenario, n_envs=config.n_envs, seed=seed, **config.env_kwargs)
+    groups = np.asarray(env.get_attr("agent_group", indices=[0])[0])
+    model = MultiAgentPPO(config.policy, env, seed=seed, verbose=0, **config.model_kwargs)
+    monitor = ReturnMonitor()
+    start, cpu_start = time.perf_counter(), time.process_time()
+    model.learn(config.n_timesteps, callback=[monitor, *config.callbacks], progress_bar=False)
+    train_seconds, cpu_seconds = time.perf_counter() - start, time.process_time() - cpu_start
+    model.save(run_dir / "model.zip")
+
+    eval_env = make_vec_env(scenario, n_envs=config.n_envs, seed=seed + 10_000, **config.env_kwargs)
+    evaluation = evaluate_multi_agent(model, eval_env, n_episodes=eval_episodes)
+    sharing = model.policy.sharing
+    assignment = {name: a.tolist() for name, a in sharing.as_dict().items()}
+    record: dict[str, Any] = {
+        "method": spec,
+        "algo": algo,
+        "scenario": scenario,
+        "seed": seed,
+        "budget": timesteps,
+        "eval_episodes_requested": eval_episodes,
+        "commit": code_commit(),
+        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "n_timesteps": int(model.num_timesteps),
+        "n_agents": int(model.n_agents),
+        "groups": groups.tolist(),
+        "train_seconds": train_seconds,
+        "agent_steps_per_second": model.num_timesteps / train_seconds,
+        "cpu_seconds": cpu_seconds,
+        "agent_steps_per_cpu_second": model.num_timesteps / cpu_seconds,
+        "eval_mean_return": evaluation.mean,
+        "eval_episode_returns": [round(float(r), 4) for r in evaluation.episode_returns.mean(axis=1)],
+        "eval_episodes": int(evaluation.episode_returns.shape[0]),
+        "copies": {name: int(sharing.n_copies(name)) for name in sharing.group_names},
+        "mixed_copies": {name: mixed_copies(np.asarray(a), groups) for name, a in assignment.items()},
+        "assignment": assignment,
+        "seps_groups": model.seps_groups,
+        "curve": monitor.rows,
+    }
+    madps = next((cb for cb in config.callbacks if isinstance(cb, MADPSCallback)), None)
+    if madps is not None:
+        madps.save(run_dir / "madps_history.npz")
+        record["madps"] = {
+            "thresholds": {k: getattr(madps.thresholds, k) for k in ("epsilon1", "epsilon2", "epsilon0")},
+            "rule": madps.rule,
+            "every": madps.every,
+            "warmup": madps.warmup,
+            "unit": madps.unit,
+            "window": madps.mapd.window,
+            "n_samples": madps.mapd.n_samples,
+            "cvae": madps.mapd.config.cvae.to_dict(),
+            "mapd_seconds": float(sum(r.seconds for r in madps.mapd.history)),
+            "rounds": [
+                {
+                    "timestep": r.timestep,
+                    "env_steps": r.timestep // model.n_agents,
+                    "mean_distance": r.mean_distance,
+                    **_group_pairs(r.matrix, groups),
+                    "shallow": r.shallow.tolist(),
+                    "deep": r.deep.tolist(),
+                    "operations": [list(map(_plain, op)) for op in r.operations],
+                    "matrix": np.round(r.matrix, MATRIX_DECIMALS).tolist(),
+                }
+                for r in madps.history
+            ],
+        }
+    return record
+
+
+def mixed_copies(assignment: np.ndarray, groups: np.ndarray) -> int:
+    """:return: how many copies of a layer group hold agents of more than one color."""
+    return int(sum(len(np.unique(groups[assignment == copy])) > 1 for copy in np.unique(assignment)))
+
+
+class RunCache:
+    """Finished run records of one scenario, one JSON file per (method, seed) in a folder.
+
+    A record is reused when its budget and evaluation episodes match the request. Files are written to a temporary
+    name and renamed, so a killed process never leaves a half-written record.
+
+    :param folder: the folder of the records.
+    """
+
+    def __init__(self, folder: str | Path) -> None:
+        self.folder = Path(folder)
+
+    def path(self, spec: str, seed: int) -> Path:
+        """:return: the file of a (method, seed) record."""
+        return self.folder / f"{method_slug(spec)}_s{seed}.json"
+
+    def get(self, spec: str, seed: int, budget: int | None, eval_episodes: int) -> dict[str, Any] | None:
+        """:return: the stored record of a run with this budget and evaluation, or ``None``."""
+        path = self.path(spec, seed)
+        if not path.is_file():
+            return None
+        record = json.loads(path.read_text())
+        if record.get("method") != spec or record.get("budget") != budget:
+            return None
+        if record.get("eval_episodes_requested") != eval_episodes:
+            return None
+        record["curve"] = [tuple(row) for row in record["curve"]]
+        return record
+
+    def put(self, record: dict[str, Any]) -> Path:
+        """Store a record (atomically). :return: its file."""
+        self.folder.mkdir(parents=True, exist_ok=True)
+        path = self.path(record["method"], record["seed"])
+        temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        temporary.write_text(json.dumps(record, allow_nan=False, default=_json_default))
+        os.replace(temporary, path)
+        return path
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    raise TypeError(f"{type(value).__name__} is not JSON serialisable")

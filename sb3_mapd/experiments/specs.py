@@ -1,0 +1,105 @@
+"""Method specs of a comparison: an algo name with optional overrides, and the run configuration it stands for.
+
+A method is an algo name (``nps``, ``fps``, ``fps_id``, ``seps``, ``madps``), optionally with overrides in
+brackets, e.g. ``madps[rule=paper,epsilon=0.5]``. Keys of the MADPS callback (``epsilon``, ``epsilon2``,
+``epsilon0``, ``every``, ``warmup``, ``unit``, ``rule``), of its MAPD window (``window``, ``n_samples``), of the CVAE
+(any :class:`sb3_mapd.mapd.CVAEConfig` field prefixed ``cvae_``, e.g. ``cvae_steps=3000``, so that ``batch_size``
+stays the model's) and of the model (``init``, ``sharing``, ``learning_rate``, ``batch_size``, ...) are accepted; the
+full spec names the method in every output.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import fields
+from typing import Any
+
+import yaml
+
+from sb3_mapd.madps.callback import MADPSCallback
+from sb3_mapd.mapd.cvae import CVAEConfig
+from sb3_mapd.mapd.measure import MAPDConfig
+from sb3_mapd.zoo import MODEL_KEYS, ConfigError, RunConfig, build_run_config, config_path, read_hyperparams
+
+#: Keys of a spec that go to :class:`sb3_mapd.MADPSCallback`.
+CALLBACK_KEYS = ("epsilon", "epsilon2", "epsilon0", "every", "warmup", "unit", "rule")
+#: Keys of a spec that go to the callback's MAPD window.
+MAPD_KEYS = ("window", "n_samples")
+#: Keys of a spec that go to the callback's CVAE: ``cvae_<CVAEConfig field>``.
+CVAE_KEYS = tuple(f"cvae_{f.name}" for f in fields(CVAEConfig))
+
+
+def parse_method(spec: str) -> tuple[str, dict[str, Any]]:
+    """``"madps[rule=paper,cvae_steps=3000]"`` -> ``("madps", {"rule": "paper", "cvae_steps": 3000})``.
+
+    :param spec: an algo name with optional ``[key=value,...]`` overrides (values read as YAML).
+    :return: the algo and the overrides.
+    :raises ConfigError: on a malformed spec.
+    """
+    match = re.fullmatch(r"(?P<algo>[a-z_]+)(\[(?P<body>[^\]]*)\])?", spec)
+    if match is None:
+        raise ConfigError(f"method {spec!r}: expected algo or algo[key=value,...]")
+    overrides: dict[str, Any] = {}
+    for item in filter(None, (match["body"] or "").split(",")):
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"method {spec!r}: entry {item!r} is not key=value")
+        try:
+            overrides[key.strip()] = yaml.safe_load(value)
+        except yaml.YAMLError:
+            raise ConfigError(f"method {spec!r}: value {value!r} is not valid YAML") from None
+    return match["algo"], overrides
+
+
+def method_slug(spec: str) -> str:
+    """A file-name-safe form of a method spec: ``"madps[rule=paper]"`` -> ``"madps_rulepaper"``."""
+    return re.sub(r"[^A-Za-z0-9_.=-]+", "_", spec.replace("[", "_").replace("]", "")).strip("_").replace("=", "")
+
+
+def _madps_kwargs(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, Any]:
+    """The MADPS callback kwargs of the zoo config with the spec's MADPS-related overrides merged in."""
+    kwargs = dict(base)
+    mapd_kwargs = dict(kwargs.get("mapd_kwargs") or {})
+    cvae = {key.removeprefix("cvae_"): value for key, value in overrides.items() if key in CVAE_KEYS}
+    kwargs.update({key: value for key, value in overrides.items() if key in CALLBACK_KEYS})
+    mapd_kwargs.update({key: value for key, value in overrides.items() if key in MAPD_KEYS})
+    if cvae:
+        mapd_kwargs["config"] = MAPDConfig(cvae=CVAEConfig(**cvae))
+    kwargs["mapd_kwargs"] = mapd_kwargs
+    return kwargs
+
+
+def build_config(algo: str, overrides: dict[str, Any], scenario: str, timesteps: int | None) -> RunConfig:
+    """The run configuration of a method: zoo config, MADPS callback and model overrides merged.
+
+    The start of MADPS is the model's ``sharing``: ``madps[sharing=seps]`` runs MADPS from the SePS grouping,
+    ``madps[sharing=madps]`` from the paper's start (shallow shared, deep independent).
+
+    :param algo: algo name.
+    :param overrides: the spec's overrides.
+    :param scenario: scenario name.
+    :param timesteps: budget in agent-steps (``None``: the zoo config's).
+    :return: the run configuration, callbacks instantiated.
+    :raises ConfigError: on an unknown key or a value a constructor refuses.
+    """
+    madps_keys = set(CALLBACK_KEYS) | set(MAPD_KEYS) | set(CVAE_KEYS)
+    model_overrides = {key: value for key, value in overrides.items() if key not in madps_keys}
+    unknown = sorted(set(model_overrides) - set(MODEL_KEYS) - {"n_envs"})
+    if unknown:
+        raise ConfigError(f"unknown override key(s) {unknown} for {algo}")
+    if timesteps is not None:
+        model_overrides["n_timesteps"] = timesteps
+    config = build_run_config(algo, scenario, overrides=model_overrides)
+    madps_overrides = {key: value for key, value in overrides.items() if key in madps_keys}
+    if madps_overrides:
+        base: dict[str, Any] = {}
+        entries = read_hyperparams(config_path(algo), scenario).get("callback") or []
+        for entry in entries if isinstance(entries, list) else [entries]:
+            if isinstance(entry, dict) and "sb3_mapd.MADPSCallback" in entry:
+                base = dict(entry["sb3_mapd.MADPSCallback"] or {})
+        try:
+            callback = MADPSCallback(**_madps_kwargs(base, madps_overrides))
+        except (TypeError, ValueError) as error:
+            raise ConfigError(f"{algo}{madps_overrides}: {error}") from None
+        config.callbacks = [cb for cb in config.callbacks if not isinstance(cb, MADPSCallback)] + [callback]
+    return config
