@@ -10,6 +10,7 @@ PyYAML reads a bare ``1e-3`` as a string.
 from __future__ import annotations
 
 import importlib
+import importlib.resources
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,7 +22,9 @@ from stable_baselines3.common.callbacks import BaseCallback
 from torch import nn
 
 ALGOS = ("madps", "nps", "fps", "fps_id", "seps")
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "zoo_configs"
+#: The shipped configs. ``sb3_mapd/zoo_configs`` is a link to the checkout's top-level ``zoo_configs/`` (the one copy a
+#: user reads and edits); building the sdist or wheel copies the files it points to into the package.
+CONFIG_DIR = Path(str(importlib.resources.files("sb3_mapd") / "zoo_configs"))
 
 # keys consumed by the runner, not by the model
 RUNNER_KEYS = ("n_envs", "n_timesteps", "env_kwargs", "callback", "policy")
