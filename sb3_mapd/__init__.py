@@ -6,6 +6,7 @@ from sb3_mapd.mapd.callback import MAPDCallback
 from sb3_mapd.mapd.measure import MAPDConfig, MAPDResult, measure_customized_distance, measure_policy_distance
 from sb3_mapd.policies.policy import MultiAgentPolicy
 from sb3_mapd.ppo import MultiAgentPPO
+from sb3_mapd.seps.callback import SePSCallback
 
 __version__ = "0.1.0"
 
@@ -17,6 +18,7 @@ __all__ = [
     "MultiAgentPPO",
     "MultiAgentPolicy",
     "MultiAgentVecEnv",
+    "SePSCallback",
     "__version__",
     "make_vec_env",
     "measure_customized_distance",

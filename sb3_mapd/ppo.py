@@ -23,7 +23,6 @@ from torch.nn import functional as F
 from sb3_mapd.buffers import MultiAgentRolloutBuffer
 from sb3_mapd.envs.vec import find_multi_agent_vec_env
 from sb3_mapd.policies.policy import MultiAgentPolicy, SharingSpec, initial_assignments
-from sb3_mapd.seps import SePSConfig, seps_assignment
 from sb3_mapd.validation import checked_int
 
 
@@ -73,9 +72,6 @@ class MultiAgentPPO(PPO):
     :param init: ``"same"`` (independent copies start identical) or ``"different"``.
     :param n_agents: number of agents, only for a vec env that does not carry it.
     :param agent_ids: agent index of each slot, only with ``n_agents`` and a non-SuperSuit slot order.
-    :param seps_kwargs: with ``sharing="seps"``: ``pretrain_steps`` (env steps per slot of random-action
-        transitions collected before training, default 200; not counted in ``num_timesteps``) and any
-        :class:`sb3_mapd.seps.SePSConfig` field (``n_clusters``: K, or ``None`` for the Davies-Bouldin choice).
     :param kwargs: every other ``PPO`` argument (``n_steps``, ``batch_size``, ``policy_kwargs``, ``seed``, ...).
     """
 
@@ -94,24 +90,20 @@ class MultiAgentPPO(PPO):
         init: str = "same",
         n_agents: int | None = None,
         agent_ids: Any = None,
-        seps_kwargs: dict[str, Any] | None = None,
         **kwargs: Any,
     ):
         if env is not None and not isinstance(env, VecEnv):
             raise ValueError(f"env is a {type(env).__name__}: expected an SB3 VecEnv, e.g. from sb3_mapd.make_vec_env")
+        if sharing == "seps":
+            raise ValueError(
+                "sharing='seps': SePS is a callback, not a start: use sharing='fps' and pass "
+                "sb3_mapd.seps.SePSCallback(pretrain_steps=..., config=...) to learn()"
+            )
         self.n_agents, self.slot_agent_ids = resolve_slot_agents(env, n_agents, agent_ids)
         if self.n_agents is not None:
             initial_assignments(sharing, self.n_agents)  # fail now on a bad spec, not after the first rollout
         self.initial_sharing = sharing
         self.init = init
-        self.seps_kwargs = dict(seps_kwargs or {})
-        self.seps_pretrain_steps = int(self.seps_kwargs.pop("pretrain_steps", 200))
-        if self.seps_pretrain_steps < 1:
-            raise ValueError(f"seps pretrain_steps={self.seps_pretrain_steps}: expected a positive number of env steps")
-        seps_config = SePSConfig(**self.seps_kwargs)  # fails now on a bad field or value
-        if sharing == "seps" and self.n_agents is not None:
-            seps_config.check_n_agents(self.n_agents)
-        self.seps_groups: list[int] | None = None
         if kwargs.get("rollout_buffer_class") not in (None, MultiAgentRolloutBuffer):
             raise ValueError("MultiAgentPPO needs its MultiAgentRolloutBuffer: leave rollout_buffer_class unset")
         super().__init__(policy, env, **kwargs)
@@ -151,60 +143,6 @@ class MultiAgentPPO(PPO):
                 n_envs=env.num_envs,
                 slot_agent_ids=slot_agent_ids,
             )
-
-    def _setup_learn(self, total_timesteps: int, callback: Any = None, reset_num_timesteps: bool = True, *args, **kwargs):
-        if self.initial_sharing == "seps" and self.seps_groups is None:
-            self._group_agents_with_seps()
-            self._last_obs = None  # the env is reset before the first rollout
-        return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, *args, **kwargs)
-
-    def _group_agents_with_seps(self) -> None:
-        """SePS pretraining phase: random-action transitions, the SePS VAE, k-means; then every layer group shares
-        parameters within clusters, fixed for the rest of training."""
-        env = self.env
-        steps = self.seps_pretrain_steps
-        obs = env.reset()  # [S, D]
-        records: dict[str, list[np.ndarray]] = {"obs": [], "actions": [], "next_obs": [], "rewards": []}
-        for _ in range(steps):
-            actions = self._random_actions(env.num_envs)  # [S] or [S, A]
-            new_obs, rewards, dones, infos = env.step(actions)
-            next_obs = new_obs.copy()
-            for slot in np.flatnonzero(dones):
-                next_obs[slot] = infos[slot]["terminal_observation"]
-            if isinstance(self.action_space, spaces.Discrete):
-                actions = np.eye(self.action_space.n, dtype=np.float32)[actions]  # [S, A] one-hot
-            for key, value in (("obs", obs), ("actions", actions), ("next_obs", next_obs), ("rewards", rewards)):
-                records[key].append(np.asarray(value, dtype=np.float32))
-            obs = new_obs
-        agent_ids = np.tile(self.slot_agent_ids, steps)  # [T * S]
-        data = {key: np.concatenate(values) for key, values in records.items()}
-        groups = seps_assignment(
-            agent_ids,
-            data["obs"],
-            data["actions"].reshape(len(agent_ids), -1),
-            data["next_obs"],
-            data["rewards"],
-            self.n_agents,
-            SePSConfig(**self.seps_kwargs),
-        )
-        sharing = self.policy.sharing
-        for group in ("shallow", "deep"):
-            sharing.set_assignment(group, groups)
-        if self.policy.critic_follows is None:
-            sharing.set_assignment("critic", groups)
-        self.seps_groups = groups.tolist()
-        if self.verbose >= 1:
-            print(f"SePS grouped {self.n_agents} agents into {len(set(self.seps_groups))} clusters: {self.seps_groups}")
-
-    def _random_actions(self, n_slots: int) -> np.ndarray:
-        """Uniform random actions for every slot at once, from the action space's own generator."""
-        rng = self.action_space.np_random
-        if isinstance(self.action_space, spaces.Discrete):
-            return self.action_space.start + rng.integers(self.action_space.n, size=n_slots)  # [S]
-        if not self.action_space.is_bounded():  # gymnasium's own sampler handles unbounded dimensions
-            return np.stack([self.action_space.sample() for _ in range(n_slots)])  # [S, A]
-        low, high = self.action_space.low, self.action_space.high
-        return rng.uniform(low, high, size=(n_slots, *self.action_space.shape)).astype(self.action_space.dtype)  # [S, A]
 
     def predict(
         self,

@@ -46,7 +46,6 @@ MODEL_KEYS = (
     "policy_kwargs",
     "sharing",
     "init",
-    "seps_kwargs",
 )
 SCHEDULE_KEYS = ("learning_rate", "clip_range", "clip_range_vf")
 NUMERIC_KEYS = (

@@ -141,24 +141,6 @@ def test_bad_input_raises_clear_errors():
         MultiAgentPPO(env=object())
 
 
-def test_seps_groups_agents_before_training_and_keeps_the_grouping():
-    env = make_vec_env("6a_2c", n_envs=4, seed=0)
-    model = MultiAgentPPO(env=env, sharing="seps", seps_kwargs={"pretrain_steps": 100, "n_clusters": 2}, seed=0, **SMALL)
-    assert model.seps_groups is None
-    model.learn(200)
-    assert model.seps_groups == [0, 0, 0, 1, 1, 1]  # the two colors: same dynamics, different rewards
-    for group in ("shallow", "deep", "critic"):
-        assert model.policy.sharing.assignment(group).tolist() == model.seps_groups
-    model.policy.sharing.divide("deep", 5)
-    model.learn(200, reset_num_timesteps=False)
-    assert model.policy.sharing.deep.tolist() == [0, 0, 0, 1, 1, 2]  # no regrouping on later learn() calls
-
-
-def test_seps_bad_configuration_is_rejected_at_construction():
-    env = small_env()
-    with pytest.raises(ValueError, match="K=7 with N=6"):
-        MultiAgentPPO(env=env, sharing="seps", seps_kwargs={"n_clusters": 7})
-    with pytest.raises(ValueError, match="pretrain_steps=0"):
-        MultiAgentPPO(env=env, sharing="seps", seps_kwargs={"pretrain_steps": 0})
-    with pytest.raises(TypeError):
-        MultiAgentPPO(env=env, sharing="seps", seps_kwargs={"clusters": 2})
+def test_sharing_seps_points_to_the_callback():
+    with pytest.raises(ValueError, match="SePS is a callback"):
+        MultiAgentPPO(env=small_env(), sharing="seps")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -14,10 +15,14 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope="module")
 def installed(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The wheel built from this checkout, installed (without dependencies) into a scratch folder."""
+    """The wheel built from a copy of this checkout (so no stale build folder can leak into it), installed without
+    dependencies into a scratch folder."""
     build, target = tmp_path_factory.mktemp("wheel"), tmp_path_factory.mktemp("site")
+    source = build / "source"
+    skip = shutil.ignore_patterns(".git", ".venv", "build", "runs", "results", "*.egg-info", "__pycache__", ".*_cache")
+    shutil.copytree(ROOT, source, symlinks=True, ignore=skip)
     pip = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q"]
-    subprocess.run([*pip, "wheel", "--no-deps", "--no-build-isolation", "-w", str(build), str(ROOT)], check=True, cwd=build)
+    subprocess.run([*pip, "wheel", "--no-deps", "--no-build-isolation", "-w", str(build), str(source)], check=True, cwd=build)
     wheels = list(build.glob("sb3_mapd-*.whl"))
     assert len(wheels) == 1, wheels
     subprocess.run([*pip, "install", "--no-deps", "--target", str(target), str(wheels[0])], check=True, cwd=build)

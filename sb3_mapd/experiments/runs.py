@@ -109,6 +109,7 @@ def run_one(spec: str, scenario: str, seed: int, timesteps: int | None, eval_epi
     from sb3_mapd.evaluation import evaluate_multi_agent
     from sb3_mapd.madps.callback import MADPSCallback
     from sb3_mapd.ppo import MultiAgentPPO
+    from sb3_mapd.seps.callback import SePSCallback
 
     th.set_num_threads(1)
     algo, overrides = parse_method(spec)
@@ -150,7 +151,7 @@ def run_one(spec: str, scenario: str, seed: int, timesteps: int | None, eval_epi
         "copies": {name: int(sharing.n_copies(name)) for name in sharing.group_names},
         "mixed_copies": {name: mixed_copies(np.asarray(a), groups) for name, a in assignment.items()},
         "assignment": assignment,
-        "seps_groups": model.seps_groups,
+        "seps_clusters": next((cb.describe()["clusters"] for cb in config.callbacks if isinstance(cb, SePSCallback)), None),
         "curve": monitor.rows,
     }
     madps = next((cb for cb in config.callbacks if isinstance(cb, MADPSCallback)), None)

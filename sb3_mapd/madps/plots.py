@@ -9,15 +9,12 @@ from matplotlib import colormaps
 from matplotlib.colors import ListedColormap
 from matplotlib.figure import Figure
 
+from sb3_mapd.relabel import relabel_by_first_appearance
+
 
 def _canonical(assignments: np.ndarray) -> np.ndarray:
-    """Relabel each round's copies by first appearance so colors follow agents, not arbitrary copy indices."""
-    out = np.empty_like(assignments)
-    for row, assignment in enumerate(assignments):
-        _, first, inverse = np.unique(assignment, return_index=True, return_inverse=True)
-        rank = np.argsort(np.argsort(first))  # copy order by the first agent on it
-        out[row] = rank[inverse]
-    return out
+    """Relabel each round's copies ``[R, N]`` by first appearance so colors follow agents, not copy indices."""
+    return np.stack([relabel_by_first_appearance(assignment) for assignment in assignments]).astype(assignments.dtype)
 
 
 def plot_sharing_timeline(

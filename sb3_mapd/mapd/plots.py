@@ -14,6 +14,8 @@ from matplotlib.figure import Figure
 from scipy.cluster.hierarchy import dendrogram, fcluster, linkage
 from scipy.spatial.distance import squareform
 
+from sb3_mapd.relabel import relabel_by_first_appearance
+
 #: Colors of agent groups (tab10).
 GROUP_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf")
 
@@ -160,6 +162,4 @@ def cluster_agents(matrix: np.ndarray | Sequence[Sequence[float]], n_clusters: i
     if n == 1:
         return np.zeros(1, dtype=np.int64)
     raw = fcluster(linkage(condensed_distances(m), method="average"), t=n_clusters, criterion="maxclust")  # [N]
-    _, first = np.unique(raw, return_index=True)
-    order = {raw[i]: rank for rank, i in enumerate(sorted(first))}
-    return np.array([order[c] for c in raw], dtype=np.int64)
+    return relabel_by_first_appearance(raw)

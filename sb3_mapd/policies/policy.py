@@ -24,7 +24,7 @@ from sb3_mapd.policies.layers import AgentMajorLayout, StackedLinear, StackedMLP
 from sb3_mapd.policies.sharing import GROUP_NAMES, LayerGroup, ParameterSharing, validate_assignment
 from sb3_mapd.validation import checked_int
 
-SHARING_MODES = ("nps", "fps", "fps_id", "madps", "seps")
+SHARING_MODES = ("nps", "fps", "fps_id", "madps")
 INIT_MODES = ("same", "different")
 CRITIC_FOLLOWS = ("deep", "shallow", None)
 
@@ -35,9 +35,8 @@ def initial_assignments(sharing: SharingSpec, n_agents: int) -> dict[str, np.nda
     """Shallow and deep assignment arrays of a sharing mode name or an explicit mapping.
 
     :param sharing: ``"nps"`` (all independent), ``"fps"`` / ``"fps_id"`` (one copy for all), ``"madps"``
-        (shallow shared, deep independent), ``"seps"`` (one copy until :class:`sb3_mapd.MultiAgentPPO` sets the
-        SePS clusters from its pretraining phase), or ``{"shallow": [...], "deep": [...], "critic": [...]}`` (critic
-        optional).
+        (shallow shared, deep independent), or ``{"shallow": [...], "deep": [...], "critic": [...]}`` (critic
+        optional). SePS clusters are set by :class:`sb3_mapd.seps.SePSCallback` on a model started with ``"fps"``.
     :param n_agents: ``N``.
     :return: ``{"shallow": [N], "deep": [N]}`` and ``"critic"`` if given explicitly.
     """
@@ -49,7 +48,6 @@ def initial_assignments(sharing: SharingSpec, n_agents: int) -> dict[str, np.nda
             "fps": (shared, shared),
             "fps_id": (shared, shared),
             "madps": (shared, independent),
-            "seps": (shared, shared),  # provisional: MultiAgentPPO replaces it by the SePS clusters before training
         }
         if sharing not in modes:
             raise ValueError(f"sharing={sharing!r}: expected one of {list(modes)} or a mapping of assignment arrays")

@@ -1,4 +1,4 @@
-"""Tests of the SePS grouping on agents whose dynamics and rewards differ only between groups."""
+"""Tests of the SePS clustering on agents whose dynamics and rewards differ only between groups."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch as th
 
-from sb3_mapd.seps import SePSConfig, SePSEncoder, cluster_agents, fit_seps_encoder, seps_assignment
+from sb3_mapd.seps import SePSConfig, SePSEncoder, fit_seps_encoder, kmeans_clusters, seps_clusters
 
 OBS_DIM, N_ACTIONS, STEPS_PER_AGENT = 3, 3, 150
 
@@ -56,7 +56,7 @@ def encoders() -> Encoders:
 
 @pytest.mark.parametrize("groups", list(EXPECTED), ids=["two groups", "three groups"])
 def test_clusters_with_given_k(encoders: Encoders, groups: tuple[int, ...]) -> None:
-    labels = cluster_agents(encoders[groups], len(groups), SePSConfig(n_clusters=max(groups) + 1))
+    labels = kmeans_clusters(encoders[groups], len(groups), SePSConfig(n_clusters=max(groups) + 1))
     np.testing.assert_array_equal(labels, EXPECTED[groups])
 
 
@@ -64,13 +64,13 @@ def test_clusters_with_given_k(encoders: Encoders, groups: tuple[int, ...]) -> N
 def test_clusters_with_k_chosen_by_davies_bouldin(
     encoders: dict[tuple[int, ...], SePSEncoder], groups: tuple[int, ...]
 ) -> None:
-    labels = cluster_agents(encoders[groups], len(groups), SePSConfig(seed=1))
+    labels = kmeans_clusters(encoders[groups], len(groups), SePSConfig(seed=1))
     np.testing.assert_array_equal(labels, EXPECTED[groups])
 
 
-def test_seps_assignment_end_to_end() -> None:
+def test_seps_clusters_end_to_end() -> None:
     groups = [0, 0, 0, 1, 1, 1]
-    assignment = seps_assignment(*group_transitions(groups, seed=2), len(groups), SePSConfig(seed=2))
+    assignment = seps_clusters(*group_transitions(groups, seed=2), len(groups), SePSConfig(seed=2))
     np.testing.assert_array_equal(assignment, groups)
     assert assignment.dtype == np.int64
 
@@ -96,21 +96,21 @@ def test_encoder_shapes() -> None:
 
 def test_clusters_relabelled_by_first_agent() -> None:
     latent_means = np.array([[5.0, 5.0], [0.0, 0.0], [5.1, 5.0], [10.0, 0.0], [0.1, 0.0], [10.0, 0.1]])  # [N, Z]
-    labels = cluster_agents(latent_means, 6, SePSConfig(n_clusters=3))
+    labels = kmeans_clusters(latent_means, 6, SePSConfig(n_clusters=3))
     np.testing.assert_array_equal(labels, [0, 1, 0, 2, 1, 2])
     log_vars = np.full_like(latent_means, np.log(0.05**2))  # [N, Z]
-    np.testing.assert_array_equal(cluster_agents(latent_means, 6, latent_log_vars=log_vars), [0, 1, 0, 2, 1, 2])
+    np.testing.assert_array_equal(kmeans_clusters(latent_means, 6, latent_log_vars=log_vars), [0, 1, 0, 2, 1, 2])
 
 
 def test_davies_bouldin_on_means_alone_rewards_singletons() -> None:
     """Why the index is evaluated on posterior samples: on the means, splitting pairs into singletons scores best."""
     latent_means = np.array([[5.0, 5.0], [0.0, 0.0], [5.1, 5.0], [10.0, 0.0], [0.1, 0.0], [10.0, 0.1]])  # [N, Z]
-    assert np.unique(cluster_agents(latent_means, 6)).size > 3
+    assert np.unique(kmeans_clusters(latent_means, 6)).size > 3
 
 
 def test_too_many_clusters_raise() -> None:
     with pytest.raises(ValueError, match=r"K=7 with N=6"):
-        cluster_agents(np.zeros((6, 2)), 6, SePSConfig(n_clusters=7))
+        kmeans_clusters(np.zeros((6, 2)), 6, SePSConfig(n_clusters=7))
     with pytest.raises(ValueError, match=r"K=7 with N=6"):
         fit_seps_encoder(*group_transitions(TWO_GROUPS, seed=0), 6, SePSConfig(n_clusters=7))
 
@@ -118,8 +118,9 @@ def test_too_many_clusters_raise() -> None:
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
-        ({"n_clusters": 0}, "K=0"),
-        ({"n_clusters": -2}, "K=-2"),
+        ({"n_clusters": 0}, "n_clusters=0: expected a positive integer"),
+        ({"n_clusters": -2}, "n_clusters=-2"),
+        ({"n_clusters": True}, "n_clusters=True"),
         ({"latent_dim": 0}, "latent_dim"),
         ({"epochs": 1.5}, "epochs"),
         ({"lr": 0.0}, "lr"),
@@ -133,8 +134,8 @@ def test_bad_config_raises(kwargs: dict, message: str) -> None:
 
 def test_automatic_k_needs_three_agents() -> None:
     with pytest.raises(ValueError, match="N=2"):
-        cluster_agents(np.zeros((2, 2)), 2)
-    np.testing.assert_array_equal(cluster_agents(np.zeros((2, 2)), 2, SePSConfig(n_clusters=1)), [0, 0])
+        kmeans_clusters(np.zeros((2, 2)), 2)
+    np.testing.assert_array_equal(kmeans_clusters(np.zeros((2, 2)), 2, SePSConfig(n_clusters=1)), [0, 0])
 
 
 def test_bad_transitions_raise() -> None:
@@ -148,4 +149,4 @@ def test_bad_transitions_raise() -> None:
     with pytest.raises(ValueError, match="actions"):
         fit_seps_encoder(agent_ids, obs, actions[:, 0], next_obs, rewards, 6)
     with pytest.raises(ValueError, match=r"latent means must have shape \[N=6"):
-        cluster_agents(np.zeros((5, 2)), 6, SePSConfig(n_clusters=2))
+        kmeans_clusters(np.zeros((5, 2)), 6, SePSConfig(n_clusters=2))

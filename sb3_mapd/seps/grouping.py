@@ -1,4 +1,4 @@
-"""Selective parameter sharing (SePS) grouping, the baseline of Christianos et al. (2021).
+"""Selective parameter sharing (SePS) clustering, the baseline of Christianos et al. (2021).
 
 SePS groups agents once, before training, from transitions collected in a pretraining phase:
 
@@ -16,10 +16,15 @@ group it usually does); on posterior samples a singleton's scatter is the encode
 agent, and a split only pays off if it separates agents by more than that uncertainty.
 
 The cluster label of each agent is then used as its copy index in every layer group (agents of one cluster
-share all parameters, clusters share none).
+share all parameters, clusters share none); :class:`sb3_mapd.seps.SePSCallback` does that before training.
 
-Observations, next observations and rewards are standardised per feature with the statistics of the training
-set before fitting, so that no feature dominates the reconstruction loss through its scale.
+Observations, next observations and rewards are standardised per feature (scikit-learn's ``StandardScaler``) with
+the statistics of the training set before fitting, so that no feature dominates the reconstruction loss through its
+scale.
+
+The VAE has its own training loop rather than :func:`sb3_mapd.mapd.cvae.fit_cvae`'s: its encoder reads an agent id
+and its decoder the transition, the reverse of the CVAE's conditioning, and its minibatch order and latent noise come
+from torch's forked global generator, so that the SePS baseline of the recorded comparisons stays bit-identical.
 """
 
 from __future__ import annotations
@@ -30,8 +35,13 @@ import numpy as np
 import torch as th
 from sklearn.cluster import KMeans
 from sklearn.metrics import davies_bouldin_score
+from sklearn.preprocessing import StandardScaler
 from torch import nn
 from torch.nn import functional as F
+
+from sb3_mapd.mapd.cvae import kl_to_standard_normal
+from sb3_mapd.relabel import relabel_by_first_appearance
+from sb3_mapd.validation import checked_int
 
 MAX_AUTOMATIC_CLUSTERS = 9
 
@@ -66,17 +76,13 @@ class SePSConfig:
 
     def __post_init__(self) -> None:
         for name in ("latent_dim", "hidden", "epochs", "batch_size", "n_init", "n_posterior_samples"):
-            value = getattr(self, name)
-            if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+            object.__setattr__(self, name, checked_int(f"SePSConfig.{name}", getattr(self, name)))
         if not np.isfinite(self.lr) or self.lr <= 0:
             raise ValueError(f"lr must be a finite number > 0, got {self.lr!r}")
         if not np.isfinite(self.kl_weight) or self.kl_weight < 0:
             raise ValueError(f"kl_weight must be a finite number >= 0, got {self.kl_weight!r}")
-        if self.n_clusters is not None and (
-            not isinstance(self.n_clusters, (int, np.integer)) or isinstance(self.n_clusters, bool) or self.n_clusters < 1
-        ):
-            raise ValueError(f"n_clusters must be None or an integer >= 1, got K={self.n_clusters!r}")
+        if self.n_clusters is not None:
+            object.__setattr__(self, "n_clusters", checked_int("SePSConfig.n_clusters", self.n_clusters))
 
     def check_n_agents(self, n_agents: int) -> None:
         """Check that the configuration can group ``n_agents`` agents.
@@ -179,8 +185,8 @@ def fit_seps_encoder(
     config.check_n_agents(n_agents)
     agent_ids, obs, actions, next_obs, rewards = _validate_transitions(agent_ids, obs, actions, next_obs, rewards, n_agents)
     targets = np.concatenate([next_obs, rewards[:, None]], axis=1)  # [T, D + 1]
-    obs = _standardise(obs)  # [T, D]
-    targets = _standardise(targets)  # [T, D + 1]
+    obs = StandardScaler().fit_transform(obs)  # [T, D]
+    targets = StandardScaler().fit_transform(targets)  # [T, D + 1]
 
     ids_t = th.as_tensor(agent_ids, dtype=th.long)  # [T]
     obs_t = th.as_tensor(obs, dtype=th.float32)  # [T, D]
@@ -214,7 +220,7 @@ def _train(
                 batch = permutation[start : start + config.batch_size]  # [B]
                 prediction, mean, log_var = model(agent_ids[batch], obs[batch], actions[batch])  # [B, D + 1], [B, Z] x2
                 reconstruction = (prediction - targets[batch]).pow(2).sum(dim=-1)  # [B]
-                kl = -0.5 * (1 + log_var - mean.pow(2) - log_var.exp()).sum(dim=-1)  # [B]
+                kl = kl_to_standard_normal(mean, log_var)  # [B]
                 loss = (reconstruction + config.kl_weight * kl).mean()
                 optimizer.zero_grad()
                 loss.backward()
@@ -222,7 +228,7 @@ def _train(
     return model
 
 
-def cluster_agents(
+def kmeans_clusters(
     encoder_or_latent_means: SePSEncoder | np.ndarray,
     n_agents: int,
     config: SePSConfig | None = None,
@@ -257,7 +263,7 @@ def cluster_agents(
         raise ValueError("latent means must be finite")
 
     if config.n_clusters is not None:
-        return _relabel_by_first_agent(_kmeans(latent_means, config.n_clusters, config))
+        return relabel_by_first_appearance(_kmeans(latent_means, config.n_clusters, config))
 
     points, owner = latent_means, np.arange(n_agents)  # [P, Z], [P] agent of each point
     if latent_log_vars is not None:
@@ -279,10 +285,10 @@ def cluster_agents(
         score = davies_bouldin_score(points, candidate[owner])
         if score < best_score:
             best_score, labels = score, candidate
-    return _relabel_by_first_agent(labels)
+    return relabel_by_first_appearance(labels)
 
 
-def seps_assignment(
+def seps_clusters(
     agent_ids: np.ndarray,
     obs: np.ndarray,
     actions: np.ndarray,
@@ -291,7 +297,7 @@ def seps_assignment(
     n_agents: int,
     config: SePSConfig | None = None,
 ) -> np.ndarray:
-    """Fit the SePS encoder and cluster the agents: the copy index of each agent for a sharing assignment.
+    """Fit the SePS encoder and cluster the agents: the cluster of each agent, its copy index in every layer group.
 
     :param agent_ids: the agent of each transition ``[T]``.
     :param obs: observations ``[T, D]``.
@@ -303,7 +309,7 @@ def seps_assignment(
     :return: copy index of each agent ``[N]`` (int64 in ``[0, K)``, agent 0 on copy 0).
     """
     encoder = fit_seps_encoder(agent_ids, obs, actions, next_obs, rewards, n_agents, config)
-    return cluster_agents(encoder, n_agents, config)
+    return kmeans_clusters(encoder, n_agents, config)
 
 
 def _validate_transitions(
@@ -338,21 +344,7 @@ def _validate_transitions(
     return agent_ids.astype(np.int64), arrays["obs"], arrays["actions"], arrays["next_obs"], arrays["rewards"]
 
 
-def _standardise(values: np.ndarray) -> np.ndarray:
-    """:return: ``values`` ``[T, F]`` shifted and scaled to zero mean and unit variance per feature (constant
-    features are only shifted)."""
-    std = values.std(axis=0)  # [F]
-    return (values - values.mean(axis=0)) / np.where(std > 1e-8, std, 1.0)
-
-
 def _kmeans(latent_means: np.ndarray, n_clusters: int, config: SePSConfig) -> np.ndarray:
     """:return: k-means labels of the latent means ``[N]``."""
     kmeans = KMeans(n_clusters=n_clusters, n_init=config.n_init, random_state=config.seed)
     return kmeans.fit_predict(latent_means).astype(np.int64)
-
-
-def _relabel_by_first_agent(labels: np.ndarray) -> np.ndarray:
-    """:return: ``labels`` ``[N]`` renumbered in order of first appearance."""
-    _, first_index, inverse = np.unique(labels, return_index=True, return_inverse=True)
-    rank = np.argsort(np.argsort(first_index))  # [K] new number of each old label
-    return rank[inverse].astype(np.int64)

@@ -1,0 +1,127 @@
+"""``SePSCallback``: the SePS baseline as a sharing method beside MADPS (Christianos et al. 2021).
+
+At the start of training (before the first rollout) the callback runs the SePS pretraining phase on the model's
+env: ``pretrain_steps`` env steps of uniformly random actions in every slot (not counted in ``num_timesteps``),
+the SePS VAE on those transitions and k-means on the agents' latent means
+(:func:`sb3_mapd.seps.seps_clusters`). It then sets every layer group of ``model.policy.sharing`` to the clusters
+(agents of one cluster share all parameters, clusters share none) and resets the env, so training starts from fresh
+episodes. The clusters stay fixed; a :class:`sb3_mapd.MADPSCallback` placed after it in the callback list restructures
+them during training (MADPS from SePS clusters).
+
+Start the model with ``sharing="fps"`` (one copy, which the clusters replace). A further ``learn`` call on the same
+model keeps the clusters and runs no second pretraining.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_mapd.ppo import MultiAgentPPO
+from sb3_mapd.seps.grouping import SePSConfig, seps_clusters
+from sb3_mapd.validation import checked_int
+
+#: Default length of the pretraining phase, in env steps per slot.
+DEFAULT_PRETRAIN_STEPS = 200
+
+
+class SePSCallback(BaseCallback):
+    """Cluster agents by SePS before training and share parameters within clusters.
+
+    :param pretrain_steps: env steps of random actions per slot before training (> 0).
+    :param config: a :class:`sb3_mapd.seps.SePSConfig`, or a mapping of its fields (e.g. from a zoo YAML); the
+        defaults when ``None``.
+    :param verbose: 1 prints the clusters.
+    """
+
+    def __init__(
+        self, pretrain_steps: int = DEFAULT_PRETRAIN_STEPS, config: SePSConfig | dict | None = None, verbose: int = 0
+    ):
+        super().__init__(verbose)
+        self.pretrain_steps = checked_int("pretrain_steps", pretrain_steps)
+        if isinstance(config, dict):
+            try:
+                config = SePSConfig(**config)
+            except TypeError as error:
+                raise ValueError(f"config={config!r}: {error}") from None
+        if config is not None and not isinstance(config, SePSConfig):
+            raise ValueError(f"config={config!r}: expected a SePSConfig, a mapping of its fields, or None")
+        self.config = config or SePSConfig()
+        self.clusters: np.ndarray | None = None
+
+    def _init_callback(self) -> None:
+        if not isinstance(self.model, MultiAgentPPO):
+            raise TypeError(
+                f"SePSCallback needs a sb3_mapd.MultiAgentPPO model, got {type(self.model).__name__}: it sets the per-agent "
+                "layer groups of MultiAgentPolicy"
+            )
+        self.config.check_n_agents(self.model.n_agents)
+
+    def _on_training_start(self) -> None:
+        if self.clusters is not None:
+            return  # a further learn() call: the clusters are kept
+        clusters = seps_clusters(*self._pretraining_transitions(), self.model.n_agents, self.config)  # [N]
+        sharing = self.model.policy.sharing
+        for group in ("shallow", "deep"):
+            sharing.set_assignment(group, clusters)
+        if self.model.policy.critic_follows is None:
+            sharing.set_assignment("critic", clusters)
+        self.clusters = clusters
+        # training starts from fresh episodes, as if the pretraining phase had not happened
+        self.model._last_obs = self.training_env.reset()
+        self.model._last_episode_starts = np.ones((self.training_env.num_envs,), dtype=bool)
+        self.logger.record("seps/clusters", int(np.unique(clusters).size))
+        if self.verbose >= 1:
+            print(f"SePS grouped {self.model.n_agents} agents into {np.unique(clusters).size} clusters: {clusters.tolist()}")
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _pretraining_transitions(self) -> tuple[np.ndarray, ...]:
+        """Random-action transitions from the env's current observations.
+
+        :return: ``agent_ids [T·S]``, ``obs [T·S, D]``, ``actions [T·S, A]``, ``next_obs [T·S, D]``, ``rewards [T·S]``.
+        """
+        env, action_space = self.training_env, self.model.action_space
+        obs = self.model._last_obs  # [S, D], just reset by learn()
+        records: dict[str, list[np.ndarray]] = {"obs": [], "actions": [], "next_obs": [], "rewards": []}
+        for _ in range(self.pretrain_steps):
+            actions = random_actions(action_space, env.num_envs)  # [S] or [S, A]
+            new_obs, rewards, dones, infos = env.step(actions)
+            next_obs = new_obs.copy()
+            for slot in np.flatnonzero(dones):
+                next_obs[slot] = infos[slot]["terminal_observation"]
+            if isinstance(action_space, spaces.Discrete):
+                actions = np.eye(action_space.n, dtype=np.float32)[actions]  # [S, A] one-hot
+            for key, value in (("obs", obs), ("actions", actions), ("next_obs", next_obs), ("rewards", rewards)):
+                records[key].append(np.asarray(value, dtype=np.float32))
+            obs = new_obs
+        agent_ids = np.tile(self.model.slot_agent_ids, self.pretrain_steps)  # [T·S]
+        data = {key: np.concatenate(values) for key, values in records.items()}
+        return agent_ids, data["obs"], data["actions"].reshape(len(agent_ids), -1), data["next_obs"], data["rewards"]
+
+    def describe(self) -> dict[str, Any]:
+        """:return: the settings and the clusters, JSON-ready."""
+        return {
+            "pretrain_steps": self.pretrain_steps,
+            "config": asdict(self.config),
+            "clusters": None if self.clusters is None else self.clusters.tolist(),
+        }
+
+
+def random_actions(action_space: spaces.Space, n_slots: int) -> np.ndarray:
+    """Uniform random actions for every slot at once, from the action space's own generator.
+
+    :return: ``[S]`` for a discrete space, ``[S, A]`` for a box.
+    """
+    rng = action_space.np_random
+    if isinstance(action_space, spaces.Discrete):
+        return action_space.start + rng.integers(action_space.n, size=n_slots)  # [S]
+    if not action_space.is_bounded():  # gymnasium's own sampler handles unbounded dimensions
+        return np.stack([action_space.sample() for _ in range(n_slots)])  # [S, A]
+    low, high = action_space.low, action_space.high
+    return rng.uniform(low, high, size=(n_slots, *action_space.shape)).astype(action_space.dtype)  # [S, A]

@@ -1,0 +1,51 @@
+"""SePSCallback on MultiAgentPPO: clusters set before training, kept afterwards, bad input refused."""
+
+import numpy as np
+import pytest
+from stable_baselines3 import PPO
+
+from sb3_mapd import MADPSCallback, MultiAgentPPO, SePSCallback, make_vec_env
+from sb3_mapd.mapd import CVAEConfig, MAPDConfig
+from sb3_mapd.seps import SePSConfig
+
+SMALL = {"n_steps": 8, "batch_size": 96, "n_epochs": 1}
+
+
+def test_clusters_are_set_before_training_and_kept_on_later_learn_calls():
+    model = MultiAgentPPO(env=make_vec_env("6a_2c", n_envs=4, seed=0), sharing="fps", seed=0, **SMALL)
+    callback = SePSCallback(pretrain_steps=100, config={"n_clusters": 2})
+    assert callback.clusters is None
+    model.learn(200, callback=callback)
+    assert callback.clusters.tolist() == [0, 0, 0, 1, 1, 1]  # the two colors: same dynamics, different rewards
+    for group in ("shallow", "deep", "critic"):
+        assert model.policy.sharing.assignment(group).tolist() == callback.clusters.tolist()
+    assert model.num_timesteps == 2 * 8 * 4 * 6  # two rollouts; the pretraining phase is not counted
+    model.policy.sharing.divide("deep", 5)
+    model.learn(200, callback=callback, reset_num_timesteps=False)
+    assert model.policy.sharing.deep.tolist() == [0, 0, 0, 1, 1, 2]  # no second pretraining on later learn() calls
+
+
+def test_madps_after_seps_starts_from_the_clusters():
+    model = MultiAgentPPO(env=make_vec_env("6a_2c", n_envs=2, seed=0), sharing="fps", seed=0, **SMALL)
+    seps = SePSCallback(pretrain_steps=50, config=SePSConfig(n_clusters=2))
+    fast = {"window": 8, "n_samples": 64, "config": MAPDConfig(cvae=CVAEConfig(epochs=1))}
+    madps = MADPSCallback(epsilon=1e-6, every=16, mapd_kwargs=fast)
+    model.learn(96 * 3, callback=[seps, madps])
+    first = madps.history[0]
+    # the first round starts from the clusters: agents of one cluster have identical policies (distance 0)
+    clusters = seps.clusters
+    same = clusters[:, None] == clusters[None, :]
+    np.testing.assert_array_equal(first.matrix[same], 0.0)
+
+
+def test_bad_input_is_refused_before_training():
+    with pytest.raises(ValueError, match="pretrain_steps=0: expected a positive integer"):
+        SePSCallback(pretrain_steps=0)
+    with pytest.raises(ValueError, match="unexpected keyword argument 'clusters'"):
+        SePSCallback(config={"clusters": 2})
+    with pytest.raises(ValueError, match="K=7 with N=6"):
+        MultiAgentPPO(env=make_vec_env("6a_2c", n_envs=1), sharing="fps", **{**SMALL, "batch_size": 48}).learn(
+            96, callback=SePSCallback(config={"n_clusters": 7})
+        )
+    with pytest.raises(TypeError, match="needs a sb3_mapd.MultiAgentPPO model"):
+        PPO("MlpPolicy", make_vec_env("6a_2c", n_envs=1), n_steps=16, batch_size=48).learn(16, callback=SePSCallback())
