@@ -169,3 +169,23 @@ def test_schedule_in_env_steps_gives_the_same_rounds_per_agent_whatever_n():
         model.learn(8 * 2 * n_agents * 4, callback=callback)
         timesteps[n_agents] = [r.timestep // n_agents for r in callback.history]
     assert timesteps[6] == timesteps[4] == [16, 32, 48]
+
+
+def test_backoff_grows_the_interval_while_rounds_change_nothing():
+    model = two_identical_groups_model()  # learning frozen: once fused, the distances stay and rounds change nothing
+    callback = MADPSCallback(
+        epsilon=0.02, epsilon0=0.01, every=ROLLOUT_STEPS, backoff=2, max_every=4 * ROLLOUT_STEPS, mapd_kwargs=FAST_MAPD
+    )
+    model.learn(ROLLOUT * 16, callback=callback)
+    gaps = np.diff([r.timestep for r in callback.history]) // ROLLOUT  # rollouts between rounds
+    changed = [bool(r.operations) for r in callback.history]
+    expected, interval = [], 1
+    for did_change in changed[:-1]:
+        interval = 1 if did_change else min(2 * interval, 4)
+        expected.append(interval)
+    assert gaps.tolist() == expected
+    assert 4 in expected  # the interval reached its cap
+    with pytest.raises(ValueError, match="backoff=0.5: expected a finite number >= 1"):
+        MADPSCallback(backoff=0.5)
+    with pytest.raises(ValueError, match="max_every=10: expected an integer >= 20"):
+        MADPSCallback(every=20, max_every=10)

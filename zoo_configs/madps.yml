@@ -3,7 +3,8 @@
 # agent whatever the number of agents; 375k / 187.5k agent-steps with 15 agents, 750k / 375k with 30), a round
 # measures MAPD on the last 100 env steps of every slot (1000 pooled observations, the paper's CVAE trained for a
 # fixed 1500 Adam steps) and fuses / divides copies with epsilon1 = 1.5 (epsilon2 = 3.0, epsilon0 = 1.5) under the
-# layerwise rule. BENCHMARKS.md, "MAPD distance scale over training", has the measurements behind these values.
+# layerwise rule. The interval doubles after each round that changes nothing (up to 50,000 env steps) and returns to
+# 12,500 after a change. BENCHMARKS.md, "MAPD distance scale over training", has the measurements behind these values.
 # Budgets are agent-steps (SB3 timesteps: one per agent slot per env step).
 default: &default
   n_envs: 8
@@ -25,6 +26,8 @@ default: &default
         rule: layerwise
         every: 12500
         warmup: 25000
+        backoff: 2
+        max_every: 50000
         unit: env_steps
         mapd_kwargs: {window: 100, n_samples: 1000}
   policy_kwargs: "dict(shallow_arch=[64, 64], deep_arch=[64], critic_arch=[64, 64])"

@@ -162,6 +162,8 @@ def run_one(spec: str, scenario: str, seed: int, timesteps: int | None, eval_epi
             "rule": madps.rule,
             "every": madps.every,
             "warmup": madps.warmup,
+            "backoff": madps.backoff,
+            "max_every": madps.max_every,
             "unit": madps.unit,
             "window": madps.mapd.window,
             "n_samples": madps.mapd.n_samples,

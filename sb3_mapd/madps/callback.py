@@ -10,7 +10,10 @@ layer group (``rule="layerwise"``) or over both groups (``rule="paper"``). The c
 policy's ``critic_follows``).
 
 **Schedule.** Rounds follow ``model.num_timesteps``: ``learn`` in chunks (``reset_num_timesteps=False``) gives the
-same rounds at the same timesteps as one call, and the MAPD window carries over between the calls.
+same rounds at the same timesteps as one call, and the MAPD window carries over between the calls. With
+``backoff > 1`` the interval grows by that factor after every round that changes nothing (up to ``max_every``) and
+returns to ``every`` after a round that changes something: once the sharing has settled, measurements, the cost of
+a round, become rare, and a change of the distances is still answered.
 
 **Timing.** A round runs at the start of a rollout, so the policy never changes in the middle of the data PPO
 trains on: the rollout after a round is collected and trained with the new structure. The distance matrix is
@@ -76,8 +79,10 @@ class MADPSCallback(BaseCallback):
     :param every: env steps between rounds (> 0).
     :param warmup: no round before this many env steps (>= 0): with ``init="same"`` every independent copy
         starts identical (distance 0), so a round before the policies have diverged fuses them all.
-    :param unit: the unit of ``every`` and ``warmup``: ``"env_steps"`` (agent-steps per agent, the same experience
-        per agent whatever ``N``) or ``"agent_steps"`` (SB3 timesteps); see :mod:`sb3_mapd.schedule`.
+    :param backoff: factor (>= 1) by which the interval grows after a round without change; 1 keeps it fixed.
+    :param max_every: largest interval reached by backing off (>= ``every``); ``None`` means ``8 * every``.
+    :param unit: the unit of ``every``, ``warmup`` and ``max_every``: ``"env_steps"`` (agent-steps per agent, the same
+        experience per agent whatever ``N``) or ``"agent_steps"`` (SB3 timesteps); see :mod:`sb3_mapd.schedule`.
     :param rule: ``"layerwise"`` (one change per agent per round in each layer group, deep guard ``epsilon2``) or
         ``"paper"`` (one change per agent per round over both groups); see :mod:`sb3_mapd.madps.rule`.
     :param mapd: a :class:`sb3_mapd.MAPDCallback` (also passed to ``learn``) whose window and latest matrix the
@@ -93,6 +98,8 @@ class MADPSCallback(BaseCallback):
         epsilon0: float | None = None,
         every: int = DEFAULT_EVERY,
         warmup: int = 0,
+        backoff: float = 1.0,
+        max_every: int | None = None,
         unit: ScheduleUnit = "env_steps",
         rule: RuleName = "layerwise",
         mapd: MAPDCallback | None = None,
@@ -106,7 +113,12 @@ class MADPSCallback(BaseCallback):
         self.thresholds = SharingThresholds(epsilon, epsilon2, epsilon0)
         self.every = checked_int("every", every)
         self.warmup = checked_int("warmup", warmup, minimum=0)
+        if isinstance(backoff, bool) or not isinstance(backoff, int | float) or not backoff >= 1 or backoff == float("inf"):
+            raise ValueError(f"backoff={backoff!r}: expected a finite number >= 1 (1 keeps the interval fixed)")
+        self.backoff = float(backoff)
+        self.max_every = 8 * self.every if max_every is None else checked_int("max_every", max_every, minimum=self.every)
         self.unit = checked_unit(unit)
+        self.interval = self.every  # the current interval, grown by backoff while rounds change nothing
         if mapd is not None and not isinstance(mapd, MAPDCallback):
             raise ValueError(f"mapd={mapd!r}: expected a MAPDCallback or None")
         if mapd is not None and mapd_kwargs:
@@ -133,7 +145,8 @@ class MADPSCallback(BaseCallback):
         if self._owns_mapd:
             self.mapd.on_training_start(self.locals, self.globals)
         # the schedule follows num_timesteps: a chunked learn(reset_num_timesteps=False) keeps it, a reset restarts it
-        self._last_round = min(self._last_round, int(self.model.num_timesteps))
+        if int(self.model.num_timesteps) < self._last_round:
+            self._last_round, self.interval = 0, self.every
         self._log_structure()
 
     def _on_step(self) -> bool:
@@ -145,7 +158,7 @@ class MADPSCallback(BaseCallback):
     def _on_rollout_start(self) -> None:
         n_agents = self.model.n_agents
         now = clock(self.num_timesteps, n_agents, self.unit)
-        due = now - clock(self._last_round, n_agents, self.unit) >= self.every and now >= self.warmup
+        due = now - clock(self._last_round, n_agents, self.unit) >= self.interval and now >= self.warmup
         if due and self.mapd.n_stored > 0:
             self.run_round()
 
@@ -168,6 +181,7 @@ class MADPSCallback(BaseCallback):
         record = MADPSRecord(int(self.num_timesteps), matrix, sharing.shallow, sharing.deep, decision.operations)
         self.history.append(record)
         self._last_round = int(self.num_timesteps)
+        self.interval = self.every if decision.changed else min(int(self.interval * self.backoff), self.max_every)
         self._log_structure(record)
         return record
 
