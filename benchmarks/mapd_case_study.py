@@ -146,9 +146,7 @@ def measure_with_own_distance_condition(
         keep = np.sort(np.random.default_rng(seed).choice(obs.shape[0], size=n_samples, replace=False))
     pooled_features = model.policy.agent_features(obs[keep])  # [N, M, P]
     c_next = own.custom.reshape(-1, 1)[valid]  # [K, 1]
-    result = measure_customized_distance(
-        own_features, condition[valid], agents[valid], c_next, pooled_features, condition[keep], config
-    )
+    result = measure_customized_distance(own_features, condition[valid], c_next, pooled_features, condition[keep], config)
     return result.matrix
 
 

@@ -20,10 +20,10 @@ from sb3_mapd.mapd import (
     gaussian_policy_features,
     measure_customized_distance,
     measure_policy_distance,
-    next_step_pairs,
     pool_observations,
 )
 from sb3_mapd.mapd.cvae import DEFAULT_STEPS, reconstruction_loss
+from sb3_mapd.mapd.window import Window
 
 N_ACTIONS = 5
 OBS_DIM = 4
@@ -246,33 +246,34 @@ def test_customized_distance_follows_the_chosen_aspect() -> None:
     differs = own_obs[:, :1] + 2.0 * group[:, None]  # c^{t+1} depends on the agent's group
     shared = 0.5 * own_obs[:, :1]  # c^{t+1} is the same function of o for every agent
 
-    d_differs = measure_customized_distance(own_features, own_obs, own_agent, differs, probs, obs, TRAINED).matrix
-    d_shared = measure_customized_distance(own_features, own_obs, own_agent, shared, probs, obs, TRAINED).matrix
+    d_differs = measure_customized_distance(own_features, own_obs, differs, probs, obs, TRAINED).matrix
+    d_shared = measure_customized_distance(own_features, own_obs, shared, probs, obs, TRAINED).matrix
     assert d_differs[0, 1] * 5 < d_differs[0, 4]
     np.testing.assert_array_equal(cluster_agents(d_differs, 2), GROUPS)
     assert d_shared.max() * 5 < d_differs[0, 4]
 
-    with pytest.raises(ValueError, match=r"integer agent indices in \[0, 6\), got \[0, 7\]"):
-        bad_agent = torch.where(own_agent == 1, 7, 0)
-        measure_customized_distance(own_features, own_obs, bad_agent, differs, probs, obs, FAST)
     with pytest.raises(ValueError, match="own_features 600, own_obs 599"):
-        measure_customized_distance(own_features, own_obs[1:], own_agent, differs, probs, obs, FAST)
+        measure_customized_distance(own_features, own_obs[1:], differs, probs, obs, FAST)
     with pytest.raises(ValueError, match="P=4 features but policy_features have P=5"):
-        measure_customized_distance(own_features[:, :4], own_obs, None, differs, probs, obs, FAST)
+        measure_customized_distance(own_features[:, :4], own_obs, differs, probs, obs, FAST)
 
 
-def test_next_step_pairs_shift_and_drop_episode_ends() -> None:
-    t, n = 4, 2
-    features = torch.arange(t * n, dtype=torch.float32).reshape(t, n, 1)  # [T, N, 1]
-    obs = features.clone()
-    custom = 100 + features[..., 0]  # [T, N]
-    dones = torch.tensor([False, True, False, False])  # the episode ends at t = 1
-    x, o, agent, c_next = next_step_pairs(features, obs, custom, dones)
-    # kept steps t = 0 and t = 2 for both agents; c is taken one step later
-    np.testing.assert_array_equal(x[:, 0].numpy(), [0, 1, 4, 5])
-    np.testing.assert_array_equal(agent.numpy(), [0, 1, 0, 1])
-    np.testing.assert_array_equal(c_next[:, 0].numpy(), [102, 103, 106, 107])
-    assert o.shape == (4, 1)
+def test_window_pools_observations_and_pairs_each_slot_with_the_next_feature() -> None:
+    t, slots = 3, 4
+    obs = np.arange(t * slots * 2, dtype=np.float32).reshape(t, slots, 2)  # [T, S, D]
+    custom = 100 + obs[..., :1]  # [T, S, 1]
+    valid = np.ones((t, slots), dtype=bool)
+    valid[1, 2] = False  # slot 2's episode ended at step 1
+    window = Window(obs, np.array([0, 1, 0, 1]), custom, valid)
+    assert window.pooled_obs.shape == (12, 2)
+    subset = window.pooled_subset(5, np.random.default_rng(0))
+    assert subset.shape == (5, 2) and np.all(np.diff(subset[:, 0]) > 0)  # a sorted subset of distinct rows
+    assert window.pooled_subset(50, np.random.default_rng(0)).shape == (12, 2)
+    own_obs, own_agent, c_next = window.customized_pairs()
+    assert own_obs.shape == (11, 2) and own_agent.tolist() == [0, 1, 0, 1, 0, 1, 1, 0, 1, 0, 1]
+    np.testing.assert_array_equal(c_next[:, 0], 100 + own_obs[:, 0])
+    with pytest.raises(ValueError, match="no valid"):
+        Window(obs, np.zeros(4, dtype=np.int64), custom, np.zeros((t, slots), dtype=bool)).customized_pairs()
 
 
 # ------------------------------------------------------------------------------------------------------- bad input

@@ -21,7 +21,6 @@ from sb3_mapd.mapd.measure import (
     MAPDResult,
     measure_customized_distance,
     measure_policy_distance,
-    next_step_pairs,
 )
 from sb3_mapd.mapd.plots import cluster_agents, plot_dendrogram, plot_distance_heatmap
 
@@ -39,7 +38,6 @@ __all__ = [
     "get_distance",
     "measure_customized_distance",
     "measure_policy_distance",
-    "next_step_pairs",
     "pad_features",
     "pad_observations",
     "pairwise_distance",

@@ -39,9 +39,10 @@ from stable_baselines3.common.logger import Figure, TensorBoardOutputFormat
 from sb3_mapd.mapd.cvae import CVAEConfig
 from sb3_mapd.mapd.features import as_tensor
 from sb3_mapd.mapd.info_features import FeatureFn, InfoFeature
-from sb3_mapd.mapd.measure import MAPDConfig, MAPDResult, measure_customized_distance, measure_policy_distance
+from sb3_mapd.mapd.measure import MAPDConfig, MAPDResult
 from sb3_mapd.mapd.plots import plot_distance_heatmap
 from sb3_mapd.mapd.sb3_features import own_agent_features
+from sb3_mapd.mapd.window import Window, measure_window
 from sb3_mapd.ppo import MultiAgentPPO
 from sb3_mapd.schedule import ScheduleUnit, checked_unit, clock
 from sb3_mapd.validation import checked_int
@@ -268,22 +269,15 @@ class MAPDCallback(BaseCallback):
         if self._count == 0:
             raise ValueError("the window is empty: MAPDCallback.measure needs at least one recorded step")
         start = time.perf_counter()
-        count, n_slots = self._count, self.slot_agents.shape[0]
-        obs = self._obs[:count].reshape(count * n_slots, self.obs_dim)  # [W·S, D]
-        keep = self._subset(obs.shape[0])
-        pooled = obs if keep is None else obs[keep]  # [M, D]
-        features = self._agent_features(pooled)  # [N, M, P]
-        if self.feature is None:
-            result = measure_policy_distance(features, pooled, self.config)
-        else:
-            valid = self._valid[:count].reshape(-1)  # [W·S]
-            if not valid.any():
-                raise ValueError("no valid (o^t, c^(t+1)) pair in the window: every recorded step ended an episode")
-            own_obs = obs[valid]  # [K, D]
-            own_agent = np.tile(self.slot_agents, count)[valid]  # [K]
-            c_next = self._custom[:count].reshape(count * n_slots, -1)[valid]  # [K, C]
-            own_features = self._own_features(own_obs, own_agent)  # [K, P]
-            result = measure_customized_distance(own_features, own_obs, own_agent, c_next, features, pooled, self.config)
+        count = self._count
+        customized = self.feature is not None
+        window = Window(
+            self._obs[:count],  # [W', S, D]
+            self.slot_agents,
+            self._custom[:count] if customized else None,  # [W', S, C]
+            self._valid[:count] if customized else None,  # [W', S]
+        )
+        result, _ = measure_window(window, self._agent_features, self._own_features, self.config, self.n_samples, self._rng)
         seconds = time.perf_counter() - start
         same, cross = group_means(result.matrix, self.groups)
         record = MAPDRecord(int(self.num_timesteps), result.matrix, result.mean_distance, same, cross, seconds)
@@ -292,11 +286,6 @@ class MAPDCallback(BaseCallback):
         self._last_measure_timestep = int(self.num_timesteps)
         self._log(record)
         return result
-
-    def _subset(self, n_obs: int) -> np.ndarray | None:
-        if self.n_samples is None or n_obs <= self.n_samples:
-            return None
-        return np.sort(self._rng.choice(n_obs, size=self.n_samples, replace=False))  # [n_samples]
 
     def _log(self, record: MAPDRecord) -> None:
         p = self.prefix

@@ -235,7 +235,6 @@ def measure_policy_distance(
 def measure_customized_distance(
     own_features: ArrayLike,
     own_obs: ArrayLike,
-    own_agent: ArrayLike | None,
     features_next: ArrayLike,
     pooled_features: ArrayLike,
     pooled_obs: ArrayLike,
@@ -245,11 +244,11 @@ def measure_customized_distance(
 
     The CVAE learns ``(π_i(a|o_i^t), o_i^t) → c_i^{t+1}`` on each agent's own experience, e.g. ``c`` = the distance
     to a landmark one step later; distances are then computed on the pooled set exactly as in
-    :func:`measure_policy_distance`. :func:`next_step_pairs` builds the training arrays from trajectories.
+    :func:`measure_policy_distance`. :class:`sb3_mapd.mapd.window.Window` builds the training arrays from a window
+    of transitions.
 
     :param own_features: ``[T, P]`` each sample's own policy features ``π_i(a|o_i^t)``
     :param own_obs: ``[T, D]`` the matching observations ``o_i^t``
-    :param own_agent: ``[T]`` agent index of each sample, checked to lie in ``[0, N)`` (``None`` skips the check)
     :param features_next: ``[T, C]`` (or ``[T]``) the customized feature ``c_i^{t+1}`` that followed
     :param pooled_features: ``[N, M, P]`` every agent's policy features on the pooled observations
     :param pooled_obs: ``[M, D]`` pooled observations
@@ -266,51 +265,4 @@ def measure_customized_distance(
         raise ValueError(
             f"Sample counts differ: own_features {n_train}, own_obs {own_o.shape[0]}, features_next {c_next.shape[0]}"
         )
-    if own_agent is not None:
-        agent = torch.as_tensor(own_agent)  # [T]
-        n_agents = np.shape(pooled_features)[0]
-        if agent.shape != (n_train,):
-            raise ValueError(f"own_agent must have shape [{n_train}], got {tuple(agent.shape)}")
-        if agent.is_floating_point() or (agent < 0).any() or (agent >= n_agents).any():
-            raise ValueError(f"own_agent must hold integer agent indices in [0, {n_agents}), got {agent.unique().tolist()}")
     return measure_policy_distance(pooled_features, pooled_obs, config, fit_inputs=(own_x, own_o, c_next))
-
-
-def next_step_pairs(
-    features: ArrayLike,
-    obs: ArrayLike,
-    custom: ArrayLike,
-    dones: ArrayLike | None = None,
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Pair each agent's ``(π_i(a|o_i^t), o_i^t)`` with the customized feature ``c_i^{t+1}`` of the next step.
-
-    Steps whose episode ended at ``t`` are dropped, since ``c^{t+1}`` then belongs to the next episode.
-
-    :param features: ``[T, N, P]`` policy features along a trajectory
-    :param obs: ``[T, N, D]`` observations
-    :param custom: ``[T, N, C]`` (or ``[T, N]``) customized features
-    :param dones: optional ``[T]`` or ``[T, N]`` episode-end flags at step ``t``
-    :return: ``(own_features [K, P], own_obs [K, D], own_agent [K], features_next [K, C])``
-    """
-    x = as_tensor(features, "features")  # [T, N, P]
-    o = as_tensor(obs, "obs")  # [T, N, D]
-    c = as_tensor(custom, "custom")  # [T, N, C]
-    if c.dim() == 2:
-        c = c[..., None]  # [T, N, 1]
-    if x.dim() != 3 or o.dim() != 3 or c.dim() != 3 or not (x.shape[:2] == o.shape[:2] == c.shape[:2]):
-        raise ValueError(
-            f"Expected features [T, N, P], obs [T, N, D], custom [T, N, C]; got {tuple(x.shape)}, {tuple(o.shape)}, "
-            f"{tuple(c.shape)}"
-        )
-    n_steps, n_agents = x.shape[:2]
-    if n_steps < 2:
-        raise ValueError(f"Need at least 2 steps to pair o^t with c^(t+1), got T={n_steps}")
-    valid = torch.ones(n_steps - 1, n_agents, dtype=torch.bool)  # [T-1, N]
-    if dones is not None:
-        d = torch.as_tensor(dones, dtype=torch.bool)
-        d = d[:, None].expand(n_steps, n_agents) if d.dim() == 1 else d  # [T, N]
-        if d.shape != (n_steps, n_agents):
-            raise ValueError(f"dones must have shape [{n_steps}] or [{n_steps}, {n_agents}], got {tuple(d.shape)}")
-        valid = ~d[:-1]  # [T-1, N]
-    agent = torch.arange(n_agents).expand(n_steps - 1, n_agents)  # [T-1, N]
-    return x[:-1][valid], o[:-1][valid], agent[valid], c[1:][valid]

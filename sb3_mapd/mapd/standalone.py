@@ -15,6 +15,7 @@ pairs whose step ended the episode excluded.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -27,36 +28,25 @@ from sb3_mapd.envs.vec import find_multi_agent_vec_env, make_vec_env
 from sb3_mapd.mapd.callback import group_means
 from sb3_mapd.mapd.features import as_tensor
 from sb3_mapd.mapd.info_features import FeatureFn, InfoFeature
-from sb3_mapd.mapd.measure import MAPDConfig, MAPDResult, measure_customized_distance, measure_policy_distance
+from sb3_mapd.mapd.measure import MAPDConfig, MAPDResult
 from sb3_mapd.mapd.sb3_features import own_agent_features, sb3_models_features
+from sb3_mapd.mapd.window import Window, measure_window
 from sb3_mapd.ppo import MultiAgentPPO
 
 Models = MultiAgentPPO | Sequence[BaseAlgorithm]
 
 
 @dataclass
-class Rollout:
-    """Observations (and customized features) of every slot over a short rollout.
+class Rollout(Window):
+    """Observations (and customized features) of every slot over a short rollout: a :class:`Window` with the
+    number of agents and their colors.
 
-    :param obs: observation every slot acted on ``[T, S, D]``
-    :param slot_agents: agent index of each slot ``[S]``
     :param n_agents: number of agents ``N``
     :param groups: group of each agent ``[N]`` (the env's ``agent_group``), or ``None``
-    :param custom: customized feature ``c^{t+1}`` after each step ``[T, S, C]``, or ``None``
-    :param valid: ``[T, S]`` True where ``c^{t+1}`` belongs to the episode of ``o^t``
     """
 
-    obs: np.ndarray
-    slot_agents: np.ndarray
-    n_agents: int
+    n_agents: int = 0
     groups: np.ndarray | None = None
-    custom: np.ndarray | None = None
-    valid: np.ndarray | None = None
-
-    @property
-    def pooled_obs(self) -> np.ndarray:
-        """:return: all observations of the rollout ``[T·S, D]`` (the pooled set ``O'``)"""
-        return self.obs.reshape(-1, self.obs.shape[-1])
 
 
 @dataclass
@@ -172,7 +162,8 @@ def collect_observations(
     finally:
         venv.close()
     custom = np.stack(custom_rows) if feature is not None else None  # [T, S, C]
-    return Rollout(all_obs, slot_agents, n_agents, groups, custom, valid if feature is not None else None)
+    valid_pairs = valid if feature is not None else None
+    return Rollout(all_obs, slot_agents, custom=custom, valid=valid_pairs, n_agents=n_agents, groups=groups)
 
 
 def _groups(venv: Any, n_agents: int) -> np.ndarray | None:
@@ -203,24 +194,15 @@ def measure_trained(
     """
     n_agents = _n_agents(model)
     rollout = data if isinstance(data, Rollout) else None
-    pooled = rollout.pooled_obs if rollout is not None else as_tensor(data, "obs").numpy()  # [M, D]
-    if pooled.ndim != 2 or pooled.shape[0] == 0:
-        raise ValueError(f"observations must have shape [M, D] with M > 0, got {tuple(pooled.shape)}")
-    if n_samples is not None and pooled.shape[0] > n_samples:
-        keep = np.sort(np.random.default_rng(seed).choice(pooled.shape[0], size=n_samples, replace=False))
-        pooled_subset = pooled[keep]  # [n_samples, D]
+    if rollout is None:
+        pooled = as_tensor(data, "obs").numpy()  # [M, D]
+        if pooled.ndim != 2 or pooled.shape[0] == 0:
+            raise ValueError(f"observations must have shape [M, D] with M > 0, got {tuple(pooled.shape)}")
+        window = Window(pooled[None], np.zeros(pooled.shape[0], dtype=np.int64))  # one "step" of M slots
     else:
-        pooled_subset = pooled
-    features = features_function(model)(pooled_subset)  # [N, M, P]
-    if rollout is not None and rollout.custom is not None:
-        valid = rollout.valid.reshape(-1)  # [T·S]
-        own_obs = pooled[valid]  # [K, D]
-        own_agent = np.tile(rollout.slot_agents, rollout.obs.shape[0])[valid]  # [K]
-        c_next = rollout.custom.reshape(-1, rollout.custom.shape[-1])[valid]  # [K, C]
-        own_features = _own_features(model, own_obs, own_agent)  # [K, P]
-        result = measure_customized_distance(own_features, own_obs, own_agent, c_next, features, pooled_subset, config)
-    else:
-        result = measure_policy_distance(features, pooled_subset, config)
+        window = rollout
+    own = functools.partial(_own_features, model)
+    result, _ = measure_window(window, features_function(model), own, config, n_samples, np.random.default_rng(seed))
     if groups is not None:
         group_ids = np.asarray(groups, dtype=np.int64)
         if group_ids.shape != (n_agents,):
