@@ -9,6 +9,7 @@ PyYAML reads a bare ``1e-3`` as a string.
 
 from __future__ import annotations
 
+import ast
 import importlib
 import importlib.resources
 from collections.abc import Callable, Mapping
@@ -19,6 +20,7 @@ from typing import Any
 import torch as th
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.utils import get_linear_fn
 from torch import nn
 
 ALGOS = ("madps", "nps", "fps", "fps_id", "seps")
@@ -131,15 +133,6 @@ def parse_overrides(items: list[str] | None) -> dict[str, Any]:
     return overrides
 
 
-def linear_schedule(initial: float) -> Callable[[float], float]:
-    """Linear decay from ``initial`` to 0 over training (SB3 passes the remaining progress, 1 -> 0)."""
-
-    def schedule(progress_remaining: float) -> float:
-        return progress_remaining * initial
-
-    return schedule
-
-
 def _number(key: str, value: Any) -> Any:
     if key not in NUMERIC_KEYS:
         return value
@@ -147,7 +140,7 @@ def _number(key: str, value: Any) -> Any:
         if key not in SCHEDULE_KEYS:
             raise ConfigError(f"{key}={value!r}: linear schedules apply only to {list(SCHEDULE_KEYS)}")
         try:
-            return linear_schedule(float(value[len("lin_") :]))
+            return get_linear_fn(float(value[len("lin_") :]), 0.0, 1.0)  # progress_remaining 1 -> 0
         except ValueError:
             raise ConfigError(f"{key}={value!r}: expected lin_<number>, e.g. lin_0.0003") from None
     if isinstance(value, str):
@@ -160,25 +153,96 @@ def _number(key: str, value: Any) -> Any:
     return value
 
 
+def parse_policy_kwargs(text: str) -> dict[str, Any]:
+    """Read rl-zoo's ``"dict(...)"`` policy_kwargs string without executing it.
+
+    Accepted: ``dict(key=value, ...)`` or ``{"key": value}``, lists, tuples, numbers, strings, ``True`` / ``False`` /
+    ``None``, ``nn.<Module>`` (e.g. ``nn.Tanh``) and ``th.optim.<Optimizer>`` / ``torch.optim.<Optimizer>`` names.
+    Anything else (calls, attributes of other objects, subscripts, names) is refused.
+
+    :param text: the string.
+    :return: the keyword arguments.
+    :raises ConfigError: naming the part of the string that is not accepted.
+    """
+    try:
+        tree = ast.parse(text, mode="eval")
+    except SyntaxError as error:
+        raise ConfigError(f"policy_kwargs={text!r} is not a valid expression: {error.msg}") from None
+    kwargs = _literal(tree.body, text)
+    if not isinstance(kwargs, dict):
+        raise ConfigError(f"policy_kwargs={text!r}: expected a dict")
+    return kwargs
+
+
+def _literal(node: ast.AST, text: str) -> Any:
+    """The value of one accepted node of a policy_kwargs expression."""
+    if isinstance(node, ast.Constant) and isinstance(node.value, int | float | str | bool | type(None)):
+        return node.value
+    if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub | ast.UAdd) and isinstance(node.operand, ast.Constant):
+        value = _literal(node.operand, text)
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            return -value if isinstance(node.op, ast.USub) else value
+    if isinstance(node, ast.List | ast.Tuple):
+        items = [_literal(item, text) for item in node.elts]
+        return items if isinstance(node, ast.List) else tuple(items)
+    if isinstance(node, ast.Dict) and all(key is not None for key in node.keys):
+        return {_literal(key, text): _literal(value, text) for key, value in zip(node.keys, node.values)}
+    if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "dict" and not node.args:
+        if all(keyword.arg is not None for keyword in node.keywords):
+            return {keyword.arg: _literal(keyword.value, text) for keyword in node.keywords}
+    if isinstance(node, ast.Attribute):
+        path = _dotted(node)
+        if path is not None:
+            resolved = _allowed_name(path)
+            if resolved is not None:
+                return resolved
+    raise ConfigError(
+        f"policy_kwargs={text!r}: {ast.unparse(node)!r} is not accepted; expected dict(...), lists, numbers, strings, "
+        "nn.<Module> or th.optim.<Optimizer> names"
+    )
+
+
+def _dotted(node: ast.AST) -> str | None:
+    """``a.b.c`` of a chain of attributes on a name, else ``None``."""
+    parts = []
+    while isinstance(node, ast.Attribute):
+        parts.append(node.attr)
+        node = node.value
+    if not isinstance(node, ast.Name):
+        return None
+    return ".".join([node.id, *reversed(parts)])
+
+
+def _allowed_name(path: str) -> Any:
+    """The class named by ``nn.X`` (an ``nn.Module``) or ``th.optim.X`` / ``torch.optim.X`` (an optimizer), else None."""
+    head, _, name = path.rpartition(".")
+    if head == "nn" and not name.startswith("_"):
+        value = getattr(nn, name, None)
+        return value if isinstance(value, type) and issubclass(value, nn.Module) else None
+    if head in ("th.optim", "torch.optim") and not name.startswith("_"):
+        value = getattr(th.optim, name, None)
+        return value if isinstance(value, type) and issubclass(value, th.optim.Optimizer) else None
+    return None
+
+
 def _policy_kwargs(value: Any) -> dict[str, Any]:
     if isinstance(value, Mapping):
         kwargs = dict(value)
     elif isinstance(value, str):
-        namespace = {"dict": dict, "nn": nn, "th": th, "__builtins__": {}}
-        try:
-            kwargs = eval(value, namespace)  # rl-zoo's convention: "dict(shallow_arch=[64, 64])"
-        except Exception as error:
-            raise ConfigError(f"policy_kwargs={value!r} cannot be evaluated: {error}") from None
-        if not isinstance(kwargs, dict):
-            raise ConfigError(f"policy_kwargs={value!r}: expected a dict")
+        kwargs = parse_policy_kwargs(value)  # rl-zoo's convention: "dict(shallow_arch=[64, 64])"
     else:
         raise ConfigError(f"policy_kwargs={value!r}: expected a mapping or a 'dict(...)' string")
     if isinstance(kwargs.get("activation_fn"), str):
         name = kwargs["activation_fn"]
-        if not hasattr(nn, name):
-            raise ConfigError(f"policy_kwargs activation_fn={name!r} is not a torch.nn activation")
-        kwargs["activation_fn"] = getattr(nn, name)
+        resolved = _allowed_name(f"nn.{name}")
+        if resolved is None:
+            raise ConfigError(f"policy_kwargs activation_fn={name!r} is not a torch.nn module")
+        kwargs["activation_fn"] = resolved
     return kwargs
+
+
+#: Module prefixes whose callbacks a zoo config may name.
+CALLBACK_MODULES = ("sb3_mapd", "stable_baselines3.common.callbacks", "sb3_contrib")
 
 
 def _callbacks(value: Any) -> list[BaseCallback]:
@@ -193,10 +257,17 @@ def _callbacks(value: Any) -> list[BaseCallback]:
         else:
             raise ConfigError(f"callback entry {entry!r}: expected 'module.Class' or {{'module.Class': {{kwargs}}}}")
         module_name, _, class_name = str(path).rpartition(".")
+        if not any(module_name == prefix or module_name.startswith(prefix + ".") for prefix in CALLBACK_MODULES):
+            raise ConfigError(
+                f"callback {path!r}: only callbacks of {', '.join(CALLBACK_MODULES)} may be named in a config (no code "
+                "from elsewhere runs from a config file); pass your own callback from Python"
+            )
         try:
             cls = getattr(importlib.import_module(module_name), class_name)
         except (ImportError, AttributeError, ValueError):
             raise ConfigError(f"callback {path!r} cannot be imported") from None
+        if not (isinstance(cls, type) and issubclass(cls, BaseCallback)):
+            raise ConfigError(f"callback {path!r} is not a stable_baselines3 BaseCallback subclass")
         try:
             callbacks.append(cls(**kwargs))
         except (TypeError, ValueError) as error:

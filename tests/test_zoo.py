@@ -1,0 +1,120 @@
+"""Zoo-format configs: reading, merging and checking them, and running no code from them."""
+
+from pathlib import Path
+
+import pytest
+from torch import nn
+
+import sb3_mapd.zoo as zoo
+from sb3_mapd.zoo import ALGOS, CONFIG_DIR, ConfigError, build_run_config, parse_overrides, parse_policy_kwargs
+
+
+def write_config(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "conf.yml"
+    path.write_text(text)
+    return path
+
+
+def test_shipped_configs_cover_the_six_paper_scenarios():
+    scenarios = ["15a_3c", "30a_3c", "30a_5c", "30a_5c_super", "15a_3c_shuffle", "30a_3c_shuffle"]
+    for path in sorted(CONFIG_DIR.glob("*.yml")):
+        assert path.stem in ALGOS
+        for scenario in scenarios:
+            config = build_run_config(path.stem, scenario)
+            assert config.n_envs >= 1 and config.n_timesteps >= 1
+
+
+def test_float_tags_strings_and_linear_schedules(tmp_path):
+    path = write_config(
+        tmp_path,
+        "6a_2c:\n  n_envs: 2\n  n_timesteps: !!float 1e4\n  learning_rate: lin_0.001\n  ent_coef: 1e-3\n"
+        '  policy_kwargs: "dict(shallow_arch=[32], activation_fn=nn.Tanh)"\n',
+    )
+    config = build_run_config("nps", "6a_2c", conf=path)
+    assert config.n_timesteps == 10_000
+    assert config.model_kwargs["ent_coef"] == pytest.approx(1e-3)  # PyYAML reads a bare 1e-3 as a string
+    schedule = config.model_kwargs["learning_rate"]
+    assert schedule(1.0) == pytest.approx(1e-3) and schedule(0.5) == pytest.approx(5e-4)
+    assert config.model_kwargs["policy_kwargs"]["shallow_arch"] == [32]
+    assert config.model_kwargs["sharing"] == "nps"
+
+
+def test_params_override_the_file(tmp_path):
+    overrides = parse_overrides(["n_steps:8", "learning_rate:lin_0.01", "init:different"])
+    config = build_run_config("fps", "15a_3c", overrides=overrides)
+    assert config.model_kwargs["n_steps"] == 8 and config.model_kwargs["init"] == "different"
+    assert config.model_kwargs["learning_rate"](1.0) == pytest.approx(0.01)
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        (
+            "6a_2c:\n  n_envs: 2\n  n_timesteps: 100\n  learnin_rate: 0.1\n",
+            r"unknown hyperparameter key\(s\) \['learnin_rate'\]",
+        ),
+        ("6a_2c:\n  n_envs: 2\n", "lack 'n_timesteps'"),
+        ("6a_2c: [1, 2\n", "not valid YAML"),
+        ("6a_2c:\n  n_envs: 2\n  n_timesteps: 100\n  gamma: lin_x\n", "linear schedules apply only"),
+        ("6a_2c:\n  n_envs: 2\n  n_timesteps: 100\n  n_steps: many\n", "n_steps='many'"),
+        ("other:\n  n_envs: 2\n", "scenario '6a_2c' not in config file"),
+    ],
+)
+def test_malformed_configs_raise_config_errors(tmp_path, text, message):
+    with pytest.raises(ConfigError, match=message):
+        build_run_config("nps", "6a_2c", conf=write_config(tmp_path, text))
+
+
+def test_policy_kwargs_strings_are_read_not_run():
+    kwargs = parse_policy_kwargs("dict(shallow_arch=[64, 64], activation_fn=nn.Tanh, optimizer_class=th.optim.SGD, x=-1e-3)")
+    assert kwargs["shallow_arch"] == [64, 64] and kwargs["activation_fn"] is nn.Tanh and kwargs["x"] == -1e-3
+    assert kwargs["optimizer_class"].__name__ == "SGD"
+    assert parse_policy_kwargs('{"deep_arch": (32,), "flag": True, "none": None}') == {
+        "deep_arch": (32,),
+        "flag": True,
+        "none": None,
+    }
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "th.__builtins__['__import__']('os').system('touch {marker}')",
+        "dict(a=__import__('os').system('touch {marker}'))",
+        "dict(a=open('{marker}', 'w'))",
+        "dict(a=nn.Module.__subclasses__())",
+        "dict(a=nn.functional.relu)",
+        "dict(a=th.tensor([1]))",
+        "dict(**{{'a': 1}})",
+        "dict(a=[x for x in ()])",
+        "dict(a=lambda: 0)",
+        "dict(a=nn.__dict__)",
+    ],
+)
+def test_policy_kwargs_that_would_run_code_are_refused(tmp_path, text):
+    marker = tmp_path / "ran"
+    with pytest.raises(ConfigError, match="is not accepted|expected a dict"):
+        parse_policy_kwargs(text.format(marker=marker))
+    assert not marker.exists()
+
+
+@pytest.mark.parametrize(
+    "entry, message",
+    [
+        ("os.system: {command: 'touch MARKER'}", "only callbacks of sb3_mapd"),
+        ('builtins.exec: {source: \'open("MARKER", "w")\'}', "only callbacks of sb3_mapd"),
+        ("sb3_mapd.zoo.read_hyperparams: {path: MARKER, env: x}", "is not a stable_baselines3 BaseCallback subclass"),
+        ("stable_baselines3.common.callbacks.EveryNTimesteps: {n_steps: 0}", "EveryNTimesteps"),
+    ],
+)
+def test_config_callbacks_are_checked_before_anything_is_called(tmp_path, monkeypatch, entry, message):
+    monkeypatch.chdir(tmp_path)
+    text = f"6a_2c:\n  n_envs: 2\n  n_timesteps: 100\n  callback:\n    - {entry}\n"
+    with pytest.raises(ConfigError, match=message):
+        build_run_config("nps", "6a_2c", conf=write_config(tmp_path, text))
+    assert not (tmp_path / "MARKER").exists()
+
+
+def test_linear_schedules_are_sb3s():
+    schedule = zoo._number("learning_rate", "lin_0.5")
+    assert schedule(1.0) == 0.5 and schedule(0.25) == pytest.approx(0.125) and schedule(0.0) == 0.0
