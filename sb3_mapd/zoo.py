@@ -12,7 +12,7 @@ from __future__ import annotations
 import ast
 import importlib
 import importlib.resources
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
