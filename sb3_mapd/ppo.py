@@ -7,6 +7,7 @@ swaps the rollout buffer in ``_setup_model`` and overrides only what differs: ``
 
 from __future__ import annotations
 
+import math
 from typing import Any, ClassVar
 
 import numpy as np
@@ -23,7 +24,7 @@ from torch.nn import functional as F
 from sb3_mapd.buffers import MultiAgentRolloutBuffer
 from sb3_mapd.envs.vec import find_multi_agent_vec_env
 from sb3_mapd.policies.policy import MultiAgentPolicy, SharingSpec, initial_assignments
-from sb3_mapd.validation import checked_int
+from sb3_mapd.validation import checked_float, checked_int
 
 
 def resolve_slot_agents(
@@ -61,6 +62,39 @@ def resolve_slot_agents(
     if ids.shape != (env.num_envs,) or not np.issubdtype(ids.dtype, np.integer) or ids.min() < 0 or ids.max() >= n_agents:
         raise ValueError(f"agent_ids={ids.tolist()}: expected {env.num_envs} integers in [0, {n_agents})")
     return int(n_agents), ids.astype(np.int64)
+
+
+def check_hyperparameters(kwargs: dict[str, Any]) -> None:
+    """Check PPO's hyper-parameters with ``ValueError``s (SB3's own checks are ``assert``s, gone under ``python -O``).
+
+    :param kwargs: the keyword arguments given to :class:`MultiAgentPPO` (absent keys keep SB3's defaults).
+    :raises ValueError: naming the first bad value and what was expected.
+    """
+    for name, minimum in (("n_steps", 1), ("batch_size", 2), ("n_epochs", 1), ("stats_window_size", 1)):
+        if name in kwargs:
+            kwargs[name] = checked_int(name, kwargs[name], minimum=minimum)
+    for name, low, high, exclusive in (
+        ("gamma", 0.0, 1.0, False),
+        ("gae_lambda", 0.0, 1.0, False),
+        ("ent_coef", 0.0, None, False),
+        ("vf_coef", 0.0, None, False),
+        ("max_grad_norm", 0.0, None, True),
+    ):
+        if name in kwargs:
+            kwargs[name] = checked_float(name, kwargs[name], low, high, exclusive_minimum=exclusive)
+    for name, optional in (("learning_rate", False), ("clip_range", False), ("clip_range_vf", True), ("target_kl", True)):
+        value = kwargs.get(name)
+        if value is None and (optional or name not in kwargs):
+            continue
+        if callable(value) and name != "target_kl":
+            continue  # a schedule: progress_remaining -> value
+        kwargs[name] = checked_float(name, value, 0.0, exclusive_minimum=name != "learning_rate")  # lr 0 freezes
+    if "normalize_advantage" in kwargs and not isinstance(kwargs["normalize_advantage"], bool | np.bool_):
+        raise ValueError(f"normalize_advantage={kwargs['normalize_advantage']!r}: expected True or False")
+
+
+class NonFiniteTrainingError(RuntimeError):
+    """A loss or a gradient norm became NaN or infinite during an update: training stopped before the step."""
 
 
 class MultiAgentPPO(PPO):
@@ -104,6 +138,7 @@ class MultiAgentPPO(PPO):
             initial_assignments(sharing, self.n_agents)  # fail now on a bad spec, not after the first rollout
         self.initial_sharing = sharing
         self.init = init
+        check_hyperparameters(kwargs)
         if kwargs.get("rollout_buffer_class") not in (None, MultiAgentRolloutBuffer):
             raise ValueError("MultiAgentPPO needs its MultiAgentRolloutBuffer: leave rollout_buffer_class unset")
         super().__init__(policy, env, **kwargs)
@@ -219,6 +254,25 @@ class MultiAgentPPO(PPO):
         callback.on_rollout_end()
         return True
 
+    def _check_finite(self, epoch: int, *quantities: th.Tensor) -> None:
+        """Stop before an optimizer step that would write NaN or inf into the parameters."""
+        values = th.stack([q.detach().reshape(()) for q in quantities])  # [4]
+        if bool(th.isfinite(values).all()):
+            return
+        names = ("policy loss", "value loss", "entropy loss", "gradient norm")
+        bad = next(i for i in range(len(names)) if not math.isfinite(float(values[i])))
+        raise NonFiniteTrainingError(
+            f"update {self._n_updates + 1} (epoch {epoch + 1}) at {self.num_timesteps} agent-steps: the {names[bad]} is "
+            f"{float(values[bad])}; the parameters were not changed by it. Rewards of very large scale or a too large "
+            "learning rate usually cause it: normalise the rewards (VecNormalize) or lower learning_rate"
+        )
+
+    def learn(self, total_timesteps: int, *args: Any, **kwargs: Any) -> MultiAgentPPO:
+        """SB3's ``learn``, with ``total_timesteps`` checked first (a positive integer, e.g. ``2_000_000`` or ``2e6``)."""
+        if isinstance(total_timesteps, float) and total_timesteps.is_integer():
+            total_timesteps = int(total_timesteps)
+        return super().learn(checked_int("total_timesteps", total_timesteps), *args, **kwargs)
+
     def train(self) -> None:
         """PPO's clipped-surrogate update, with the agent index of every minibatch row passed to the policy."""
         self.policy.set_training_mode(True)
@@ -267,7 +321,8 @@ class MultiAgentPPO(PPO):
 
                 self.policy.optimizer.zero_grad()
                 loss.backward()
-                th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+                grad_norm = th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+                self._check_finite(epoch, policy_loss, value_loss, entropy_loss, grad_norm)
                 self.policy.optimizer.step()
             self._n_updates += 1
             if not continue_training:

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import math
 import operator
 from typing import Any
+
+import numpy as np
 
 
 def checked_int(name: str, value: Any, minimum: int = 1) -> int:
@@ -23,5 +26,41 @@ def checked_int(name: str, value: Any, minimum: int = 1) -> int:
     except TypeError:
         raise ValueError(f"{name}={value!r}: expected {expected}") from None
     if result < minimum:
+        raise ValueError(f"{name}={value!r}: expected {expected}")
+    return result
+
+
+def checked_float(
+    name: str,
+    value: Any,
+    minimum: float | None = None,
+    maximum: float | None = None,
+    exclusive_minimum: bool = False,
+) -> float:
+    """``value`` as a ``float`` if it is a finite real number (not a bool) within the bounds.
+
+    :param name: argument name, used in the error message.
+    :param value: the value to check.
+    :param minimum: smallest allowed value (``None``: no lower bound).
+    :param maximum: largest allowed value (``None``: no upper bound).
+    :param exclusive_minimum: the minimum itself is not allowed.
+    :return: ``value`` as a ``float``.
+    :raises ValueError: ``"<name>=<value>: expected a finite number in [a, b]"`` (or ``> a``, ``>= a``, ...).
+    """
+    low = "" if minimum is None else ("(" if exclusive_minimum else "[") + f"{minimum:g}"
+    if minimum is not None and maximum is not None:
+        expected = f"a finite number in {low}, {maximum:g}]"
+    elif minimum is not None:
+        expected = f"a finite number {'>' if exclusive_minimum else '>='} {minimum:g}"
+    elif maximum is not None:
+        expected = f"a finite number <= {maximum:g}"
+    else:
+        expected = "a finite number"
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise ValueError(f"{name}={value!r}: expected {expected}")
+    result = float(value)
+    too_low = minimum is not None and (result <= minimum if exclusive_minimum else result < minimum)
+    too_high = maximum is not None and result > maximum
+    if not math.isfinite(result) or too_low or too_high:
         raise ValueError(f"{name}={value!r}: expected {expected}")
     return result
