@@ -97,6 +97,21 @@ def super_groups(n_agents: int, n_colors: int) -> tuple[int, ...]:
     return tuple(int(s) for s in sizes)
 
 
+#: Largest number of agents per env copy. Each step of a copy builds ``N × N`` agent-agent matrices (collisions,
+#: gathering bonus) and every MAPD measurement an ``N × N`` distance matrix; at 2048 agents one such float64 matrix
+#: is 32 MiB per copy, and beyond it a default 8-copy run no longer fits the memory of a workstation.
+MAX_AGENTS = 2048
+
+
+def check_n_agents(n_agents: int, name: str) -> None:
+    """:raises ValueError: if ``n_agents`` exceeds :data:`MAX_AGENTS`, naming the scenario and the bound."""
+    if n_agents > MAX_AGENTS:
+        raise ValueError(
+            f"scenario {name!r} has {n_agents} agents: at most {MAX_AGENTS} are supported (each step builds N x N "
+            f"agent matrices per env copy; {n_agents} agents would need {n_agents**2 * 8 / 2**30:.1f} GiB per matrix)"
+        )
+
+
 def parse_scenario(name: str) -> Scenario:
     """Parse a scenario name of the form ``{N}a_{C}c[_super][_shuffle]``.
 
@@ -112,6 +127,7 @@ def parse_scenario(name: str) -> Scenario:
             f"unknown scenario {name!r}: expected a name of the form {SCENARIO_PATTERN!r} (e.g. one of {', '.join(SCENARIOS)})"
         )
     n_agents, n_colors = int(match["n_agents"]), int(match["n_colors"])
+    check_n_agents(n_agents, name)
     try:
         groups = super_groups(n_agents, n_colors) if match["super"] else equal_groups(n_agents, n_colors)
     except ValueError as error:
@@ -143,6 +159,7 @@ def resolve_scenario(scenario: str, groups: Sequence[int] | None, shuffle_obs: b
         except ValueError:
             raise ValueError(f"groups must contain positive integers, got {size!r} in {groups!r}") from None
     name = "groups_" + "-".join(str(s) for s in sizes) + ("_shuffle" if shuffle else "")
+    check_n_agents(sum(sizes), name)
     return Scenario(name=name, groups=tuple(sizes), shuffle=shuffle)
 
 

@@ -224,7 +224,10 @@ class MultiAgentPolicy(ActorCriticPolicy):
                     f"{n_rows} observation rows are not a whole number of the {self.n_agents} agents' slots: pass agent_ids"
                 )
             return th.arange(n_rows, device=self.device) % self.n_agents
-        ids = th.as_tensor(agent_ids, device=self.device).long().reshape(-1)
+        raw = th.as_tensor(agent_ids, device=self.device)
+        if raw.is_floating_point() or raw.is_complex() or raw.dtype == th.bool:
+            raise ValueError(f"agent_ids={np.asarray(agent_ids).tolist()!r}: expected integer agent indices, got {raw.dtype}")
+        ids = raw.long().reshape(-1)
         if ids.numel() == 1 and n_rows != 1:
             ids = ids.expand(n_rows)
         if ids.numel() != n_rows:

@@ -22,6 +22,8 @@ import numpy as np
 import torch as th
 from torch import nn
 
+from sb3_mapd.validation import checked_int
+
 GROUP_NAMES = ("shallow", "deep", "critic")
 
 
@@ -120,8 +122,9 @@ class ParameterSharing:
         :param agent: agent index.
         :param copy: a copy already used by another agent of the group.
         """
-        layer_group = self._group(group)
+        layer_group = self._leader_group(group)
         agent = self._check_agent(layer_group, agent)
+        copy = checked_int("copy", copy, minimum=0)
         users = np.flatnonzero(self.assignment(group) == copy)
         if copy < 0 or copy >= layer_group.n_copies or users[users != agent].size == 0:
             raise ValueError(
@@ -145,7 +148,7 @@ class ParameterSharing:
         :param agent: an agent that shares its copy with at least one other agent.
         :return: the index of the new copy (the lowest unused one).
         """
-        layer_group = self._group(group)
+        layer_group = self._leader_group(group)
         agent = self._check_agent(layer_group, agent)
         assignment = self.assignment(group)
         source = int(assignment[agent])
@@ -172,6 +175,7 @@ class ParameterSharing:
         Parameters are not moved: agents pointed at a copy use its current parameters. Copies left unused have
         their optimizer moments cleared.
         """
+        self._leader_group(group)
         for name in (group, *self._followers.get(group, ())):
             layer_group = self._group(name)
             new = validate_assignment(assignment, layer_group.n_agents, layer_group.n_copies, name)
@@ -184,11 +188,22 @@ class ParameterSharing:
             raise ValueError(f"unknown layer group {name!r}; expected one of {list(self._groups)}")
         return self._groups[name]
 
+    def _leader_group(self, name: str) -> LayerGroup:
+        """The group ``name`` if it may be changed directly: a follower only moves with the group it mirrors."""
+        for leader, followers in self._followers.items():
+            if name in followers:
+                raise ValueError(
+                    f"group {name!r} follows {leader!r} and moves with it: change {leader!r} instead, or build the policy "
+                    f"with critic_follows=None to manage {name!r} on its own"
+                )
+        return self._group(name)
+
     @staticmethod
     def _check_agent(group: LayerGroup, agent: int) -> int:
-        if not 0 <= int(agent) < group.n_agents:
+        agent = checked_int("agent", agent, minimum=0)
+        if agent >= group.n_agents:
             raise ValueError(f"agent={agent} out of range: expected 0 <= agent < {group.n_agents}")
-        return int(agent)
+        return agent
 
     def _reassign(self, group: LayerGroup, agent: int, copy: int) -> None:
         group.assignment[agent] = copy
