@@ -189,3 +189,31 @@ def test_backoff_grows_the_interval_while_rounds_change_nothing():
         MADPSCallback(backoff=0.5)
     with pytest.raises(ValueError, match="max_every=10: expected an integer >= 20"):
         MADPSCallback(every=20, max_every=10)
+
+
+def test_save_load_continues_the_schedule_history_window_and_thresholds(tmp_path):
+    whole_model, whole = _chunked_run(1)  # six rollouts, a round at the start of rollouts 2-6
+    model = MultiAgentPPO(env=make_vec_env("6a_2c", n_envs=2, seed=0), sharing="nps", init="different", seed=0, **SMALL)
+    callback = MADPSCallback(epsilon=0.3, every=ROLLOUT_STEPS, mapd_kwargs=FAST_MAPD)
+    model.learn(ROLLOUT * 3, callback=callback)
+    model.save(tmp_path / "model.zip")
+    state_file = callback.save_state(tmp_path / "madps_state")
+    window = callback.mapd._obs.copy()
+
+    loaded = MultiAgentPPO.load(tmp_path / "model.zip", env=make_vec_env("6a_2c", n_envs=2, seed=0))
+    resumed = MADPSCallback.load_state(state_file)
+    assert resumed.thresholds == callback.thresholds and resumed.rule == callback.rule and resumed.every == callback.every
+    assert [r.timestep for r in resumed.history] == [r.timestep for r in callback.history]
+    assert resumed.mapd.config == callback.mapd.config and resumed.mapd.n_samples == callback.mapd.n_samples
+    resumed.init_callback(loaded)  # what learn() does first: the saved window is taken up
+    np.testing.assert_array_equal(resumed.mapd._obs, window)
+    assert resumed.mapd.n_stored == callback.mapd.n_stored
+    loaded.learn(ROLLOUT * 3, callback=resumed, reset_num_timesteps=False)
+    # the rounds continue at the timesteps of the uninterrupted run, with the saved window as their start
+    assert [r.timestep for r in resumed.history] == [r.timestep for r in whole.history]
+    assert len(resumed.mapd.history) == len(resumed.history)
+    assert not np.array_equal(resumed.mapd._obs, window)  # the window went on filling
+
+    with pytest.raises(ValueError, match="is not a MADPSCallback state file"):
+        np.savez(tmp_path / "other.npz", x=np.zeros(2))
+        MADPSCallback.load_state(tmp_path / "other.npz")

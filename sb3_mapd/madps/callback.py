@@ -26,7 +26,8 @@ shared, deep independent, the paper's choice), ``"fps"`` (fully shared), ``"nps"
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import json
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +38,8 @@ from stable_baselines3.common.callbacks import BaseCallback
 from sb3_mapd.madps.plots import plot_sharing_timeline
 from sb3_mapd.madps.rule import RuleName, SharingOperation, SharingThresholds, apply_sharing_rule, checked_rule
 from sb3_mapd.mapd.callback import MAPDCallback
+from sb3_mapd.mapd.cvae import CVAEConfig
+from sb3_mapd.mapd.measure import MAPDConfig
 from sb3_mapd.ppo import MultiAgentPPO
 from sb3_mapd.schedule import ScheduleUnit, checked_unit, clock
 from sb3_mapd.validation import checked_int
@@ -124,6 +127,18 @@ class MADPSCallback(BaseCallback):
         if mapd is not None and mapd_kwargs:
             raise ValueError("pass either mapd= or mapd_kwargs=, not both")
         self._owns_mapd = mapd is None
+        self._settings = {
+            "epsilon": self.thresholds.epsilon1,
+            "epsilon2": self.thresholds.epsilon2,
+            "epsilon0": self.thresholds.epsilon0,
+            "every": self.every,
+            "warmup": self.warmup,
+            "backoff": self.backoff,
+            "max_every": self.max_every,
+            "unit": self.unit,
+            "rule": self.rule,
+            "verbose": verbose,
+        }
         # the internal measurement runs only when a round asks for it
         self.mapd = mapd if mapd is not None else MAPDCallback(**{**(mapd_kwargs or {}), "every": 2**62, "log_figure": False})
         self.history: list[MADPSRecord] = []
@@ -201,22 +216,90 @@ class MADPSCallback(BaseCallback):
                 )
 
     # -- persistence
+    def save_state(self, path: str | Path) -> Path:
+        """Write everything needed to continue training with the same schedule to ``<path>.npz`` (no pickles): the
+        settings, the rounds so far, the current interval and, for the internal MAPD window, the window itself.
+
+        :param path: output path (``.npz`` added if missing)
+        :return: the file written
+        """
+        path = Path(path)
+        path = path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        mapd_settings = None
+        if self._owns_mapd:
+            mapd_settings = {
+                "window": self.mapd.window,
+                "n_samples": self.mapd.n_samples,
+                "seed": self.mapd.seed,
+                "config": {**asdict(self.mapd.config), "cvae": self.mapd.config.cvae.to_dict()},
+            }
+        operations = [[list(map(_plain, op)) for op in r.operations] for r in self.history]
+        arrays = {
+            "settings": np.asarray(json.dumps({"madps": self._settings, "mapd": mapd_settings})),
+            "last_round": np.asarray(self._last_round, dtype=np.int64),
+            "interval": np.asarray(self.interval, dtype=np.int64),
+            "operations": np.asarray(json.dumps(operations)),
+            **{f"rounds_{key}": value for key, value in self._history_arrays().items()},
+        }
+        if self._owns_mapd:
+            arrays.update({f"mapd_{key}": value for key, value in self.mapd.state_dict().items()})
+        np.savez(path, **arrays)
+        return path
+
+    @classmethod
+    def load_state(cls, path: str | Path, mapd: MAPDCallback | None = None) -> MADPSCallback:
+        """A callback that goes on from :meth:`save_state`'s file: same settings, rounds, interval and window.
+
+        :param path: the ``.npz`` file (or its path without suffix)
+        :param mapd: the external MAPD callback to use, if the saved callback had one (its window is not saved)
+        :return: the callback, to pass to ``learn(..., reset_num_timesteps=False)`` of the loaded model
+        :raises ValueError: if the file is not a MADPS state file
+        """
+        path = Path(path)
+        path = path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
+        with np.load(path, allow_pickle=False) as data:
+            state = {key: data[key] for key in data.files}
+        if "settings" not in state or "last_round" not in state:
+            raise ValueError(f"{str(path)!r} is not a MADPSCallback state file (written by MADPSCallback.save_state)")
+        settings = json.loads(str(state["settings"]))
+        mapd_settings = settings["mapd"]
+        if mapd_settings is not None and mapd is None:
+            config = dict(mapd_settings.pop("config"))
+            config["cvae"] = CVAEConfig(**config["cvae"])
+            callback = cls(**settings["madps"], mapd_kwargs={**mapd_settings, "config": MAPDConfig(**config)})
+            callback.mapd.load_state_dict({k[len("mapd_") :]: v for k, v in state.items() if k.startswith("mapd_")})
+        else:
+            callback = cls(**settings["madps"], mapd=mapd)
+        callback._last_round = int(state["last_round"])
+        callback.interval = int(state["interval"])
+        rounds = {k[len("rounds_") :]: v for k, v in state.items() if k.startswith("rounds_")}
+        operations = json.loads(str(state["operations"]))
+        columns = (rounds["timesteps"], rounds["matrices"], rounds["shallow"], rounds["deep"], operations)
+        callback.history = [
+            MADPSRecord(int(t), np.asarray(m), np.asarray(sh), np.asarray(dp), tuple(SharingOperation(*op) for op in ops))
+            for t, m, sh, dp, ops in zip(*columns)
+        ]
+        return callback
+
+    def _history_arrays(self) -> dict[str, np.ndarray]:
+        n = self.history[0].matrix.shape[0] if self.history else (self.model.n_agents if self.model is not None else 0)
+        rounds = len(self.history)
+        return {
+            "timesteps": np.asarray([r.timestep for r in self.history], dtype=np.int64),
+            "matrices": np.asarray([r.matrix for r in self.history], dtype=np.float64).reshape(rounds, n, n),
+            "shallow": np.asarray([r.shallow for r in self.history], dtype=np.int64).reshape(rounds, n),
+            "deep": np.asarray([r.deep for r in self.history], dtype=np.int64).reshape(rounds, n),
+            "changes": np.asarray([len(r.operations) for r in self.history], dtype=np.int64),
+        }
+
     def save(self, path: str | Path) -> Path:
         """Write the rounds to ``<path>.npz``: ``timesteps [R]``, ``matrices [R, N, N]``, ``shallow [R, N]``,
         ``deep [R, N]``, ``changes [R]``."""
         path = Path(path)
         path = path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
         path.parent.mkdir(parents=True, exist_ok=True)
-        n = self.model.n_agents if self.model is not None else 0
-        rounds = len(self.history)
-        np.savez(
-            path,
-            timesteps=np.asarray([r.timestep for r in self.history], dtype=np.int64),
-            matrices=np.asarray([r.matrix for r in self.history], dtype=np.float64).reshape(rounds, n, n),
-            shallow=np.asarray([r.shallow for r in self.history], dtype=np.int64).reshape(rounds, n),
-            deep=np.asarray([r.deep for r in self.history], dtype=np.int64).reshape(rounds, n),
-            changes=np.asarray([len(r.operations) for r in self.history], dtype=np.int64),
-        )
+        np.savez(path, **self._history_arrays())
         return path
 
     def plot(self, groups: np.ndarray | None = None) -> Figure:
@@ -230,3 +313,7 @@ class MADPSCallback(BaseCallback):
             [r.mean_distance for r in self.history],
             groups=self.mapd.groups if groups is None else groups,
         )
+
+
+def _plain(value: Any) -> Any:
+    return value.item() if isinstance(value, np.generic) else value

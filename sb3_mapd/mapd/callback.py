@@ -25,6 +25,7 @@ in customized mode the CVAE learns ``(π_i(a|o_i^t), o_i^t) → c_i^{t+1}`` on e
 from __future__ import annotations
 
 import csv
+import json
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -212,6 +213,14 @@ class MAPDCallback(BaseCallback):
         shape = (self.window, n_slots, self.obs_dim)
         if getattr(self, "_window_model", None) is self.model and self._obs.shape == shape:
             return  # a further learn() call on the same model: the window goes on
+        pending = getattr(self, "_pending_window", None)
+        if pending is not None and pending["window_obs"].shape == shape:  # restored by load_state_dict
+            self._window_model = self.model
+            self._obs, self._valid = pending["window_obs"].copy(), pending["window_valid"].copy()
+            self._custom = pending["window_custom"].copy() if "window_custom" in pending else None
+            self._pos, self._count = int(pending["pos"]), int(pending["count"])
+            self._pending_window = None
+            return
         self._window_model = self.model
         self._obs = np.zeros(shape, dtype=np.float32)  # [W, S, D]
         self._custom: np.ndarray | None = None  # [W, S, C], allocated at the first step
@@ -308,6 +317,67 @@ class MAPDCallback(BaseCallback):
             print(f"{p} at {record.timestep}: mean {record.mean_distance:.3f}{groups} ({record.seconds:.2f} s)")
 
     # -- persistence
+    def state_dict(self) -> dict[str, np.ndarray]:
+        """The schedule, the window, the subset generator and the history, as plain arrays (no pickles).
+
+        :return: arrays for :func:`numpy.savez`; :meth:`load_state_dict` reads them back.
+        """
+        state: dict[str, np.ndarray] = {
+            "last_measure_timestep": np.asarray(self._last_measure_timestep, dtype=np.int64),
+            "pos": np.asarray(self._pos, dtype=np.int64),
+            "count": np.asarray(self._count, dtype=np.int64),
+            "rng_state": np.asarray(json.dumps(self._rng.bit_generator.state)),
+            **{f"history_{key}": value for key, value in self._history_arrays().items()},
+        }
+        if getattr(self, "_window_model", None) is not None:
+            state["window_obs"], state["window_valid"] = self._obs, self._valid
+            if self._custom is not None:
+                state["window_custom"] = self._custom
+        return state
+
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
+        """Restore :meth:`state_dict`'s arrays; the window is used at the next ``learn`` if its shape fits the model.
+
+        :raises ValueError: when a required entry is missing.
+        """
+        missing = [key for key in ("last_measure_timestep", "pos", "count", "rng_state") if key not in state]
+        if missing:
+            raise ValueError(f"MAPDCallback state lacks {missing}")
+        self._last_measure_timestep = int(state["last_measure_timestep"])
+        self._rng.bit_generator.state = json.loads(str(state["rng_state"]))
+        self.history = self._records_from({k[len("history_") :]: v for k, v in state.items() if k.startswith("history_")})
+        self._window_model = None
+        self._pending_window = None
+        if "window_obs" in state:
+            self._pending_window = {k: np.asarray(state[k]) for k in state if k.startswith("window_") or k in ("pos", "count")}
+
+    def _history_arrays(self) -> dict[str, np.ndarray]:
+        n = self.history[0].matrix.shape[0] if self.history else getattr(self, "n_agents", 0)
+        return {
+            "timesteps": np.asarray([r.timestep for r in self.history], dtype=np.int64),
+            "matrices": np.asarray([r.matrix for r in self.history], dtype=np.float64).reshape(len(self.history), n, n),
+            "mean_distance": np.asarray([r.mean_distance for r in self.history], dtype=np.float64),
+            "same_group_mean": np.asarray([r.same_group_mean for r in self.history], dtype=np.float64),
+            "cross_group_mean": np.asarray([r.cross_group_mean for r in self.history], dtype=np.float64),
+            "seconds": np.asarray([r.seconds for r in self.history], dtype=np.float64),
+        }
+
+    @staticmethod
+    def _records_from(arrays: dict[str, np.ndarray]) -> list[MAPDRecord]:
+        if "timesteps" not in arrays:
+            return []
+        return [
+            MAPDRecord(int(t), np.asarray(m), float(mean), float(same), float(cross), float(sec))
+            for t, m, mean, same, cross, sec in zip(
+                arrays["timesteps"],
+                arrays["matrices"],
+                arrays["mean_distance"],
+                arrays["same_group_mean"],
+                arrays["cross_group_mean"],
+                arrays["seconds"],
+            )
+        ]
+
     def save(self, path: str | Path) -> tuple[Path, Path]:
         """Write the history to ``<path>.npz`` and ``<path>.csv`` (a ``.npz`` / ``.csv`` suffix is replaced).
 
@@ -323,15 +393,7 @@ class MAPDCallback(BaseCallback):
             base = base.with_suffix("")
         base.parent.mkdir(parents=True, exist_ok=True)
         npz_path, csv_path = base.with_name(base.name + ".npz"), base.with_name(base.name + ".csv")
-        n = self.history[0].matrix.shape[0] if self.history else getattr(self, "n_agents", 0)
-        arrays = {
-            "timesteps": np.asarray([r.timestep for r in self.history], dtype=np.int64),
-            "matrices": np.asarray([r.matrix for r in self.history], dtype=np.float64).reshape(len(self.history), n, n),
-            "mean_distance": np.asarray([r.mean_distance for r in self.history], dtype=np.float64),
-            "same_group_mean": np.asarray([r.same_group_mean for r in self.history], dtype=np.float64),
-            "cross_group_mean": np.asarray([r.cross_group_mean for r in self.history], dtype=np.float64),
-            "seconds": np.asarray([r.seconds for r in self.history], dtype=np.float64),
-        }
+        arrays = self._history_arrays()
         if self.groups is not None:
             arrays["groups"] = self.groups
         np.savez(npz_path, **arrays)
@@ -354,17 +416,7 @@ class MAPDCallback(BaseCallback):
         if path.suffix != ".npz":
             path = path.with_name(path.name + ".npz")
         with np.load(path) as data:
-            return [
-                MAPDRecord(int(t), m, float(mean), float(same), float(cross), float(sec))
-                for t, m, mean, same, cross, sec in zip(
-                    data["timesteps"],
-                    data["matrices"],
-                    data["mean_distance"],
-                    data["same_group_mean"],
-                    data["cross_group_mean"],
-                    data["seconds"],
-                )
-            ]
+            return MAPDCallback._records_from({key: data[key] for key in data.files})
 
 
 def _int_array(name: str, value: Sequence[int] | np.ndarray) -> np.ndarray:
