@@ -7,9 +7,11 @@ import importlib
 import sys
 
 from sb3_mapd.commands import COMMANDS
+from sb3_mapd.commands.train import TrainingError
 from sb3_mapd.zoo import ConfigError
 
 EXIT_USAGE = 2
+EXIT_FAILURE = 1
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -29,8 +31,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.run(args) or 0)
     except ConfigError as error:
-        print(f"sb3-mapd {args.command}: error: {error}", file=sys.stderr)
+        print(f"sb3-mapd {args.command}: error: {' '.join(str(error).split())}", file=sys.stderr)
         return EXIT_USAGE
+    except TrainingError as error:
+        print(f"sb3-mapd {args.command}: training stopped: {' '.join(str(error).split())}", file=sys.stderr)
+        return EXIT_FAILURE
 
 
 if __name__ == "__main__":

@@ -23,6 +23,8 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.utils import get_linear_fn
 from torch import nn
 
+from sb3_mapd.validation import checked_int
+
 ALGOS = ("madps", "nps", "fps", "fps_id", "seps")
 #: The shipped configs. ``sb3_mapd/zoo_configs`` is a link to the checkout's top-level ``zoo_configs/`` (the one copy a
 #: user reads and edits); building the sdist or wheel copies the files it points to into the package.
@@ -104,9 +106,13 @@ def config_path(algo: str, conf: str | Path | None = None) -> Path:
 def read_hyperparams(path: Path, env: str) -> dict[str, Any]:
     """The hyperparameters of ``env`` in the YAML file at ``path``."""
     try:
-        content = yaml.safe_load(path.read_text())
+        content = yaml.safe_load(path.read_text(encoding="utf-8"))
     except yaml.YAMLError as error:
-        raise ConfigError(f"config file {str(path)!r} is not valid YAML: {error}") from None
+        raise ConfigError(f"config file {str(path)!r} is not valid YAML: {' '.join(str(error).split())}") from None
+    except UnicodeDecodeError as error:
+        raise ConfigError(f"config file {str(path)!r} is not UTF-8 text: byte {error.start} cannot be decoded") from None
+    except OSError as error:
+        raise ConfigError(f"config file {str(path)!r} cannot be read: {error.strerror or error}") from None
     if not isinstance(content, Mapping):
         raise ConfigError(
             f"config file {str(path)!r} must map scenario names to hyperparameters, got {type(content).__name__}"
@@ -275,6 +281,16 @@ def _callbacks(value: Any) -> list[BaseCallback]:
     return callbacks
 
 
+def _whole_number(key: str, value: Any) -> int:
+    """A positive integer, also when YAML gives it as a float (``!!float 2e6``); ``1.5`` or ``0`` are refused."""
+    if isinstance(value, float) and value.is_integer():
+        value = int(value)
+    try:
+        return checked_int(key, value)
+    except ValueError as error:
+        raise ConfigError(str(error)) from None
+
+
 def build_run_config(
     algo: str, env: str, conf: str | Path | None = None, overrides: Mapping[str, Any] | None = None
 ) -> RunConfig:
@@ -294,15 +310,7 @@ def build_run_config(
     for key in ("n_envs", "n_timesteps"):
         if key not in params:
             raise ConfigError(f"hyperparameters of {env!r} lack {key!r}")
-    try:
-        n_envs, n_timesteps = (
-            int(_number("n_envs", params.pop("n_envs"))),
-            int(_number("n_timesteps", params.pop("n_timesteps"))),
-        )
-    except (TypeError, ValueError):
-        raise ConfigError("n_envs and n_timesteps must be numbers") from None
-    if n_envs < 1 or n_timesteps < 1:
-        raise ConfigError(f"n_envs={n_envs}, n_timesteps={n_timesteps}: expected positive values")
+    n_envs, n_timesteps = (_whole_number(key, _number(key, params.pop(key))) for key in ("n_envs", "n_timesteps"))
     env_kwargs = params.pop("env_kwargs", None) or {}
     if not isinstance(env_kwargs, Mapping):
         raise ConfigError(f"env_kwargs={env_kwargs!r}: expected a mapping")

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from sb3_mapd.commands.train import writable_folder
 from sb3_mapd.experiments import DEFAULT_METHODS, check_comparison, run_comparison
 from sb3_mapd.zoo import ALGOS, ConfigError
 
@@ -52,6 +53,9 @@ def _check_args(args: argparse.Namespace) -> None:
         if algo not in ALGOS:
             raise ConfigError(f"unknown method {method!r}: expected one of {', '.join(ALGOS)}, optionally with [key=value]")
     check_comparison(args.env, args.methods, args.n_timesteps)
+    if args.out is not None:
+        writable_folder(args.out, "--out")
+    writable_folder(args.runs, "--runs")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -7,13 +7,14 @@ Writes the heatmap (``--out``), a dendrogram next to it (``<stem>_dendrogram.png
 from __future__ import annotations
 
 import argparse
+import json
 import zipfile
 from pathlib import Path
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.save_util import load_from_zip_file
 
+from sb3_mapd.commands.train import writable_folder
 from sb3_mapd.envs.scenarios import parse_scenario
 from sb3_mapd.mapd.plots import cluster_agents, plot_dendrogram, plot_distance_heatmap
 from sb3_mapd.mapd.standalone import collect_observations, measure_trained
@@ -45,6 +46,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def load_model(path: str | Path) -> MultiAgentPPO:
     """Load a saved :class:`~sb3_mapd.MultiAgentPPO`, with one-line errors for the user.
 
+    The file is first checked without unpickling anything: its ``data`` entry (JSON) must name sb3_mapd's
+    ``MultiAgentPolicy``. Loading it then unpickles parts of it, as every SB3 model load does: load only files you
+    trust.
+
     :param path: the ``.zip`` file
     :return: the model
     :raises ConfigError: if the file is missing, unreadable, or not a saved sb3_mapd model
@@ -53,17 +58,21 @@ def load_model(path: str | Path) -> MultiAgentPPO:
     if not path.is_file():
         raise ConfigError(f"model file {str(path)!r} does not exist")
     try:
-        data, _, _ = load_from_zip_file(path, device="cpu")
-    except (zipfile.BadZipFile, ValueError, KeyError, OSError, EOFError) as error:
-        raise ConfigError(f"{str(path)!r} is not a saved sb3_mapd model: {error}") from None
-    policy_class = (data or {}).get("policy_class")
-    if not (isinstance(policy_class, type) and issubclass(policy_class, MultiAgentPolicy)):
-        name = getattr(policy_class, "__name__", repr(policy_class))
-        raise ConfigError(f"{str(path)!r} is not a saved sb3_mapd model (its policy is {name}, not MultiAgentPolicy)")
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data"))
+    except (zipfile.BadZipFile, KeyError, ValueError, OSError, EOFError) as error:
+        raise ConfigError(f"{str(path)!r} is not a saved sb3_mapd model: {' '.join(str(error).split())}") from None
+    policy_class = data.get("policy_class") if isinstance(data, dict) else None
+    module = policy_class.get("__module__") if isinstance(policy_class, dict) else None
+    if module != MultiAgentPolicy.__module__ or "agent_features" not in policy_class:
+        origin = f"comes from {module}" if isinstance(module, str) else "is not recorded"
+        raise ConfigError(
+            f"{str(path)!r} is not a saved sb3_mapd model (its policy {origin}, not sb3_mapd's MultiAgentPolicy)"
+        )
     try:
         return MultiAgentPPO.load(path, device="cpu")
-    except (ValueError, TypeError, KeyError, RuntimeError) as error:
-        raise ConfigError(f"cannot load {str(path)!r} as a MultiAgentPPO: {error}") from None
+    except Exception as error:  # noqa: BLE001 - a corrupt archive fails in many ways; the user gets one line
+        raise ConfigError(f"cannot load {str(path)!r} as a MultiAgentPPO: {type(error).__name__}: {error}") from None
 
 
 def _check_args(args: argparse.Namespace) -> None:
@@ -74,6 +83,8 @@ def _check_args(args: argparse.Namespace) -> None:
     for name in ("steps", "n_envs", "threads"):
         if getattr(args, name) <= 0:
             raise ConfigError(f"--{name.replace('_', '-')}={getattr(args, name)}: expected a positive integer")
+    if args.seed < 0:
+        raise ConfigError(f"--seed={args.seed}: expected a non-negative integer")
     if args.n_samples is not None and args.n_samples <= 0:
         raise ConfigError(f"--n-samples={args.n_samples}: expected a positive integer")
     if args.customized is None and (args.feature_index is not None or args.own_group):
@@ -82,6 +93,7 @@ def _check_args(args: argparse.Namespace) -> None:
         raise ConfigError("--feature-index and --own-group both select entries: pass one of them")
     if Path(args.out).suffix.lower() != ".png":
         raise ConfigError(f"--out={args.out!r}: expected a .png path")
+    writable_folder(Path(args.out).parent, "--out folder")
 
 
 def run(args: argparse.Namespace) -> int:

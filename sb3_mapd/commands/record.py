@@ -8,6 +8,7 @@ inside a light disk of the gathering radius), with the step and the mean return 
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,7 @@ from gymnasium import spaces
 from PIL import Image, ImageDraw, ImageFont
 
 from sb3_mapd.commands.measure import load_model
+from sb3_mapd.commands.train import writable_folder
 from sb3_mapd.envs import colored_spread_v0
 from sb3_mapd.envs.scenarios import parse_scenario
 from sb3_mapd.ppo import MultiAgentPPO
@@ -47,10 +49,13 @@ def _check_args(args: argparse.Namespace) -> None:
     for name in ("steps", "threads"):
         if getattr(args, name) <= 0:
             raise ConfigError(f"--{name}={getattr(args, name)}: expected a positive integer")
-    if not args.fps > 0:
+    if not args.fps > 0 or not math.isfinite(args.fps):
         raise ConfigError(f"--fps={args.fps}: expected a positive number")
+    if args.seed < 0:
+        raise ConfigError(f"--seed={args.seed}: expected a non-negative integer")
     if Path(args.out).suffix.lower() != ".gif":
         raise ConfigError(f"--out={args.out!r}: expected a .gif path")
+    writable_folder(Path(args.out).parent, "--out folder")
 
 
 def record_episode(

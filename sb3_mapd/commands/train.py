@@ -1,23 +1,65 @@
-"""``python -m sb3_mapd train``: train one sharing method on one scenario from its zoo config."""
+"""``python -m sb3_mapd train``: train one sharing method on one scenario from its zoo config.
+
+Every input is checked before training starts (scenario, config, overrides, output folders' writability). A run
+goes to ``<log-folder>/<algo>/<env>_s<seed>``, or ``..._1``, ``..._2`` when that folder already holds a model (rl-zoo's
+convention; ``--overwrite`` reuses it). Ctrl-C saves the model and the MADPS state reached so far and exits 130.
+``--save-freq`` writes checkpoints; ``--trained-agent`` continues a saved run, MADPS schedule included (the
+``madps_state.npz`` written next to its model).
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 import torch as th
+from stable_baselines3.common.callbacks import CheckpointCallback
 
 from sb3_mapd.envs.scenarios import parse_scenario
 from sb3_mapd.envs.vec import make_vec_env
 from sb3_mapd.evaluation import evaluate_multi_agent
-from sb3_mapd.ppo import MultiAgentPPO
-from sb3_mapd.zoo import ALGOS, ConfigError, build_run_config, parse_overrides
+from sb3_mapd.madps.callback import MADPSCallback
+from sb3_mapd.ppo import MultiAgentPPO, NonFiniteTrainingError
+from sb3_mapd.zoo import ALGOS, ConfigError, RunConfig, build_run_config, parse_overrides
 
 DEFAULT_ALGO = "madps"
 DEFAULT_ENV = "15a_3c"
+#: Exit code after Ctrl-C (128 + SIGINT), as shells report it.
+EXIT_INTERRUPTED = 130
+#: The MADPS state written next to a run's model.
+MADPS_STATE = "madps_state.npz"
+
+
+class TrainingError(RuntimeError):
+    """Training stopped on its own (a non-finite loss): reported in one line with exit code 1."""
+
+
+def _one_line(error: BaseException) -> str:
+    return " ".join(str(error).split())
+
+
+def _continued_model(args: argparse.Namespace, env, config: RunConfig) -> MultiAgentPPO:
+    """The model of ``--trained-agent`` on the new env, with the MADPS callback of the config replaced by the state
+    saved next to the model (when there is one)."""
+    from sb3_mapd.commands.measure import load_model
+
+    model = load_model(args.trained_agent)
+    model.set_env(env)
+    model.tensorboard_log = args.tensorboard_log or None
+    state = Path(args.trained_agent).with_name(MADPS_STATE)
+    if state.is_file():
+        config.callbacks = [cb for cb in config.callbacks if not isinstance(cb, MADPSCallback)]
+        config.callbacks.append(MADPSCallback.load_state(state))
+    return model
+
+
+def _save_callback_state(callbacks: list, run_dir: Path) -> Path | None:
+    madps = next((cb for cb in callbacks if isinstance(cb, MADPSCallback)), None)
+    return None if madps is None else madps.save_state(run_dir / MADPS_STATE)
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -36,51 +78,107 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (small MLPs run fastest on one)")
     parser.add_argument("--verbose", type=int, default=0)
     parser.add_argument("--no-progress-bar", action="store_true")
+    parser.add_argument("--overwrite", action="store_true", help="reuse the run folder even if it holds a model")
+    parser.add_argument("--save-freq", type=int, default=None, help="write a checkpoint every this many agent-steps")
+    parser.add_argument("--trained-agent", default=None, help="continue training this saved model (model.zip)")
     parser.set_defaults(run=run)
 
 
-def run(args: argparse.Namespace) -> int:
+def writable_folder(path: str | Path, option: str) -> Path:
+    """Create ``path`` if needed and check that files can be written in it, before any work is done.
+
+    :raises ConfigError: naming the option and the folder.
+    """
+    folder = Path(path)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".write-test-"):
+            pass
+    except OSError as error:
+        raise ConfigError(f"{option}={str(path)!r} is not a writable folder: {error.strerror or error}") from None
+    return folder
+
+
+def run_folder(log_folder: Path, algo: str, env: str, seed: int, overwrite: bool) -> Path:
+    """``<log>/<algo>/<env>_s<seed>``, or the first ``_1``, ``_2``, ... that holds no model (unless ``overwrite``)."""
+    base = log_folder / algo / f"{env}_s{seed}"
+    if overwrite or not (base / "model.zip").exists():
+        return base
+    index = 1
+    while (base.with_name(f"{base.name}_{index}") / "model.zip").exists():
+        index += 1
+    return base.with_name(f"{base.name}_{index}")
+
+
+def _check_args(args: argparse.Namespace) -> None:
     try:
         parse_scenario(args.env)
     except ValueError as error:
         raise ConfigError(str(error)) from None
+    for name, minimum in (("eval_episodes", 1), ("threads", 1), ("seed", 0), ("n_timesteps", 1), ("save_freq", 1)):
+        value = getattr(args, name)
+        if value is not None and value < minimum:
+            kind = "a positive integer" if minimum == 1 else "a non-negative integer"
+            raise ConfigError(f"--{name.replace('_', '-')}={value}: expected {kind}")
+    if args.trained_agent is not None and not Path(args.trained_agent).is_file():
+        raise ConfigError(f"--trained-agent={args.trained_agent!r}: no such model file")
+
+
+def run(args: argparse.Namespace) -> int:
+    _check_args(args)
     overrides = parse_overrides(args.params)
     if args.n_timesteps is not None:
         overrides["n_timesteps"] = args.n_timesteps
     config = build_run_config(args.algo, args.env, args.conf, overrides)
-    if args.eval_episodes < 1:
-        raise ConfigError(f"--eval-episodes={args.eval_episodes}: expected a positive integer")
-    if args.threads < 1:
-        raise ConfigError(f"--threads={args.threads}: expected a positive integer")
+    log_folder = writable_folder(args.log_folder, "--log-folder")
+    if args.tensorboard_log:
+        writable_folder(args.tensorboard_log, "--tensorboard-log")
     th.set_num_threads(args.threads)
 
-    run_dir = Path(args.log_folder) / args.algo / f"{args.env}_s{args.seed}"
-    run_dir.mkdir(parents=True, exist_ok=True)
     try:
         env = make_vec_env(args.env, n_envs=config.n_envs, seed=args.seed, **config.env_kwargs)
-        model = MultiAgentPPO(
-            config.policy,
-            env,
-            seed=args.seed,
-            verbose=args.verbose,
-            tensorboard_log=args.tensorboard_log or None,
-            **config.model_kwargs,
-        )
+        if args.trained_agent is not None:
+            model = _continued_model(args, env, config)
+        else:
+            model = MultiAgentPPO(
+                config.policy,
+                env,
+                seed=args.seed,
+                verbose=args.verbose,
+                tensorboard_log=args.tensorboard_log or None,
+                **config.model_kwargs,
+            )
     except (TypeError, ValueError) as error:
-        raise ConfigError(f"cannot build the run: {error}") from None
+        raise ConfigError(f"cannot build the run: {_one_line(error)}") from None
+    run_dir = writable_folder(run_folder(log_folder, args.algo, args.env, args.seed, args.overwrite), "run folder")
+    callbacks = list(config.callbacks)
+    if args.save_freq is not None:
+        checkpoints = run_dir / "checkpoints"
+        callbacks.append(CheckpointCallback(max(args.save_freq // env.num_envs, 1), str(checkpoints), name_prefix="model"))
     print(
         f"training {args.algo} on {args.env}: {config.n_timesteps} agent-steps, {config.n_envs} copies x {env.n_agents} agents"
+        f" -> {run_dir}"
     )
-    start = time.perf_counter()
-    model.learn(
-        config.n_timesteps,
-        callback=config.callbacks or None,
-        progress_bar=not args.no_progress_bar,
-        tb_log_name=f"{args.algo}_{args.env}_s{args.seed}",
-    )
-    train_seconds = time.perf_counter() - start
     model_path = run_dir / "model.zip"
+    start = time.perf_counter()
+    try:
+        model.learn(
+            config.n_timesteps,
+            callback=callbacks or None,
+            progress_bar=not args.no_progress_bar,
+            tb_log_name=f"{args.algo}_{args.env}_s{args.seed}",
+            reset_num_timesteps=args.trained_agent is None,
+        )
+    except KeyboardInterrupt:
+        model.save(model_path)
+        state = _save_callback_state(callbacks, run_dir)
+        print(f"\ninterrupted at {model.num_timesteps} agent-steps: saved {model_path}" + (f" and {state}" if state else ""))
+        return EXIT_INTERRUPTED
+    except NonFiniteTrainingError as error:
+        raise TrainingError(str(error)) from None
+    train_seconds = time.perf_counter() - start
     model.save(model_path)
+    _save_callback_state(callbacks, run_dir)
 
     eval_env = make_vec_env(args.env, n_envs=config.n_envs, seed=args.seed + 10_000, **config.env_kwargs)
     result = evaluate_multi_agent(model, eval_env, n_episodes=args.eval_episodes)
