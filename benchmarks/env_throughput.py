@@ -29,7 +29,11 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from mpe2 import simple_spread_v3
+
+try:  # mpe2 1.2 renamed simple_spread_v3 to simple_spread_v4 (same scenario)
+    from mpe2 import simple_spread_v4 as simple_spread_v3
+except ImportError:
+    from mpe2 import simple_spread_v3
 from pettingzoo import ParallelEnv
 
 from sb3_mapd.envs import colored_spread_v0

@@ -45,7 +45,7 @@ from sb3_mapd.envs.vec import find_multi_agent_vec_env
 from sb3_mapd.evaluation import evaluate_multi_agent
 from sb3_mapd.mapd import MAPDConfig, cluster_agents, measure_customized_distance, plot_distance_heatmap
 from sb3_mapd.mapd.callback import DEFAULT_EVERY, DEFAULT_N_SAMPLES, DEFAULT_WINDOW, MAPDCallback
-from sb3_mapd.mapd.sb3_features import own_agent_features
+from sb3_mapd.mapd.policy_features import own_agent_features
 from sb3_mapd.mapd.standalone import Rollout, collect_observations, measure_trained
 
 SCENARIOS = ("15a_3c", "15a_3c_shuffle")

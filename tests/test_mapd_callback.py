@@ -15,7 +15,7 @@ from sb3_mapd import MultiAgentPPO, make_vec_env
 from sb3_mapd.cli import main
 from sb3_mapd.mapd import CVAEConfig, MAPDConfig, cluster_agents
 from sb3_mapd.mapd.callback import MAPDCallback, group_means
-from sb3_mapd.mapd.info_features import InfoFeature
+from sb3_mapd.mapd.customized import InfoFeature
 from sb3_mapd.mapd.standalone import collect_observations, measure_trained
 
 SCENARIO = "6a_2c"

@@ -181,7 +181,7 @@ def test_fuse_makes_outputs_identical_and_freezes_the_released_copy():
     policy.optimizer.step()
     sharing = policy.sharing
     sharing.fuse("deep", 3, int(sharing.deep[1]))
-    sharing.fuse_agents("shallow", 3, 1)
+    sharing.fuse("shallow", 3, int(sharing.shallow[1]))
     assert sharing.n_copies("deep") == 3 and sharing.n_copies("shallow") == 3
     probe = obs[:5]
     assert th.allclose(policy._flat_heads(probe, 3)[0], policy._flat_heads(probe, 1)[0])

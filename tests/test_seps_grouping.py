@@ -83,7 +83,7 @@ def test_fit_is_deterministic_given_seed() -> None:
     second = fit_seps_encoder(*transitions, len(TWO_GROUPS), config).latent_posterior()
     for a, b in zip(first, second):
         np.testing.assert_array_equal(a, b)
-    other = fit_seps_encoder(*transitions, len(TWO_GROUPS), replace(config, seed=6)).latent_means()
+    other = fit_seps_encoder(*transitions, len(TWO_GROUPS), replace(config, seed=6)).latent_posterior()[0]
     assert not np.array_equal(first[0], other)
 
 
@@ -91,7 +91,7 @@ def test_encoder_shapes() -> None:
     encoder = SePSEncoder(n_agents=4, obs_dim=OBS_DIM, action_dim=N_ACTIONS, latent_dim=2, hidden=8)
     prediction, mean, log_var = encoder(th.tensor([0, 3]), th.zeros(2, OBS_DIM), th.zeros(2, N_ACTIONS))
     assert prediction.shape == (2, OBS_DIM + 1) and mean.shape == (2, 2) and log_var.shape == (2, 2)
-    assert encoder.latent_means().shape == (4, 2)
+    assert encoder.latent_posterior()[0].shape == (4, 2)
 
 
 def test_clusters_relabelled_by_first_agent() -> None:

@@ -1,6 +1,6 @@
 """PettingZoo environments of sb3_mapd and their SuperSuit vectorisation.
 
-The mpe2-engine reference (:mod:`sb3_mapd.envs.mpe2_scenario`) is not imported here: mpe2 is a dev extra.
+The mpe2-engine reference of the tests lives in ``tests/mpe2_scenario.py``: mpe2 is a dev extra.
 """
 
 from sb3_mapd.envs import colored_spread_v0

@@ -10,7 +10,7 @@ Multi-Agent Reinforcement Learning*. It follows the conventions of the MPE modul
 
 The physics are those of mpe2's ``World.step`` for movable agents that do not collide physically and fixed
 landmarks, vectorised over all agents. The same scenario on mpe2's own engine lives in
-:mod:`sb3_mapd.envs.mpe2_scenario` and serves as the reference in the tests.
+``tests/mpe2_scenario.py`` and serves as the reference in the tests.
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
 
     **Reset.** Agent positions are drawn ``U(−1, 1)²`` (agent 0 first, x before y), then landmark positions
     ``U(−3, 3)²``, from the environment's own ``numpy.random.Generator``; velocities start at 0. The draw order
-    is the one of :mod:`sb3_mapd.envs.mpe2_scenario` on mpe2, so both start from the same state for a seed.
+    is the one of ``tests/mpe2_scenario.py`` on mpe2, so both start from the same state for a seed.
     The ``reset`` options ``agent_pos``, ``agent_vel`` and ``landmark_pos`` set the starting state explicitly.
 
     **Dynamics** (mpe2's ``World.integrate_state``; ``dt = 0.1``, damping ``0.25``, mass 1, no speed limit).

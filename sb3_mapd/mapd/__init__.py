@@ -8,14 +8,6 @@ from sb3_mapd.mapd.baselines import (
 )
 from sb3_mapd.mapd.cvae import ConditionalVAE, CVAEConfig, fit_cvae
 from sb3_mapd.mapd.distances import DISTANCES, get_distance, pairwise_distance
-from sb3_mapd.mapd.features import (
-    discrete_policy_features,
-    gaussian_policy_features,
-    pad_features,
-    pad_observations,
-    policy_features_from_fn,
-    pool_observations,
-)
 from sb3_mapd.mapd.measure import (
     MAPDConfig,
     MAPDResult,
@@ -23,6 +15,14 @@ from sb3_mapd.mapd.measure import (
     measure_policy_distance,
 )
 from sb3_mapd.mapd.plots import cluster_agents, plot_dendrogram, plot_distance_heatmap
+from sb3_mapd.mapd.policy_features import (
+    discrete_policy_features,
+    gaussian_policy_features,
+    pad_features,
+    pad_observations,
+    policy_features_from_fn,
+    pool_observations,
+)
 
 __all__ = [
     "DISTANCES",

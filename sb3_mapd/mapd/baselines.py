@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from sb3_mapd.mapd.distances import DEFAULT_MAX_ELEMENTS, chunked_pairwise_mean, pairwise_distance
-from sb3_mapd.mapd.features import ArrayLike, as_tensor, validate_probabilities
+from sb3_mapd.mapd.tensors import ArrayLike, as_tensor, validate_probabilities
 
 #: Distribution distances accepted by the vanilla baselines.
 VANILLA_DISTANCES = ("wasserstein", "hellinger")
@@ -63,7 +63,7 @@ def vanilla_discrete_distance(
     """Vanilla policy distance between discrete-action agents on shared observations.
 
     :param probs: action probabilities ``[N, M, A]`` (pad different action counts with
-        :func:`~sb3_mapd.mapd.features.discrete_policy_features`)
+        :func:`~sb3_mapd.mapd.policy_features.discrete_policy_features`)
     :param metric: ``"wasserstein"`` (W1 over ordered action indices) or ``"hellinger"``
     :param max_elements: cap on ``N² · m · A`` values per observation chunk
     :return: float64 ``[N, N]`` matrix

@@ -37,12 +37,12 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import Figure, TensorBoardOutputFormat
 
+from sb3_mapd.mapd.customized import FeatureFn, InfoFeature
 from sb3_mapd.mapd.cvae import CVAEConfig
-from sb3_mapd.mapd.features import as_tensor
-from sb3_mapd.mapd.info_features import FeatureFn, InfoFeature
 from sb3_mapd.mapd.measure import MAPDConfig, MAPDResult
 from sb3_mapd.mapd.plots import plot_distance_heatmap
-from sb3_mapd.mapd.sb3_features import own_agent_features
+from sb3_mapd.mapd.policy_features import own_agent_features
+from sb3_mapd.mapd.tensors import as_tensor
 from sb3_mapd.mapd.window import Window, measure_window
 from sb3_mapd.ppo import MultiAgentPPO
 from sb3_mapd.schedule import ScheduleUnit, checked_unit, clock

@@ -26,7 +26,7 @@ import torch
 
 from sb3_mapd.mapd.cvae import ConditionalVAE, CVAEConfig, fit_cvae
 from sb3_mapd.mapd.distances import DEFAULT_MAX_ELEMENTS, get_distance, pairwise_distance
-from sb3_mapd.mapd.features import ArrayLike, as_tensor, check_finite
+from sb3_mapd.mapd.tensors import ArrayLike, as_tensor, check_finite
 
 
 @dataclass
@@ -188,7 +188,7 @@ def measure_policy_distance(
     """Policy distances between ``N`` agents evaluated on a pooled observation set (Eq. MAPD).
 
     :param policy_features: ``[N, M, P]`` policy features of every agent on the pooled observations (see
-        :mod:`sb3_mapd.mapd.features`), e.g. ``policy.agent_features(obs)``
+        :mod:`sb3_mapd.mapd.policy_features`), e.g. ``policy.agent_features(obs)``
     :param obs: pooled observations ``[M, D]`` (padded to the common space ``O_P`` if sizes differ)
     :param config: measurement configuration; defaults to :class:`MAPDConfig()`
     :param targets: optional decoder targets ``[N, M, C]`` replacing ``π_i(a|o)`` in the pooled training data

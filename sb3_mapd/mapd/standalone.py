@@ -26,10 +26,10 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_mapd.envs.vec import find_multi_agent_vec_env, make_vec_env
 from sb3_mapd.mapd.callback import group_means
-from sb3_mapd.mapd.features import as_tensor
-from sb3_mapd.mapd.info_features import FeatureFn, InfoFeature
+from sb3_mapd.mapd.customized import FeatureFn, InfoFeature
 from sb3_mapd.mapd.measure import MAPDConfig, MAPDResult
-from sb3_mapd.mapd.sb3_features import own_agent_features, sb3_models_features
+from sb3_mapd.mapd.policy_features import own_agent_features, sb3_models_features
+from sb3_mapd.mapd.tensors import as_tensor
 from sb3_mapd.mapd.window import Window, measure_window
 from sb3_mapd.ppo import MultiAgentPPO
 

@@ -134,12 +134,6 @@ class ParameterSharing:
         for name in (group, *self._followers.get(group, ())):
             self._reassign(self._group(name), agent, int(copy))
 
-    def fuse_agents(self, group: str, agent: int, onto_agent: int) -> None:
-        """Make ``agent`` share ``onto_agent``'s copy in ``group``."""
-        layer_group = self._group(group)
-        onto_agent = self._check_agent(layer_group, onto_agent)
-        self.fuse(group, agent, int(layer_group.assignment[onto_agent]))
-
     def divide(self, group: str, agent: int) -> int:
         """Give ``agent`` a fresh copy in ``group`` (and its followers), copying the parameters and optimizer
         moments of the copy it leaves.

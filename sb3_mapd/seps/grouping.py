@@ -152,10 +152,6 @@ class SePSEncoder(nn.Module):
         mean, log_var = self.encode(th.arange(self.n_agents))  # [N, Z], [N, Z]
         return mean.cpu().numpy().astype(np.float64), log_var.cpu().numpy().astype(np.float64)
 
-    def latent_means(self) -> np.ndarray:
-        """:return: every agent's latent mean ``[N, Z]`` (float64)."""
-        return self.latent_posterior()[0]
-
 
 def fit_seps_encoder(
     agent_ids: np.ndarray,

@@ -8,6 +8,10 @@ feeds the encoder a fixed-size vector per (agent, observation), the *policy feat
 
 Agents with different action sizes are zero-padded to a common size (the paper's common space), on request only.
 Observations of different sizes are zero-padded to the common observation space ``O_P`` in the same way.
+
+For Stable-Baselines3 models, :func:`distribution_features` reads them off an SB3 distribution,
+:func:`own_agent_features` gives each row's own agent's features of a :class:`sb3_mapd.MultiAgentPolicy`, and
+:func:`sb3_models_features` evaluates a list of separately trained SB3 models, one per agent.
 """
 
 from __future__ import annotations
@@ -16,58 +20,12 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
+import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.distributions import CategoricalDistribution, DiagGaussianDistribution, Distribution
 
-#: Tolerance on ``|Σ_a π(a|o) − 1|`` for a row of action probabilities to count as normalised.
-PROB_ATOL = 1e-4
-
-ArrayLike = torch.Tensor | np.ndarray
-
-
-def as_tensor(x: ArrayLike | Sequence[float], name: str, dtype: torch.dtype = torch.float32) -> torch.Tensor:
-    """Convert an array to a detached tensor of ``dtype`` (keeping its device if it is already a tensor).
-
-    :param x: tensor, numpy array or nested sequence
-    :param name: name used in error messages
-    :param dtype: floating dtype of the result
-    :return: the tensor
-    """
-    try:
-        return torch.as_tensor(x).detach().to(dtype)
-    except (TypeError, ValueError, RuntimeError) as err:
-        raise ValueError(f"{name} could not be converted to a tensor: {err}") from err
-
-
-def check_finite(x: torch.Tensor, name: str) -> None:
-    """Raise if ``x`` holds NaN or infinite values, naming the first offending index.
-
-    :param x: any tensor
-    :param name: name used in the error message
-    :raises ValueError: on a NaN or infinite entry
-    """
-    bad = ~torch.isfinite(x)
-    if bad.any():
-        index = tuple(int(i) for i in bad.nonzero()[0])
-        kind = "NaN" if torch.isnan(x[index]) else "infinite"
-        raise ValueError(f"{name} contains {kind} values (first at index {index})")
-
-
-def validate_probabilities(probs: torch.Tensor, name: str = "action probabilities", atol: float = PROB_ATOL) -> None:
-    """Check that the last axis of ``probs`` holds probability vectors.
-
-    :param probs: probabilities ``[..., A]``
-    :param name: name used in error messages
-    :param atol: tolerance on the row sums
-    :raises ValueError: on NaN/inf, negative entries or rows that do not sum to 1 within ``atol``
-    """
-    check_finite(probs, name)
-    if (probs < 0).any():
-        index = tuple(int(i) for i in (probs < 0).nonzero()[0])
-        raise ValueError(f"{name} contain negative values: {probs[index].item():.6g} at index {index}")
-    sums = probs.sum(-1)  # [...]
-    off = (sums - 1.0).abs()  # [...]
-    if (off > atol).any():
-        index = tuple(int(i) for i in (off > atol).nonzero()[0])
-        raise ValueError(f"{name} are not normalised: row {index} sums to {sums[index].item():.6g} (tolerance {atol:g})")
+from sb3_mapd.mapd.tensors import PROB_ATOL, ArrayLike, as_tensor, check_finite, validate_probabilities
+from sb3_mapd.policies.policy import MultiAgentPolicy
 
 
 def pad_last_dim(x: torch.Tensor, size: int) -> torch.Tensor:
@@ -274,4 +232,60 @@ def policy_features_from_fn(
     if kind == "probs":
         return discrete_policy_features(features)
     check_finite(features, "policy features")
+    return features
+
+
+# -- Stable-Baselines3 models: the layout of MultiAgentPolicy.agent_features
+def distribution_features(distribution: Distribution) -> th.Tensor:
+    """Policy features of an SB3 action distribution over a batch.
+
+    :param distribution: a ``CategoricalDistribution`` or ``DiagGaussianDistribution`` over ``B`` observations
+    :return: ``[B, A]`` probabilities or ``[B, 2A]`` means and standard deviations
+    :raises ValueError: for other distributions
+    """
+    if isinstance(distribution, CategoricalDistribution):
+        return distribution.distribution.probs  # [B, A]
+    if isinstance(distribution, DiagGaussianDistribution):
+        return th.cat([distribution.distribution.mean, distribution.distribution.stddev], dim=-1)  # [B, 2A]
+    raise ValueError(
+        f"unsupported action distribution {type(distribution).__name__}: expected a categorical or diagonal Gaussian one"
+    )
+
+
+def own_agent_features(policy: MultiAgentPolicy, obs: np.ndarray | th.Tensor, agents: np.ndarray | th.Tensor) -> th.Tensor:
+    """Each row's own agent's policy features, one batched pass (no ``N``-fold evaluation).
+
+    :param policy: the multi-agent policy
+    :param obs: observations ``[K, D]``
+    :param agents: agent index of each row ``[K]``
+    :return: features ``[K, P]``
+    """
+    with th.no_grad():
+        obs_t = th.as_tensor(obs, dtype=th.float32, device=policy.device)  # [K, D]
+        agent_t = th.as_tensor(agents, device=policy.device).long()  # [K]
+        return distribution_features(policy.get_distribution(obs_t, agent_ids=agent_t))  # [K, P]
+
+
+def sb3_models_features(models: Sequence[BaseAlgorithm]) -> Callable[[np.ndarray | th.Tensor], th.Tensor]:
+    """Policy features of separately trained single-agent SB3 models, one model per agent.
+
+    :param models: ``N`` SB3 models (PPO, A2C, ...) sharing one observation space and action-space size
+    :return: ``fn(obs [M, D]) -> [N, M, P]`` evaluating every model on the same observations
+    :raises ValueError: for an empty list or an object without a ``policy``
+    """
+    if len(models) == 0:
+        raise ValueError("models: got an empty list, expected one SB3 model per agent")
+    for i, model in enumerate(models):
+        if not hasattr(model, "policy") or not hasattr(model.policy, "get_distribution"):
+            raise ValueError(f"models[{i}] is a {type(model).__name__}: expected an SB3 model with a policy")
+
+    def features(obs: np.ndarray | th.Tensor) -> th.Tensor:
+        obs_np = obs.detach().cpu().numpy() if isinstance(obs, th.Tensor) else np.asarray(obs)
+        per_agent = []
+        with th.no_grad():
+            for model in models:
+                obs_t, _ = model.policy.obs_to_tensor(obs_np)  # [M, D]
+                per_agent.append(distribution_features(model.policy.get_distribution(obs_t)).cpu())  # [M, P]
+        return th.stack(per_agent)  # [N, M, P]
+
     return features
