@@ -11,6 +11,8 @@ from __future__ import annotations
 
 from typing import Literal
 
+from sb3_mapd.validation import checked_choice
+
 ScheduleUnit = Literal["env_steps", "agent_steps"]
 
 #: Units of a callback interval.
@@ -18,13 +20,8 @@ SCHEDULE_UNITS: tuple[str, ...] = ("env_steps", "agent_steps")
 
 
 def checked_unit(unit: str) -> str:
-    """:return: ``unit`` if it is one of :data:`SCHEDULE_UNITS`.
-
-    :raises ValueError: naming the bad value and the units.
-    """
-    if unit not in SCHEDULE_UNITS:
-        raise ValueError(f"unit={unit!r}: expected one of {list(SCHEDULE_UNITS)}")
-    return unit
+    """:return: ``unit`` if it is one of :data:`SCHEDULE_UNITS`. :raises ValueError: naming the bad value and the units."""
+    return checked_choice("unit", unit, SCHEDULE_UNITS)
 
 
 def clock(num_timesteps: int, n_agents: int, unit: str) -> int:

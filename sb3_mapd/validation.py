@@ -64,3 +64,13 @@ def checked_float(
     if not math.isfinite(result) or too_low or too_high:
         raise ValueError(f"{name}={value!r}: expected {expected}")
     return result
+
+
+def checked_choice(name: str, value: Any, choices: tuple[str, ...]) -> str:
+    """``value`` if it is one of ``choices``.
+
+    :raises ValueError: ``"<name>=<value>: expected one of [...]"``.
+    """
+    if not isinstance(value, str) or value not in choices:
+        raise ValueError(f"{name}={value!r}: expected one of {list(choices)}")
+    return value

@@ -61,6 +61,8 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
+from sb3_mapd.validation import checked_choice
+
 GroupName = Literal["shallow", "deep"]
 OperationKind = Literal["divide", "fuse"]
 RuleName = Literal["paper", "layerwise"]
@@ -70,13 +72,8 @@ RULES: tuple[str, ...] = ("paper", "layerwise")
 
 
 def checked_rule(rule: str) -> str:
-    """:return: ``rule`` if it names a variant of the rule.
-
-    :raises ValueError: naming the bad value and the variants.
-    """
-    if rule not in RULES:
-        raise ValueError(f"rule={rule!r}: expected one of {list(RULES)}")
-    return rule
+    """:return: ``rule`` if it names a variant of the rule. :raises ValueError: naming the bad value and the variants."""
+    return checked_choice("rule", rule, RULES)
 
 
 @dataclass(frozen=True)
