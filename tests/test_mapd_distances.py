@@ -96,7 +96,8 @@ def test_duplicated_agent_has_zero_distance_to_its_twin(name: str, data: tuple[t
     std = torch.cat([std, std[:1]])
     d = pairwise_distance(mu, std, name).numpy()
     assert d[0, -1] == 0.0
-    np.testing.assert_array_equal(d[0, :-1], d[-1, :-1])
+    # equal up to the order in which the batched kernel sums a row's entries (float64 rounding)
+    np.testing.assert_allclose(d[0, :-1], d[-1, :-1], rtol=1e-13, atol=0)
 
 
 def test_wasserstein_closed_form_and_mean_over_observations() -> None:
