@@ -1,0 +1,30 @@
+"""The large-N path at N = 120: MAPD, one MADPS round and save/load stay fast and correct."""
+
+import time
+
+import numpy as np
+import torch as th
+
+from sb3_mapd import MADPSCallback, MultiAgentPPO, make_vec_env
+from sb3_mapd.mapd import CVAEConfig, MAPDConfig
+
+
+def test_mapd_one_madps_round_and_save_load_at_120_agents(tmp_path):
+    env = make_vec_env("120a_6c", n_envs=1, seed=0)
+    model = MultiAgentPPO(env=env, sharing="nps", init="different", n_steps=8, batch_size=960, n_epochs=1, seed=0)
+    mapd = {"window": 8, "n_samples": 500, "config": MAPDConfig(cvae=CVAEConfig(steps=300))}
+    callback = MADPSCallback(epsilon=1e9, every=8, mapd_kwargs=mapd)  # every pair fuses: the rule's worst case
+    start = time.perf_counter()
+    model.learn(960 * 2, callback=callback)
+    assert time.perf_counter() - start < 120
+    assert len(callback.history) == 1
+    record = callback.history[0]
+    assert record.matrix.shape == (120, 120) and np.all(np.diag(record.matrix) == 0)
+    assert np.array_equal(record.matrix, record.matrix.T) and np.isfinite(record.matrix).all()
+    assert model.policy.sharing.n_copies("shallow") < 120  # the round fused copies
+    model.save(tmp_path / "model.zip")
+    loaded = MultiAgentPPO.load(tmp_path / "model.zip")
+    np.testing.assert_array_equal(loaded.policy.sharing.shallow, model.policy.sharing.shallow)
+    obs = np.asarray(env.reset())
+    with th.no_grad():
+        np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
