@@ -67,6 +67,9 @@ GroupName = Literal["shallow", "deep"]
 OperationKind = Literal["divide", "fuse"]
 RuleName = Literal["paper", "layerwise"]
 
+#: Candidate pairs examined at a time when the fusion step looks for the next applicable pair.
+FUSION_WINDOW = 4096
+
 #: The variants of the rule (see the module docstring).
 RULES: tuple[str, ...] = ("paper", "layerwise")
 
@@ -307,59 +310,68 @@ def _fuse(
     if first.size == 0:
         return []
 
-    # max_to_copy[x, k] / mean_to_copy[x, k]: largest / mean distance from agent x to the members of copy k
-    # (-inf for an empty copy).
+    # max_to_copy[x, k] / sum_to_copy[x, k]: largest distance / sum of distances from agent x to the members of copy
+    # k (-inf / 0 for an empty copy); both are updated in O(N) per fusion.
     max_to_copy = np.full((n_agents, n_agents), -np.inf)  # [N, N]
-    mean_to_copy = np.full((n_agents, n_agents), -np.inf)  # [N, N]
+    sum_to_copy = np.zeros((n_agents, n_agents))  # [N, N]
     for copy in np.unique(assignment):
-        max_to_copy[:, copy], mean_to_copy[:, copy] = _distances_to_members(dist, assignment, copy)
+        max_to_copy[:, copy], sum_to_copy[:, copy] = _distances_to_members(dist, assignment, copy)
+    size = np.bincount(assignment, minlength=n_agents).astype(np.float64)  # [N]
     mean_limit = np.inf if mean_below is None else mean_below
 
     operations: list[SharingOperation] = []
     start = 0
     while start < first.size:
-        size = np.bincount(assignment, minlength=n_agents)  # [N]
-        copy_first, copy_second = assignment[first[start:]], assignment[second[start:]]  # [C'], [C']
-        apart = copy_first != copy_second  # [C']
-        size_first, size_second = size[copy_first], size[copy_second]  # [C'], [C']
+        # the next applicable pair: candidates are scanned a window at a time (a window without one is passed over,
+        # as the whole remainder would be: nothing changes between the windows)
+        stop = min(start + FUSION_WINDOW, first.size)
+        cand_first, cand_second = first[start:stop], second[start:stop]  # [W], [W]
+        copy_first, copy_second = assignment[cand_first], assignment[cand_second]  # [W], [W]
+        apart = copy_first != copy_second  # [W]
+        size_first, size_second = size[copy_first], size[copy_second]  # [W], [W]
         # the second (higher-indexed) agent moves onto the first's copy, or the other way round
-        second_moves = (
-            apart
-            & (size_second <= size_first)
-            & ~changed[second[start:]]
-            & (max_to_copy[second[start:], copy_first] <= guard)
-            & (mean_to_copy[second[start:], copy_first] < mean_limit)
-        )
-        first_moves = (
-            apart
-            & (size_first <= size_second)
-            & ~changed[first[start:]]
-            & (max_to_copy[first[start:], copy_second] <= guard)
-            & (mean_to_copy[first[start:], copy_second] < mean_limit)
-        )
+        with np.errstate(invalid="ignore", divide="ignore"):
+            second_moves = (
+                apart
+                & (size_second <= size_first)
+                & ~changed[cand_second]
+                & (max_to_copy[cand_second, copy_first] <= guard)
+                & (sum_to_copy[cand_second, copy_first] / size_first < mean_limit)
+            )
+            first_moves = (
+                apart
+                & (size_first <= size_second)
+                & ~changed[cand_first]
+                & (max_to_copy[cand_first, copy_second] <= guard)
+                & (sum_to_copy[cand_first, copy_second] / size_second < mean_limit)
+            )
         applicable = np.flatnonzero(second_moves | first_moves)
         if applicable.size == 0:
-            break
+            start = stop
+            continue
         position = int(applicable[0])
         if second_moves[position]:
-            mover, target = int(second[start + position]), int(copy_first[position])
+            mover, target = int(cand_second[position]), int(copy_first[position])
         else:
-            mover, target = int(first[start + position]), int(copy_second[position])
+            mover, target = int(cand_first[position]), int(copy_second[position])
         source = int(assignment[mover])
         assignment[mover] = target
         changed[mover] = True
         operations.append(SharingOperation("fuse", group, mover, target))
-        for copy in (source, target):
-            max_to_copy[:, copy], mean_to_copy[:, copy] = _distances_to_members(dist, assignment, copy)
+        max_to_copy[:, target] = np.maximum(max_to_copy[:, target], dist[:, mover])  # [N]
+        sum_to_copy[:, target] += dist[:, mover]  # [N]
+        size[target] += 1
+        size[source] -= 1
+        max_to_copy[:, source], sum_to_copy[:, source] = _distances_to_members(dist, assignment, source)
         start += position + 1
     return operations
 
 
 def _distances_to_members(dist: np.ndarray, assignment: np.ndarray, copy: int) -> tuple[np.ndarray, np.ndarray]:
-    """:return: for every agent, its largest and its mean distance to the members of ``copy`` ``[N]``, ``[N]``
-    (-inf if the copy is empty)."""
+    """:return: for every agent, its largest distance and the sum of its distances to the members of ``copy``
+    ``[N]``, ``[N]`` (-inf and 0 if the copy is empty)."""
     members = assignment == copy  # [N]
     if not members.any():
-        return np.full(dist.shape[0], -np.inf), np.full(dist.shape[0], -np.inf)
+        return np.full(dist.shape[0], -np.inf), np.zeros(dist.shape[0])
     to_members = dist[:, members]  # [N, M]
-    return to_members.max(axis=1), to_members.mean(axis=1)
+    return to_members.max(axis=1), to_members.sum(axis=1)
