@@ -28,3 +28,19 @@ def test_mapd_one_madps_round_and_save_load_at_120_agents(tmp_path):
     obs = np.asarray(env.reset())
     with th.no_grad():
         np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+
+
+def test_a_large_heatmap_is_ordered_by_color_with_one_tick_per_color():
+    from sb3_mapd.mapd.plots import heatmap_order, plot_distance_heatmap
+
+    rng = np.random.default_rng(0)
+    colors = rng.permutation(np.repeat(np.arange(4), 25))  # [100], colors mixed up in agent order
+    d = np.where(colors[:, None] == colors[None, :], 0.5, 2.5) + 0.1 * rng.random((100, 100))
+    d = (d + d.T) / 2
+    np.fill_diagonal(d, 0)
+    order = heatmap_order(d, colors)
+    assert sorted(order.tolist()) == list(range(100)) and np.all(np.diff(colors[order]) >= 0)
+    figure = plot_distance_heatmap(d, groups=colors)
+    axis = figure.axes[0]
+    assert [t.get_text() for t in axis.get_xticklabels()] == ["0 (25)", "1 (25)", "2 (25)", "3 (25)"]
+    assert figure.get_size_inches()[0] <= 8

@@ -11,7 +11,7 @@ from collections.abc import Sequence
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
-from scipy.cluster.hierarchy import dendrogram, fcluster, linkage
+from scipy.cluster.hierarchy import dendrogram, fcluster, leaves_list, linkage
 from scipy.spatial.distance import squareform
 
 from sb3_mapd.relabel import relabel_by_first_appearance
@@ -55,6 +55,53 @@ def _axes(ax: Axes | None, size: tuple[float, float]) -> tuple[Figure, Axes]:
     return fig, fig.add_subplot()
 
 
+#: Above this many agents a heatmap shows no per-agent labels: agents are ordered by color and, within a color, by
+#: average-linkage clustering, with one tick per color.
+MAX_LABELLED_AGENTS = 48
+
+
+def heatmap_order(matrix: np.ndarray, groups: Sequence[int] | None = None) -> np.ndarray:
+    """Agent order for a readable large heatmap: by group, and by the average-linkage dendrogram within a group.
+
+    :param matrix: distances ``[N, N]``
+    :param groups: group id per agent ``[N]``, or ``None`` (the dendrogram order of all agents)
+    :return: a permutation of the agents ``[N]``
+    """
+    m = _square(matrix)
+    n = m.shape[0]
+    leaves = leaves_list(linkage(condensed_distances(m), method="average")) if n > 1 else np.zeros(1, dtype=int)
+    rank = np.empty(n, dtype=np.int64)
+    rank[leaves] = np.arange(n)  # [N] position of each agent in the dendrogram
+    if groups is None:
+        return np.argsort(rank, kind="stable")
+    return np.lexsort((rank, np.asarray(groups)))
+
+
+def _plot_large_heatmap(m: np.ndarray, groups: Sequence[int] | None, ax: Axes | None, title: str, cmap: str) -> Figure:
+    """The heatmap of many agents: ordered (:func:`heatmap_order`), a tick per group instead of a label per agent."""
+    n = m.shape[0]
+    order = heatmap_order(m, groups)  # [N]
+    fig, ax = _axes(ax, (8.0, 7.0))
+    image = ax.imshow(m[np.ix_(order, order)], cmap=cmap, vmin=0.0, interpolation="nearest")
+    fig.colorbar(image, ax=ax, shrink=0.8)
+    ax.set_title(f"{title} ({n} agents)")
+    if groups is None:
+        ax.set_xticks([]), ax.set_yticks([])
+        ax.set_xlabel("agents, in dendrogram order")
+        return fig
+    ordered = np.asarray(groups)[order]  # [N]
+    boundaries = np.flatnonzero(ordered[1:] != ordered[:-1]) + 1  # first index of each new group
+    starts, ends = np.r_[0, boundaries], np.r_[boundaries, n]
+    centers = (starts + ends - 1) / 2
+    names = [f"{ordered[a]} ({b - a})" for a, b in zip(starts, ends)]
+    ax.set_xticks(centers, names, rotation=90), ax.set_yticks(centers, names)
+    for boundary in boundaries:
+        ax.axhline(boundary - 0.5, color="white", linewidth=1.0)
+        ax.axvline(boundary - 0.5, color="white", linewidth=1.0)
+    ax.set_xlabel("group (agents)")
+    return fig
+
+
 def plot_distance_heatmap(
     matrix: np.ndarray | Sequence[Sequence[float]],
     groups: Sequence[int] | None = None,
@@ -78,6 +125,8 @@ def plot_distance_heatmap(
     """
     m = _square(matrix)
     n = m.shape[0]
+    if n > MAX_LABELLED_AGENTS:
+        return _plot_large_heatmap(m, groups, ax, title, cmap)
     names = _labels(labels, n)
     fig, ax = _axes(ax, (1.0 + 0.45 * n, 0.6 + 0.4 * n))
     image = ax.imshow(m, cmap=cmap, vmin=0.0)
