@@ -451,7 +451,7 @@ zoo = build_run_config("madps", SCENARIO).callbacks[0]  # the MADPSCallback of z
 scale = min(1.0, STEPS / 2_000_000)
 rollout_size = 8 * 50  # env copies x n_steps (zoo_configs): env steps per rollout, the schedule's unit
 madps = MADPSCallback(
-    epsilon=zoo.thresholds.epsilon1,  # epsilon2 = 2 epsilon1; under the layerwise rule epsilon0 (deep) = epsilon1
+    epsilon1=zoo.thresholds.epsilon1,  # epsilon2 = 2 epsilon1; under the layerwise rule epsilon0 (deep) = epsilon1
     rule=zoo.rule,
     every=max(int(zoo.every * scale), rollout_size),
     warmup=int(zoo.warmup * scale),

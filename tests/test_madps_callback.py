@@ -29,7 +29,7 @@ def two_identical_groups_model() -> MultiAgentPPO:
 
 def test_rounds_fuse_agents_with_identical_policies_and_keep_the_groups_apart():
     model = two_identical_groups_model()
-    callback = MADPSCallback(epsilon=0.02, epsilon0=0.01, every=ROLLOUT_STEPS, mapd_kwargs=FAST_MAPD)
+    callback = MADPSCallback(epsilon1=0.02, epsilon0=0.01, every=ROLLOUT_STEPS, mapd_kwargs=FAST_MAPD)
     model.learn(ROLLOUT * 12, callback=callback)
     assert len(callback.history) >= 3
     deep = model.policy.sharing.deep
@@ -44,7 +44,7 @@ def test_rounds_fuse_agents_with_identical_policies_and_keep_the_groups_apart():
 
 def test_a_large_distance_divides_a_shared_shallow_copy():
     model = two_identical_groups_model()
-    callback = MADPSCallback(epsilon=1e-4, every=ROLLOUT_STEPS, mapd_kwargs=FAST_MAPD)  # every cross-group pair is > 2e-4
+    callback = MADPSCallback(epsilon1=1e-4, every=ROLLOUT_STEPS, mapd_kwargs=FAST_MAPD)  # every cross-group pair is > 2e-4
     model.learn(ROLLOUT * 4, callback=callback)
     assert model.policy.sharing.n_copies("shallow") >= 2
     divisions = [op for record in callback.history for op in record.operations if op.kind == "divide"]
@@ -53,7 +53,7 @@ def test_a_large_distance_divides_a_shared_shallow_copy():
 
 def test_history_save_plot_and_save_load_after_restructuring(tmp_path):
     model = two_identical_groups_model()
-    callback = MADPSCallback(epsilon=0.02, epsilon0=0.01, every=ROLLOUT_STEPS, mapd_kwargs=FAST_MAPD)
+    callback = MADPSCallback(epsilon1=0.02, epsilon0=0.01, every=ROLLOUT_STEPS, mapd_kwargs=FAST_MAPD)
     model.learn(ROLLOUT * 6, callback=callback)
     path = callback.save(tmp_path / "madps")
     with np.load(path) as data:
@@ -74,7 +74,7 @@ def test_history_save_plot_and_save_load_after_restructuring(tmp_path):
 def test_an_external_mapd_callback_is_reused_and_must_be_passed_to_learn():
     model = two_identical_groups_model()
     mapd = MAPDCallback(every=ROLLOUT_STEPS, **FAST_MAPD)
-    madps = MADPSCallback(epsilon=0.02, epsilon0=0.01, every=ROLLOUT_STEPS, mapd=mapd)
+    madps = MADPSCallback(epsilon1=0.02, epsilon0=0.01, every=ROLLOUT_STEPS, mapd=mapd)
     model.learn(ROLLOUT * 4, callback=[mapd, madps])
     assert len(mapd.history) >= len(madps.history) >= 1
     assert np.array_equal(madps.history[0].matrix, mapd.history[0].matrix)
@@ -85,7 +85,7 @@ def test_an_external_mapd_callback_is_reused_and_must_be_passed_to_learn():
 
 def test_warmup_delays_the_first_round():
     model = two_identical_groups_model()
-    callback = MADPSCallback(epsilon=0.02, every=ROLLOUT_STEPS, warmup=ROLLOUT_STEPS * 5, mapd_kwargs=FAST_MAPD)
+    callback = MADPSCallback(epsilon1=0.02, every=ROLLOUT_STEPS, warmup=ROLLOUT_STEPS * 5, mapd_kwargs=FAST_MAPD)
     model.learn(ROLLOUT * 8, callback=callback)
     assert callback.history and callback.history[0].timestep >= ROLLOUT * 5
 
@@ -93,9 +93,9 @@ def test_warmup_delays_the_first_round():
 @pytest.mark.parametrize(
     "kwargs, message",
     [
-        ({"epsilon": 0.0}, "epsilon1 must be a finite number > 0"),
-        ({"epsilon": -1.0}, "epsilon1 must be a finite number > 0"),
-        ({"epsilon": 0.5, "epsilon2": 0.9}, r"epsilon2 must be >= 2 \* epsilon1"),
+        ({"epsilon1": 0.0}, "epsilon1 must be a finite number > 0"),
+        ({"epsilon1": -1.0}, "epsilon1 must be a finite number > 0"),
+        ({"epsilon1": 0.5, "epsilon2": 0.9}, r"epsilon2 must be >= 2 \* epsilon1"),
         ({"epsilon0": 0.0}, "epsilon0 must be a finite number > 0"),
         ({"every": 0}, "every=0"),
         ({"warmup": -5}, "warmup=-5"),
@@ -124,7 +124,7 @@ def test_mapd_settings_can_come_from_a_zoo_style_mapping():
 def _chunked_run(chunks: int, rule: str = "layerwise") -> tuple[MultiAgentPPO, MADPSCallback]:
     """Six rollouts of training as ``chunks`` calls of ``learn(reset_num_timesteps=False)``, a round every rollout."""
     model = MultiAgentPPO(env=make_vec_env("6a_2c", n_envs=2, seed=0), sharing="nps", init="different", seed=0, **SMALL)
-    callback = MADPSCallback(epsilon=0.3, every=ROLLOUT_STEPS, rule=rule, mapd_kwargs=FAST_MAPD)
+    callback = MADPSCallback(epsilon1=0.3, every=ROLLOUT_STEPS, rule=rule, mapd_kwargs=FAST_MAPD)
     for _ in range(chunks):
         model.learn(ROLLOUT * 6 // chunks, callback=callback, reset_num_timesteps=False)
     return model, callback
@@ -151,8 +151,8 @@ def test_a_reset_learn_restarts_the_schedule():
 
 
 def test_epsilon0_default_follows_the_rule():
-    assert MADPSCallback(epsilon=0.8).thresholds.epsilon0 == 0.8
-    assert MADPSCallback(epsilon=0.8, rule="paper").thresholds.epsilon0 == 0.4
+    assert MADPSCallback(epsilon1=0.8).thresholds.epsilon0 == 0.8
+    assert MADPSCallback(epsilon1=0.8, rule="paper").thresholds.epsilon0 == 0.4
     with pytest.raises(ValueError, match=r"rule='fast': expected one of \['paper', 'layerwise'\]"):
         MADPSCallback(rule="fast")
     with pytest.raises(ValueError, match=r"unit='updates': expected one of \['env_steps', 'agent_steps'\]"):
@@ -165,7 +165,7 @@ def test_schedule_in_env_steps_gives_the_same_rounds_per_agent_whatever_n():
     for scenario, n_agents in (("6a_2c", 6), ("4a_2c", 4)):
         small = {**SMALL, "batch_size": 8 * 2 * n_agents}
         model = MultiAgentPPO(env=make_vec_env(scenario, n_envs=2, seed=0), sharing="nps", init="different", seed=0, **small)
-        callback = MADPSCallback(epsilon=0.3, every=16, mapd_kwargs=FAST_MAPD)
+        callback = MADPSCallback(epsilon1=0.3, every=16, mapd_kwargs=FAST_MAPD)
         model.learn(8 * 2 * n_agents * 4, callback=callback)
         timesteps[n_agents] = [r.timestep // n_agents for r in callback.history]
     assert timesteps[6] == timesteps[4] == [16, 32, 48]
@@ -174,7 +174,7 @@ def test_schedule_in_env_steps_gives_the_same_rounds_per_agent_whatever_n():
 def test_backoff_grows_the_interval_while_rounds_change_nothing():
     model = two_identical_groups_model()  # learning frozen: once fused, the distances stay and rounds change nothing
     callback = MADPSCallback(
-        epsilon=0.02, epsilon0=0.01, every=ROLLOUT_STEPS, backoff=2, max_every=4 * ROLLOUT_STEPS, mapd_kwargs=FAST_MAPD
+        epsilon1=0.02, epsilon0=0.01, every=ROLLOUT_STEPS, backoff=2, max_every=4 * ROLLOUT_STEPS, mapd_kwargs=FAST_MAPD
     )
     model.learn(ROLLOUT * 16, callback=callback)
     gaps = np.diff([r.timestep for r in callback.history]) // ROLLOUT  # rollouts between rounds
@@ -194,7 +194,7 @@ def test_backoff_grows_the_interval_while_rounds_change_nothing():
 def test_save_load_continues_the_schedule_history_window_and_thresholds(tmp_path):
     whole_model, whole = _chunked_run(1)  # six rollouts, a round at the start of rollouts 2-6
     model = MultiAgentPPO(env=make_vec_env("6a_2c", n_envs=2, seed=0), sharing="nps", init="different", seed=0, **SMALL)
-    callback = MADPSCallback(epsilon=0.3, every=ROLLOUT_STEPS, mapd_kwargs=FAST_MAPD)
+    callback = MADPSCallback(epsilon1=0.3, every=ROLLOUT_STEPS, mapd_kwargs=FAST_MAPD)
     model.learn(ROLLOUT * 3, callback=callback)
     model.save(tmp_path / "model.zip")
     state_file = callback.save_state(tmp_path / "madps_state")
@@ -217,3 +217,9 @@ def test_save_load_continues_the_schedule_history_window_and_thresholds(tmp_path
     with pytest.raises(ValueError, match="is not a MADPSCallback state file"):
         np.savez(tmp_path / "other.npz", x=np.zeros(2))
         MADPSCallback.load_state(tmp_path / "other.npz")
+
+
+def test_the_old_epsilon_spelling_still_works_with_a_deprecation_warning():
+    with pytest.warns(DeprecationWarning, match="epsilon1"):
+        callback = MADPSCallback(epsilon=0.7)
+    assert callback.thresholds.epsilon1 == 0.7

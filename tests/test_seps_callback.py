@@ -29,7 +29,7 @@ def test_madps_after_seps_starts_from_the_clusters():
     model = MultiAgentPPO(env=make_vec_env("6a_2c", n_envs=2, seed=0), sharing="fps", seed=0, **SMALL)
     seps = SePSCallback(pretrain_steps=50, config=SePSConfig(n_clusters=2))
     fast = {"window": 8, "n_samples": 64, "config": MAPDConfig(cvae=CVAEConfig(epochs=1))}
-    madps = MADPSCallback(epsilon=1e-6, every=16, mapd_kwargs=fast)
+    madps = MADPSCallback(epsilon1=1e-6, every=16, mapd_kwargs=fast)
     model.learn(96 * 3, callback=[seps, madps])
     first = madps.history[0]
     # the first round starts from the clusters: agents of one cluster have identical policies (distance 0)

@@ -22,7 +22,7 @@ default: &default
   sharing: nps  # the start of MADPS: independent copies
   callback:
     - sb3_mapd.MADPSCallback:
-        epsilon: 1.5
+        epsilon1: 1.5
         rule: layerwise
         every: 12500
         warmup: 25000

@@ -1,7 +1,7 @@
 """Method specs of a comparison: an algo name with optional overrides, and the run configuration it stands for.
 
 A method is an algo name (``nps``, ``fps``, ``fps_id``, ``seps``, ``madps``), optionally with overrides in
-brackets, e.g. ``madps[rule=paper,epsilon=0.5]``. Accepted keys: those of the MADPS callback (``epsilon``,
+brackets, e.g. ``madps[rule=paper,epsilon1=0.5]``. Accepted keys: those of the MADPS callback (``epsilon1``,
 ``epsilon2``, ``epsilon0``, ``every``, ``warmup``, ``backoff``, ``max_every``, ``unit``, ``rule``), of its MAPD
 window (``window``, ``n_samples``), of the CVAE (any :class:`sb3_mapd.mapd.CVAEConfig` field prefixed ``cvae_``, e.g.
 ``cvae_steps=3000``, so that ``batch_size`` stays the model's) and of the model (``init``, ``sharing``,
@@ -23,7 +23,7 @@ from sb3_mapd.seps.callback import SePSCallback
 from sb3_mapd.zoo import MODEL_KEYS, ConfigError, RunConfig, build_run_config, config_path, read_hyperparams
 
 #: Keys of a spec that go to :class:`sb3_mapd.MADPSCallback`.
-CALLBACK_KEYS = ("epsilon", "epsilon2", "epsilon0", "every", "warmup", "backoff", "max_every", "unit", "rule")
+CALLBACK_KEYS = ("epsilon1", "epsilon2", "epsilon0", "every", "warmup", "backoff", "max_every", "unit", "rule")
 #: Keys of a spec that go to the callback's MAPD window.
 MAPD_KEYS = ("window", "n_samples")
 #: Keys of a spec that go to the callback's CVAE: ``cvae_<CVAEConfig field>``.

@@ -27,6 +27,7 @@ shared, deep independent, the paper's choice), ``"fps"`` (fully shared), ``"nps"
 from __future__ import annotations
 
 import json
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -74,10 +75,10 @@ class MADPSRecord:
 class MADPSCallback(BaseCallback):
     """Fuse and divide layer-group copies of a :class:`sb3_mapd.MultiAgentPPO` as policy distances cross thresholds.
 
-    :param epsilon: the shallow fusion threshold ``epsilon1`` (the paper's single hyperparameter).
-    :param epsilon2: shallow division threshold; default ``2 * epsilon``. Must be ``>= 2 * epsilon``: see
+    :param epsilon1: the shallow fusion threshold ε1 (the paper's single hyperparameter).
+    :param epsilon2: shallow division threshold; default ``2 * epsilon1``. Must be ``>= 2 * epsilon1``: see
         :class:`sb3_mapd.madps.SharingThresholds` for why the triangle inequality demands it.
-    :param epsilon0: deep fusion threshold; default ``epsilon`` with ``rule="layerwise"``, ``epsilon / 2`` (the
+    :param epsilon0: deep fusion threshold; default ``epsilon1`` with ``rule="layerwise"``, ``epsilon1 / 2`` (the
         paper's) with ``rule="paper"``.
     :param every: env steps between rounds (> 0).
     :param warmup: no round before this many env steps (>= 0): with ``init="same"`` every independent copy
@@ -96,7 +97,7 @@ class MADPSCallback(BaseCallback):
 
     def __init__(
         self,
-        epsilon: float = 0.5,
+        epsilon1: float = 0.5,
         epsilon2: float | None = None,
         epsilon0: float | None = None,
         every: int = DEFAULT_EVERY,
@@ -108,12 +109,16 @@ class MADPSCallback(BaseCallback):
         mapd: MAPDCallback | None = None,
         mapd_kwargs: dict[str, Any] | None = None,
         verbose: int = 0,
+        epsilon: float | None = None,
     ):
         super().__init__(verbose)
+        if epsilon is not None:
+            warnings.warn("MADPSCallback(epsilon=...) is now epsilon1=...", DeprecationWarning, stacklevel=2)
+            epsilon1 = epsilon
         self.rule = checked_rule(rule)
         if epsilon0 is None and rule == "layerwise":
-            epsilon0 = epsilon
-        self.thresholds = SharingThresholds(epsilon, epsilon2, epsilon0)
+            epsilon0 = epsilon1
+        self.thresholds = SharingThresholds(epsilon1, epsilon2, epsilon0)
         self.every = checked_int("every", every)
         self.warmup = checked_int("warmup", warmup, minimum=0)
         if isinstance(backoff, bool) or not isinstance(backoff, int | float) or not backoff >= 1 or backoff == float("inf"):
@@ -128,7 +133,7 @@ class MADPSCallback(BaseCallback):
             raise ValueError("pass either mapd= or mapd_kwargs=, not both")
         self._owns_mapd = mapd is None
         self._settings = {
-            "epsilon": self.thresholds.epsilon1,
+            "epsilon1": self.thresholds.epsilon1,
             "epsilon2": self.thresholds.epsilon2,
             "epsilon0": self.thresholds.epsilon0,
             "every": self.every,
