@@ -131,3 +131,13 @@ def test_compare_bad_arguments_exit_2_before_any_run(
     assert captured.err.startswith("sb3-mapd compare: error:") and captured.err.count("\n") == 1
     assert message in captured.err
     assert "comparing" not in captured.out and not (tmp_path / "out").exists()
+
+
+def test_a_comparison_with_other_methods_adds_to_the_scenario_table(tmp_path: Path):
+    from sb3_mapd.experiments import run_comparison
+
+    common = {"seeds": 1, "timesteps": 750, "jobs": 1, "eval_episodes": 1, "out": tmp_path / "out", "verbose": 0}
+    run_comparison("15a_3c", [TINY_METHODS[0]], runs_dir=tmp_path / "runs", **common)
+    run_comparison("15a_3c", [TINY_METHODS[1]], runs_dir=tmp_path / "runs", **common)
+    table = (tmp_path / "out" / "results.md").read_text()
+    assert f"| {TINY_METHODS[0]} |" in table and f"| {TINY_METHODS[1]} |" in table

@@ -115,7 +115,12 @@ def run_comparison(
                         flush=True,
                     )
     records.sort(key=lambda r: (methods.index(r["method"]), r["seed"]))
-    table = write_scenario_report(records, methods, scenario, out, focus)
+    # the report covers every run cached for the scenario, so an invocation with other methods adds to the table
+    cached = [r for r in load_records(out) if r.get("budget") == timesteps and (r["method"], r["seed"]) not in
+              {(x["method"], x["seed"]) for x in records}]  # fmt: skip
+    others = sorted({r["method"] for r in cached} - set(methods))
+    report = records + [r for r in cached if r["method"] in others]
+    table = write_scenario_report(report, methods + others, scenario, out, focus)
     if verbose:
         print(table)
     return records
