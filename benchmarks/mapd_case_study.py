@@ -156,7 +156,7 @@ def measure_all(model: MultiAgentPPO, scenario: str, seed: int, job: dict[str, A
     :return: statistics per kind, and the number of pooled observations
     """
     rollout = collect_observations(
-        model, scenario, steps=job["steps"], seed=seed + 20_000, n_envs=N_ENVS, info_key="landmark_distances"
+        model, scenario, steps=job["steps"], seed=seed + 20_000, n_envs=N_ENVS, customized="landmark_distances"
     )
     config = MAPDConfig()
     measured: dict[str, Any] = {}

@@ -111,7 +111,7 @@ position and the offsets to all three landmarks, but not its color or its index.
 
 `MultiAgentPPO` trains all 15 policies from one vectorised env: every env copy contributes one row per agent. The \
 hyperparameters are those of `zoo_configs/nps.yml` (the same file `python -m sb3_mapd train --algo nps` reads); \
-`init="same"` starts all networks from identical weights, so any distance that appears is learned."""
+`init="identical"` starts all networks from identical weights, so any distance that appears is learned."""
         ),
         new_code_cell(TRAIN_NPS),
         new_markdown_cell(
@@ -269,11 +269,11 @@ As in notebook 01: no parameter sharing, identical initial weights, the hyperpar
 ## The customized feature comes from the env's `infos`
 
 After every step `colored_spread_v0` reports, for every agent, `infos[agent]["landmark_distances"]`: its distance to \
-each of the 3 landmarks. `collect_observations(..., info_key="landmark_distances")` records that array after every \
+each of the 3 landmarks. `collect_observations(..., customized="landmark_distances")` records that array after every \
 step next to the observation before it, and keeps one entry of it:
 
 * `feature_index=0`: the distance to landmark No. 1, the same landmark for everyone;
-* `by_group=True`: the entry at the agent's own color, the distance to its own landmark.
+* `own_color=True`: the entry at the agent's own color, the distance to its own landmark.
 
 Pairs whose step ended the episode are left out (the next observation belongs to a new episode)."""
         ),
@@ -283,11 +283,11 @@ from sb3_mapd.mapd.standalone import collect_observations, measure_trained
 
 aspects = {
     "distance to landmark No. 1": {"feature_index": 0},
-    "distance to the own landmark": {"by_group": True},
+    "distance to the own landmark": {"own_color": True},
 }
 measurements = {}
 for name, selection in aspects.items():
-    rollout = collect_observations(model, SCENARIO, steps=100, n_envs=8, seed=1, info_key="landmark_distances", **selection)
+    rollout = collect_observations(model, SCENARIO, steps=100, n_envs=8, seed=1, customized="landmark_distances", **selection)
     measurements[name] = measure_trained(model, rollout, n_samples=1000)
     m = measurements[name]
     print(f"{name:30s} same color {m.same_group_mean:.4f}   different color {m.cross_group_mean:.4f}   ratio {m.ratio:.2f}")"""
@@ -339,7 +339,7 @@ own_landmark = MAPDCallback(
     window=100,
     n_samples=1000,
     customized="landmark_distances",
-    by_group=True,
+    own_color=True,
     prefix="mapd_own",
 )
 model.learn(2 * rollout_size, callback=own_landmark, reset_num_timesteps=False)
@@ -359,7 +359,7 @@ observable after each step (here an `infos` entry, in general any function `fn(i
 in their policies overall (the paper's first result, which we reproduce). The paper's second result, that agents \
 hardly differ in *heading for their own landmark*, did not show in our runs (see above).
 * From the command line: `python -m sb3_mapd measure MODEL.zip --customized landmark_distances --feature-index 0`, \
-or `--own-group` for the second aspect."""
+or `--own-color` for the second aspect."""
         ),
     ]
     return _notebook(cells)
@@ -504,7 +504,7 @@ One column per MADPS round. In the top two panels rows are agents and each color
 in the same color in a column share that copy after the round. White lines separate the agent colors of the task. \
 The bottom panel is the mean MAPD distance the round saw.
 
-What to look for: with `init="same"` all independent copies start identical, so a round on policies that have not \
+What to look for: with `init="identical"` all independent copies start identical, so a round on policies that have not \
 diverged yet sees small distances and fuses many agents; later, as the colors' policies drift apart, distances above \
 the division threshold split agents off again. Agents fused early keep training one copy and stay alike, so an early \
 fusion across colors can persist: this is why the zoo config waits before the first round. At the default budget \

@@ -103,7 +103,8 @@ class MultiAgentPPO(PPO):
     :param policy: ``"MultiAgentPolicy"`` (alias ``"MlpPolicy"``) or the class.
     :param env: a vec env from :func:`sb3_mapd.make_vec_env` (or any vec env with ``n_agents`` given).
     :param sharing: ``"nps" | "fps" | "fps_id" | "madps"`` or explicit ``{"shallow": [...], "deep": [...]}``.
-    :param init: ``"same"`` (independent copies start identical) or ``"different"``.
+    :param init: ``"identical"`` (independent copies start from identical weights; ``"same"`` is the earlier
+        spelling) or ``"different"``.
     :param n_agents: number of agents, only for a vec env that does not carry it.
     :param agent_ids: agent index of each slot, only with ``n_agents`` and a non-SuperSuit slot order.
     :param kwargs: every other ``PPO`` argument (``n_steps``, ``batch_size``, ``policy_kwargs``, ``seed``, ...).
@@ -121,7 +122,7 @@ class MultiAgentPPO(PPO):
         policy: str | type[MultiAgentPolicy] = "MultiAgentPolicy",
         env: VecEnv | None = None,
         sharing: SharingSpec = "nps",
-        init: str = "same",
+        init: str = "identical",
         n_agents: int | None = None,
         agent_ids: Any = None,
         **kwargs: Any,

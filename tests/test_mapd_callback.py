@@ -51,7 +51,7 @@ def trained(tmp_path_factory):
         n_samples=120,
         config=FAST,
         customized="landmark_distances",
-        by_group=True,
+        own_color=True,
         features_fn=lambda obs: model.policy.agent_features(obs),
         prefix="mapd_own",
     )
@@ -125,7 +125,7 @@ def test_info_feature_selects_entries():
     agents = np.array([0, 1, 2])
     np.testing.assert_array_equal(InfoFeature("landmark_distances").read(infos, agents), [[1, 2], [2, 3], [3, 4]])
     np.testing.assert_array_equal(InfoFeature("landmark_distances", feature_index=0).read(infos, agents), [[1], [2], [3]])
-    np.testing.assert_array_equal(InfoFeature("landmark_distances", by_group=True).read(infos, agents), [[1], [3], [4]])
+    np.testing.assert_array_equal(InfoFeature("landmark_distances", own_color=True).read(infos, agents), [[1], [3], [4]])
     own = InfoFeature(lambda info, agent: info["landmark_distances"][info["group"]] * 10 + agent)
     np.testing.assert_array_equal(own.read(infos, agents), [[10], [31], [42]])
     with pytest.raises(ValueError, match="'speed' is not in the infos of slot 0"):
@@ -159,7 +159,7 @@ def test_callback_separates_two_groups_of_policies():
         ({"config": "fast"}, "config='fast': expected a MAPDConfig"),
         ({"customized": 5}, "customized=5"),
         ({"feature_index": 0}, "need customized="),
-        ({"customized": "landmark_distances", "feature_index": 0, "by_group": True}, "pass one of them"),
+        ({"customized": "landmark_distances", "feature_index": 0, "own_color": True}, "pass one of them"),
         ({"customized": "landmark_distances", "feature_index": -1}, "feature_index=-1"),
         ({"features_fn": 3}, "features_fn=3"),
         ({"groups": [0.5, 1.0]}, "groups="),
@@ -199,7 +199,7 @@ class _OneAgentEnv(gym.Env):
 
 def test_standalone_measures_a_list_of_sb3_models():
     models = [PPO("MlpPolicy", DummyVecEnv([lambda: _OneAgentEnv(8)]), seed=i, n_steps=16, batch_size=16) for i in range(6)]
-    rollout = collect_observations(models, SCENARIO, steps=10, seed=0, n_envs=2, info_key="landmark_distances")
+    rollout = collect_observations(models, SCENARIO, steps=10, seed=0, n_envs=2, customized="landmark_distances")
     assert rollout.obs.shape == (10, 12, 8) and rollout.custom.shape == (10, 12, 2)
     measurement = measure_trained(models, rollout, config=FAST, n_samples=100)
     assert measurement.result.matrix.shape == (6, 6)

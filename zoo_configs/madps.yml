@@ -1,4 +1,4 @@
-# MADPS: one setting for every scenario. Training starts from independent copies (start sharing `nps`, init `same`);
+# MADPS: one setting for every scenario. Training starts from independent copies (start sharing `nps`, init `identical`);
 # after a warmup of 25,000 env steps and then every 12,500 env steps (agent-steps per agent: the same experience per
 # agent whatever the number of agents; 375k / 187.5k agent-steps with 15 agents, 750k / 375k with 30), a round
 # measures MAPD on the last 100 env steps of every slot (1000 pooled observations, the paper's CVAE trained for a
@@ -18,7 +18,7 @@ default: &default
   gae_lambda: 0.95
   ent_coef: 0.01
   clip_range: 0.2
-  init: same
+  init: identical
   sharing: nps  # the start of MADPS: independent copies
   callback:
     - sb3_mapd.MADPSCallback:

@@ -12,7 +12,7 @@ default: &default
   gae_lambda: 0.95
   ent_coef: 0.01
   clip_range: 0.2
-  init: same
+  init: identical
   policy_kwargs: "dict(shallow_arch=[64, 64], deep_arch=[64], critic_arch=[64, 64])"
 
 15a_3c: *default

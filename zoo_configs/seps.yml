@@ -14,7 +14,7 @@ default: &default
   gae_lambda: 0.95
   ent_coef: 0.01
   clip_range: 0.2
-  init: same
+  init: identical
   sharing: fps  # the start: one copy, replaced by the SePS clusters before the first update
   callback:
     - sb3_mapd.SePSCallback:

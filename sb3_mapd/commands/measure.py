@@ -35,7 +35,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", default="distances.png", help="heatmap PNG; the other outputs are written next to it")
     parser.add_argument("--customized", default=None, metavar="INFOS_KEY", help="customized MAPD on this infos key")
     parser.add_argument("--feature-index", type=int, nargs="+", default=None, help="entries of the customized feature")
-    parser.add_argument("--own-group", action="store_true", help="customized entry at each agent's group (own landmark)")
+    parser.add_argument("--own-color", action="store_true", help="customized entry at each agent's group (own landmark)")
     parser.add_argument("--n-samples", type=int, default=None, help="pooled observations to use (default: all)")
     parser.add_argument("--deterministic", action="store_true", help="act greedily while collecting")
     parser.add_argument("--seed", type=int, default=0)
@@ -87,10 +87,10 @@ def _check_args(args: argparse.Namespace) -> None:
         raise ConfigError(f"--seed={args.seed}: expected a non-negative integer")
     if args.n_samples is not None and args.n_samples <= 0:
         raise ConfigError(f"--n-samples={args.n_samples}: expected a positive integer")
-    if args.customized is None and (args.feature_index is not None or args.own_group):
-        raise ConfigError("--feature-index / --own-group select entries of a customized feature: pass --customized")
-    if args.feature_index is not None and args.own_group:
-        raise ConfigError("--feature-index and --own-group both select entries: pass one of them")
+    if args.customized is None and (args.feature_index is not None or args.own_color):
+        raise ConfigError("--feature-index / --own-color select entries of a customized feature: pass --customized")
+    if args.feature_index is not None and args.own_color:
+        raise ConfigError("--feature-index and --own-color both select entries: pass one of them")
     if Path(args.out).suffix.lower() != ".png":
         raise ConfigError(f"--out={args.out!r}: expected a .png path")
     writable_folder(Path(args.out).parent, "--out folder")
@@ -107,9 +107,9 @@ def run(args: argparse.Namespace) -> int:
             steps=args.steps,
             seed=args.seed,
             n_envs=args.n_envs,
-            info_key=args.customized,
+            customized=args.customized,
             feature_index=args.feature_index,
-            by_group=args.own_group,
+            own_color=args.own_color,
             deterministic=args.deterministic,
         )
         if rollout.obs.shape[-1] != int(np.prod(model.observation_space.shape)):

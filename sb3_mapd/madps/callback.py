@@ -81,7 +81,7 @@ class MADPSCallback(BaseCallback):
     :param epsilon0: deep fusion threshold; default ``epsilon1`` with ``rule="layerwise"``, ``epsilon1 / 2`` (the
         paper's) with ``rule="paper"``.
     :param every: env steps between rounds (> 0).
-    :param warmup: no round before this many env steps (>= 0): with ``init="same"`` every independent copy
+    :param warmup: no round before this many env steps (>= 0): with ``init="identical"`` every independent copy
         starts identical (distance 0), so a round before the policies have diverged fuses them all.
     :param backoff: factor (>= 1) by which the interval grows after a round without change; 1 keeps it fixed.
     :param max_every: largest interval reached by backing off (>= ``every``); ``None`` means ``8 * every``.

@@ -115,7 +115,7 @@ class MAPDCallback(BaseCallback):
     :param customized: ``None`` for normal MAPD, an ``infos`` key (e.g. ``"landmark_distances"``) or a function
         ``fn(info_of_slot, agent) -> array`` for customized MAPD with ``c^{t+1}`` as the decoder target
     :param feature_index: entries of the ``infos`` array to keep (e.g. ``0`` for the distance to landmark 0)
-    :param by_group: keep the entry at each slot's group instead (e.g. the distance to the agent's own landmark)
+    :param own_color: keep the entry at each slot's color instead (e.g. the distance to the agent's own landmark)
     :param features_fn: policy features of every agent on observations, ``fn(obs [M, D]) -> [N, M, P]``; defaults
         to ``model.policy.agent_features``
     :param groups: group of each agent ``[N]`` for the same/cross-group means; read from the env's
@@ -136,7 +136,7 @@ class MAPDCallback(BaseCallback):
         config: MAPDConfig | None = None,
         customized: str | FeatureFn | None = None,
         feature_index: int | Sequence[int] | None = None,
-        by_group: bool = False,
+        own_color: bool = False,
         features_fn: FeaturesFn | None = None,
         groups: Sequence[int] | np.ndarray | None = None,
         log_pairs: bool = False,
@@ -158,9 +158,9 @@ class MAPDCallback(BaseCallback):
         if config is not None and not isinstance(config, MAPDConfig):
             raise ValueError(f"config={config!r}: expected a MAPDConfig, a mapping of its fields, or None")
         self.config = config or MAPDConfig()
-        if customized is None and (feature_index is not None or by_group):
-            raise ValueError(f"feature_index={feature_index!r} / by_group={by_group!r} need customized= (an infos key)")
-        self.feature = None if customized is None else InfoFeature(customized, feature_index, by_group)
+        if customized is None and (feature_index is not None or own_color):
+            raise ValueError(f"feature_index={feature_index!r} / own_color={own_color!r} need customized= (an infos key)")
+        self.feature = None if customized is None else InfoFeature(customized, feature_index, own_color)
         if features_fn is not None and not callable(features_fn):
             raise ValueError(f"features_fn={features_fn!r}: expected a function obs [M, D] -> features [N, M, P]")
         self.features_fn = features_fn

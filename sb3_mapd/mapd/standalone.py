@@ -3,7 +3,7 @@
 Works for a :class:`~sb3_mapd.MultiAgentPPO` (any sharing scheme) and for a list of separately trained
 single-agent SB3 models, one per agent, acting in the slots of their agent::
 
-    rollout = collect_observations(model, "15a_3c", steps=100, seed=0, info_key="landmark_distances")
+    rollout = collect_observations(model, "15a_3c", steps=100, seed=0, customized="landmark_distances")
     measurement = measure_trained(model, rollout)
     measurement.result.matrix             # [N, N]
     measurement.same_group_mean, measurement.cross_group_mean
@@ -114,9 +114,9 @@ def collect_observations(
     steps: int = 100,
     seed: int = 0,
     n_envs: int = 8,
-    info_key: str | FeatureFn | None = None,
+    customized: str | FeatureFn | None = None,
     feature_index: int | Sequence[int] | None = None,
-    by_group: bool = False,
+    own_color: bool = False,
     deterministic: bool = False,
     **env_kwargs: Any,
 ) -> Rollout:
@@ -127,9 +127,9 @@ def collect_observations(
     :param steps: env steps to run (> 0); the rollout holds ``steps × n_envs × N`` observations
     :param seed: seed of the env copies
     :param n_envs: env copies
-    :param info_key: also record a customized feature: an ``infos`` key or ``fn(info, agent) -> array``
+    :param customized: also record a customized feature: an ``infos`` key or ``fn(info, agent) -> array``
     :param feature_index: entries of the ``infos`` array to keep
-    :param by_group: keep the entry at each agent's group (e.g. the distance to its own landmark)
+    :param own_color: keep the entry at each agent's color (e.g. the distance to its own landmark)
     :param deterministic: act greedily instead of sampling
     :param env_kwargs: passed to the env (e.g. ``continuous_actions=True``)
     :return: the rollout
@@ -137,9 +137,9 @@ def collect_observations(
     """
     if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps <= 0:
         raise ValueError(f"steps={steps!r}: expected a positive integer")
-    if info_key is None and (feature_index is not None or by_group):
-        raise ValueError("feature_index / by_group select entries of a customized feature: pass info_key")
-    feature = None if info_key is None else InfoFeature(info_key, feature_index, by_group)
+    if customized is None and (feature_index is not None or own_color):
+        raise ValueError("feature_index / own_color select entries of a customized feature: pass customized")
+    feature = None if customized is None else InfoFeature(customized, feature_index, own_color)
     n_agents = _n_agents(model)
     venv = make_vec_env(env_name, n_envs=n_envs, seed=seed, monitor=False, **env_kwargs)
     try:

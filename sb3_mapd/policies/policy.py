@@ -25,7 +25,9 @@ from sb3_mapd.policies.sharing import GROUP_NAMES, LayerGroup, ParameterSharing,
 from sb3_mapd.validation import checked_int
 
 SHARING_MODES = ("nps", "fps", "fps_id", "madps")
-INIT_MODES = ("same", "different")
+INIT_MODES = ("identical", "different")
+#: Earlier spellings of the init modes, still accepted (saved models and configs).
+INIT_ALIASES = {"same": "identical"}
 CRITIC_FOLLOWS = ("deep", "shallow", None)
 
 SharingSpec = str | Mapping[str, Sequence[int] | np.ndarray]
@@ -70,8 +72,8 @@ class MultiAgentPolicy(ActorCriticPolicy):
     :param n_agents: number of agents ``N``.
     :param sharing: ``"nps" | "fps" | "fps_id" | "madps"`` or explicit assignment arrays (see
         :func:`initial_assignments`).
-    :param init: ``"same"``: all copies of a group start from identical weights (the paper's case study);
-        ``"different"``: each copy is initialised independently.
+    :param init: ``"identical"``: all copies of a group start from identical weights (the paper's case study;
+        ``"same"`` is the earlier spelling); ``"different"``: each copy is initialised independently.
     :param one_hot_id: append a one-hot agent id to the observation (default: only for ``"fps_id"``).
     :param shallow_arch: hidden widths of the shallow group (obs -> ...).
     :param deep_arch: hidden widths of the deep group before the action head.
@@ -91,7 +93,7 @@ class MultiAgentPolicy(ActorCriticPolicy):
         lr_schedule: Schedule,
         n_agents: int = 1,
         sharing: SharingSpec = "nps",
-        init: str = "same",
+        init: str = "identical",
         one_hot_id: bool | None = None,
         shallow_arch: Sequence[int] = (64, 64),
         deep_arch: Sequence[int] = (64,),
@@ -115,6 +117,7 @@ class MultiAgentPolicy(ActorCriticPolicy):
             raise ValueError("use_sde=True is not supported by MultiAgentPolicy: expected use_sde=False")
         if net_arch is not None:
             raise ValueError(f"net_arch={net_arch!r} is not used: set shallow_arch, deep_arch and critic_arch instead")
+        init = INIT_ALIASES.get(init, init) if isinstance(init, str) else init
         if init not in INIT_MODES:
             raise ValueError(f"init={init!r}: expected one of {list(INIT_MODES)}")
         if critic_follows not in CRITIC_FOLLOWS:
@@ -180,7 +183,7 @@ class MultiAgentPolicy(ActorCriticPolicy):
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
 
     def _initialise_weights(self) -> None:
-        same = self.init == "same"
+        same = self.init == "identical"
         hidden_gain = math.sqrt(2) if self.ortho_init else 1.0
         for group in self.groups.values():
             for module in group.modules():
