@@ -9,15 +9,17 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from matplotlib import colormaps
 from matplotlib.axes import Axes
+from matplotlib.colors import to_hex
 from matplotlib.figure import Figure
 from scipy.cluster.hierarchy import dendrogram, fcluster, leaves_list, linkage
 from scipy.spatial.distance import squareform
 
 from sb3_mapd.relabel import relabel_by_first_appearance
 
-#: Colors of agent groups (tab10).
-GROUP_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf")
+#: Colors of agent groups: matplotlib's tab10.
+GROUP_COLORS = tuple(to_hex(color) for color in colormaps["tab10"].colors)
 
 
 def _square(matrix: np.ndarray | Sequence[Sequence[float]]) -> np.ndarray:

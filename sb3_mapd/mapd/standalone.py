@@ -32,6 +32,7 @@ from sb3_mapd.mapd.policy_features import own_agent_features, sb3_models_feature
 from sb3_mapd.mapd.tensors import as_tensor
 from sb3_mapd.mapd.window import Window, measure_window
 from sb3_mapd.ppo import MultiAgentPPO
+from sb3_mapd.validation import checked_int
 
 Models = MultiAgentPPO | Sequence[BaseAlgorithm]
 
@@ -135,8 +136,8 @@ def collect_observations(
     :return: the rollout
     :raises ValueError: on ``steps <= 0`` or an env whose agent count differs from the model's
     """
-    if isinstance(steps, bool) or not isinstance(steps, int | np.integer) or steps <= 0:
-        raise ValueError(f"steps={steps!r}: expected a positive integer")
+    steps = checked_int("steps", steps)
+    n_envs = checked_int("n_envs", n_envs)
     if customized is None and (feature_index is not None or own_color):
         raise ValueError("feature_index / own_color select entries of a customized feature: pass customized")
     feature = None if customized is None else InfoFeature(customized, feature_index, own_color)
