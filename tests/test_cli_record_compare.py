@@ -141,3 +141,29 @@ def test_a_comparison_with_other_methods_adds_to_the_scenario_table(tmp_path: Pa
     run_comparison("15a_3c", [TINY_METHODS[1]], runs_dir=tmp_path / "runs", **common)
     table = (tmp_path / "out" / "results.md").read_text()
     assert f"| {TINY_METHODS[0]} |" in table and f"| {TINY_METHODS[1]} |" in table
+
+
+def test_marl_eval_json_has_the_documented_layout(tmp_path: Path):
+    """The layout marl-eval reads: env -> task -> algorithm -> run -> step_k {step_count, metric: [...]}, with the
+    same steps in every run and a final ``absolute_metrics`` entry."""
+    import json
+
+    from sb3_mapd.experiments import load_records
+    from sb3_mapd.experiments.marl_eval import to_marl_eval
+
+    records = load_records(Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "sharing" / "15a_3c")
+    assert records, "the committed 15a_3c comparison is missing"
+    data = json.loads(json.dumps(to_marl_eval({"15a_3c": records})))
+    (environment,) = data
+    tasks = data[environment]
+    algorithms = tasks["15a_3c"]
+    assert {"nps", "fps", "fps_id", "seps", "madps"} <= set(algorithms)
+    step_keys = None
+    for runs in algorithms.values():
+        for run in runs.values():
+            keys = list(run)
+            assert keys[-1] == "absolute_metrics" and len(run["absolute_metrics"]["return"]) == 32
+            assert step_keys in (None, keys)  # every run logs the same steps
+            step_keys = keys
+            steps = [run[k]["step_count"] for k in keys[:-1]]
+            assert steps == sorted(steps) and all(len(run[k]["return"]) == 1 for k in keys[:-1])

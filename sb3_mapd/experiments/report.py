@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from sb3_mapd.experiments.marl_eval import write_marl_eval
 from sb3_mapd.experiments.specs import method_slug
 from sb3_mapd.experiments.stats import (
     bootstrap_curve,
@@ -170,6 +171,7 @@ def write_scenario_report(
         "improvement with 95% stratified-bootstrap intervals (rliable); ± = 95% t-interval over seeds.\n\n"
     )
     (out / "results.md").write_text(header + table)
+    write_marl_eval({scenario: records}, out / "marl_eval.json")
     (out / "results.json").write_text(json.dumps({"scenario": scenario, "methods": list(methods), "rows": rows}, indent=1))
     return header + table
 
@@ -250,5 +252,6 @@ def write_summary(
         figure.savefig(out / "performance_profiles.png", dpi=100)
         plt.close(figure)
     (out / "summary.md").write_text(markdown)
+    write_marl_eval(records_by_scenario, out / "marl_eval.json")
     (out / "summary.json").write_text(json.dumps(payload, indent=1))
     return markdown
