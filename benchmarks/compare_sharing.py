@@ -34,6 +34,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="benchmarks/results/sharing")
     parser.add_argument("--runs", default="runs/compare_sharing", help="models and raw per-run files (git-ignored)")
     parser.add_argument("--rerun", action="store_true", help="ignore cached runs")
+    parser.add_argument("--backend", default="local", choices=["local", "ray"], help="where runs execute")
+    parser.add_argument("--address", default=None, help="with --backend ray: the cluster to join ('auto')")
     parser.add_argument("--summary", action="store_true", help="only write the cross-scenario summary from cached runs")
     args = parser.parse_args(argv)
     out = Path(args.out)
@@ -50,6 +52,8 @@ def main(argv: list[str] | None = None) -> int:
                 out=out / scenario,
                 runs_dir=args.runs,
                 rerun=args.rerun,
+                backend=args.backend,
+                address=args.address,
             )
     records = {s: [r for r in load_records(out / s) if r["method"] in args.methods] for s in args.scenarios}
     print(write_summary(records, args.methods, out))

@@ -37,6 +37,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", default=None, help="tables, figures and the run cache (default runs/compare/<env>)")
     parser.add_argument("--runs", default="runs/compare/models", help="models and raw per-run files")
     parser.add_argument("--rerun", action="store_true", help="run again what the cache under --out already holds")
+    parser.add_argument("--backend", default="local", choices=["local", "ray"], help="where runs execute (default local)")
+    parser.add_argument("--address", default=None, help="with --backend ray: the cluster to join ('auto': a running one)")
     parser.set_defaults(run=run)
 
 
@@ -74,6 +76,8 @@ def run(args: argparse.Namespace) -> int:
         out=args.out,
         runs_dir=args.runs,
         rerun=args.rerun,
+        backend=args.backend,
+        address=args.address,
     )
     print(f"results in {args.out}: results.md, results.json, learning_curves.png, curves/, runs/")
     return 0

@@ -9,7 +9,7 @@ arguments, it runs only what is missing.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
 from pathlib import Path
@@ -19,8 +19,13 @@ from sb3_mapd.envs.scenarios import parse_scenario
 from sb3_mapd.experiments.report import write_scenario_report
 from sb3_mapd.experiments.runs import RunCache, run_one
 from sb3_mapd.experiments.specs import build_config, parse_method
-from sb3_mapd.validation import checked_int
+from sb3_mapd.validation import checked_choice, checked_int
 from sb3_mapd.zoo import ConfigError
+
+#: Where the runs of a comparison execute.
+BACKENDS = ("local", "ray")
+#: Retries of a Ray task whose worker died (a cancelled or preempted run starts again; records are stored once).
+RAY_RETRIES = 2
 
 #: Methods of the paper's comparison (§6).
 DEFAULT_METHODS = ("nps", "fps", "fps_id", "seps", "madps")
@@ -60,6 +65,8 @@ def run_comparison(
     rerun: bool = False,
     focus: str | None = None,
     verbose: int = 1,
+    backend: str = "local",
+    address: str | None = None,
 ) -> list[dict[str, Any]]:
     """Train (or read from the cache) every (method, seed) run and write the scenario report.
 
@@ -75,6 +82,10 @@ def run_comparison(
     :param rerun: ignore cached records and run everything again.
     :param focus: the method whose probability of improvement is reported (default: the first MADPS spec).
     :param verbose: 1 prints a line per finished run and the table.
+    :param backend: ``"local"`` (a process pool of ``jobs`` processes) or ``"ray"`` (one Ray task per run with one CPU;
+        needs ``pip install 'sb3_mapd[ray]'``). Both store the same records and write the same report.
+    :param address: with ``backend="ray"``: the cluster to join (``"auto"`` for a running one); ``None`` starts a local
+        Ray with ``jobs`` CPUs.
     :return: the run records, in method then seed order.
     """
     seeds = checked_int("seeds", seeds)
@@ -84,6 +95,7 @@ def run_comparison(
     if timesteps is not None:
         timesteps = checked_int("timesteps", timesteps)
     methods = list(methods)
+    checked_choice("backend", backend, BACKENDS)
     check_comparison(scenario, methods, timesteps)
     out = Path(out) if out is not None else Path("runs") / "compare" / scenario
     cache = RunCache(out / "runs")
@@ -98,22 +110,17 @@ def run_comparison(
                 todo.append((method, seed))
     if verbose and records:
         print(f"{len(records)} runs read from {cache.folder}, {len(todo)} to run", flush=True)
-    if todo:
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
-            futures = {
-                pool.submit(run_one, method, scenario, seed, timesteps, eval_episodes, str(runs_dir)): (method, seed)
-                for method, seed in todo
-            }
-            for future in as_completed(futures):
-                record = future.result()
-                cache.put(record)
-                records.append(record)
-                if verbose:
-                    print(
-                        f"done {record['method']} s{record['seed']}: eval {record['eval_mean_return']:.2f}, "
-                        f"{record['agent_steps_per_cpu_second']:.0f} agent-steps per CPU-s, copies {record['copies']}",
-                        flush=True,
-                    )
+    arguments = [(method, scenario, seed, timesteps, eval_episodes, str(runs_dir)) for method, seed in todo]
+    finished = _run_on_ray(arguments, jobs, address) if backend == "ray" else _run_locally(arguments, jobs)
+    for record in finished:
+        cache.put(record)
+        records.append(record)
+        if verbose:
+            print(
+                f"done {record['method']} s{record['seed']}: eval {record['eval_mean_return']:.2f}, "
+                f"{record['agent_steps_per_cpu_second']:.0f} agent-steps per CPU-s, copies {record['copies']}",
+                flush=True,
+            )
     records.sort(key=lambda r: (methods.index(r["method"]), r["seed"]))
     # the report covers every run cached for the scenario, so an invocation with other methods adds to the table
     cached = [r for r in load_records(out) if r.get("budget") == timesteps and (r["method"], r["seed"]) not in
@@ -124,6 +131,38 @@ def run_comparison(
     if verbose:
         print(table)
     return records
+
+
+def _run_locally(arguments: list[tuple], jobs: int) -> Iterator[dict[str, Any]]:
+    """Run records as they finish, from a pool of spawned processes."""
+    if not arguments:
+        return
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
+        for future in as_completed([pool.submit(run_one, *args) for args in arguments]):
+            yield future.result()
+
+
+def _run_on_ray(arguments: list[tuple], jobs: int, address: str | None) -> Iterator[dict[str, Any]]:
+    """Run records as they finish, one Ray task (one CPU) per run; a task whose worker dies is retried."""
+    if not arguments:
+        return
+    try:
+        import ray
+    except ImportError:
+        raise ConfigError("the ray backend needs Ray: pip install 'sb3_mapd[ray]'") from None
+    started = not ray.is_initialized()
+    if started:
+        local = {"num_cpus": jobs, "object_store_memory": 200 * 2**20} if address is None else {}
+        ray.init(address=address, include_dashboard=False, log_to_driver=False, **local)
+    try:
+        task = ray.remote(num_cpus=1, max_retries=RAY_RETRIES)(run_one)
+        pending = [task.remote(*args) for args in arguments]
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(done[0])
+    finally:
+        if started:
+            ray.shutdown()
 
 
 def load_records(out: str | Path) -> list[dict[str, Any]]:
