@@ -167,3 +167,16 @@ def test_marl_eval_json_has_the_documented_layout(tmp_path: Path):
             step_keys = keys
             steps = [run[k]["step_count"] for k in keys[:-1]]
             assert steps == sorted(steps) and all(len(run[k]["return"]) == 1 for k in keys[:-1])
+
+
+def test_the_summary_aggregates_scenarios_with_different_numbers_of_seeds(tmp_path: Path):
+    import json
+
+    from sb3_mapd.experiments import load_records, write_summary
+
+    root = Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "sharing"
+    records = {s: load_records(root / s) for s in ("15a_3c", "30a_5c_super")}  # 5 and 3 seeds
+    write_summary(records, ["nps", "fps", "seps", "madps"], tmp_path)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["aggregate_runs_per_scenario"] == 3 and set(summary["aggregate_iqm"]) == {"nps", "fps", "seps", "madps"}
+    assert (tmp_path / "performance_profiles.png").is_file() and (tmp_path / "marl_eval.json").is_file()

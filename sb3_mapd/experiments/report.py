@@ -34,6 +34,12 @@ def _scores(records: Sequence[dict[str, Any]], method: str) -> np.ndarray:
     return np.asarray([[r["eval_mean_return"]] for r in records if r["method"] == method], dtype=np.float64)
 
 
+def _seed_sorted_scores(records: Sequence[dict[str, Any]], method: str) -> np.ndarray:
+    """Final evaluation returns of a method's runs in seed order ``[runs, 1]``."""
+    runs = sorted((r for r in records if r["method"] == method), key=lambda r: r["seed"])
+    return np.asarray([[r["eval_mean_return"]] for r in runs], dtype=np.float64)
+
+
 def _focus(methods: Sequence[str], focus: str | None) -> str | None:
     if focus is not None:
         return focus
@@ -219,13 +225,21 @@ def write_summary(
     ]
     payload: dict[str, Any] = {"iqm": {s: {m: list(v) for m, v in d.items()} for s, d in per_scenario.items()}}
     if complete:
-        raw = {m: np.concatenate([_scores(records_by_scenario[s], m) for s in complete], axis=1) for m in methods}  # [R, T]
+        # rliable's stratified bootstrap takes [runs, tasks]: every scenario contributes its first R seeds, R the
+        # smallest number of runs of a scenario
+        runs = min(len(_scores(records_by_scenario[s], methods[0])) for s in complete)
+        raw = {
+            m: np.concatenate([_seed_sorted_scores(records_by_scenario[s], m)[:runs] for s in complete], axis=1)
+            for m in methods
+        }  # [R, T]
+        payload["aggregate_runs_per_scenario"] = runs
         scores = normalise(raw)
         aggregate = iqm_with_ci(scores)
         payload["aggregate_scenarios"] = complete
         payload["aggregate_iqm"] = {m: list(v) for m, v in aggregate.items()}
         markdown += (
-            f"\nAcross {', '.join(complete)} (scores normalised per scenario, 0 = worst method mean, 1 = best):\n\n"
+            f"\nAcross {', '.join(complete)} (scores normalised per scenario, 0 = worst method mean, 1 = best; the first "
+            f"{runs} seeds of each scenario):\n\n"
             f"| method | normalised IQM [95% CI] | P({focus} > method) [95% CI] |\n|---|---:|---:|\n"
         )
         payload["improvement"] = {}
