@@ -48,36 +48,15 @@ def run_one(mode: str, seed: int, scenario: str, timesteps: int, eval_episodes: 
     import torch as th
 
     th.set_num_threads(1)
-    from stable_baselines3.common.callbacks import BaseCallback
-
     from sb3_mapd import MultiAgentPPO, make_vec_env
     from sb3_mapd.evaluation import evaluate_multi_agent
+    from sb3_mapd.experiments.runs import ReturnMonitor
     from sb3_mapd.zoo import build_run_config
-
-    class EpisodeCurve(BaseCallback):
-        """Mean per-agent episode return of the episodes that ended during each rollout (``VecMonitor`` infos)."""
-
-        def __init__(self) -> None:
-            super().__init__()
-            self.returns: list[float] = []
-            self.curve: list[tuple[int, float, int]] = []
-
-        def _on_step(self) -> bool:
-            for info in self.locals["infos"]:
-                episode = info.get("episode")
-                if episode is not None:
-                    self.returns.append(float(episode["r"]))
-            return True
-
-        def _on_rollout_end(self) -> None:
-            if self.returns:
-                self.curve.append((self.num_timesteps, float(np.mean(self.returns)), len(self.returns)))
-                self.returns = []
 
     config = build_run_config(mode, scenario)
     env = make_vec_env(scenario, n_envs=config.n_envs, seed=seed, **config.env_kwargs)
     model = MultiAgentPPO(config.policy, env, seed=seed, **config.model_kwargs)
-    callback = EpisodeCurve()
+    callback = ReturnMonitor()
     start = time.perf_counter()
     model.learn(timesteps, callback=callback)
     train_seconds = time.perf_counter() - start
@@ -90,7 +69,7 @@ def run_one(mode: str, seed: int, scenario: str, timesteps: int, eval_episodes: 
         "timesteps": int(model.num_timesteps),
         "train_seconds": train_seconds,
         "agent_steps_per_second": model.num_timesteps / train_seconds,
-        "curve": callback.curve,
+        "curve": [(steps, mean, episodes) for steps, _, mean, episodes in callback.rows],
         "eval_mean": evaluation.mean,
         "eval_std_over_episodes": evaluation.std,
         "eval_episodes": int(evaluation.episode_returns.shape[0]),
