@@ -20,7 +20,6 @@ import argparse
 import json
 import os
 import platform
-import subprocess
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
@@ -29,20 +28,10 @@ from typing import Any
 
 import numpy as np
 
+from sb3_mapd.experiments.runs import code_commit
+from sb3_mapd.mapd.callback import group_pair_statistics
+
 SCENARIOS = ("15a_3c", "15a_3c_shuffle", "30a_3c", "30a_5c", "30a_5c_super", "30a_3c_shuffle", "60a_4c")
-
-
-def pair_summary(matrix: np.ndarray, groups: np.ndarray) -> dict[str, float]:
-    """Same-color mean / max and cross-color min / mean of a distance matrix ``[N, N]``."""
-    same = groups[:, None] == groups[None, :]  # [N, N]
-    off = ~np.eye(len(groups), dtype=bool)  # [N, N]
-    within, across = matrix[same & off], matrix[~same]
-    return {
-        "same_mean": float(within.mean()),
-        "same_max": float(within.max()),
-        "cross_min": float(across.min()),
-        "cross_mean": float(across.mean()),
-    }
 
 
 def run_scenario(scenario: str, every: int, until: int, window: int, n_samples: int, seed: int) -> dict[str, Any]:
@@ -78,7 +67,7 @@ def run_scenario(scenario: str, every: int, until: int, window: int, n_samples: 
                     "env_steps": record.timestep // n_agents,
                     "agent_steps": record.timestep,
                     "seconds": record.seconds,
-                    **pair_summary(record.matrix, groups),
+                    **group_pair_statistics(record.matrix, groups),
                 }
             )
     return {
@@ -128,8 +117,7 @@ def main(argv: list[str] | None = None) -> int:
         }
         for future in as_completed(futures):
             result = future.result()
-            commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=False).stdout.strip()
-            result.update(commit=commit, date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), nproc=os.cpu_count())
+            result.update(commit=code_commit(), date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), nproc=os.cpu_count())
             result["python"] = platform.python_version()
             (out / f"{result['scenario']}_s{args.seed}.json").write_text(json.dumps(result, indent=1))
             print(f"done {result['scenario']} in {result['train_seconds']:.0f} s", flush=True)

@@ -109,7 +109,9 @@ def main(argv: list[str] | None = None) -> int:
         print(rows[-1], flush=True)
     ns = [r["n_agents"] for r in rows]
     exponents = {part: power_law(ns, [r[part] for r in rows]) for part in ("mapd_seconds", "cvae_seconds", "distance_seconds")}
-    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=False).stdout.strip()
+    from sb3_mapd.experiments.runs import code_commit
+
+    commit = code_commit()
     payload = {
         "command": "python benchmarks/mapd_scaling.py " + " ".join(sys.argv[1:]),
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),

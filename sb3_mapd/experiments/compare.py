@@ -123,8 +123,8 @@ def run_comparison(
             )
     records.sort(key=lambda r: (methods.index(r["method"]), r["seed"]))
     # the report covers every run cached for the scenario, so an invocation with other methods adds to the table
-    cached = [r for r in load_records(out) if r.get("budget") == timesteps and (r["method"], r["seed"]) not in
-              {(x["method"], x["seed"]) for x in records}]  # fmt: skip
+    have = {(r["method"], r["seed"]) for r in records}
+    cached = [r for r in load_records(out) if r.get("budget") == timesteps and (r["method"], r["seed"]) not in have]
     others = sorted({r["method"] for r in cached} - set(methods))
     report = records + [r for r in cached if r["method"] in others]
     table = write_scenario_report(report, methods + others, scenario, out, focus)

@@ -21,6 +21,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_mapd.experiments.specs import build_config, method_slug, parse_method
+from sb3_mapd.mapd.callback import group_pair_statistics
 
 #: Decimals kept of the distance matrices in a run record.
 MATRIX_DECIMALS = 4
@@ -71,25 +72,6 @@ def code_commit() -> str | None:
     except (OSError, subprocess.CalledProcessError):
         return None
     return commit.stdout.strip() + ("+dirty" if status.stdout.strip() else "")
-
-
-def _group_pairs(matrix: np.ndarray, groups: np.ndarray | None) -> dict[str, float | None]:
-    """Same-color mean / max and cross-color min / mean of a matrix ``[N, N]`` (``None`` without colors)."""
-    if groups is None:
-        return {"same_mean": None, "same_max": None, "cross_min": None, "cross_mean": None}
-    same = groups[:, None] == groups[None, :]  # [N, N]
-    off = ~np.eye(len(groups), dtype=bool)  # [N, N]
-    within, across = matrix[same & off], matrix[~same]
-    return {
-        "same_mean": float(within.mean()) if within.size else None,
-        "same_max": float(within.max()) if within.size else None,
-        "cross_min": float(across.min()) if across.size else None,
-        "cross_mean": float(across.mean()) if across.size else None,
-    }
-
-
-def _plain(value: Any) -> Any:
-    return value.item() if isinstance(value, np.generic) else value
 
 
 def run_one(spec: str, scenario: str, seed: int, timesteps: int | None, eval_episodes: int, runs_dir: str) -> dict[str, Any]:
@@ -174,10 +156,10 @@ def run_one(spec: str, scenario: str, seed: int, timesteps: int | None, eval_epi
                     "timestep": r.timestep,
                     "env_steps": r.timestep // model.n_agents,
                     "mean_distance": r.mean_distance,
-                    **_group_pairs(r.matrix, groups),
+                    **group_pair_statistics(r.matrix, groups),
                     "shallow": r.shallow.tolist(),
                     "deep": r.deep.tolist(),
-                    "operations": [list(map(_plain, op)) for op in r.operations],
+                    "operations": [list(op) for op in r.operations],
                     "matrix": np.round(r.matrix, MATRIX_DECIMALS).tolist(),
                 }
                 for r in madps.history

@@ -132,18 +132,6 @@ class MADPSCallback(BaseCallback):
         if mapd is not None and mapd_kwargs:
             raise ValueError("pass either mapd= or mapd_kwargs=, not both")
         self._owns_mapd = mapd is None
-        self._settings = {
-            "epsilon1": self.thresholds.epsilon1,
-            "epsilon2": self.thresholds.epsilon2,
-            "epsilon0": self.thresholds.epsilon0,
-            "every": self.every,
-            "warmup": self.warmup,
-            "backoff": self.backoff,
-            "max_every": self.max_every,
-            "unit": self.unit,
-            "rule": self.rule,
-            "verbose": verbose,
-        }
         # the internal measurement runs only when a round asks for it
         self.mapd = mapd if mapd is not None else MAPDCallback(**{**(mapd_kwargs or {}), "every": 2**62, "log_figure": False})
         self.history: list[MADPSRecord] = []
@@ -239,9 +227,13 @@ class MADPSCallback(BaseCallback):
                 "seed": self.mapd.seed,
                 "config": {**asdict(self.mapd.config), "cvae": self.mapd.config.cvae.to_dict()},
             }
-        operations = [[list(map(_plain, op)) for op in r.operations] for r in self.history]
+        operations = [[list(op) for op in r.operations] for r in self.history]  # the rule's operations hold plain ints
+        settings = {
+            **{name: getattr(self.thresholds, name) for name in ("epsilon1", "epsilon2", "epsilon0")},
+            **{name: getattr(self, name) for name in ("every", "warmup", "backoff", "max_every", "unit", "rule", "verbose")},
+        }
         arrays = {
-            "settings": np.asarray(json.dumps({"madps": self._settings, "mapd": mapd_settings})),
+            "settings": np.asarray(json.dumps({"madps": settings, "mapd": mapd_settings})),
             "last_round": np.asarray(self._last_round, dtype=np.int64),
             "interval": np.asarray(self.interval, dtype=np.int64),
             "operations": np.asarray(json.dumps(operations)),
@@ -318,7 +310,3 @@ class MADPSCallback(BaseCallback):
             [r.mean_distance for r in self.history],
             groups=self.mapd.groups if groups is None else groups,
         )
-
-
-def _plain(value: Any) -> Any:
-    return value.item() if isinstance(value, np.generic) else value

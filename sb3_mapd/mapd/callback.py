@@ -84,6 +84,26 @@ class MAPDRecord:
     seconds: float = 0.0
 
 
+def group_pair_statistics(matrix: np.ndarray, groups: np.ndarray | None) -> dict[str, float | None]:
+    """Same-group mean / max and cross-group min / mean of a distance matrix (``None`` without groups or such pairs).
+
+    :param matrix: distances ``[N, N]``
+    :param groups: group of each agent ``[N]``, or ``None``
+    :return: ``{"same_mean", "same_max", "cross_min", "cross_mean"}``
+    """
+    if groups is None:
+        return {"same_mean": None, "same_max": None, "cross_min": None, "cross_mean": None}
+    groups = np.asarray(groups)
+    same = groups[:, None] == groups[None, :]  # [N, N]
+    within, across = matrix[same & ~np.eye(len(groups), dtype=bool)], matrix[~same]
+    return {
+        "same_mean": float(within.mean()) if within.size else None,
+        "same_max": float(within.max()) if within.size else None,
+        "cross_min": float(across.min()) if across.size else None,
+        "cross_mean": float(across.mean()) if across.size else None,
+    }
+
+
 def group_means(matrix: np.ndarray, groups: np.ndarray | None) -> tuple[float, float]:
     """Mean distance over same-group and over cross-group pairs.
 
@@ -91,13 +111,8 @@ def group_means(matrix: np.ndarray, groups: np.ndarray | None) -> tuple[float, f
     :param groups: group of each agent ``[N]``, or ``None``
     :return: ``(same_group_mean, cross_group_mean)``; NaN where there is no such pair
     """
-    if groups is None:
-        return float("nan"), float("nan")
-    groups = np.asarray(groups)
-    same = groups[:, None] == groups[None, :]  # [N, N]
-    off_diagonal = ~np.eye(len(groups), dtype=bool)  # [N, N]
-    within, across = matrix[same & off_diagonal], matrix[~same]
-    return (float(within.mean()) if within.size else float("nan"), float(across.mean()) if across.size else float("nan"))
+    stats = group_pair_statistics(matrix, groups)
+    return tuple(float("nan") if stats[key] is None else stats[key] for key in ("same_mean", "cross_mean"))
 
 
 class MAPDCallback(BaseCallback):

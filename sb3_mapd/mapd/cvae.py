@@ -259,7 +259,7 @@ def fit_cvae(
             x.shape[1], o.shape[1], y.shape[1], config.latent_dim, config.hidden_dim, config.decoder_hidden_layers
         ).to(device)
     generator = torch.Generator().manual_seed(config.seed)
-    # the fused kernel: one call per step for all parameters (a quarter faster than the per-tensor loop on CPU)
+    # the fused kernel: one call per step for all parameters (by hand: a quarter faster than the per-tensor loop on CPU)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, fused=True)
 
     batches_per_pass = -(-n_samples // config.batch_size)

@@ -180,7 +180,7 @@ def _wasserstein_matrix(mu: torch.Tensor, std: torch.Tensor, max_elements: int) 
     is the Euclidean distance between the stacked vectors ``[μ, σ]``. The direct (not matrix-product) kernel keeps
     the diagonal exactly 0; the kernel may sum the ``2Z`` entries of ``(i, j)`` and ``(j, i)`` in different orders, so
     the two triangles are averaged to keep the matrix exactly symmetric. In float64 it equals
-    :func:`_wasserstein_pairs` to ``~1e-15`` and is ten or more times faster at N = 300.
+    :func:`_wasserstein_pairs` to ``~1e-15`` and was ten or more times faster at N = 300 in a check by hand.
 
     :param mu: ``[N, M, Z]``; :param std: ``[N, M, Z]``
     :return: ``[N, N]`` float64
