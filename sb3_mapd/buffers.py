@@ -77,8 +77,13 @@ class MultiAgentRolloutBuffer(RolloutBuffer):
         shuffle = np.argsort(np.random.random_sample(rows.shape), axis=1)  # [N, E * T] one permutation per agent
         rows = np.take_along_axis(rows, shuffle, axis=1)
         per_agent = batch_size // n_agents
+        agent_ids: dict[int, th.Tensor] = {}  # one tensor per minibatch size: the policy reuses its checks and layout
         for start in range(0, rows.shape[1], per_agent):
-            yield self._get_samples(rows[:, start : start + per_agent].reshape(-1))  # agent 0's rows, agent 1's, ...
+            batch = self._get_samples(rows[:, start : start + per_agent].reshape(-1))  # agent 0's rows, agent 1's, ...
+            size = batch.agent_ids.shape[0]
+            if size not in agent_ids:
+                agent_ids[size] = batch.agent_ids
+            yield batch._replace(agent_ids=agent_ids[size])
 
     def row_agent_ids(self, batch_inds: np.ndarray) -> np.ndarray:
         """Agent index of flattened rows (valid once the buffer is flattened by ``get``)."""

@@ -144,3 +144,44 @@ def test_bad_input_raises_clear_errors():
 def test_sharing_seps_points_to_the_callback():
     with pytest.raises(ValueError, match="SePS is a callback"):
         MultiAgentPPO(env=small_env(), sharing="seps")
+
+
+@pytest.mark.parametrize("sharing", ["nps", "fps", "madps"])
+def test_fused_adam_default_matches_the_per_tensor_update(sharing):
+    """The default optimizer is Adam with one fused kernel; the per-tensor loop (SB3's CPU default, and this
+    package's before) reaches the same parameters up to float rounding of the reordered arithmetic."""
+
+    def run(**optimizer_kwargs):
+        model = MultiAgentPPO(
+            env=small_env(seed=3), sharing=sharing, seed=3, policy_kwargs={"optimizer_kwargs": optimizer_kwargs}, **SMALL
+        )
+        model.learn(320)
+        return model
+
+    fused, per_tensor = run(), run(fused=False)
+    assert fused.policy.optimizer.defaults["fused"] is True
+    assert not per_tensor.policy.optimizer.defaults["fused"]
+    reference = per_tensor.policy.state_dict()
+    for name, value in fused.policy.state_dict().items():
+        assert th.allclose(value, reference[name], rtol=1e-4, atol=1e-6), name
+    moved = [k for k, v in reference.items() if v.is_floating_point() and not th.equal(v, fused.policy.state_dict()[k])]
+    assert moved, "the two optimizers gave bit-identical parameters: the fused kernel was not used"
+
+
+def test_cached_layout_and_copy_plan_follow_in_place_changes():
+    """The policy keeps the agent-major layout of the last agent-id tensor and each group's copy plan: an in-place
+    change of either must be seen by the next call."""
+    model = MultiAgentPPO(env=small_env(), sharing="nps", init="different", seed=0, **SMALL)
+    policy = model.policy
+    obs = th.as_tensor(model.env.reset(), dtype=th.float32)  # [12, D]
+    ids = th.arange(12) % 6  # [12]
+    with th.no_grad():
+        first = policy.get_distribution(obs, agent_ids=ids).distribution.probs  # [12, A]
+        ids[:] = 0  # every row now acts as agent 0
+        as_zero = policy.get_distribution(obs, agent_ids=ids).distribution.probs
+        fresh = policy.get_distribution(obs, agent_ids=th.zeros(12, dtype=th.long)).distribution.probs
+        assert th.equal(as_zero, fresh) and not th.equal(as_zero, first)
+        policy.sharing.fuse("shallow", 1, 0)  # agent 1 onto agent 0's shallow copy
+        after_fuse = policy.get_distribution(obs, agent_ids=th.arange(12) % 6).distribution.probs
+    assert policy.groups["shallow"].plan.copy_of_agent.tolist()[:2] == [0, 0]
+    assert not th.equal(after_fuse[1], first[1]) and th.equal(after_fuse[0], first[0])

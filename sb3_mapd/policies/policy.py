@@ -180,6 +180,9 @@ class MultiAgentPolicy(ActorCriticPolicy):
             }
         )
         self._initialise_weights()
+        if self.optimizer_class is th.optim.Adam and not {"fused", "foreach"} & set(self.optimizer_kwargs):
+            # one fused kernel over all stacked copies: half the time of the per-tensor loop torch picks on CPU
+            self.optimizer_kwargs = {**self.optimizer_kwargs, "fused": True}
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
 
     def _initialise_weights(self) -> None:
@@ -239,6 +242,25 @@ class MultiAgentPolicy(ActorCriticPolicy):
             raise ValueError(f"agent_ids {ids.unique().tolist()} out of range: expected 0 <= id < {self.n_agents}")
         return ids
 
+    def _rows_of_agents(
+        self, n_rows: int, agent_ids: th.Tensor | np.ndarray | int | None
+    ) -> tuple[th.Tensor, AgentMajorLayout]:
+        """Checked agent index of each row ``[B]`` and the agent-major layout of the rows.
+
+        Rollouts pass one slot -> agent tensor at every step and the stratified buffer one agent-id tensor per
+        minibatch size, so the last result is kept for that tensor (same object, unchanged since) and reused.
+        """
+        cache = self.__dict__.get("_rows_cache")
+        if isinstance(agent_ids, th.Tensor):
+            key = (agent_ids._version, agent_ids.data_ptr(), n_rows)
+            if cache is not None and cache[0] is agent_ids and cache[1] == key:
+                return cache[2], cache[3]
+        ids = self._agent_ids_for(n_rows, agent_ids)
+        layout = AgentMajorLayout.from_agent_ids(ids, self.n_agents)
+        if isinstance(agent_ids, th.Tensor):
+            self.__dict__["_rows_cache"] = (agent_ids, key, ids, layout)
+        return ids, layout
+
     def _agent_inputs(self, obs: PyTorchObs, agent_ids: th.Tensor) -> th.Tensor:
         features = self.extract_features(obs, self.features_extractor)  # [B, D]
         if self.one_hot_id:
@@ -248,16 +270,16 @@ class MultiAgentPolicy(ActorCriticPolicy):
     def _actor_heads(self, x: th.Tensor) -> tuple[th.Tensor, th.Tensor | None]:
         """Agent-major actor: ``x [N, B, D]`` -> action logits or means ``[N, B, A]`` and log std ``[N, 1, A]``."""
         shallow, deep = self.groups["shallow"], self.groups["deep"]
-        latent = shallow.nets["body"](x, shallow.assignment)  # [N, B, H]
+        latent = shallow.nets["body"](x, shallow.plan)  # [N, B, H]
         if "body" in deep.nets:
-            latent = deep.nets["body"](latent, deep.assignment)  # [N, B, H']
-        out = deep.nets["head"](latent, deep.assignment)  # [N, B, A]
+            latent = deep.nets["body"](latent, deep.plan)  # [N, B, H']
+        out = deep.nets["head"](latent, deep.plan)  # [N, B, A]
         log_std = deep.extras["log_std"][deep.assignment].unsqueeze(1) if "log_std" in deep.extras else None  # [N, 1, A]
         return out, log_std
 
     def _critic(self, x: th.Tensor) -> th.Tensor:
         critic = self.groups["critic"]
-        return critic.nets["body"](x, critic.assignment)  # [N, B, 1]
+        return critic.nets["body"](x, critic.plan)  # [N, B, 1]
 
     def _distribution(self, out: th.Tensor, log_std: th.Tensor | None) -> Distribution:
         if isinstance(self.action_dist, CategoricalDistribution):
@@ -272,9 +294,7 @@ class MultiAgentPolicy(ActorCriticPolicy):
         with_critic: bool = True,
     ) -> tuple[th.Tensor | None, th.Tensor | None, th.Tensor | None]:
         """Actor outputs ``[B, A]``, log std ``[B, A]`` and values ``[B, 1]`` for a flat batch."""
-        n_rows = obs.shape[0]
-        ids = self._agent_ids_for(n_rows, agent_ids)
-        layout = AgentMajorLayout.from_agent_ids(ids, self.n_agents)
+        ids, layout = self._rows_of_agents(obs.shape[0], agent_ids)
         x = layout.to_agent_major(self._agent_inputs(obs, ids))  # [N, B_max, D]
         out = log_std = values = None
         if with_actor:

@@ -22,6 +22,7 @@ import numpy as np
 import torch as th
 from torch import nn
 
+from sb3_mapd.policies.layers import CopyPlan
 from sb3_mapd.validation import checked_int
 
 GROUP_NAMES = ("shallow", "deep", "critic")
@@ -49,10 +50,22 @@ class LayerGroup(nn.Module):
         if len(n_copies) != 1:
             raise ValueError(f"parameters of a layer group must share one leading copy axis, got sizes {sorted(n_copies)}")
         self.n_copies = n_copies.pop()
+        self._plan: CopyPlan | None = None
+        self._plan_key: tuple[int, int] | None = None
 
     @property
     def n_agents(self) -> int:
         return int(self.assignment.shape[0])
+
+    @property
+    def plan(self) -> CopyPlan:
+        """How the layers reach each agent's copy, rebuilt only when the assignment changes (an in-place write
+        bumps the tensor's version counter; a device move changes its storage)."""
+        key = (self.assignment.data_ptr(), self.assignment._version)
+        if self._plan is None or key != self._plan_key:
+            self._plan = CopyPlan.of(self.assignment, self.n_copies)
+            self._plan_key = key
+        return self._plan
 
 
 class ParameterSharing:
