@@ -125,17 +125,23 @@ def read_hyperparams(path: Path, env: str) -> dict[str, Any]:
     return dict(params)
 
 
-def parse_overrides(items: list[str] | None) -> dict[str, Any]:
-    """``["key:value", ...]`` -> ``{key: yaml value}`` (rl-zoo's ``--params``)."""
+def parse_overrides(items: list[str] | None, option: str = "--params") -> dict[str, Any]:
+    """``["key:value", ...]`` -> ``{key: yaml value}`` (rl-zoo's ``--params`` and ``--env-kwargs``).
+
+    :param items: the ``key:value`` entries; values are read as YAML (``own`` a string, ``0`` an int, ``null`` None).
+    :param option: the command-line option they come from, named in error messages.
+    :return: the mapping.
+    :raises ConfigError: on an entry without a colon or a value that is not valid YAML.
+    """
     overrides: dict[str, Any] = {}
     for item in items or []:
         key, sep, value = item.partition(":")
         if not sep or not key:
-            raise ConfigError(f"--params entry {item!r}: expected key:value")
+            raise ConfigError(f"{option} entry {item!r}: expected key:value")
         try:
             overrides[key] = yaml.safe_load(value)
         except yaml.YAMLError as error:
-            raise ConfigError(f"--params entry {item!r}: value is not valid YAML ({error})") from None
+            raise ConfigError(f"{option} entry {item!r}: value is not valid YAML ({error})") from None
     return overrides
 
 

@@ -28,7 +28,12 @@ from mpe2._mpe_utils.scenario import BaseScenario
 from mpe2._mpe_utils.simple_env import SimpleEnv, make_env
 from pettingzoo.utils.conversions import parallel_wrapper_fn
 
-from sb3_mapd.envs.colored_spread_v0 import group_color, starting_state_from_options
+from sb3_mapd.envs.colored_spread_v0 import (
+    OWN_LANDMARK,
+    checked_landmark_distance_obs,
+    group_color,
+    starting_state_from_options,
+)
 from sb3_mapd.envs.scenarios import Scenario, observation_permutations, resolve_scenario
 
 
@@ -44,6 +49,8 @@ class ColoredSpreadScenario(BaseScenario):
     :param gather_bonus_scale: numerator of the gathering bonus
     :param gather_bonus_offset: offset added to pair distances in the gathering bonus
     :param agent_size: agent radius
+    :param landmark_distance_obs: append the distance to a landmark to the observation: ``None``, ``"own"`` or a
+        landmark index
     """
 
     def __init__(
@@ -56,6 +63,7 @@ class ColoredSpreadScenario(BaseScenario):
         gather_bonus_scale: float = 0.1,
         gather_bonus_offset: float = 0.05,
         agent_size: float = 0.15,
+        landmark_distance_obs: str | int | None = None,
     ) -> None:
         self.scenario = scenario
         self.collisions = collisions
@@ -66,7 +74,8 @@ class ColoredSpreadScenario(BaseScenario):
         self.gather_bonus_offset = gather_bonus_offset
         self.agent_size = agent_size
         self.agent_group: list[int] = [g for g, size in enumerate(scenario.groups) for _ in range(size)]
-        obs_dim = 4 + 2 * scenario.n_colors
+        self.landmark_distance_obs = checked_landmark_distance_obs(landmark_distance_obs, scenario.n_colors)
+        obs_dim = 4 + 2 * scenario.n_colors + (0 if self.landmark_distance_obs is None else 1)
         self.permutations = observation_permutations(scenario.n_colors, obs_dim) if scenario.shuffle else None
 
     def make_world(self) -> World:
@@ -135,12 +144,18 @@ class ColoredSpreadScenario(BaseScenario):
     def observation(self, agent: Agent, world: World) -> np.ndarray:
         """:param agent: the observing agent
         :param world: the world
-        :return: own velocity, own position, every landmark relative to the agent; permuted per group if shuffled
+        :return: own velocity, own position, every landmark relative to the agent, the distance to the chosen
+            landmark if ``landmark_distance_obs`` is set; the whole vector permuted per group if shuffled
         """
+        group = self.agent_group[world.agents.index(agent)]
         landmark_offsets = [landmark.state.p_pos - agent.state.p_pos for landmark in world.landmarks]
-        observation = np.concatenate([agent.state.p_vel, agent.state.p_pos, *landmark_offsets])
+        entries = [agent.state.p_vel, agent.state.p_pos, *landmark_offsets]
+        if self.landmark_distance_obs is not None:
+            key = group if self.landmark_distance_obs == OWN_LANDMARK else self.landmark_distance_obs
+            entries.append(np.array([_distance(agent.state.p_pos, world.landmarks[key].state.p_pos)]))
+        observation = np.concatenate(entries)
         if self.permutations is not None:
-            observation = observation[self.permutations[self.agent_group[world.agents.index(agent)]]]
+            observation = observation[self.permutations[group]]
         return observation
 
     def landmark_distances(self, agent: Agent, world: World) -> np.ndarray:
@@ -168,6 +183,8 @@ class raw_env(SimpleEnv, EzPickle):
     :param gather_bonus_offset: offset added to pair distances in the gathering bonus
     :param agent_size: agent radius
     :param render_mode: ``None``, ``"rgb_array"`` or ``"human"`` (mpe2's pygame renderer)
+    :param landmark_distance_obs: append the distance to a landmark to the observation: ``None``, ``"own"`` or a
+        landmark index
     """
 
     def __init__(
@@ -185,6 +202,7 @@ class raw_env(SimpleEnv, EzPickle):
         gather_bonus_offset: float = 0.05,
         agent_size: float = 0.15,
         render_mode: str | None = None,
+        landmark_distance_obs: str | int | None = None,
     ) -> None:
         EzPickle.__init__(
             self,
@@ -201,6 +219,7 @@ class raw_env(SimpleEnv, EzPickle):
             gather_bonus_offset=gather_bonus_offset,
             agent_size=agent_size,
             render_mode=render_mode,
+            landmark_distance_obs=landmark_distance_obs,
         )
         colored_scenario = ColoredSpreadScenario(
             resolve_scenario(scenario, groups, shuffle_obs),
@@ -211,6 +230,7 @@ class raw_env(SimpleEnv, EzPickle):
             gather_bonus_scale=gather_bonus_scale,
             gather_bonus_offset=gather_bonus_offset,
             agent_size=agent_size,
+            landmark_distance_obs=landmark_distance_obs,
         )
         SimpleEnv.__init__(
             self,

@@ -90,6 +90,7 @@ def run_side_by_side(kwargs: dict[str, Any], seed: int, n_steps: int = 100) -> d
     reference = mpe2_scenario.parallel_env(max_cycles=n_steps, **kwargs)
     fast_obs, fast_infos = fast.reset(seed=seed)
     reference_obs, reference_infos = reference.reset(seed=seed)
+    assert fast.observation_space("agent_0") == reference.observation_space("agent_0")
     np.testing.assert_array_equal(fast.state(), reference.state())
     rng = np.random.default_rng(seed)
     counts = {"steps": 0, "overlap": 0, "bonus": 0}
@@ -116,10 +117,12 @@ def run_side_by_side(kwargs: dict[str, Any], seed: int, n_steps: int = 100) -> d
     return counts
 
 
+@pytest.mark.parametrize("landmark_distance_obs", [None, "own", 2])
 @pytest.mark.parametrize("continuous_actions", [False, True])
 @pytest.mark.parametrize("scenario", ["15a_3c", "30a_5c_super_shuffle"])
-def test_matches_mpe2_engine(scenario: str, continuous_actions: bool) -> None:
-    counts = run_side_by_side({"scenario": scenario, "continuous_actions": continuous_actions}, seed=7)
+def test_matches_mpe2_engine(scenario: str, continuous_actions: bool, landmark_distance_obs: str | int | None) -> None:
+    kwargs = {"scenario": scenario, "continuous_actions": continuous_actions, "landmark_distance_obs": landmark_distance_obs}
+    counts = run_side_by_side(kwargs, seed=7)
     assert counts["steps"] == 100
     assert counts["overlap"] > 0  # the run did exercise the cross-color penalty
 
@@ -133,15 +136,19 @@ def test_matches_mpe2_engine_with_gathering_bonus(continuous_actions: bool) -> N
     assert counts["bonus"] == counts["steps"] * 7
 
 
-def test_matches_mpe2_engine_from_a_copied_state() -> None:
+@pytest.mark.parametrize("shuffle_obs", [False, True])
+@pytest.mark.parametrize("landmark_distance_obs", [None, "own", 0, 1])
+def test_matches_mpe2_engine_from_a_copied_state(landmark_distance_obs: str | int | None, shuffle_obs: bool) -> None:
     rng = np.random.default_rng(5)
     start = {
         "agent_pos": rng.normal(size=(6, 2)),
         "agent_vel": rng.normal(size=(6, 2)),
         "landmark_pos": rng.normal(size=(2, 2)),
     }
-    fast = colored_spread_v0.parallel_env(groups=[3, 3], continuous_actions=True)
-    reference = mpe2_scenario.parallel_env(groups=[3, 3], continuous_actions=True)
+    kwargs = {"groups": [3, 3], "continuous_actions": True, "shuffle_obs": shuffle_obs}
+    kwargs["landmark_distance_obs"] = landmark_distance_obs
+    fast = colored_spread_v0.parallel_env(**kwargs)
+    reference = mpe2_scenario.parallel_env(**kwargs)
     fast.reset(seed=1, options=start)
     reference.reset(seed=2, options=start)  # different seeds: only the copied state matters
     for _ in range(20):

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import torch as th
 
-from sb3_mapd.commands.train import writable_folder
+from sb3_mapd.commands.train import add_env_kwargs_argument, checked_env_kwargs, writable_folder
 from sb3_mapd.envs.scenarios import parse_scenario
 from sb3_mapd.mapd.plots import cluster_agents, plot_dendrogram, plot_distance_heatmap
 from sb3_mapd.mapd.standalone import collect_observations, measure_trained
@@ -40,6 +40,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--deterministic", action="store_true", help="act greedily while collecting")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (small MLPs run fastest on one)")
+    add_env_kwargs_argument(parser)
     parser.set_defaults(run=run)
 
 
@@ -98,6 +99,7 @@ def _check_args(args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace) -> int:
     _check_args(args)
+    env_kwargs = checked_env_kwargs(args.env_kwargs, args.env)
     th.set_num_threads(args.threads)
     model = load_model(args.model)
     try:
@@ -111,6 +113,7 @@ def run(args: argparse.Namespace) -> int:
             feature_index=args.feature_index,
             own_color=args.own_color,
             deterministic=args.deterministic,
+            **env_kwargs,
         )
         if rollout.obs.shape[-1] != int(np.prod(model.observation_space.shape)):
             raise ValueError(

@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import argparse
 import math
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch as th
@@ -17,7 +19,7 @@ from gymnasium import spaces
 from PIL import Image, ImageDraw, ImageFont
 
 from sb3_mapd.commands.measure import load_model
-from sb3_mapd.commands.train import writable_folder
+from sb3_mapd.commands.train import add_env_kwargs_argument, checked_env_kwargs, writable_folder
 from sb3_mapd.envs import colored_spread_v0
 from sb3_mapd.envs.scenarios import parse_scenario
 from sb3_mapd.ppo import MultiAgentPPO
@@ -26,6 +28,8 @@ from sb3_mapd.zoo import ConfigError
 DEFAULT_ENV = "15a_3c"
 DEFAULT_STEPS = 50
 DEFAULT_FPS = 10
+#: Env options that ``record`` sets itself, with what sets them.
+RECORD_SETS = {"max_cycles": "--steps", "continuous_actions": "the model's action space", "render_mode": "record"}
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -38,6 +42,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--fps", type=float, default=DEFAULT_FPS, help=f"frames per second of the GIF (default {DEFAULT_FPS})")
     parser.add_argument("--deterministic", action="store_true", help="act greedily instead of sampling")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (small MLPs run fastest on one)")
+    add_env_kwargs_argument(parser)
     parser.set_defaults(run=run)
 
 
@@ -59,7 +64,12 @@ def _check_args(args: argparse.Namespace) -> None:
 
 
 def record_episode(
-    model: MultiAgentPPO, env_name: str, steps: int = DEFAULT_STEPS, seed: int = 0, deterministic: bool = False
+    model: MultiAgentPPO,
+    env_name: str,
+    steps: int = DEFAULT_STEPS,
+    seed: int = 0,
+    deterministic: bool = False,
+    env_kwargs: Mapping[str, Any] | None = None,
 ) -> tuple[list[np.ndarray], np.ndarray]:
     """Run one episode of ``steps`` env steps and keep every rendered frame.
 
@@ -68,13 +78,14 @@ def record_episode(
     :param steps: episode length (the env's ``max_cycles``), > 0
     :param seed: seed of the episode's starting state
     :param deterministic: act with the mode of each policy
+    :param env_kwargs: further env options (e.g. ``{"landmark_distance_obs": "own"}``), none of :data:`RECORD_SETS`
     :return: ``steps + 1`` frames ``[H, W, 3]`` uint8 (the start and after every step), and the cumulative mean
         per-agent return after every step ``[steps]``
     :raises ValueError: if the env's agents or spaces do not match the model's
     """
     continuous = isinstance(model.action_space, spaces.Box)
     env = colored_spread_v0.parallel_env(
-        scenario=env_name, max_cycles=steps, continuous_actions=continuous, render_mode="rgb_array"
+        scenario=env_name, max_cycles=steps, continuous_actions=continuous, render_mode="rgb_array", **(env_kwargs or {})
     )
     try:
         n_agents = env.max_num_agents
@@ -82,9 +93,10 @@ def record_episode(
             raise ValueError(f"the env {env_name!r} has {n_agents} agents but the model has {model.n_agents}")
         obs_size = env.observation_space(env.possible_agents[0]).shape
         if obs_size != model.observation_space.shape:
+            hint = "" if env_kwargs else " (pass the env options the model was trained with, --env-kwargs)"
             raise ValueError(
                 f"the env {env_name!r} gives observations of shape {obs_size}, the model expects "
-                f"{model.observation_space.shape}"
+                f"{model.observation_space.shape}{hint}"
             )
         agent_ids = np.arange(n_agents)  # [N]
         observations, _ = env.reset(seed=seed)
@@ -133,10 +145,11 @@ def write_gif(frames: list[np.ndarray], path: str | Path, fps: float = DEFAULT_F
 
 def run(args: argparse.Namespace) -> int:
     _check_args(args)
+    env_kwargs = checked_env_kwargs(args.env_kwargs, args.env, reserved=RECORD_SETS)
     th.set_num_threads(args.threads)
     model = load_model(args.model)
     try:
-        frames, mean_returns = record_episode(model, args.env, args.steps, args.seed, args.deterministic)
+        frames, mean_returns = record_episode(model, args.env, args.steps, args.seed, args.deterministic, env_kwargs)
     except ValueError as error:
         raise ConfigError(str(error)) from None
     captions = [f"{args.env}  step 0"] + [

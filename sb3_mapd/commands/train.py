@@ -4,7 +4,9 @@ Every input is checked before training starts (scenario, config, overrides, outp
 goes to ``<log-folder>/<algo>/<env>_s<seed>``, or ``..._1``, ``..._2`` when that folder already holds a model (rl-zoo's
 convention; ``--overwrite`` reuses it). Ctrl-C saves the model and the MADPS state reached so far and exits 130.
 ``--save-freq`` writes checkpoints; ``--trained-agent`` continues a saved run, MADPS schedule included (the
-``madps_state.npz`` written next to its model).
+``madps_state.npz`` written next to its model). ``--env-kwargs KEY:VALUE`` sets env options on top of the config's
+``env_kwargs`` (e.g. ``landmark_distance_obs:own``); ``measure`` and ``record`` take the same option, so that they
+build the env a model was trained on.
 """
 
 from __future__ import annotations
@@ -13,12 +15,15 @@ import argparse
 import json
 import tempfile
 import time
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import CheckpointCallback
 
+from sb3_mapd.envs import colored_spread_v0
 from sb3_mapd.envs.scenarios import parse_scenario
 from sb3_mapd.envs.vec import make_vec_env
 from sb3_mapd.evaluation import evaluate_multi_agent
@@ -74,6 +79,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--tensorboard-log", default="runs/tensorboard", help="TensorBoard folder ('' to disable)")
     parser.add_argument("--log-folder", default="runs", help="where the model and summary are written")
     parser.add_argument("--params", nargs="*", default=[], metavar="KEY:VALUE", help="override hyperparameters")
+    add_env_kwargs_argument(parser)
     parser.add_argument("--eval-episodes", type=int, default=16, help="episodes of the final evaluation")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (small MLPs run fastest on one)")
     parser.add_argument("--verbose", type=int, default=0)
@@ -82,6 +88,40 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--save-freq", type=int, default=None, help="write a checkpoint every this many agent-steps")
     parser.add_argument("--trained-agent", default=None, help="continue training this saved model (model.zip)")
     parser.set_defaults(run=run)
+
+
+def add_env_kwargs_argument(parser: argparse.ArgumentParser) -> None:
+    """Add ``--env-kwargs KEY:VALUE ...`` (rl-zoo's option: keyword arguments of the env, values read as YAML).
+
+    :param parser: the parser of a subcommand
+    """
+    parser.add_argument(
+        "--env-kwargs",
+        nargs="*",
+        default=[],
+        metavar="KEY:VALUE",
+        help="env options, e.g. landmark_distance_obs:own (on top of the config's env_kwargs for train)",
+    )
+
+
+def checked_env_kwargs(items: list[str] | None, scenario: str, reserved: Mapping[str, str] | None = None) -> dict[str, Any]:
+    """The ``--env-kwargs`` entries of a command, checked by building the scenario's env with them once.
+
+    :param items: the ``KEY:VALUE`` entries
+    :param scenario: the scenario of ``--env``
+    :param reserved: keys the command sets itself, each with what sets it (``scenario`` is always reserved)
+    :return: the env keyword arguments
+    :raises ConfigError: on a malformed entry, a reserved key, or an option or value the env refuses
+    """
+    env_kwargs = parse_overrides(items, option="--env-kwargs")
+    for key, origin in {"scenario": "--env", **(reserved or {})}.items():
+        if key in env_kwargs:
+            raise ConfigError(f"--env-kwargs {key}:{env_kwargs[key]!r}: {key} is set by {origin}, not by --env-kwargs")
+    try:
+        colored_spread_v0.parallel_env(scenario=scenario, **env_kwargs).close()
+    except (TypeError, ValueError) as error:
+        raise ConfigError(f"--env-kwargs {env_kwargs}: {_one_line(error)}") from None
+    return env_kwargs
 
 
 def writable_folder(path: str | Path, option: str) -> Path:
@@ -129,7 +169,9 @@ def run(args: argparse.Namespace) -> int:
     overrides = parse_overrides(args.params)
     if args.n_timesteps is not None:
         overrides["n_timesteps"] = args.n_timesteps
+    env_kwargs = checked_env_kwargs(args.env_kwargs, args.env)
     config = build_run_config(args.algo, args.env, args.conf, overrides)
+    config.env_kwargs.update(env_kwargs)
     log_folder = writable_folder(args.log_folder, "--log-folder")
     if args.tensorboard_log:
         writable_folder(args.tensorboard_log, "--tensorboard-log")
@@ -187,6 +229,7 @@ def run(args: argparse.Namespace) -> int:
         "algo": args.algo,
         "env": args.env,
         "seed": args.seed,
+        "env_kwargs": config.env_kwargs,
         "n_timesteps": int(model.num_timesteps),
         "train_seconds": round(train_seconds, 1),
         "agent_steps_per_second": round(model.num_timesteps / train_seconds, 1),

@@ -64,10 +64,14 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
     (clipped to the box, as mpe2's ``env()`` does). Then, for every agent at once:
     ``p ← p + v·dt;  v ← v·(1 − damping);  v ← v + u/m·dt``. Agents do not push each other.
 
-    **Observation** of agent ``i`` (float32, length ``4 + 2L``): own velocity (2), own position (2), and the
+    **Observation** of agent ``i`` (float32, length ``D = 4 + 2L``): own velocity (2), own position (2), and the
     position of every landmark relative to the agent, ``L_k − p_i`` for ``k = 0 … L−1`` (2 each). No color,
-    no id. With ``shuffle_obs`` the entries of an agent of group ``g`` are permuted by the fixed permutation
-    ``observation_permutations(L, 4 + 2L)[g]`` (every group, group 0 included; independent of the seed).
+    no id. With ``landmark_distance_obs`` one more entry is appended (length ``D = 5 + 2L``), the distance
+    ``‖L_k − p_i‖`` to one landmark, as the reference implementation of the paper does: ``"own"`` takes the
+    agent's own landmark ``k = g_i``, an integer ``k`` the landmark of that index for every agent (the reference's
+    commented-out alternative ``k = 0``, landmark No. 1 of §4.2). With ``shuffle_obs`` the ``D`` entries of an
+    agent of group ``g`` (the appended distance included) are permuted by the fixed permutation
+    ``observation_permutations(L, D)[g]`` (every group, group 0 included; independent of the seed).
 
     **Reward** of agent ``i`` of group ``g`` after the step, with ``d_ij = ‖p_i − p_j‖``:
 
@@ -85,8 +89,8 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
     The reference implementation disables physical collisions and leaves the cross-color overlap penalty out
     of the reward; the paper's text keeps "the original penalties for collisions", which is the default here
     (``collisions=False`` gives the reference reward). The reference observation also appends the distance to
-    the own landmark, which reveals the color; it is left out here as the paper requires observations without
-    color or id.
+    the own landmark, which reveals the color (it singles out one of the landmark offsets); it is left out by
+    default, as the paper requires observations without color or id, and ``landmark_distance_obs="own"`` adds it.
 
     **Episodes** never terminate; all agents are truncated together after ``max_cycles`` steps, after which
     :attr:`agents` is empty until the next :meth:`reset`.
@@ -112,6 +116,9 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
     :param gather_bonus_offset: offset ``δ`` added to pair distances in the gathering bonus (> 0)
     :param agent_size: agent radius; two agents overlap when closer than twice this
     :param render_mode: ``None`` or ``"rgb_array"``
+    :param landmark_distance_obs: append the distance to one landmark to the observation: ``None`` (default, no
+        entry), ``"own"`` (the agent's own landmark) or a landmark index ``k`` in ``[0, L)`` (the same landmark
+        for every agent)
     """
 
     metadata = {"name": "colored_spread_v0", "render_modes": ["rgb_array"], "is_parallelizable": True, "render_fps": 10}
@@ -136,6 +143,7 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
         gather_bonus_offset: float = 0.05,
         agent_size: float = 0.15,
         render_mode: str | None = None,
+        landmark_distance_obs: str | int | None = None,
     ) -> None:
         self.scenario = resolve_scenario(scenario, groups, shuffle_obs)
         self.max_cycles = checked_int("max_cycles", max_cycles)
@@ -165,7 +173,13 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
         self._other_group = ~same_group  # [N, N]
         self._same_group_pairs = same_group & ~np.eye(n_agents, dtype=bool)  # [N, N]
 
-        self.obs_dim = 4 + 2 * self.n_colors
+        self.landmark_distance_obs = checked_landmark_distance_obs(landmark_distance_obs, self.n_colors)
+        self._distance_obs_index: np.ndarray | None = None  # [N] flat index into [N, L] of the appended distance
+        if self.landmark_distance_obs == OWN_LANDMARK:
+            self._distance_obs_index = self._own_landmark_index
+        elif self.landmark_distance_obs is not None:
+            self._distance_obs_index = self._agent_index * self.n_colors + self.landmark_distance_obs
+        self.obs_dim = 4 + 2 * self.n_colors + int(self._distance_obs_index is not None)
         self._shuffle_index: np.ndarray | None = None
         if self.scenario.shuffle:
             permutations = observation_permutations(self.n_colors, self.obs_dim)  # [C, D]
@@ -248,8 +262,9 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
         self._has_reset = True
         self.agents = self.possible_agents[:]
         landmark_offset = self._landmark_pos[None, :] - self._agent_pos[:, None]  # [N, L]
-        observations = dict(zip(self.agents, self._observe(landmark_offset)))
-        return observations, self._infos(np.abs(landmark_offset))
+        landmark_dist = np.abs(landmark_offset)  # [N, L]
+        observations = dict(zip(self.agents, self._observe(landmark_offset, landmark_dist)))
+        return observations, self._infos(landmark_dist)
 
     def step(
         self, actions: dict[AgentID, Action]
@@ -279,7 +294,7 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
         rewards = self._rewards(landmark_dist)  # [N]
 
         agents = self.agents
-        observations = dict(zip(agents, self._observe(landmark_offset)))
+        observations = dict(zip(agents, self._observe(landmark_offset, landmark_dist)))
         truncated = self._steps >= self.max_cycles
         step_result = (
             observations,
@@ -360,15 +375,19 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
                 raise ValueError(f"invalid action {value!r} for {agent}: expected finite values in [0, 1], got NaN or inf")
         raise ValueError(f"invalid continuous actions {values!r}: expected one array of shape ({N_ACTIONS},) per agent")
 
-    def _observe(self, landmark_offset: np.ndarray) -> np.ndarray:
+    def _observe(self, landmark_offset: np.ndarray, landmark_dist: np.ndarray) -> np.ndarray:
         """:param landmark_offset: ``L_k − p_i`` as complex numbers ``[N, L]``
-        :return: observations ``[N, D]`` float32, shuffled per group if the scenario says so
+        :param landmark_dist: ``‖L_k − p_i‖`` ``[N, L]``
+        :return: observations ``[N, D]`` float32, with the chosen landmark distance last if
+            ``landmark_distance_obs`` is set, then shuffled per group if the scenario says so
         """
         n_agents = len(self._agent_pos)
         observation = np.empty((n_agents, self.obs_dim), dtype=np.float32)  # [N, D]
         observation[:, 0:2] = _as_xy(self._agent_vel)
         observation[:, 2:4] = _as_xy(self._agent_pos)
-        observation[:, 4:] = landmark_offset.view(np.float64)  # [N, 2L]: x_0, y_0, x_1, y_1, …
+        observation[:, 4 : 4 + 2 * self.n_colors] = landmark_offset.view(np.float64)  # [N, 2L]: x_0, y_0, x_1, y_1, …
+        if self._distance_obs_index is not None:
+            observation[:, -1] = landmark_dist.take(self._distance_obs_index)  # [N]
         if self._shuffle_index is not None:
             observation = observation.reshape(-1)[self._shuffle_index].reshape(n_agents, self.obs_dim)  # [N, D]
         return observation
@@ -441,6 +460,28 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
 
     def close(self) -> None:
         """Nothing to release."""
+
+
+OWN_LANDMARK = "own"
+"""The ``landmark_distance_obs`` value that appends the distance to each agent's own landmark."""
+
+
+def checked_landmark_distance_obs(value: Any, n_landmarks: int) -> str | int | None:
+    """Validate the ``landmark_distance_obs`` option.
+
+    :param value: ``None``, ``"own"`` or a landmark index (a Python or numpy integer, not a bool)
+    :param n_landmarks: number of landmarks ``L`` of the scenario
+    :return: ``None``, ``"own"`` or the index as an ``int``
+    :raises ValueError: naming the value and what was expected, on any other value or an index outside ``[0, L)``
+    """
+    expected = f"None, {OWN_LANDMARK!r} or a landmark index, an integer in [0, {n_landmarks - 1}]"
+    if value is None or (isinstance(value, str) and value == OWN_LANDMARK):
+        return value
+    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+        raise ValueError(f"landmark_distance_obs={value!r}: expected {expected}")
+    if not 0 <= value < n_landmarks:
+        raise ValueError(f"landmark_distance_obs={value!r}: expected {expected} (the scenario has {n_landmarks} landmarks)")
+    return int(value)
 
 
 STARTING_STATE_KEYS = ("agent_pos", "agent_vel", "landmark_pos")

@@ -193,7 +193,8 @@ def make_vec_env(
         ``pad_observations_v0`` and ``pad_action_space_v0``), the paper's padded space :math:`O_P`.
     :param monitor: wrap with SB3's ``VecMonitor`` so episode returns reach the logger (``ep_rew_mean`` is then
         per agent-slot).
-    :param env_kwargs: keyword arguments for the env (e.g. ``continuous_actions=True``).
+    :param env_kwargs: keyword arguments for the env (e.g. ``continuous_actions=True``,
+        ``landmark_distance_obs="own"``).
     :return: an SB3 ``VecEnv`` exposing ``n_agents``, ``agent_ids`` (agent index of each slot) and ``n_copies``.
     """
     n_envs = checked_int("n_envs", n_envs)

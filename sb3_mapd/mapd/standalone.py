@@ -132,9 +132,10 @@ def collect_observations(
     :param feature_index: entries of the ``infos`` array to keep
     :param own_color: keep the entry at each agent's color (e.g. the distance to its own landmark)
     :param deterministic: act greedily instead of sampling
-    :param env_kwargs: passed to the env (e.g. ``continuous_actions=True``)
+    :param env_kwargs: passed to the env (e.g. ``continuous_actions=True``, ``landmark_distance_obs="own"``): those
+        the model was trained with
     :return: the rollout
-    :raises ValueError: on ``steps <= 0`` or an env whose agent count differs from the model's
+    :raises ValueError: on ``steps <= 0`` or an env whose agent count or observation shape differs from the model's
     """
     steps = checked_int("steps", steps)
     n_envs = checked_int("n_envs", n_envs)
@@ -147,6 +148,7 @@ def collect_observations(
         inner = find_multi_agent_vec_env(venv)
         if inner.n_agents != n_agents:
             raise ValueError(f"the env {env_name!r} has {inner.n_agents} agents but the model has {n_agents}")
+        _check_observation_shape(model, venv.observation_space.shape, env_name)
         slot_agents = inner.agent_ids.copy()  # [S]
         groups = _groups(venv, n_agents)
         slot_groups = None if groups is None else groups[slot_agents]  # [S]
@@ -165,6 +167,21 @@ def collect_observations(
     custom = np.stack(custom_rows) if feature is not None else None  # [T, S, C]
     valid_pairs = valid if feature is not None else None
     return Rollout(all_obs, slot_agents, custom=custom, valid=valid_pairs, n_agents=n_agents, groups=groups)
+
+
+def _check_observation_shape(model: Models, shape: tuple[int, ...], env_name: Any) -> None:
+    """:raises ValueError: if the env's observation shape is not the one a model was trained on"""
+    models = [model] if isinstance(model, MultiAgentPPO) else list(model)
+    for one in models:
+        expected = getattr(getattr(one, "observation_space", None), "shape", None)
+        if expected is None or tuple(expected) == tuple(shape):
+            continue
+        hint = ""
+        if len(shape) == len(expected) == 1 and abs(shape[0] - expected[0]) == 1:
+            hint = " (landmark_distance_obs adds one entry: build the env with the options the model was trained with)"
+        raise ValueError(
+            f"the env {env_name!r} gives observations of shape {tuple(shape)}, the model expects {tuple(expected)}{hint}"
+        )
 
 
 def _groups(venv: Any, n_agents: int) -> np.ndarray | None:
