@@ -24,8 +24,11 @@ from sb3_mapd.zoo import ConfigError
 
 #: Where the runs of a comparison execute.
 BACKENDS = ("local", "ray")
-#: Retries of a Ray task whose worker died (a cancelled or preempted run starts again; records are stored once).
+#: Ray's own retries of a task whose worker or node died (a preempted node, a killed worker process).
 RAY_RETRIES = 2
+#: Submissions of a run, beyond its first, after its task was cancelled or its worker died past Ray's own retries;
+#: records are stored once per run whatever the attempts.
+RAY_RESUBMITS = 2
 
 #: Methods of the paper's comparison (§6).
 DEFAULT_METHODS = ("nps", "fps", "fps_id", "seps", "madps")
@@ -143,24 +146,47 @@ def _run_locally(arguments: list[tuple], jobs: int) -> Iterator[dict[str, Any]]:
 
 
 def _run_on_ray(arguments: list[tuple], jobs: int, address: str | None) -> Iterator[dict[str, Any]]:
-    """Run records as they finish, one Ray task (one CPU) per run; a task whose worker dies is retried."""
+    """Run records as they finish, one Ray task (one CPU) per run, each run's record yielded once.
+
+    Ray retries a task whose worker or node dies (:data:`RAY_RETRIES` times); a task that is cancelled (which Ray never
+    retries) or whose worker died past those retries is submitted again, :data:`RAY_RESUBMITS` times at most. A run
+    that raises is not retried: the same seed would fail the same way.
+    """
     if not arguments:
         return
     try:
         import ray
+        from ray.exceptions import NodeDiedError, ObjectLostError, TaskCancelledError, WorkerCrashedError
     except ImportError:
         raise ConfigError("the ray backend needs Ray: pip install 'sb3_mapd[ray]'") from None
+    stopped = (TaskCancelledError, WorkerCrashedError, NodeDiedError, ObjectLostError)
     started = not ray.is_initialized()
     if started:
         local = {"num_cpus": jobs, "object_store_memory": 200 * 2**20} if address is None else {}
         ray.init(address=address, include_dashboard=False, log_to_driver=False, **local)
+    runs: dict[Any, tuple] = {}  # pending task -> its run's arguments
     try:
         task = ray.remote(num_cpus=1, max_retries=RAY_RETRIES)(run_one)
-        pending = [task.remote(*args) for args in arguments]
-        while pending:
-            done, pending = ray.wait(pending, num_returns=1)
-            yield ray.get(done[0])
+        runs.update({task.remote(*args): args for args in arguments})
+        resubmits: dict[tuple, int] = {}
+        while runs:
+            (done,), _ = ray.wait(list(runs), num_returns=1)
+            args = runs.pop(done)
+            try:
+                record = ray.get(done)
+            except stopped as error:
+                resubmits[args] = resubmits.get(args, 0) + 1
+                if resubmits[args] > RAY_RESUBMITS:
+                    raise RuntimeError(
+                        f"run {args[0]} s{args[2]} on {args[1]} was stopped {resubmits[args]} times, last by "
+                        f"{type(error).__name__}; finished runs are cached: the same command again resumes"
+                    ) from error
+                runs[task.remote(*args)] = args
+                continue
+            yield record
     finally:
+        for pending in runs:  # a run failed or the caller stopped early: free the cluster of the others
+            ray.cancel(pending, force=True)
         if started:
             ray.shutdown()
 

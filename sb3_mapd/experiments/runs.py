@@ -14,6 +14,7 @@ import math
 import os
 import subprocess
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +26,8 @@ from sb3_mapd.mapd.callback import group_pair_statistics
 
 #: Decimals kept of the distance matrices in a run record.
 MATRIX_DECIMALS = 4
+#: The evaluation env of a run with seed ``s`` is seeded ``s + EVAL_SEED_OFFSET``, apart from the training copies' seeds.
+EVAL_SEED_OFFSET = 10_000
 
 
 class ReturnMonitor(BaseCallback):
@@ -74,15 +77,25 @@ def code_commit() -> str | None:
     return commit.stdout.strip() + ("+dirty" if status.stdout.strip() else "")
 
 
-def run_one(spec: str, scenario: str, seed: int, timesteps: int | None, eval_episodes: int, runs_dir: str) -> dict[str, Any]:
+def run_one(
+    spec: str,
+    scenario: str,
+    seed: int,
+    timesteps: int | None,
+    eval_episodes: int,
+    runs_dir: str,
+    callbacks: Sequence[BaseCallback] = (),
+) -> dict[str, Any]:
     """Train, evaluate and record one run, in the calling process (with one torch thread).
 
     :param spec: method spec (:func:`sb3_mapd.experiments.parse_method`).
     :param scenario: colored spread scenario name.
-    :param seed: seed of the model and of the training env copies (evaluation uses ``seed + 10000``).
+    :param seed: seed of the model and of the training env copies (evaluation uses ``seed +`` :data:`EVAL_SEED_OFFSET`).
     :param timesteps: budget in agent-steps (``None``: the zoo config's).
     :param eval_episodes: episodes of the final deterministic evaluation.
     :param runs_dir: folder for the model and the raw per-run files (not part of the record).
+    :param callbacks: further callbacks of ``learn``, after the config's (e.g. intermediate evaluations of a tuning
+        trial); they do not enter the record.
     :return: the run's record.
     """
     import torch as th
@@ -103,11 +116,11 @@ def run_one(spec: str, scenario: str, seed: int, timesteps: int | None, eval_epi
     model = MultiAgentPPO(config.policy, env, seed=seed, verbose=0, **config.model_kwargs)
     monitor = ReturnMonitor()
     start, cpu_start = time.perf_counter(), time.process_time()
-    model.learn(config.n_timesteps, callback=[monitor, *config.callbacks], progress_bar=False)
+    model.learn(config.n_timesteps, callback=[monitor, *config.callbacks, *callbacks], progress_bar=False)
     train_seconds, cpu_seconds = time.perf_counter() - start, time.process_time() - cpu_start
     model.save(run_dir / "model.zip")
 
-    eval_env = make_vec_env(scenario, n_envs=config.n_envs, seed=seed + 10_000, **config.env_kwargs)
+    eval_env = make_vec_env(scenario, n_envs=config.n_envs, seed=seed + EVAL_SEED_OFFSET, **config.env_kwargs)
     evaluation = evaluate_multi_agent(model, eval_env, n_episodes=eval_episodes)
     sharing = model.policy.sharing
     assignment = {name: a.tolist() for name, a in sharing.as_dict().items()}

@@ -52,6 +52,43 @@ def parse_method(spec: str) -> tuple[str, dict[str, Any]]:
     return match["algo"], overrides
 
 
+def format_method(algo: str, overrides: dict[str, Any]) -> str:
+    """The spec of an algo with overrides, the inverse of :func:`parse_method`: ``madps[epsilon1=0.5,every=500]``.
+
+    :param algo: algo name.
+    :param overrides: scalar values (numbers, booleans, strings without ``,``, ``[``, ``]`` or ``=``).
+    :return: the spec; ``parse_method`` reads back ``(algo, overrides)``.
+    :raises ConfigError: on a value a spec cannot hold.
+    """
+    items = []
+    for key, value in overrides.items():
+        text = _spec_value(value)
+        if text is None or parse_method(f"{algo}[{key}={text}]") != (algo, {key: value}):
+            raise ConfigError(
+                f"{key}={value!r}: a method spec holds numbers, booleans or strings that YAML reads back as themselves, "
+                "without , [ ] or ="
+            )
+        items.append(f"{key}={text}")
+    return f"{algo}[{','.join(items)}]" if items else algo
+
+
+def _spec_value(value: Any) -> str | None:
+    """The YAML text of a scalar, ``None`` for anything else."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        text = repr(value)
+        mantissa, exponent, power = text.partition("e")
+        if exponent and "." not in mantissa:  # YAML 1.1 reads 1e-05 as a string, 1.0e-05 as a float
+            text = f"{mantissa}.0e{power}"
+        return text
+    if isinstance(value, str) and not any(char in value for char in ",[]="):
+        return value
+    return None
+
+
 def method_slug(spec: str) -> str:
     """A file-name-safe form of a method spec: ``"madps[rule=paper]"`` -> ``"madps_rulepaper"``."""
     return re.sub(r"[^A-Za-z0-9_.=-]+", "_", spec.replace("[", "_").replace("]", "")).strip("_").replace("=", "")
@@ -68,6 +105,19 @@ def _madps_kwargs(base: dict[str, Any], overrides: dict[str, Any]) -> dict[str, 
         mapd_kwargs["config"] = MAPDConfig(cvae=CVAEConfig(**cvae))
     kwargs["mapd_kwargs"] = mapd_kwargs
     return kwargs
+
+
+def madps_config_kwargs(algo: str, scenario: str) -> dict[str, Any]:
+    """The kwargs of the ``sb3_mapd.MADPSCallback`` entry of an algo's zoo config for a scenario (``{}`` without one).
+
+    :raises ConfigError: on an unknown algo or a scenario the config lacks.
+    """
+    base: dict[str, Any] = {}
+    entries = read_hyperparams(config_path(algo), scenario).get("callback") or []
+    for entry in entries if isinstance(entries, list) else [entries]:
+        if isinstance(entry, dict) and "sb3_mapd.MADPSCallback" in entry:
+            base = dict(entry["sb3_mapd.MADPSCallback"] or {})
+    return base
 
 
 def build_config(algo: str, overrides: dict[str, Any], scenario: str, timesteps: int | None) -> RunConfig:
@@ -101,11 +151,7 @@ def build_config(algo: str, overrides: dict[str, Any], scenario: str, timesteps:
         config.callbacks = seps + [cb for cb in config.callbacks if not isinstance(cb, SePSCallback)]
     madps_overrides = {key: value for key, value in overrides.items() if key in madps_keys}
     if madps_overrides:
-        base: dict[str, Any] = {}
-        entries = read_hyperparams(config_path(algo), scenario).get("callback") or []
-        for entry in entries if isinstance(entries, list) else [entries]:
-            if isinstance(entry, dict) and "sb3_mapd.MADPSCallback" in entry:
-                base = dict(entry["sb3_mapd.MADPSCallback"] or {})
+        base = madps_config_kwargs(algo, scenario)
         try:
             callback = MADPSCallback(**_madps_kwargs(base, madps_overrides))
         except (TypeError, ValueError) as error:

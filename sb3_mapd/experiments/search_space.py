@@ -1,0 +1,150 @@
+"""The MADPS settings a tuning study searches over, and how a trial's draw becomes callback settings.
+
+A draw sets the thresholds of :class:`sb3_mapd.MADPSCallback` (``epsilon1``, and ``epsilon2`` / ``epsilon0`` as
+multiples of it, so that ``epsilon2 >= 2 * epsilon1`` holds by construction), its schedule (``every``, ``warmup``,
+``backoff``, in the unit of the zoo config, env steps in ``zoo_configs/madps.yml``) and the CVAE budget of every
+MAPD measurement (``cvae_steps``, :attr:`sb3_mapd.mapd.CVAEConfig.steps`). The rest of the callback (``rule``,
+``unit``, the MAPD window, ``max_every`` unless ``every`` exceeds it) stays the zoo config's.
+
+The settings of a draw are keys of a method spec (:func:`sb3_mapd.experiments.parse_method`), so a trial runs through
+the comparison harness unchanged, and :func:`callback_kwargs` writes them back as the kwargs of a zoo config's
+``sb3_mapd.MADPSCallback`` entry.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING, Any
+
+from sb3_mapd.validation import checked_float, checked_int
+
+if TYPE_CHECKING:
+    import optuna
+
+#: Significant digits kept of a drawn threshold (the written settings are those a trial trained with).
+THRESHOLD_DIGITS = 4
+
+
+def _range(name: str, value: Any, minimum: float) -> tuple[float, float]:
+    """``(low, high)`` of finite numbers with ``minimum <= low <= high``."""
+    if not isinstance(value, tuple | list) or len(value) != 2:
+        raise ValueError(f"SearchSpace.{name}={value!r}: expected a (low, high) pair")
+    low = checked_float(f"SearchSpace.{name} low", value[0], minimum=minimum, exclusive_minimum=minimum == 0)
+    high = checked_float(f"SearchSpace.{name} high", value[1], minimum=low)
+    return low, high
+
+
+def _choices(name: str, value: Any, check) -> tuple:
+    """A non-empty tuple of distinct values, each passed through ``check``."""
+    if not isinstance(value, tuple | list) or not value:
+        raise ValueError(f"SearchSpace.{name}={value!r}: expected a non-empty tuple of choices")
+    checked = tuple(check(f"SearchSpace.{name} choice", item) for item in value)
+    if len(set(checked)) != len(checked):
+        raise ValueError(f"SearchSpace.{name}={value!r}: a choice is listed twice")
+    return checked
+
+
+def _significant(value: float) -> float:
+    return float(f"{value:.{THRESHOLD_DIGITS}g}")
+
+
+@dataclass(frozen=True)
+class SearchSpace:
+    """Ranges and choices of a MADPS tuning study.
+
+    The default thresholds span the distance scale in BENCHMARKS.md ("MAPD distance scale over training": same-color
+    means 0.7-1.3, cross-color means 2.7-3.0 with the 1500-step CVAE) with room on both sides; the schedules run from a
+    round every 5,000 to every 50,000 env steps, after a warmup of none up to 100,000 (the shipped config: 12,500 and
+    25,000).
+
+    :param epsilon1: ``(low, high)`` of the shallow fusion threshold, drawn log-uniformly.
+    :param epsilon2_factor: ``(low, high)`` of ``epsilon2 / epsilon1``, uniform; ``low >= 2`` (the triangle inequality,
+        :class:`sb3_mapd.madps.SharingThresholds`).
+    :param epsilon0_factor: ``(low, high)`` of ``epsilon0 / epsilon1`` (the deep fusion threshold), uniform.
+    :param every: choices of the round interval (> 0, in the config's ``unit``).
+    :param warmup: choices of the steps before the first round (>= 0, in the config's ``unit``).
+    :param backoff: choices of the interval's growth factor after a round without change (>= 1).
+    :param cvae_steps: choices of the CVAE's Adam steps per MAPD measurement (> 0).
+    """
+
+    epsilon1: tuple[float, float] = (0.25, 4.0)
+    epsilon2_factor: tuple[float, float] = (2.0, 4.0)
+    epsilon0_factor: tuple[float, float] = (0.25, 1.0)
+    every: tuple[int, ...] = (5000, 7500, 12500, 25000, 50000)
+    warmup: tuple[int, ...] = (0, 12500, 25000, 50000, 100000)
+    backoff: tuple[float, ...] = (1.0, 1.5, 2.0, 3.0)
+    cvae_steps: tuple[int, ...] = (500, 1000, 1500, 3000)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "epsilon1", _range("epsilon1", self.epsilon1, 0))
+        object.__setattr__(self, "epsilon2_factor", _range("epsilon2_factor", self.epsilon2_factor, 2.0))
+        object.__setattr__(self, "epsilon0_factor", _range("epsilon0_factor", self.epsilon0_factor, 0))
+        object.__setattr__(self, "every", _choices("every", self.every, checked_int))
+        object.__setattr__(self, "warmup", _choices("warmup", self.warmup, lambda n, v: checked_int(n, v, minimum=0)))
+        object.__setattr__(self, "backoff", _choices("backoff", self.backoff, lambda n, v: checked_float(n, v, minimum=1)))
+        object.__setattr__(self, "cvae_steps", _choices("cvae_steps", self.cvae_steps, checked_int))
+
+    def as_dict(self) -> dict[str, list]:
+        """:return: the space as plain lists (stored with a study, so that a continued study searches the same space)."""
+        return {key: list(value) for key, value in asdict(self).items()}
+
+    def sample(self, trial: optuna.Trial, base: Mapping[str, Any]) -> dict[str, Any]:
+        """Draw one setting.
+
+        :param trial: the trial that draws (its parameters are the raw draws: ``epsilon1``, ``epsilon2_factor``, ...).
+        :param base: the MADPS callback kwargs of the zoo config (for ``max_every``).
+        :return: method-spec keys: ``epsilon1``, ``epsilon2``, ``epsilon0``, ``every``, ``warmup``, ``backoff``,
+            ``cvae_steps`` and, when the config's ``max_every`` is below the drawn ``every``, ``max_every = every``.
+        """
+        epsilon1 = _significant(trial.suggest_float("epsilon1", *self.epsilon1, log=True))
+        epsilon2 = max(_significant(epsilon1 * trial.suggest_float("epsilon2_factor", *self.epsilon2_factor)), 2 * epsilon1)
+        epsilon0 = _significant(epsilon1 * trial.suggest_float("epsilon0_factor", *self.epsilon0_factor))
+        settings: dict[str, Any] = {
+            "epsilon1": epsilon1,
+            "epsilon2": epsilon2,
+            "epsilon0": epsilon0,
+            "every": trial.suggest_categorical("every", self.every),
+            "warmup": trial.suggest_categorical("warmup", self.warmup),
+            "backoff": trial.suggest_categorical("backoff", self.backoff),
+            "cvae_steps": trial.suggest_categorical("cvae_steps", self.cvae_steps),
+        }
+        max_every = base.get("max_every")
+        if max_every is not None and max_every < settings["every"]:
+            settings["max_every"] = settings["every"]
+        return settings
+
+    def middle(self, base: Mapping[str, Any]) -> dict[str, Any]:
+        """The setting in the middle of the space (checked against the config before a study starts)."""
+        epsilon1 = _significant(math.sqrt(self.epsilon1[0] * self.epsilon1[1]))
+        middle = {
+            "epsilon1": epsilon1,
+            "epsilon2": max(_significant(epsilon1 * sum(self.epsilon2_factor) / 2), 2 * epsilon1),
+            "epsilon0": _significant(epsilon1 * sum(self.epsilon0_factor) / 2),
+            **{key: getattr(self, key)[len(getattr(self, key)) // 2] for key in ("every", "warmup", "backoff", "cvae_steps")},
+        }
+        if base.get("max_every") is not None and base["max_every"] < middle["every"]:
+            middle["max_every"] = middle["every"]
+        return middle
+
+
+def callback_kwargs(settings: Mapping[str, Any], base: Mapping[str, Any]) -> dict[str, Any]:
+    """The kwargs of a zoo config's ``sb3_mapd.MADPSCallback`` entry that train with ``settings``.
+
+    They build the same callback as the method spec of the settings (:func:`sb3_mapd.experiments.build_config`): the
+    config's kwargs, the settings on top, and the CVAE budget as ``mapd_kwargs: {config: {cvae: {steps: ...}}}``.
+
+    :param settings: a draw of :meth:`SearchSpace.sample`.
+    :param base: the MADPS callback kwargs of the zoo config.
+    :return: the kwargs, in the key order of ``zoo_configs/madps.yml``.
+    """
+    order = ("epsilon1", "epsilon2", "epsilon0", "rule", "every", "warmup", "backoff", "max_every", "unit")
+    merged = {**base, **{key: value for key, value in settings.items() if key != "cvae_steps"}}
+    kwargs = {key: merged[key] for key in order if key in merged}
+    kwargs.update({key: value for key, value in merged.items() if key not in kwargs and key != "mapd_kwargs"})
+    mapd_kwargs = dict(base.get("mapd_kwargs") or {})
+    if "cvae_steps" in settings:
+        mapd_kwargs["config"] = {"cvae": {"steps": settings["cvae_steps"]}}
+    kwargs["mapd_kwargs"] = mapd_kwargs
+    return kwargs
