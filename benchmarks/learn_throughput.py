@@ -4,7 +4,8 @@ Every run builds a fresh vec env (:func:`sb3_mapd.make_vec_env`, ``--n-envs`` co
 ``VecMonitor``) and a fresh model with the hyperparameters of ``zoo_configs/nps.yml`` (``n_steps`` 50,
 ``batch_size`` 1200, 5 epochs, lr 1e-3, gamma 0.95, ``ent_coef`` 0.01), then times ``learn(--timesteps)``:
 
-* ``nps`` / ``fps``: :class:`sb3_mapd.MultiAgentPPO` with ``sharing="nps"`` (``N`` independent copies) or ``"fps"``;
+* ``nps`` / ``fps`` / ``madps``: :class:`sb3_mapd.MultiAgentPPO` with ``sharing="nps"`` (``N`` independent copies),
+  ``"fps"`` or ``"madps"`` (MADPS's start: shallow shared, deep independent; no MAPD measurement is timed here);
 * ``sb3``: stock ``stable_baselines3.PPO("MlpPolicy")`` with the same widths and activation
   (``net_arch=dict(pi=[64, 64, 64], vf=[64, 64])``, ReLU): one network for every slot.
 
@@ -41,7 +42,9 @@ from torch import nn
 from sb3_mapd import MultiAgentPPO, make_vec_env
 from sb3_mapd.zoo import build_run_config
 
-VARIANTS = ("nps", "fps", "sb3")
+VARIANTS = ("nps", "fps", "madps", "sb3")
+#: Scenarios with their own entry in the zoo configs; any other scenario is timed with 15a_3c's hyper-parameters.
+CONFIG_SCENARIOS = ("15a_3c", "15a_3c_shuffle", "30a_3c", "30a_3c_shuffle", "30a_5c", "30a_5c_super")
 
 
 class PhaseTimer(BaseCallback):
@@ -73,16 +76,18 @@ class PhaseTimer(BaseCallback):
         self.update_seconds += time.perf_counter() - self._mark
 
 
-def build_model(variant: str, scenario: str, n_envs: int, seed: int) -> BaseAlgorithm:
+def build_model(variant: str, scenario: str, n_envs: int, seed: int, overrides: dict[str, Any] | None = None) -> BaseAlgorithm:
     """A fresh vec env and model for one timed run.
 
-    :param variant: ``"nps"``, ``"fps"`` or ``"sb3"``.
+    :param variant: ``"nps"``, ``"fps"``, ``"madps"`` or ``"sb3"``.
     :param scenario: colored spread scenario name.
     :param n_envs: env copies.
     :param seed: seed of the env copies and of the model.
+    :param overrides: PPO hyper-parameters that replace the zoo config's (e.g. ``n_steps``, ``n_epochs``).
     """
-    config = build_run_config("nps", scenario)
+    config = build_run_config("nps", scenario if scenario in CONFIG_SCENARIOS else "15a_3c")  # other N: 15a_3c's
     kwargs = {key: value for key, value in config.model_kwargs.items() if key not in ("sharing", "init", "policy_kwargs")}
+    kwargs.update(overrides or {})
     env = make_vec_env(scenario, n_envs=n_envs, seed=seed)
     if variant == "sb3":
         policy_kwargs = dict(net_arch=dict(pi=[64, 64, 64], vf=[64, 64]), activation_fn=nn.ReLU)
@@ -99,7 +104,13 @@ def build_model(variant: str, scenario: str, n_envs: int, seed: int) -> BaseAlgo
 
 
 def time_interleaved(
-    variants: list[str], scenario: str, n_envs: int, timesteps: int, seed: int, shift: int
+    variants: list[str],
+    scenario: str,
+    n_envs: int,
+    timesteps: int,
+    seed: int,
+    shift: int,
+    overrides: dict[str, Any] | None = None,
 ) -> tuple[dict[str, dict[str, float]], list[dict[str, float]]]:
     """Fresh models of every variant, trained in alternation one ``learn`` iteration (one rollout and one update)
     at a time until each did ``timesteps`` agent-steps; only ``learn`` is timed.
@@ -112,11 +123,12 @@ def time_interleaved(
     :param timesteps: agent-steps per model.
     :param seed: seed of the env copies and of the models.
     :param shift: rotation of the variant order.
+    :param overrides: PPO hyper-parameters that replace the zoo config's.
     :return: per variant: agent-steps, total, rollout and update seconds and agent-steps per second; and per
         iteration the seconds of each variant.
     """
     order = variants[shift % len(variants) :] + variants[: shift % len(variants)]
-    models = {variant: build_model(variant, scenario, n_envs, seed) for variant in order}
+    models = {variant: build_model(variant, scenario, n_envs, seed, overrides) for variant in order}
     timers = {variant: PhaseTimer() for variant in order}
     seconds = dict.fromkeys(order, 0.0)
     iterations: list[dict[str, float]] = []
@@ -178,7 +190,12 @@ def markdown_table(summary: dict[str, Any], timesteps: int) -> str:
     """:param summary: output of :func:`summarise`.
     :param timesteps: agent-steps per run.
     """
-    names = {"nps": "MultiAgentPPO nps", "fps": "MultiAgentPPO fps", "sb3": 'SB3 PPO("MlpPolicy")'}
+    names = {
+        "nps": "MultiAgentPPO nps",
+        "fps": "MultiAgentPPO fps",
+        "madps": "MultiAgentPPO madps (start)",
+        "sb3": 'SB3 PPO("MlpPolicy")',
+    }
     lines = [
         f"| model ({timesteps:,} agent-steps per run) | agent-steps/s | vs SB3 PPO | vs SB3 (quartiles) "
         "| rollout s | update s "
