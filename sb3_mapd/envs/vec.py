@@ -11,6 +11,12 @@ SuperSuit turns a parallel env with ``N`` agents into a vector env of ``N`` slot
 - ``TimeLimit.truncated`` is never set, so SB3 never bootstraps truncated episodes; here it is.
 - dones are ``uint8``; here they are ``bool``.
 - ``get_attr`` / ``env_method`` / ``set_attr`` crash; here they reach the PettingZoo env of the slot's copy.
+- action masks reported in ``infos[agent]["action_mask"]`` have no vector-env accessor; here
+  ``get_action_masks()`` stacks them (``bool [S, A]``) and ``env_method("action_masks")`` gives them per slot, as
+  sb3-contrib's ``MaskablePPO`` asks for them.
+
+``make_vec_env("smax:<map>")`` builds the batched JAX env of :mod:`sb3_mapd.envs.smax_vec` instead (same slot
+layout, one jitted call for all copies); ``backend="supersuit"`` takes the SuperSuit path over the SMAX parallel env.
 """
 
 from __future__ import annotations
@@ -25,12 +31,43 @@ from pettingzoo.utils.env import ParallelEnv
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
+from sb3_mapd.envs.smax_v0 import SMAX_PREFIX, parse_smax_name
 from sb3_mapd.validation import checked_int
 
 EnvSource = str | ParallelEnv | Callable[..., ParallelEnv]
 
+ACTION_MASKS_METHOD = "action_masks"
+"""The env method sb3-contrib's ``MaskablePPO`` calls for action masks (``sb3_contrib.common.maskable.utils``)."""
 
-class MultiAgentVecEnv(VecEnvWrapper):
+BACKENDS = ("auto", "supersuit", "jax")
+"""Vectorisation backends of :func:`make_vec_env`."""
+
+
+class MultiAgentSlots:
+    """The slot layout of sb3_mapd's vector envs: slot ``k`` holds agent ``k % N`` of env copy ``k // N``.
+
+    Mixed into :class:`MultiAgentVecEnv` and the batched SMAX env; :func:`find_multi_agent_vec_env` finds either.
+    """
+
+    n_agents: int
+    n_copies: int
+    possible_agents: list[str]
+    agent_ids: np.ndarray
+    copy_ids: np.ndarray
+
+    def _set_slot_layout(self, possible_agents: Sequence[str], n_copies: int) -> None:
+        """:param possible_agents: the agents of one copy, in slot order
+        :param n_copies: the number of copies
+        """
+        self.n_agents = len(possible_agents)
+        self.n_copies = n_copies
+        self.possible_agents = list(possible_agents)
+        n_slots = self.n_agents * n_copies
+        self.agent_ids = np.arange(n_slots, dtype=np.int64) % self.n_agents  # [S]
+        self.copy_ids = np.arange(n_slots, dtype=np.int64) // self.n_agents  # [S]
+
+
+class MultiAgentVecEnv(MultiAgentSlots, VecEnvWrapper):
     """SB3 vector env over SuperSuit slots that knows which agent each slot holds.
 
     :param venv: the output of ``concat_vec_envs_v1(..., base_class="stable_baselines3")``.
@@ -44,14 +81,10 @@ class MultiAgentVecEnv(VecEnvWrapper):
         if venv.num_envs != n_agents * n_copies:
             raise ValueError(f"vec env has {venv.num_envs} slots, expected n_agents * n_copies = {n_agents} * {n_copies}")
         self._prototype = prototype
-        self.n_agents = n_agents
-        self.n_copies = n_copies
-        self.possible_agents: list[str] = list(prototype.possible_agents)
-        # slot k holds agent k % N of copy k // N
-        self.agent_ids = np.arange(venv.num_envs, dtype=np.int64) % n_agents  # [S]
-        self.copy_ids = np.arange(venv.num_envs, dtype=np.int64) // n_agents  # [S]
+        self._set_slot_layout(prototype.possible_agents, n_copies)  # slot k holds agent k % N of copy k // N
         self._copy_seeds: list[int] | None = None
         self._has_reset = False
+        self._latest_infos: list[dict[str, Any]] | None = None  # of the last reset or step, after auto-resets
         super().__init__(venv)
 
     # -- the gym-style vector env under SuperSuit's SB3 wrapper: it still separates terminations and truncations
@@ -84,6 +117,7 @@ class MultiAgentVecEnv(VecEnvWrapper):
         observations, infos = self._gym_venv.reset(seed=seed)
         self.reset_infos = list(infos)
         self.venv.reset_infos = self.reset_infos
+        self._latest_infos = self.reset_infos
         self._copy_seeds = None
         self._has_reset = True
         return observations
@@ -95,7 +129,23 @@ class MultiAgentVecEnv(VecEnvWrapper):
         dones = terminations | truncations
         for slot in np.flatnonzero(dones):
             infos[slot]["TimeLimit.truncated"] = bool(truncations[slot] and not terminations[slot])
-        return observations, np.asarray(rewards, dtype=np.float32), dones, list(infos)
+        infos = list(infos)
+        self._latest_infos = infos  # SuperSuit merged the reset infos (new masks) into those of finished copies
+        return observations, np.asarray(rewards, dtype=np.float32), dones, infos
+
+    def get_action_masks(self) -> np.ndarray:
+        """The action masks the envs reported in ``infos[agent]["action_mask"]`` for the current observations.
+
+        :return: ``bool [S, A]``
+        :raises RuntimeError: before the first reset
+        :raises ValueError: if the env reports no ``action_mask`` in its infos
+        """
+        if self._latest_infos is None:
+            raise RuntimeError("get_action_masks() called before reset()")
+        try:
+            return np.stack([np.asarray(info["action_mask"], dtype=bool) for info in self._latest_infos])  # [S, A]
+        except KeyError:
+            raise ValueError("the env reports no infos['action_mask']: it has no action masks") from None
 
     def _slot_envs(self, indices: VecEnvIndices) -> tuple[list[int], list[ParallelEnv] | None]:
         slots = list(self._get_indices(indices))
@@ -122,9 +172,22 @@ class MultiAgentVecEnv(VecEnvWrapper):
         for env in {id(env): env for env in envs}.values():
             setattr(env.unwrapped, attr_name, value)
 
+    def has_attr(self, attr_name: str) -> bool:
+        """Whether the PettingZoo env has ``attr_name`` (SuperSuit's own chain cannot answer)."""
+        try:
+            self.get_attr(attr_name, indices=[0])
+        except AttributeError:
+            return False
+        return True
+
     def env_method(
         self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any
     ) -> list[Any]:
+        """Call a method of the PettingZoo env behind each slot; ``action_masks`` gives each slot's mask row instead
+        (see :meth:`get_action_masks`).
+        """
+        if method_name == ACTION_MASKS_METHOD:
+            return list(self.get_action_masks()[list(self._get_indices(indices))])
         slots, envs = self._slot_envs(indices)
         if envs is None:
             raise NotImplementedError("env_method needs the copies in this process: build the vec env with num_cpus=0")
@@ -147,6 +210,10 @@ def _env_attr(env: ParallelEnv, name: str) -> Any:
 
 
 def _make_parallel_env(source: EnvSource, env_kwargs: dict[str, Any]) -> ParallelEnv:
+    if isinstance(source, str) and source.startswith(SMAX_PREFIX):
+        from sb3_mapd.envs import smax_v0
+
+        return smax_v0.parallel_env(map_name=parse_smax_name(source), **env_kwargs)
     if isinstance(source, str):
         from sb3_mapd.envs import colored_spread_v0
 
@@ -163,10 +230,12 @@ def _make_parallel_env(source: EnvSource, env_kwargs: dict[str, Any]) -> Paralle
     raise ValueError(f"scenario_or_env_fn={source!r}: expected a scenario name, a ParallelEnv or a factory of one")
 
 
-def find_multi_agent_vec_env(venv: VecEnv) -> MultiAgentVecEnv | None:
-    """The :class:`MultiAgentVecEnv` inside a stack of SB3 vec-env wrappers, or ``None``."""
+def find_multi_agent_vec_env(venv: VecEnv) -> MultiAgentSlots | None:
+    """The sb3_mapd vector env (a :class:`MultiAgentVecEnv` or the batched SMAX env) inside a stack of SB3 vec-env
+    wrappers, or ``None``.
+    """
     while True:
-        if isinstance(venv, MultiAgentVecEnv):
+        if isinstance(venv, MultiAgentSlots):
             return venv
         if not isinstance(venv, VecEnvWrapper):
             return None
@@ -180,12 +249,14 @@ def make_vec_env(
     num_cpus: int = 0,
     pad: bool = False,
     monitor: bool = True,
+    backend: str = "auto",
     **env_kwargs: Any,
 ) -> VecEnv:
     """Vectorise a PettingZoo parallel env for SB3 through SuperSuit, one slot per agent of each copy.
 
-    :param scenario_or_env_fn: a colored-spread scenario name (``"15a_3c"``), a ``ParallelEnv`` or a factory
-        returning one (called with ``env_kwargs``).
+    :param scenario_or_env_fn: a colored-spread scenario name (``"15a_3c"``), a SMAX map ``"smax:<map>"``
+        (``"smax:3s5z_vs_3s6z"``; needs ``pip install sb3_mapd[smax]``), a ``ParallelEnv`` or a factory returning one
+        (called with ``env_kwargs``).
     :param n_envs: number of env copies; the vec env has ``n_envs * n_agents`` slots.
     :param seed: base seed; copy ``c`` is reset with ``seed + c``. ``None`` seeds copies from fresh entropy.
     :param num_cpus: worker processes for SuperSuit (0 or 1: all copies in this process).
@@ -195,10 +266,32 @@ def make_vec_env(
         per agent-slot).
     :param env_kwargs: keyword arguments for the env (e.g. ``continuous_actions=True``,
         ``landmark_distance_obs="own"``).
+    :param backend: ``"auto"`` (the batched JAX env for ``"smax:<map>"``, SuperSuit for everything else),
+        ``"supersuit"`` or ``"jax"`` (only for ``"smax:<map>"``: all copies in one jitted call, see
+        :mod:`sb3_mapd.envs.smax_vec`; ``num_cpus`` must then be 0 or 1, ``pad`` changes nothing). SMAX envs take
+        ``max_steps`` and ``observation_type`` as ``env_kwargs``.
     :return: an SB3 ``VecEnv`` exposing ``n_agents``, ``agent_ids`` (agent index of each slot) and ``n_copies``.
     """
     n_envs = checked_int("n_envs", n_envs)
     num_cpus = checked_int("num_cpus", num_cpus, minimum=0)
+    if backend not in BACKENDS:
+        raise ValueError(f"backend={backend!r}: expected one of {', '.join(BACKENDS)}")
+    is_smax = isinstance(scenario_or_env_fn, str) and scenario_or_env_fn.startswith(SMAX_PREFIX)
+    if backend == "jax" and not is_smax:
+        raise ValueError(f"backend='jax' needs a SMAX env name {SMAX_PREFIX}<map>, got {scenario_or_env_fn!r}")
+    if is_smax and backend != "supersuit":
+        map_name = parse_smax_name(scenario_or_env_fn)
+        if num_cpus > 1:
+            raise ValueError(
+                f"num_cpus={num_cpus}: the batched SMAX env steps all copies in one call in this process; "
+                "pass backend='supersuit' for worker processes"
+            )
+        from sb3_mapd.envs.smax_vec import SMAXVecEnv
+
+        batched = SMAXVecEnv(map_name, n_envs, **env_kwargs)
+        if seed is not None:
+            batched.seed(seed)
+        return VecMonitor(batched) if monitor else batched
     env = _make_parallel_env(scenario_or_env_fn, env_kwargs)
     if pad:
         env = ss.pad_action_space_v0(ss.pad_observations_v0(env))
