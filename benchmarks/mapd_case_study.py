@@ -7,7 +7,7 @@ and after ``--timesteps`` agent-steps: each time the current policy runs for onl
 copies (stochastic actions) and, on that data alone:
 
 * §3.4 MAPD: the 15 × 15 matrix on the pooled observations; mean same-color / different-color distances, their
-  ratio, and whether average-linkage clustering into 3 groups recovers the colors (adjusted Rand index);
+  ratio, and whether average-linkage clustering into 3 types recovers the colors (adjusted Rand index);
 * §4.2 customized MAPD with the distance at ``t + 1`` as the feature: (1) to landmark No. 1 (index 0) and (2) to
   each agent's own landmark; plus (2) again with the CVAE condition extended by the agent's current distance to
   its own landmark (a diagnostic: the paper's reference observation carries that entry, this env's does not).
@@ -71,17 +71,17 @@ KIND_TITLES = {
 }
 
 
-def summarise(matrix: np.ndarray, groups: np.ndarray) -> dict[str, float]:
+def summarise(matrix: np.ndarray, types: np.ndarray) -> dict[str, float]:
     """Same-color / different-color statistics and clustering agreement of one distance matrix.
 
     :param matrix: distances ``[N, N]``
-    :param groups: color of each agent ``[N]``
+    :param types: color of each agent ``[N]``
     :return: means, extremes, ratio and adjusted Rand index
     """
-    same = groups[:, None] == groups[None, :]  # [N, N]
-    off = ~np.eye(len(groups), dtype=bool)  # [N, N]
+    same = types[:, None] == types[None, :]  # [N, N]
+    off = ~np.eye(len(types), dtype=bool)  # [N, N]
     within, across = matrix[same & off], matrix[~same]
-    clusters = cluster_agents(matrix, int(np.unique(groups).size))
+    clusters = cluster_agents(matrix, int(np.unique(types).size))
     return {
         "same_mean": float(within.mean()),
         "same_max": float(within.max()),
@@ -89,7 +89,7 @@ def summarise(matrix: np.ndarray, groups: np.ndarray) -> dict[str, float]:
         "cross_min": float(across.min()),
         "ratio": float(across.mean() / within.mean()) if within.mean() > 0 else float("inf"),
         "max_distance": float(matrix.max()),
-        "ari": float(adjusted_rand_score(groups, clusters)),
+        "ari": float(adjusted_rand_score(types, clusters)),
     }
 
 
@@ -97,29 +97,29 @@ def _customized(rollout: Rollout, kind: str) -> Rollout:
     """The rollout with the customized feature narrowed to landmark 0 or to each agent's own landmark."""
     if kind == "landmark1":
         return replace(rollout, custom=rollout.custom[..., :1])  # [T, S, 1]
-    slot_groups = rollout.groups[rollout.slot_agents]  # [S]
-    own = np.take_along_axis(rollout.custom, slot_groups[None, :, None], axis=2)  # [T, S, 1]
+    slot_types = rollout.types[rollout.slot_agents]  # [S]
+    own = np.take_along_axis(rollout.custom, slot_types[None, :, None], axis=2)  # [T, S, 1]
     return replace(rollout, custom=own)
 
 
-def own_landmark_distance(obs: np.ndarray, slot_groups: np.ndarray, scenario: str) -> np.ndarray:
+def own_landmark_distance(obs: np.ndarray, slot_types: np.ndarray, scenario: str) -> np.ndarray:
     """Distance of every slot to its own landmark, read from its observation (undoing the per-color shuffle).
 
     :param obs: observations ``[T, S, D]``
-    :param slot_groups: color of each slot ``[S]``
+    :param slot_types: color of each slot ``[S]``
     :param scenario: the scenario name
     :return: distances ``[T, S, 1]``
     """
     parsed = parse_scenario(scenario)
-    n_colors = len(parsed.groups)
+    n_colors = len(parsed.types)
     obs_dim = 4 + 2 * n_colors
     if parsed.shuffle:
         position_of = np.argsort(observation_permutations(n_colors, obs_dim), axis=1)  # [C, D]: raw entry -> position
     else:
         position_of = np.tile(np.arange(obs_dim), (n_colors, 1))  # [C, D]
     slots = np.arange(obs.shape[1])  # [S]
-    x = obs[:, slots, position_of[slot_groups, 4 + 2 * slot_groups]]  # [T, S]
-    y = obs[:, slots, position_of[slot_groups, 5 + 2 * slot_groups]]  # [T, S]
+    x = obs[:, slots, position_of[slot_types, 4 + 2 * slot_types]]  # [T, S]
+    y = obs[:, slots, position_of[slot_types, 5 + 2 * slot_types]]  # [T, S]
     return np.hypot(x, y)[..., None]  # [T, S, 1]
 
 
@@ -133,9 +133,9 @@ def measure_with_own_distance_condition(
 
     :return: the distance matrix ``[N, N]``
     """
-    slot_groups = rollout.groups[rollout.slot_agents]  # [S]
+    slot_types = rollout.types[rollout.slot_agents]  # [S]
     own = _customized(rollout, "own_landmark")
-    d_now = own_landmark_distance(rollout.obs, slot_groups, scenario).reshape(-1, 1)  # [T·S, 1]
+    d_now = own_landmark_distance(rollout.obs, slot_types, scenario).reshape(-1, 1)  # [T·S, 1]
     obs = rollout.pooled_obs  # [T·S, D]
     condition = np.concatenate([obs, d_now], axis=1)  # [T·S, D + 1]
     valid = own.valid.reshape(-1)  # [T·S]
@@ -168,9 +168,9 @@ def measure_all(model: MultiAgentPPO, scenario: str, seed: int, job: dict[str, A
             data = replace(rollout, custom=None, valid=None) if kind == "mapd" else _customized(rollout, kind)
             matrix = measure_trained(model, data, config=config, n_samples=job["n_samples"], seed=seed).result.matrix
         seconds = time.perf_counter() - start
-        measured[kind] = {**summarise(matrix, rollout.groups), "seconds": seconds, "matrix": matrix.tolist()}
+        measured[kind] = {**summarise(matrix, rollout.types), "seconds": seconds, "matrix": matrix.tolist()}
         title = f"{KIND_TITLES[kind]}\n({scenario}, seed {seed}, {tag})"
-        figure = plot_distance_heatmap(matrix, groups=rollout.groups, title=title)
+        figure = plot_distance_heatmap(matrix, types=rollout.types, title=title)
         figure.savefig(Path(job["out"]) / f"{scenario}_s{seed}_{tag}_{kind}.png", dpi=110)
     return measured, int(rollout.pooled_obs.shape[0])
 
@@ -201,7 +201,7 @@ def run_one(job: dict[str, Any]) -> dict[str, Any]:
             "pooled_observations": pooled,
             **measured,
         }
-    out["groups"] = find_multi_agent_vec_env(env).get_attr("agent_group", indices=[0])[0].tolist()
+    out["types"] = find_multi_agent_vec_env(env).get_attr("agent_types", indices=[0])[0].tolist()
     return out
 
 
@@ -288,7 +288,7 @@ def _mean_heatmaps(runs: list[dict[str, Any]], out: Path) -> None:
             for kind in KINDS:
                 mean = np.mean([np.asarray(r[tag][kind]["matrix"]) for r in rows], axis=0)  # [N, N]
                 title = f"{KIND_TITLES[kind]}\n{scenario}, {rows[0][tag]['timesteps']} agent-steps, mean of {len(rows)} seeds"
-                plot_distance_heatmap(mean, groups=np.asarray(rows[0]["groups"]), title=title).savefig(
+                plot_distance_heatmap(mean, types=np.asarray(rows[0]["types"]), title=title).savefig(
                     out / f"{scenario}_{tag}_mean_{kind}.png", dpi=110
                 )
 

@@ -51,8 +51,8 @@ def main() -> None:
                 "batch_size": batch_size,
                 "cvae_steps": epochs * -(-pooled * n_agents // batch_size),
                 "mean": measurement.result.mean_distance,
-                "same": measurement.same_group_mean,
-                "cross": measurement.cross_group_mean,
+                "same": measurement.same_type_mean,
+                "cross": measurement.cross_type_mean,
                 "ratio": measurement.ratio,
                 "seconds": seconds,
             }

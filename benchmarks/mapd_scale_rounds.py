@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from sb3_mapd.experiments.runs import code_commit
-from sb3_mapd.mapd.callback import group_pair_statistics
+from sb3_mapd.mapd.callback import type_pair_statistics
 
 SCENARIOS = ("15a_3c", "15a_3c_shuffle", "30a_3c", "30a_5c", "30a_5c_super", "30a_3c_shuffle", "60a_4c")
 
@@ -57,7 +57,7 @@ def run_scenario(scenario: str, every: int, until: int, window: int, n_samples: 
     }
     start = time.perf_counter()
     model.learn(until * n_agents, callback=list(budgets.values()))
-    groups = np.asarray(env.get_attr("agent_group", indices=[0])[0])
+    types = np.asarray(env.get_attr("agent_types", indices=[0])[0])
     rows = []
     for name, callback in budgets.items():
         for record in callback.history:
@@ -67,14 +67,14 @@ def run_scenario(scenario: str, every: int, until: int, window: int, n_samples: 
                     "env_steps": record.timestep // n_agents,
                     "agent_steps": record.timestep,
                     "seconds": record.seconds,
-                    **group_pair_statistics(record.matrix, groups),
+                    **type_pair_statistics(record.matrix, types),
                 }
             )
     return {
         "scenario": scenario,
         "n_agents": n_agents,
         "seed": seed,
-        "groups": groups.tolist(),
+        "types": types.tolist(),
         "cvae_steps_default": CVAEConfig().steps,
         "train_seconds": time.perf_counter() - start,
         "rows": rows,

@@ -9,6 +9,10 @@ multiple of ``N``: each minibatch takes ``batch_size / N`` rows of every agent, 
 an independent random permutation of that agent's rows, and lists them agent by agent. Every row is still used
 once per epoch; the agent-major order lets the policy reshape the batch to ``[N, batch_size / N, D]`` instead of
 scattering it into a padded layout. Otherwise minibatches are SB3's uniform permutation.
+
+With ``action_masks=True`` the buffer also stores the action mask of every step (bool ``[n_steps, n_envs, A]``, as
+sb3-contrib's ``MaskableRolloutBuffer``) and each minibatch carries the masks of its rows; without, ``action_masks`` of
+the minibatches is ``None`` and nothing else changes.
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ class MultiAgentRolloutBufferSamples(NamedTuple):
     advantages: th.Tensor
     returns: th.Tensor
     agent_ids: th.Tensor
+    action_masks: th.Tensor | None = None
 
 
 class MultiAgentRolloutBuffer(RolloutBuffer):
@@ -40,8 +45,12 @@ class MultiAgentRolloutBuffer(RolloutBuffer):
     :param observation_space: observation space.
     :param action_space: action space.
     :param slot_agent_ids: agent index of each vec-env slot ``[n_envs]``.
+    :param action_masks: also store the action mask of every step (``Discrete`` action spaces only); each
+        minibatch then carries them as ``action_masks`` (bool ``[batch, A]``).
     :param kwargs: passed on to ``RolloutBuffer`` (device, gamma, gae_lambda, n_envs).
     """
+
+    action_masks: np.ndarray | None
 
     def __init__(
         self,
@@ -49,8 +58,10 @@ class MultiAgentRolloutBuffer(RolloutBuffer):
         observation_space: spaces.Space,
         action_space: spaces.Space,
         slot_agent_ids: np.ndarray | None = None,
+        action_masks: bool = False,
         **kwargs,
     ):
+        self.mask_dim = self._mask_dim(action_space, action_masks)
         super().__init__(buffer_size, observation_space, action_space, **kwargs)
         if slot_agent_ids is None:
             raise ValueError("slot_agent_ids is required: the agent index of each vec-env slot")
@@ -59,19 +70,68 @@ class MultiAgentRolloutBuffer(RolloutBuffer):
             raise ValueError(f"slot_agent_ids has shape {slot_agent_ids.shape}: expected ({self.n_envs},), one per slot")
         self.slot_agent_ids = slot_agent_ids  # [S]
 
+    @staticmethod
+    def _mask_dim(action_space: spaces.Space, action_masks: bool) -> int | None:
+        """:return: the mask width ``A`` with masks, ``None`` without
+        :raises ValueError: for masks with an action space other than ``Discrete``
+        """
+        if not action_masks:
+            return None
+        if not isinstance(action_space, spaces.Discrete):
+            raise ValueError(f"action masks need a Discrete action space, got {action_space}")
+        return int(action_space.n)
+
+    @property
+    def stores_action_masks(self) -> bool:
+        """Whether the buffer stores an action mask with every step."""
+        return self.mask_dim is not None
+
+    def reset(self) -> None:
+        if self.mask_dim is not None:
+            self.action_masks = np.ones((self.buffer_size, self.n_envs, self.mask_dim), dtype=bool)  # [T, S, A]
+        else:
+            self.action_masks = None
+        super().reset()
+
+    def add(self, *args, action_masks: np.ndarray | None = None, **kwargs) -> None:
+        """SB3's ``add``, with the action masks of the step (bool ``[n_envs, A]``) when the buffer stores them.
+
+        :raises ValueError: for masks given to a buffer without masks, missing masks, or masks of a wrong shape
+        """
+        if self.mask_dim is None:
+            if action_masks is not None:
+                raise ValueError("action_masks given to a MultiAgentRolloutBuffer built with action_masks=False")
+        else:
+            if action_masks is None:
+                raise ValueError("this MultiAgentRolloutBuffer stores action masks: pass action_masks=[n_envs, A]")
+            masks = np.asarray(action_masks)
+            if masks.shape != (self.n_envs, self.mask_dim):
+                raise ValueError(f"action_masks of shape {masks.shape}: expected ({self.n_envs}, {self.mask_dim})")
+            self.action_masks[self.pos] = masks  # [S, A]
+        super().add(*args, **kwargs)
+
+    def _flatten(self) -> None:
+        """Flatten every stored array to rows ``slot * n_steps + t`` once, before the first minibatch."""
+        if self.generator_ready:
+            return
+        names = ["observations", "actions", "values", "log_probs", "advantages", "returns"]
+        if self.action_masks is not None:
+            names.append("action_masks")
+        for name in names:
+            self.__dict__[name] = self.swap_and_flatten(self.__dict__[name])
+        self.generator_ready = True
+
     def get(self, batch_size: int | None = None) -> Generator[MultiAgentRolloutBufferSamples, None, None]:
         n_agents = int(self.slot_agent_ids.max()) + 1
         slots_per_agent = np.bincount(self.slot_agent_ids, minlength=n_agents)  # [N]
         n_rows = self.buffer_size * self.n_envs
         batch_size = n_rows if batch_size is None else batch_size
+        assert self.full, ""
         if batch_size % n_agents != 0 or np.any(slots_per_agent != slots_per_agent[0]):
+            self._flatten()  # the masks too: SB3's get flattens only its own arrays
             yield from super().get(batch_size)
             return
-        assert self.full, ""
-        if not self.generator_ready:
-            for name in ("observations", "actions", "values", "log_probs", "advantages", "returns"):
-                self.__dict__[name] = self.swap_and_flatten(self.__dict__[name])
-            self.generator_ready = True
+        self._flatten()
         slots = np.argsort(self.slot_agent_ids, kind="stable").reshape(n_agents, -1)  # [N, E] slots of each agent
         rows = (slots[:, :, None] * self.buffer_size + np.arange(self.buffer_size)).reshape(n_agents, -1)  # [N, E * T]
         shuffle = np.argsort(np.random.random_sample(rows.shape), axis=1)  # [N, E * T] one permutation per agent
@@ -99,4 +159,5 @@ class MultiAgentRolloutBuffer(RolloutBuffer):
             self.returns[batch_inds].flatten(),
             self.row_agent_ids(batch_inds),
         )
-        return MultiAgentRolloutBufferSamples(*tuple(map(self.to_torch, data)))
+        masks = None if self.action_masks is None else self.to_torch(self.action_masks[batch_inds])  # [B, A]
+        return MultiAgentRolloutBufferSamples(*tuple(map(self.to_torch, data)), action_masks=masks)

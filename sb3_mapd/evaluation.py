@@ -9,6 +9,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_mapd.envs.vec import find_multi_agent_vec_env
+from sb3_mapd.masking import reported_action_masks, vec_env_action_masks
 
 
 @dataclass(frozen=True)
@@ -46,6 +47,9 @@ def evaluate_multi_agent(
     :param n_episodes: at least this many episodes in total (over copies).
     :param deterministic: act with the mode of each policy.
     :return: the per-agent episode returns.
+
+    A :class:`~sb3_mapd.MultiAgentPPO` acts under the env's action masks when the env reports them (unless the model
+    was built with ``use_masking=False``).
     """
     if n_episodes < 1:
         raise ValueError(f"n_episodes={n_episodes}: expected a positive integer")
@@ -55,10 +59,14 @@ def evaluate_multi_agent(
     n_agents, n_copies = multi.n_agents, multi.n_copies
     rounds = -(-n_episodes // n_copies)
     obs = env.reset()
+    masked = getattr(model, "use_masking", False) is not False and reported_action_masks(env) is not None
     running = np.zeros(env.num_envs)  # [S]
     finished: list[np.ndarray] = []
     while len(finished) < rounds * n_copies:
-        actions, _ = model.predict(obs, deterministic=deterministic)
+        if masked:
+            actions, _ = model.predict(obs, deterministic=deterministic, action_masks=vec_env_action_masks(env))
+        else:
+            actions, _ = model.predict(obs, deterministic=deterministic)
         obs, rewards, dones, _ = env.step(actions)
         running += rewards
         if dones.any():

@@ -3,6 +3,11 @@
 Built the way sb3-contrib builds its PPO variants: it subclasses ``PPO``, declares ``policy_aliases``,
 swaps the rollout buffer in ``_setup_model`` and overrides only what differs: ``collect_rollouts`` and
 ``train`` pass the agent index of every row to the policy.
+
+Action masks follow sb3-contrib's ``MaskablePPO``: when the env reports masks (detected once per env, after its first
+reset in ``learn``; see :mod:`sb3_mapd.masking`), every rollout step reads them, samples under them, stores them in
+the rollout buffer next to the agent identities, and ``train`` evaluates the stored actions under the stored masks.
+Without masks nothing of this runs.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ from torch.nn import functional as F
 
 from sb3_mapd.buffers import MultiAgentRolloutBuffer
 from sb3_mapd.envs.vec import find_multi_agent_vec_env
+from sb3_mapd.masking import check_action_masks, reported_action_masks, vec_env_action_masks
 from sb3_mapd.policies.policy import MultiAgentPolicy, SharingSpec, initial_assignments
 from sb3_mapd.validation import checked_float, checked_int
 
@@ -107,6 +113,9 @@ class MultiAgentPPO(PPO):
         spelling) or ``"different"``.
     :param n_agents: number of agents, only for a vec env that does not carry it.
     :param agent_ids: agent index of each slot, only with ``n_agents`` and a non-SuperSuit slot order.
+    :param use_masking: action masks in rollouts and updates: ``None`` (default) when the env reports them (asked
+        once per env, after its first reset in ``learn``), ``True`` requires them, ``False`` ignores them. Masks need
+        a ``Discrete`` action space.
     :param kwargs: every other ``PPO`` argument (``n_steps``, ``batch_size``, ``policy_kwargs``, ``seed``, ...).
     """
 
@@ -125,8 +134,13 @@ class MultiAgentPPO(PPO):
         init: str = "identical",
         n_agents: int | None = None,
         agent_ids: Any = None,
+        use_masking: bool | None = None,
         **kwargs: Any,
     ):
+        if use_masking is not None and not isinstance(use_masking, bool | np.bool_):
+            raise ValueError(f"use_masking={use_masking!r}: expected None (when the env reports masks), True or False")
+        self.use_masking = None if use_masking is None else bool(use_masking)
+        self._action_masking: bool | None = None  # decided once per env, after its first reset
         if env is not None and not isinstance(env, VecEnv):
             raise ValueError(f"env is a {type(env).__name__}: expected an SB3 VecEnv, e.g. from sb3_mapd.make_vec_env")
         if sharing == "seps":
@@ -149,8 +163,15 @@ class MultiAgentPPO(PPO):
             self.n_agents, self.slot_agent_ids = resolve_slot_agents(self.env, self.n_agents)
         if self.n_agents is None or self.slot_agent_ids is None:
             raise ValueError("MultiAgentPPO needs an env with agent information before it can set up the model")
+        if self.use_masking and not isinstance(self.action_space, spaces.Discrete):
+            raise ValueError(f"use_masking=True but the action space is {self.action_space}: masks need Discrete actions")
+        self._action_masking = None
         self.rollout_buffer_class = MultiAgentRolloutBuffer
-        self.rollout_buffer_kwargs = {**(self.rollout_buffer_kwargs or {}), "slot_agent_ids": self.slot_agent_ids}
+        self.rollout_buffer_kwargs = {
+            **(self.rollout_buffer_kwargs or {}),
+            "slot_agent_ids": self.slot_agent_ids,
+            "action_masks": bool(self.use_masking),
+        }
         self.policy_kwargs = {
             **self.policy_kwargs,
             "n_agents": self.n_agents,
@@ -165,20 +186,64 @@ class MultiAgentPPO(PPO):
             raise ValueError(f"the new env holds {n_agents} agents, the model was built for {self.n_agents}")
         super().set_env(env, force_reset=force_reset)
         self.slot_agent_ids = slot_agent_ids
+        self._action_masking = None  # the new env is asked at the next learn
         self.rollout_buffer_kwargs = {**(self.rollout_buffer_kwargs or {}), "slot_agent_ids": slot_agent_ids}
         if self.rollout_buffer.n_envs != env.num_envs or not np.array_equal(
             self.rollout_buffer.slot_agent_ids, slot_agent_ids
         ):
-            self.rollout_buffer = MultiAgentRolloutBuffer(
-                self.n_steps,
-                self.observation_space,
-                self.action_space,
-                device=self.device,
-                gamma=self.gamma,
-                gae_lambda=self.gae_lambda,
-                n_envs=env.num_envs,
-                slot_agent_ids=slot_agent_ids,
-            )
+            self._rebuild_rollout_buffer(self.rollout_buffer.stores_action_masks)
+
+    def _rebuild_rollout_buffer(self, action_masks: bool) -> None:
+        """A new rollout buffer for the current env, storing action masks or not."""
+        self.rollout_buffer_kwargs = {**(self.rollout_buffer_kwargs or {}), "action_masks": action_masks}
+        self.rollout_buffer = MultiAgentRolloutBuffer(
+            self.n_steps,
+            self.observation_space,
+            self.action_space,
+            device=self.device,
+            gamma=self.gamma,
+            gae_lambda=self.gae_lambda,
+            n_envs=self.env.num_envs,
+            slot_agent_ids=self.slot_agent_ids,
+            action_masks=action_masks,
+        )
+
+    @property
+    def action_masking(self) -> bool | None:
+        """Whether rollouts on the current env use action masks (``None`` until ``learn`` has asked the env)."""
+        return self._action_masking
+
+    def _resolve_action_masking(self) -> None:
+        """Ask the (reset) env once whether it reports action masks, per :attr:`use_masking`; size the buffer to it.
+
+        :raises ValueError: with ``use_masking=True`` and an env without masks, for masks with a continuous action
+            space, or for masks of the wrong shape
+        """
+        if self._action_masking is not None:
+            return
+        masks = None if self.use_masking is False else reported_action_masks(self.env)
+        if masks is None and self.use_masking:
+            try:
+                vec_env_action_masks(self.env)
+            except ValueError as error:
+                raise ValueError(f"use_masking=True but the env reports no action masks ({error})") from None
+            raise ValueError("use_masking=True but the env reports no action masks")
+        if masks is not None:
+            if not isinstance(self.action_space, spaces.Discrete):
+                raise ValueError(
+                    f"the env reports action masks but the action space is {self.action_space}: masks need Discrete "
+                    "actions; pass use_masking=False to train without them"
+                )
+            check_action_masks(masks, self.env.num_envs, int(self.action_space.n))
+        self._action_masking = masks is not None
+        if self.rollout_buffer.stores_action_masks != self._action_masking:
+            self._rebuild_rollout_buffer(self._action_masking)
+
+    def _setup_learn(self, total_timesteps: int, *args: Any, **kwargs: Any) -> tuple[int, BaseCallback]:
+        """SB3's set-up (which resets the env), then the action-mask detection on the reset env."""
+        total_timesteps, callback = super()._setup_learn(total_timesteps, *args, **kwargs)
+        self._resolve_action_masking()
+        return total_timesteps, callback
 
     def predict(
         self,
@@ -187,13 +252,19 @@ class MultiAgentPPO(PPO):
         episode_start: np.ndarray | None = None,
         deterministic: bool = False,
         agent_ids: np.ndarray | int | None = None,
+        action_masks: np.ndarray | None = None,
     ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
         """Actions for vec-env observations (rows in slot order) or, with ``agent_ids``, as given agents.
 
         :param observation: ``[B, D]`` vec-env observations, or one ``[D]`` observation with ``agent_ids`` an int.
         :param agent_ids: agent index per row, or one int to act as that agent.
+        :param action_masks: available actions per row, bool ``[B, A]`` (``[A]`` for one observation), e.g.
+            ``env.get_action_masks()``; ``None`` samples from all actions.
+        :raises ValueError: for masks of a wrong shape or dtype, or a row without an available action
         """
-        return self.policy.predict(observation, state, episode_start, deterministic, agent_ids=agent_ids)
+        return self.policy.predict(
+            observation, state, episode_start, deterministic, agent_ids=agent_ids, action_masks=action_masks
+        )
 
     def collect_rollouts(
         self,
@@ -203,18 +274,27 @@ class MultiAgentPPO(PPO):
         n_rollout_steps: int,
     ) -> bool:
         """SB3's rollout loop with the agent index of each slot passed to the policy, and truncated episodes
-        bootstrapped in one batched value call."""
+        bootstrapped in one batched value call; with action masks (see :attr:`action_masking`), every step samples
+        under the masks the env reports for the current observations and stores them."""
         assert self._last_obs is not None, "No previous observation was provided"
+        self._resolve_action_masking()
+        masking = bool(self._action_masking)
+        if masking and not getattr(rollout_buffer, "stores_action_masks", False):
+            raise ValueError("the env reports action masks but the rollout buffer stores none: use learn()")
+        n_actions = int(self.action_space.n) if masking else 0
         self.policy.set_training_mode(False)
         slot_agents = th.as_tensor(self.slot_agent_ids, device=self.device)  # [S]
+        action_masks = None
         n_steps = 0
         rollout_buffer.reset()
         callback.on_rollout_start()
 
         while n_steps < n_rollout_steps:
+            if masking:
+                action_masks = check_action_masks(vec_env_action_masks(env), env.num_envs, n_actions)  # [S, A]
             with th.no_grad():
                 obs_tensor = obs_as_tensor(self._last_obs, self.device)  # [S, D]
-                actions, values, log_probs = self.policy(obs_tensor, agent_ids=slot_agents)
+                actions, values, log_probs = self.policy(obs_tensor, agent_ids=slot_agents, action_masks=action_masks)
             actions = actions.cpu().numpy()
             clipped_actions = actions
             if isinstance(self.action_space, spaces.Box):
@@ -244,7 +324,9 @@ class MultiAgentPPO(PPO):
                     )  # [T, 1]
                 rewards[truncated] += self.gamma * terminal_values.flatten().cpu().numpy()
 
-            rollout_buffer.add(self._last_obs, actions, rewards, self._last_episode_starts, values, log_probs)
+            rollout_buffer.add(
+                self._last_obs, actions, rewards, self._last_episode_starts, values, log_probs, action_masks=action_masks
+            )
             self._last_obs = new_obs
             self._last_episode_starts = dones
 
@@ -289,7 +371,7 @@ class MultiAgentPPO(PPO):
             for batch in self.rollout_buffer.get(self.batch_size):
                 actions = batch.actions.long().flatten() if isinstance(self.action_space, spaces.Discrete) else batch.actions
                 values, log_prob, entropy = self.policy.evaluate_actions(
-                    batch.observations, actions, agent_ids=batch.agent_ids
+                    batch.observations, actions, agent_ids=batch.agent_ids, action_masks=batch.action_masks
                 )
                 values = values.flatten()  # [B]
                 advantages = batch.advantages  # [B]

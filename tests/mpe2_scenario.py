@@ -73,7 +73,7 @@ class ColoredSpreadScenario(BaseScenario):
         self.gather_bonus_scale = gather_bonus_scale
         self.gather_bonus_offset = gather_bonus_offset
         self.agent_size = agent_size
-        self.agent_group: list[int] = [g for g, size in enumerate(scenario.groups) for _ in range(size)]
+        self.agent_types: list[int] = [g for g, size in enumerate(scenario.groups) for _ in range(size)]
         self.landmark_distance_obs = checked_landmark_distance_obs(landmark_distance_obs, scenario.n_colors)
         obs_dim = 4 + 2 * scenario.n_colors + (0 if self.landmark_distance_obs is None else 1)
         self.permutations = observation_permutations(scenario.n_colors, obs_dim) if scenario.shuffle else None
@@ -82,13 +82,13 @@ class ColoredSpreadScenario(BaseScenario):
         """:return: a world of silent, non-colliding agents of size ``agent_size`` and fixed landmarks"""
         world = World()
         world.dim_c = 2
-        world.agents = [Agent() for _ in self.agent_group]
+        world.agents = [Agent() for _ in self.agent_types]
         for i, agent in enumerate(world.agents):
             agent.name = f"agent_{i}"
             agent.collide = False
             agent.silent = True
             agent.size = self.agent_size
-            agent.color = group_color(self.agent_group[i])
+            agent.color = group_color(self.agent_types[i])
         world.landmarks = [Landmark() for _ in self.scenario.groups]
         for g, landmark in enumerate(world.landmarks):
             landmark.name = f"landmark {g}"
@@ -118,18 +118,18 @@ class ColoredSpreadScenario(BaseScenario):
             + the group's gathering bonus when the whole group has arrived
         """
         index = world.agents.index(agent)
-        group = self.agent_group[index]
+        group = self.agent_types[index]
         landmark = world.landmarks[group]
         reward = -_distance(agent.state.p_pos, landmark.state.p_pos)
         if self.collisions:
             for other_index, other in enumerate(world.agents):
                 if (
-                    self.agent_group[other_index] != group
+                    self.agent_types[other_index] != group
                     and _distance(agent.state.p_pos, other.state.p_pos) < 2 * self.agent_size
                 ):
                     reward -= self.collision_penalty
         if self.gather_bonus:
-            members = [a for i, a in enumerate(world.agents) if self.agent_group[i] == group]
+            members = [a for i, a in enumerate(world.agents) if self.agent_types[i] == group]
             if all(_distance(a.state.p_pos, landmark.state.p_pos) < self.gather_radius for a in members):
                 bonus = 0.0
                 for first in members:
@@ -147,7 +147,7 @@ class ColoredSpreadScenario(BaseScenario):
         :return: own velocity, own position, every landmark relative to the agent, the distance to the chosen
             landmark if ``landmark_distance_obs`` is set; the whole vector permuted per group if shuffled
         """
-        group = self.agent_group[world.agents.index(agent)]
+        group = self.agent_types[world.agents.index(agent)]
         landmark_offsets = [landmark.state.p_pos - agent.state.p_pos for landmark in world.landmarks]
         entries = [agent.state.p_vel, agent.state.p_pos, *landmark_offsets]
         if self.landmark_distance_obs is not None:
@@ -272,7 +272,7 @@ class raw_env(SimpleEnv, EzPickle):
         """Give every agent its ``group`` and ``landmark_distances``."""
         for index, agent in enumerate(self.world.agents):
             self.infos[agent.name] = {
-                "group": self.scenario.agent_group[index],
+                "agent_type": self.scenario.agent_types[index],
                 "landmark_distances": self.scenario.landmark_distances(agent, self.world),
             }
 

@@ -97,7 +97,7 @@ def run_side_by_side(kwargs: dict[str, Any], seed: int, n_steps: int = 100) -> d
     while fast.agents:
         for agent in fast.possible_agents:
             np.testing.assert_allclose(fast_obs[agent], reference_obs[agent], rtol=0, atol=TOLERANCE)
-            assert fast_infos[agent]["group"] == reference_infos[agent]["group"]
+            assert fast_infos[agent]["agent_type"] == reference_infos[agent]["agent_type"]
             np.testing.assert_allclose(
                 fast_infos[agent]["landmark_distances"], reference_infos[agent]["landmark_distances"], rtol=0, atol=TOLERANCE
             )
@@ -108,7 +108,7 @@ def run_side_by_side(kwargs: dict[str, Any], seed: int, n_steps: int = 100) -> d
         np.testing.assert_allclose(fast.state(), reference.state(), rtol=0, atol=TOLERANCE)  # positions, velocities
         for agent in fast.possible_agents:
             assert fast_rewards[agent] == pytest.approx(reference_rewards[agent], abs=TOLERANCE)
-            own_distance = float(fast_infos[agent]["landmark_distances"][fast_infos[agent]["group"]])
+            own_distance = float(fast_infos[agent]["landmark_distances"][fast_infos[agent]["agent_type"]])
             counts["overlap"] += fast_rewards[agent] < -own_distance - 0.5
             counts["bonus"] += fast_rewards[agent] > -own_distance + 1e-3
         assert fast_terms == dict(reference_terms)
@@ -308,8 +308,8 @@ def test_infos_carry_group_and_landmark_distances() -> None:
         agent_pos = state[:60].reshape(30, 2)
         landmark_pos = state[120:].reshape(5, 2)
         for i, agent in enumerate(env.possible_agents):
-            assert set(infos[agent]) == {"group", "landmark_distances"}
-            assert infos[agent]["group"] == expected_groups[i]
+            assert set(infos[agent]) == {"agent_type", "landmark_distances"}
+            assert infos[agent]["agent_type"] == expected_groups[i]
             distances = infos[agent]["landmark_distances"]
             assert distances.dtype == np.float32 and distances.shape == (5,)
             np.testing.assert_allclose(distances, np.linalg.norm(landmark_pos - agent_pos[i], axis=1), atol=1e-5)
@@ -511,5 +511,5 @@ def test_vectorised_through_supersuit() -> None:
     for _ in range(3):
         obs, rewards, dones, infos = venv.step(np.random.default_rng(0).integers(0, 5, size=60))
     assert rewards.shape == (60,)
-    assert infos[31]["group"] == 0 and infos[59]["group"] == 4
+    assert infos[31]["agent_type"] == 0 and infos[59]["agent_type"] == 4
     assert parse_scenario("30a_5c_super").n_agents == venv.n_agents

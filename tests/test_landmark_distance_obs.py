@@ -66,7 +66,7 @@ def test_the_option_appends_one_entry_and_keeps_the_others(scenario: str, landma
         for agent in plain.possible_agents:
             assert obs[agent].shape == (5 + 2 * n_colors,) and obs[agent].dtype == np.float32
             np.testing.assert_array_equal(obs[agent][:-1], plain_obs[agent])
-            key = infos[agent]["group"] if landmark_distance_obs == "own" else landmark_distance_obs
+            key = infos[agent]["agent_type"] if landmark_distance_obs == "own" else landmark_distance_obs
             assert obs[agent][-1] == infos[agent]["landmark_distances"][key]
         actions = {agent: int(i % 5) for i, agent in enumerate(plain.agents)}
         plain_obs, *_, plain_infos = plain.step(actions)
@@ -186,7 +186,7 @@ def test_make_vec_env_passes_the_option(landmark_distance_obs: str | int) -> Non
     obs, _, _, infos = venv.step(np.zeros(12, dtype=np.int64))
     assert obs.shape == (12, 9)
     for slot, info in enumerate(infos):
-        key = info["group"] if landmark_distance_obs == "own" else landmark_distance_obs
+        key = info["agent_type"] if landmark_distance_obs == "own" else landmark_distance_obs
         assert obs[slot, -1] == info["landmark_distances"][key]
     venv.close()
     with pytest.raises(ValueError, match="landmark_distance_obs=2"):

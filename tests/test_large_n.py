@@ -40,7 +40,7 @@ def test_a_large_heatmap_is_ordered_by_color_with_one_tick_per_color():
     np.fill_diagonal(d, 0)
     order = heatmap_order(d, colors)
     assert sorted(order.tolist()) == list(range(100)) and np.all(np.diff(colors[order]) >= 0)
-    figure = plot_distance_heatmap(d, groups=colors)
+    figure = plot_distance_heatmap(d, types=colors)
     axis = figure.axes[0]
     assert [t.get_text() for t in axis.get_xticklabels()] == ["0 (25)", "1 (25)", "2 (25)", "3 (25)"]
     assert figure.get_size_inches()[0] <= 8

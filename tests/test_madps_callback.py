@@ -36,7 +36,7 @@ def test_rounds_fuse_agents_with_identical_policies_and_keep_the_groups_apart():
     assert len(set(deep[:3])) == 1 and len(set(deep[3:])) == 1 and deep[0] != deep[3]
     assert model.policy.sharing.n_copies("deep") == 2  # fusion reduced 6 copies to 2
     assert np.array_equal(model.policy.sharing.critic, deep)  # the critic follows the deep group
-    shallow = model.policy.sharing.shallow  # cross-group distances exceed epsilon2: the shared shallow copy is divided
+    shallow = model.policy.sharing.shallow  # cross-type distances exceed epsilon2: the shared shallow copy is divided
     assert len(set(shallow[:3])) == 1 and len(set(shallow[3:])) == 1 and shallow[0] != shallow[3]
     first = callback.history[0]
     assert first.matrix.shape == (6, 6) and first.operations
@@ -44,7 +44,7 @@ def test_rounds_fuse_agents_with_identical_policies_and_keep_the_groups_apart():
 
 def test_a_large_distance_divides_a_shared_shallow_copy():
     model = two_identical_groups_model()
-    callback = MADPSCallback(epsilon1=1e-4, every=ROLLOUT_STEPS, mapd_kwargs=FAST_MAPD)  # every cross-group pair is > 2e-4
+    callback = MADPSCallback(epsilon1=1e-4, every=ROLLOUT_STEPS, mapd_kwargs=FAST_MAPD)  # every cross-type pair is > 2e-4
     model.learn(ROLLOUT * 4, callback=callback)
     assert model.policy.sharing.n_copies("shallow") >= 2
     divisions = [op for record in callback.history for op in record.operations if op.kind == "divide"]

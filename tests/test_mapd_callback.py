@@ -14,12 +14,12 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from sb3_mapd import MultiAgentPPO, make_vec_env
 from sb3_mapd.cli import main
 from sb3_mapd.mapd import CVAEConfig, MAPDConfig, cluster_agents
-from sb3_mapd.mapd.callback import MAPDCallback, group_means
+from sb3_mapd.mapd.callback import MAPDCallback, type_means
 from sb3_mapd.mapd.customized import InfoFeature
 from sb3_mapd.mapd.standalone import collect_observations, measure_trained
 
 SCENARIO = "6a_2c"
-GROUPS = [0, 0, 0, 1, 1, 1]
+TYPES = [0, 0, 0, 1, 1, 1]
 SMALL = {"n_steps": 16, "batch_size": 96, "n_epochs": 1}
 FAST = MAPDConfig(cvae=CVAEConfig(epochs=2))
 ROLLOUT = 16 * 2 * 6  # agent-steps per rollout: n_steps x n_envs x N
@@ -51,7 +51,7 @@ def trained(tmp_path_factory):
         n_samples=120,
         config=FAST,
         customized="landmark_distances",
-        own_color=True,
+        own_type=True,
         features_fn=lambda obs: model.policy.agent_features(obs),
         prefix="mapd_own",
     )
@@ -69,9 +69,9 @@ def test_callback_measures_a_zero_diagonal_matrix_and_keeps_history(trained):
     np.testing.assert_allclose(matrix, matrix.T, atol=1e-6)
     assert (matrix >= 0).all() and matrix[~np.eye(6, dtype=bool)].min() > 0
     assert normal.latest_timestep == model.num_timesteps
-    np.testing.assert_array_equal(normal.groups, GROUPS)
-    same, cross = group_means(matrix, normal.groups)
-    assert normal.history[-1].same_group_mean == same and normal.history[-1].cross_group_mean == cross
+    np.testing.assert_array_equal(normal.types, TYPES)
+    same, cross = type_means(matrix, normal.types)
+    assert normal.history[-1].same_type_mean == same and normal.history[-1].cross_type_mean == cross
     assert normal.n_stored == 20  # the window wrapped: only the last 20 env steps are kept
     assert normal.last_result.n_samples == 120
     latest = normal.latest
@@ -87,7 +87,7 @@ def test_history_round_trips_through_npz_and_csv(trained, tmp_path):
     assert [r.timestep for r in records] == [r.timestep for r in normal.history]
     for loaded, original in zip(records, normal.history):
         np.testing.assert_allclose(loaded.matrix, original.matrix)
-        assert loaded.cross_group_mean == pytest.approx(original.cross_group_mean)
+        assert loaded.cross_type_mean == pytest.approx(original.cross_type_mean)
     rows = np.genfromtxt(csv_path, delimiter=",", names=True)
     assert rows.dtype.names == ("timestep", "agent_i", "agent_j", "distance")
     assert len(rows) == 4 * 36
@@ -105,7 +105,7 @@ def test_scalars_and_heatmap_reach_tensorboard(trained):
     events.Reload()
     tags = events.Tags()
     assert {"mapd/heatmap", "mapd_own/heatmap"} <= set(tags["images"])
-    assert {"mapd/mean_distance", "mapd/same_group_mean", "mapd/cross_group_mean", "mapd/d_0_5"} <= set(tags["scalars"])
+    assert {"mapd/mean_distance", "mapd/same_type_mean", "mapd/cross_type_mean", "mapd/d_0_5"} <= set(tags["scalars"])
     assert len(events.Scalars("mapd/mean_distance")) == 4
 
 
@@ -121,12 +121,12 @@ def test_customized_mode_pairs_obs_with_next_step_infos(trained):
 
 
 def test_info_feature_selects_entries():
-    infos = [{"group": g, "landmark_distances": np.array([1.0 + s, 2.0 + s])} for s, g in enumerate([0, 1, 1])]
+    infos = [{"agent_type": g, "landmark_distances": np.array([1.0 + s, 2.0 + s])} for s, g in enumerate([0, 1, 1])]
     agents = np.array([0, 1, 2])
     np.testing.assert_array_equal(InfoFeature("landmark_distances").read(infos, agents), [[1, 2], [2, 3], [3, 4]])
     np.testing.assert_array_equal(InfoFeature("landmark_distances", feature_index=0).read(infos, agents), [[1], [2], [3]])
-    np.testing.assert_array_equal(InfoFeature("landmark_distances", own_color=True).read(infos, agents), [[1], [3], [4]])
-    own = InfoFeature(lambda info, agent: info["landmark_distances"][info["group"]] * 10 + agent)
+    np.testing.assert_array_equal(InfoFeature("landmark_distances", own_type=True).read(infos, agents), [[1], [3], [4]])
+    own = InfoFeature(lambda info, agent: info["landmark_distances"][info["agent_type"]] * 10 + agent)
     np.testing.assert_array_equal(own.read(infos, agents), [[10], [31], [42]])
     with pytest.raises(ValueError, match="'speed' is not in the infos of slot 0"):
         InfoFeature("speed").read(infos, agents)
@@ -145,8 +145,8 @@ def test_callback_separates_two_groups_of_policies():
     callback = MAPDCallback(every=1, window=16, n_samples=150, config=FAST)
     model.learn(ROLLOUT, callback=callback)
     record = callback.history[-1]
-    assert record.same_group_mean * 3 < record.cross_group_mean
-    np.testing.assert_array_equal(cluster_agents(record.matrix, 2), GROUPS)
+    assert record.same_type_mean * 3 < record.cross_type_mean
+    np.testing.assert_array_equal(cluster_agents(record.matrix, 2), TYPES)
 
 
 @pytest.mark.parametrize(
@@ -159,10 +159,10 @@ def test_callback_separates_two_groups_of_policies():
         ({"config": "fast"}, "config='fast': expected a MAPDConfig"),
         ({"customized": 5}, "customized=5"),
         ({"feature_index": 0}, "need customized="),
-        ({"customized": "landmark_distances", "feature_index": 0, "own_color": True}, "pass one of them"),
+        ({"customized": "landmark_distances", "feature_index": 0, "own_type": True}, "pass one of them"),
         ({"customized": "landmark_distances", "feature_index": -1}, "feature_index=-1"),
         ({"features_fn": 3}, "features_fn=3"),
-        ({"groups": [0.5, 1.0]}, "groups="),
+        ({"types": [0.5, 1.0]}, "types="),
         ({"prefix": ""}, "prefix=''"),
     ],
 )
@@ -171,11 +171,11 @@ def test_bad_arguments_raise(kwargs, message):
         MAPDCallback(**kwargs)
 
 
-def test_callback_rejects_other_models_and_wrong_groups():
+def test_callback_rejects_other_models_and_wrong_types():
     with pytest.raises(TypeError, match="needs a sb3_mapd.MultiAgentPPO model, got PPO"):
         PPO("MlpPolicy", "CartPole-v1", n_steps=16, batch_size=16).learn(16, callback=MAPDCallback())
-    with pytest.raises(ValueError, match="expected one group per agent"):
-        small_model().learn(ROLLOUT, callback=MAPDCallback(groups=[0, 1]))
+    with pytest.raises(ValueError, match="expected one type per agent"):
+        small_model().learn(ROLLOUT, callback=MAPDCallback(types=[0, 1]))
     with pytest.raises(ValueError, match="window is empty"):
         MAPDCallback().measure()
 
@@ -203,10 +203,10 @@ def test_standalone_measures_a_list_of_sb3_models():
     assert rollout.obs.shape == (10, 12, 8) and rollout.custom.shape == (10, 12, 2)
     measurement = measure_trained(models, rollout, config=FAST, n_samples=100)
     assert measurement.result.matrix.shape == (6, 6)
-    np.testing.assert_array_equal(measurement.groups, GROUPS)
+    np.testing.assert_array_equal(measurement.types, TYPES)
     assert np.isfinite(measurement.ratio)
     plain = measure_trained(models, rollout.pooled_obs[:50], config=FAST)
-    assert plain.groups is None and np.isnan(plain.same_group_mean)
+    assert plain.types is None and np.isnan(plain.same_type_mean)
     with pytest.raises(ValueError, match="has 6 agents but the model has 2"):
         collect_observations(models[:2], SCENARIO, steps=2)
     with pytest.raises(ValueError, match="steps=0"):
@@ -228,7 +228,7 @@ def test_measure_command_writes_plots_and_matrix(tmp_path, capsys):
     assert np.load(tmp_path / "out" / "distances.npz")["matrix"].shape == (6, 6)
     assert np.loadtxt(tmp_path / "out" / "distances.csv", delimiter=",", skiprows=1).shape == (6, 6)
     printed = capsys.readouterr().out
-    assert "same-group mean" in printed and "cross-group mean" in printed
+    assert "same-type mean" in printed and "cross-type mean" in printed
 
     custom = tmp_path / "custom.png"
     argv[-1] = str(custom)

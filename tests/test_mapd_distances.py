@@ -306,7 +306,7 @@ def test_cluster_agents_recovers_blocks() -> None:
 
 def test_plots_return_figures() -> None:
     matrix = block_matrix([0, 0, 1, 1])
-    fig = plot_distance_heatmap(matrix, groups=[0, 0, 1, 1], labels=["a", "b", "c", "d"], title="t")
+    fig = plot_distance_heatmap(matrix, types=[0, 0, 1, 1], labels=["a", "b", "c", "d"], title="t")
     assert isinstance(fig, Figure)
     ax = fig.axes[0]
     assert [t.get_text() for t in ax.get_xticklabels()] == ["a", "b", "c", "d"]
@@ -317,6 +317,6 @@ def test_plots_return_figures() -> None:
     assert isinstance(fig, Figure)
     fig.savefig(io.BytesIO(), format="png")
     with pytest.raises(ValueError, match="one id per agent"):
-        plot_distance_heatmap(matrix, groups=[0, 1])
+        plot_distance_heatmap(matrix, types=[0, 1])
     with pytest.raises(ValueError, match="square"):
         plot_dendrogram(np.zeros((2, 3)))

@@ -23,7 +23,7 @@ def test_slot_order_is_copy_major_agent_minor():
     for slot in (0, 5, 7, 17):
         positions = copies[slot // 6].state()[: 6 * 2].reshape(6, 2)  # state starts with agent positions [N, 2]
         assert np.allclose(obs[slot][2:4], positions[slot % 6])  # observation: velocity (2), position (2), ...
-    assert venv.get_attr("agent_group")[0].tolist() == [0, 0, 0, 1, 1, 1]
+    assert venv.get_attr("agent_types")[0].tolist() == [0, 0, 0, 1, 1, 1]
 
 
 def test_copies_differ_and_seeding_is_reproducible():

@@ -1,7 +1,7 @@
 """``python -m sb3_mapd measure``: policy distances of a trained model on a short rollout.
 
 Writes the heatmap (``--out``), a dendrogram next to it (``<stem>_dendrogram.png``) and the matrix
-(``<stem>.npz``, ``<stem>.csv``), and prints the mean same-group and cross-group distances.
+(``<stem>.npz``, ``<stem>.csv``), and prints the mean same-type and cross-type distances.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", default="distances.png", help="heatmap PNG; the other outputs are written next to it")
     parser.add_argument("--customized", default=None, metavar="INFOS_KEY", help="customized MAPD on this infos key")
     parser.add_argument("--feature-index", type=int, nargs="+", default=None, help="entries of the customized feature")
-    parser.add_argument("--own-color", action="store_true", help="customized entry at each agent's group (own landmark)")
+    parser.add_argument("--own-type", action="store_true", help="customized entry at each agent's type (own landmark)")
     parser.add_argument("--n-samples", type=int, default=None, help="pooled observations to use (default: all)")
     parser.add_argument("--deterministic", action="store_true", help="act greedily while collecting")
     parser.add_argument("--seed", type=int, default=0)
@@ -88,10 +88,10 @@ def _check_args(args: argparse.Namespace) -> None:
         raise ConfigError(f"--seed={args.seed}: expected a non-negative integer")
     if args.n_samples is not None and args.n_samples <= 0:
         raise ConfigError(f"--n-samples={args.n_samples}: expected a positive integer")
-    if args.customized is None and (args.feature_index is not None or args.own_color):
-        raise ConfigError("--feature-index / --own-color select entries of a customized feature: pass --customized")
-    if args.feature_index is not None and args.own_color:
-        raise ConfigError("--feature-index and --own-color both select entries: pass one of them")
+    if args.customized is None and (args.feature_index is not None or args.own_type):
+        raise ConfigError("--feature-index / --own-type select entries of a customized feature: pass --customized")
+    if args.feature_index is not None and args.own_type:
+        raise ConfigError("--feature-index and --own-type both select entries: pass one of them")
     if Path(args.out).suffix.lower() != ".png":
         raise ConfigError(f"--out={args.out!r}: expected a .png path")
     writable_folder(Path(args.out).parent, "--out folder")
@@ -111,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
             n_envs=args.n_envs,
             customized=args.customized,
             feature_index=args.feature_index,
-            own_color=args.own_color,
+            own_type=args.own_type,
             deterministic=args.deterministic,
             **env_kwargs,
         )
@@ -127,10 +127,10 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     stem = out.with_suffix("")
-    result, groups = measurement.result, measurement.groups
+    result, types = measurement.result, measurement.types
     kind = f"customized MAPD ({args.customized})" if args.customized else "MAPD"
     title = f"{kind} on {args.env}, {args.steps} steps"
-    plot_distance_heatmap(result.matrix, groups=groups, title=title).savefig(out, dpi=120)
+    plot_distance_heatmap(result.matrix, types=types, title=title).savefig(out, dpi=120)
     dendrogram_path = stem.with_name(stem.name + "_dendrogram.png")
     plot_dendrogram(result.matrix).savefig(dendrogram_path, dpi=120)
     npz_path, csv_path = stem.with_name(stem.name + ".npz"), stem.with_name(stem.name + ".csv")
@@ -140,14 +140,14 @@ def run(args: argparse.Namespace) -> int:
     n_agents = result.n_agents
     print(f"{kind} of {n_agents} agents on {args.env}: {result.n_samples} pooled observations ({args.steps} steps)")
     print(f"  mean distance        {result.mean_distance:.4f}")
-    if groups is not None:
-        print(f"  same-group mean      {measurement.same_group_mean:.4f}")
-        print(f"  cross-group mean     {measurement.cross_group_mean:.4f}")
+    if types is not None:
+        print(f"  same-type mean      {measurement.same_type_mean:.4f}")
+        print(f"  cross-type mean     {measurement.cross_type_mean:.4f}")
         print(f"  cross / same         {measurement.ratio:.2f}")
-        n_groups = int(np.unique(groups).size)
+        n_groups = int(np.unique(types).size)
         if 1 < n_groups <= n_agents:
             clusters = cluster_agents(result.matrix, n_groups)
-            print(f"  average-linkage clusters ({n_groups}): {clusters.tolist()}  (groups: {groups.tolist()})")
+            print(f"  average-linkage clusters ({n_groups}): {clusters.tolist()}  (types: {types.tolist()})")
     for path in (out, dendrogram_path, npz_path, csv_path):
         print(f"wrote {path}")
     return 0

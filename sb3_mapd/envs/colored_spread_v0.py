@@ -104,7 +104,7 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
     Rendering supports ``"rgb_array"`` only (a numpy rasterisation, no display needed).
 
     :param scenario: a scenario name ``{N}a_{C}c[_super][_shuffle]`` (see :mod:`sb3_mapd.envs.scenarios`)
-    :param groups: explicit group sizes; overrides the group sizes of ``scenario``
+    :param groups: agents per color (e.g. ``[5, 5, 5]``); overrides the color sizes of ``scenario``
     :param max_cycles: number of steps after which all agents are truncated
     :param continuous_actions: ``Box(0, 1, (5,))`` actions instead of ``Discrete(5)``
     :param shuffle_obs: per-group observation permutation; ``None`` takes it from the scenario name
@@ -164,12 +164,12 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
         n_agents = sum(groups_)
         self.possible_agents: list[AgentID] = [f"agent_{i}" for i in range(n_agents)]
         self.agents: list[AgentID] = []
-        self.agent_group = np.repeat(np.arange(self.n_colors), groups_)  # [N]
-        self._group_of: list[int] = self.agent_group.tolist()
+        self.agent_types = np.repeat(np.arange(self.n_colors), groups_)  # [N]
+        self._group_of: list[int] = self.agent_types.tolist()
         self._group_sizes = np.asarray(groups_, dtype=np.float64)  # [C]
         self._agent_index = np.arange(n_agents)  # [N]
-        self._own_landmark_index = self._agent_index * self.n_colors + self.agent_group  # [N] into a flat [N, L]
-        same_group = self.agent_group[:, None] == self.agent_group[None, :]  # [N, N]
+        self._own_landmark_index = self._agent_index * self.n_colors + self.agent_types  # [N] into a flat [N, L]
+        same_group = self.agent_types[:, None] == self.agent_types[None, :]  # [N, N]
         self._other_group = ~same_group  # [N, N]
         self._same_group_pairs = same_group & ~np.eye(n_agents, dtype=bool)  # [N, N]
 
@@ -183,7 +183,7 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
         self._shuffle_index: np.ndarray | None = None
         if self.scenario.shuffle:
             permutations = observation_permutations(self.n_colors, self.obs_dim)  # [C, D]
-            rows = permutations[self.agent_group] + self.obs_dim * self._agent_index[:, None]  # [N, D]
+            rows = permutations[self.agent_types] + self.obs_dim * self._agent_index[:, None]  # [N, D]
             self._shuffle_index = rows.reshape(-1)  # [N * D] flat gather index
         self._continuous_columns = (np.array([2, 4]), np.array([1, 3]))
         self._discrete_force = _as_complex(DISCRETE_MOVES * self.sensitivity)  # [5] complex
@@ -409,13 +409,13 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
             overlaps = ((agent_dist < 2.0 * self.agent_size) & self._other_group).sum(axis=1)  # [N]
             reward -= self.collision_penalty * overlaps
         if check_gathering:
-            n_arrived = np.bincount(self.agent_group, weights=arrived, minlength=self.n_colors)  # [C]
+            n_arrived = np.bincount(self.agent_types, weights=arrived, minlength=self.n_colors)  # [C]
             gathered = n_arrived == self._group_sizes  # [C]
             if gathered.any():
                 pair_term = self.gather_bonus_scale / (agent_dist + self.gather_bonus_offset)  # [N, N]
                 pair_bonus = np.where(self._same_group_pairs, pair_term, 0.0)  # [N, N]
-                group_bonus = np.bincount(self.agent_group, weights=pair_bonus.sum(axis=1), minlength=self.n_colors)  # [C]
-                reward += np.where(gathered, group_bonus / self._group_sizes, 0.0)[self.agent_group]
+                group_bonus = np.bincount(self.agent_types, weights=pair_bonus.sum(axis=1), minlength=self.n_colors)  # [C]
+                reward += np.where(gathered, group_bonus / self._group_sizes, 0.0)[self.agent_types]
         return reward
 
     def _infos(self, landmark_dist: np.ndarray) -> dict[AgentID, dict[str, Any]]:
@@ -424,7 +424,7 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
         """
         distances = landmark_dist.astype(np.float32)  # [N, L]
         return {
-            agent: {"group": group, "landmark_distances": row}
+            agent: {"agent_type": group, "landmark_distances": row}
             for agent, group, row in zip(self.agents, self._group_of, distances)
         }
 
@@ -452,7 +452,7 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
         return render_frame(
             _as_xy(self._agent_pos),
             _as_xy(self._landmark_pos),
-            self.agent_group,
+            self.agent_types,
             self.agent_size,
             self.gather_radius,
             RENDER_SIZE,
@@ -559,7 +559,7 @@ def group_color(group: int) -> np.ndarray:
 def render_frame(
     agent_pos: np.ndarray,
     landmark_pos: np.ndarray,
-    agent_group: np.ndarray,
+    agent_types: np.ndarray,
     agent_size: float,
     gather_radius: float,
     size: int = RENDER_SIZE,
@@ -569,7 +569,7 @@ def render_frame(
 
     :param agent_pos: ``[N, 2]``
     :param landmark_pos: ``[L, 2]``
-    :param agent_group: color of every agent ``[N]``
+    :param agent_types: color of every agent ``[N]``
     :param agent_size: agent radius in world units
     :param gather_radius: radius of the light disk around each landmark
     :param size: height and width of the frame in pixels
@@ -590,7 +590,7 @@ def render_frame(
     radius = agent_size * pixels_per_unit
     for i in range(len(agent_pos)):
         _paint_disk(frame, rows[i], columns[i], radius, np.zeros(3))
-        _paint_disk(frame, rows[i], columns[i], max(radius - 1.5, 0.5), group_color(int(agent_group[i])))
+        _paint_disk(frame, rows[i], columns[i], max(radius - 1.5, 0.5), group_color(int(agent_types[i])))
     return np.round(frame * 255.0).astype(np.uint8)
 
 

@@ -22,7 +22,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_mapd.experiments.specs import build_config, method_slug, parse_method
-from sb3_mapd.mapd.callback import group_pair_statistics
+from sb3_mapd.mapd.callback import type_pair_statistics
 
 #: Decimals kept of the distance matrices in a run record.
 MATRIX_DECIMALS = 4
@@ -112,7 +112,7 @@ def run_one(
     run_dir = Path(runs_dir) / scenario / method_slug(spec) / f"s{seed}"
     run_dir.mkdir(parents=True, exist_ok=True)
     env = make_vec_env(scenario, n_envs=config.n_envs, seed=seed, **config.env_kwargs)
-    groups = np.asarray(env.get_attr("agent_group", indices=[0])[0])
+    types = np.asarray(env.get_attr("agent_types", indices=[0])[0])
     model = MultiAgentPPO(config.policy, env, seed=seed, verbose=0, **config.model_kwargs)
     monitor = ReturnMonitor()
     start, cpu_start = time.perf_counter(), time.process_time()
@@ -135,7 +135,7 @@ def run_one(
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
         "n_timesteps": int(model.num_timesteps),
         "n_agents": int(model.n_agents),
-        "groups": groups.tolist(),
+        "agent_types": types.tolist(),
         "train_seconds": train_seconds,
         "agent_steps_per_second": model.num_timesteps / train_seconds,
         "cpu_seconds": cpu_seconds,
@@ -144,7 +144,7 @@ def run_one(
         "eval_episode_returns": [round(float(r), 4) for r in evaluation.episode_returns.mean(axis=1)],
         "eval_episodes": int(evaluation.episode_returns.shape[0]),
         "copies": {name: int(sharing.n_copies(name)) for name in sharing.group_names},
-        "mixed_copies": {name: mixed_copies(np.asarray(a), groups) for name, a in assignment.items()},
+        "mixed_copies": {name: mixed_copies(np.asarray(a), types) for name, a in assignment.items()},
         "assignment": assignment,
         "seps_clusters": next((cb.describe()["clusters"] for cb in config.callbacks if isinstance(cb, SePSCallback)), None),
         "curve": monitor.rows,
@@ -169,7 +169,7 @@ def run_one(
                     "timestep": r.timestep,
                     "env_steps": r.timestep // model.n_agents,
                     "mean_distance": r.mean_distance,
-                    **group_pair_statistics(r.matrix, groups),
+                    **type_pair_statistics(r.matrix, types),
                     "shallow": r.shallow.tolist(),
                     "deep": r.deep.tolist(),
                     "operations": [list(op) for op in r.operations],
@@ -181,9 +181,9 @@ def run_one(
     return record
 
 
-def mixed_copies(assignment: np.ndarray, groups: np.ndarray) -> int:
+def mixed_copies(assignment: np.ndarray, types: np.ndarray) -> int:
     """:return: how many copies of a layer group hold agents of more than one color."""
-    return int(sum(len(np.unique(groups[assignment == copy])) > 1 for copy in np.unique(assignment)))
+    return int(sum(len(np.unique(types[assignment == copy])) > 1 for copy in np.unique(assignment)))
 
 
 class RunCache:

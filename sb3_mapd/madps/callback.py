@@ -299,7 +299,7 @@ class MADPSCallback(BaseCallback):
         np.savez(path, **self._history_arrays())
         return path
 
-    def plot(self, groups: np.ndarray | None = None) -> Figure:
+    def plot(self, types: np.ndarray | None = None) -> Figure:
         """The sharing timeline of the rounds so far (:func:`sb3_mapd.madps.plots.plot_sharing_timeline`)."""
         if not self.history:
             raise ValueError("no MADPS round yet: nothing to plot")
@@ -308,5 +308,5 @@ class MADPSCallback(BaseCallback):
             np.stack([r.shallow for r in self.history]),
             np.stack([r.deep for r in self.history]),
             [r.mean_distance for r in self.history],
-            groups=self.mapd.groups if groups is None else groups,
+            types=self.mapd.types if types is None else types,
         )

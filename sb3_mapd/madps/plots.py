@@ -22,7 +22,7 @@ def plot_sharing_timeline(
     shallow: np.ndarray,
     deep: np.ndarray,
     mean_distance: Sequence[float] | np.ndarray | None = None,
-    groups: Sequence[int] | np.ndarray | None = None,
+    types: Sequence[int] | np.ndarray | None = None,
     title: str = "MADPS sharing structure",
 ) -> Figure:
     """Rounds on the x axis, agents on the y axis, one color per copy (agents with one color share it).
@@ -31,7 +31,7 @@ def plot_sharing_timeline(
     :param shallow: shallow assignment after each round ``[R, N]``.
     :param deep: deep assignment after each round ``[R, N]``.
     :param mean_distance: mean MAPD distance at each round ``[R]`` (a third panel).
-    :param groups: color group of each agent ``[N]``, drawn as separators between blocks.
+    :param types: type of each agent ``[N]`` (e.g. its color), drawn as separators between blocks.
     :param title: figure title.
     :return: the figure.
     """
@@ -49,8 +49,8 @@ def plot_sharing_timeline(
         ax.set_ylabel(f"{name}\nagent")
         copies = [len(np.unique(row)) for row in assignment]
         ax.set_title(f"{name} group: {copies[0]} -> {copies[-1]} copies in use", fontsize=9, loc="left")
-        if groups is not None:
-            boundaries = np.flatnonzero(np.diff(np.asarray(groups))) + 0.5
+        if types is not None:
+            boundaries = np.flatnonzero(np.diff(np.asarray(types))) + 0.5
             for boundary in boundaries:
                 ax.axhline(boundary, color="white", linewidth=1.5)
     tick_rounds = np.arange(0, n_rounds, -(-n_rounds // 8))  # at most 8 labels, evenly spaced rounds

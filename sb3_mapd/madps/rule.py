@@ -15,7 +15,7 @@ A round, in this order:
    same copy in this round joins it (a ``fuse``: that copy holds the same parameters it had); otherwise it gets
    its own fresh copy, the lowest copy index in ``[0, N)`` that no agent uses at that moment (the same choice
    :meth:`sb3_mapd.policies.sharing.ParameterSharing.divide` makes). Dividing a copy shared by several clear
-   groups thus yields one copy per group, not one singleton per leaver.
+   clusters of agents thus yields one copy per cluster, not one singleton per leaver.
 2. **Shallow fusion.** Pairs of agents on different shallow copies closer than ``epsilon1`` are visited once,
    closest first (ties: lower first agent, then lower second agent). The agent on the smaller copy moves onto
    the other's copy; for copies of equal size the higher-indexed agent moves, or the lower-indexed one if the
@@ -245,7 +245,7 @@ def _divide(
 
     A leaver closer than ``epsilon1`` to every agent that already left the same copy for one fresh copy this
     round joins that copy (a ``fuse`` onto it) instead of taking a fresh copy of its own, so that dividing a copy
-    shared by several clear groups yields one copy per group rather than singletons.
+    shared by several clear clusters of agents yields one copy per cluster rather than singletons.
 
     :return: the division operations (and the joins of leavers onto fresh copies).
     """

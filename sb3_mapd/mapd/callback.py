@@ -4,7 +4,10 @@
 from the rollout loop: the observation every slot acted on at step ``t`` (the model's ``_last_obs``, i.e. what the
 policy saw, normalised if a ``VecNormalize`` is used) and, in customized mode, the customized feature ``c^{t+1}``
 read from the ``infos`` of that step. Pairs whose step ended the episode are marked invalid: SuperSuit resets a copy
-inside ``step``, so its ``infos`` then describe the first state of the next episode. The ring buffer (rather than
+inside ``step``, so its ``infos`` then describe the first state of the next episode. On an env with action masks the
+window also keeps the mask the env reported with each observation (the rollout loop's ``action_masks``), and every
+agent's policy features on a pooled observation are its masked action probabilities under that observation's mask
+(unavailable actions at exactly 0, the rest renormalised). The ring buffer (rather than
 the rollout buffer at ``_on_rollout_end``) lets the window span several rollouts, e.g. 100 steps with
 ``n_steps = 50``. Observations in the window may come from older policies; distances are always computed with the
 current one.
@@ -16,8 +19,8 @@ agent's policy, one CVAE is fitted and the ``N × N`` matrix computed (:func:`~s
 in customized mode the CVAE learns ``(π_i(a|o_i^t), o_i^t) → c_i^{t+1}`` on each slot's own pairs of the window
 (:func:`~sb3_mapd.mapd.measure_customized_distance`). The callback only measures; it never changes the sharing.
 
-**Outputs.** ``mapd/mean_distance``, ``mapd/same_group_mean`` and ``mapd/cross_group_mean`` (when the env exposes
-``agent_group``), ``mapd/seconds``, optional per-pair scalars, and a heatmap figure for TensorBoard; the list
+**Outputs.** ``mapd/mean_distance``, ``mapd/same_type_mean`` and ``mapd/cross_type_mean`` (when the env exposes
+``agent_types``), ``mapd/seconds``, optional per-pair scalars, and a heatmap figure for TensorBoard; the list
 :attr:`MAPDCallback.history`, :meth:`MAPDCallback.save`, and :attr:`MAPDCallback.latest` /
 :attr:`MAPDCallback.latest_timestep` for other callbacks.
 """
@@ -25,6 +28,7 @@ in customized mode the CVAE learns ``(π_i(a|o_i^t), o_i^t) → c_i^{t+1}`` on e
 from __future__ import annotations
 
 import csv
+import inspect
 import json
 import time
 from collections.abc import Callable, Sequence
@@ -71,31 +75,31 @@ class MAPDRecord:
     :param timestep: the model's ``num_timesteps`` (agent-steps) at the measurement
     :param matrix: distances ``[N, N]``
     :param mean_distance: mean over ordered pairs ``i ≠ j``
-    :param same_group_mean: mean over pairs ``i ≠ j`` of the same group (NaN without groups or such pairs)
-    :param cross_group_mean: mean over pairs of different groups (NaN without groups or such pairs)
+    :param same_type_mean: mean over pairs ``i ≠ j`` of the same type (NaN without types or such pairs)
+    :param cross_type_mean: mean over pairs of different types (NaN without types or such pairs)
     :param seconds: wall time of the measurement
     """
 
     timestep: int
     matrix: np.ndarray
     mean_distance: float
-    same_group_mean: float = float("nan")
-    cross_group_mean: float = float("nan")
+    same_type_mean: float = float("nan")
+    cross_type_mean: float = float("nan")
     seconds: float = 0.0
 
 
-def group_pair_statistics(matrix: np.ndarray, groups: np.ndarray | None) -> dict[str, float | None]:
-    """Same-group mean / max and cross-group min / mean of a distance matrix (``None`` without groups or such pairs).
+def type_pair_statistics(matrix: np.ndarray, types: np.ndarray | None) -> dict[str, float | None]:
+    """Same-type mean / max and cross-type min / mean of a distance matrix (``None`` without types or such pairs).
 
     :param matrix: distances ``[N, N]``
-    :param groups: group of each agent ``[N]``, or ``None``
+    :param types: type of each agent ``[N]``, or ``None``
     :return: ``{"same_mean", "same_max", "cross_min", "cross_mean"}``
     """
-    if groups is None:
+    if types is None:
         return {"same_mean": None, "same_max": None, "cross_min": None, "cross_mean": None}
-    groups = np.asarray(groups)
-    same = groups[:, None] == groups[None, :]  # [N, N]
-    within, across = matrix[same & ~np.eye(len(groups), dtype=bool)], matrix[~same]
+    types = np.asarray(types)
+    same = types[:, None] == types[None, :]  # [N, N]
+    within, across = matrix[same & ~np.eye(len(types), dtype=bool)], matrix[~same]
     return {
         "same_mean": float(within.mean()) if within.size else None,
         "same_max": float(within.max()) if within.size else None,
@@ -104,14 +108,14 @@ def group_pair_statistics(matrix: np.ndarray, groups: np.ndarray | None) -> dict
     }
 
 
-def group_means(matrix: np.ndarray, groups: np.ndarray | None) -> tuple[float, float]:
-    """Mean distance over same-group and over cross-group pairs.
+def type_means(matrix: np.ndarray, types: np.ndarray | None) -> tuple[float, float]:
+    """Mean distance over same-type and over cross-type pairs.
 
     :param matrix: distances ``[N, N]``
-    :param groups: group of each agent ``[N]``, or ``None``
-    :return: ``(same_group_mean, cross_group_mean)``; NaN where there is no such pair
+    :param types: type of each agent ``[N]``, or ``None``
+    :return: ``(same_type_mean, cross_type_mean)``; NaN where there is no such pair
     """
-    stats = group_pair_statistics(matrix, groups)
+    stats = type_pair_statistics(matrix, types)
     return tuple(float("nan") if stats[key] is None else stats[key] for key in ("same_mean", "cross_mean"))
 
 
@@ -130,11 +134,12 @@ class MAPDCallback(BaseCallback):
     :param customized: ``None`` for normal MAPD, an ``infos`` key (e.g. ``"landmark_distances"``) or a function
         ``fn(info_of_slot, agent) -> array`` for customized MAPD with ``c^{t+1}`` as the decoder target
     :param feature_index: entries of the ``infos`` array to keep (e.g. ``0`` for the distance to landmark 0)
-    :param own_color: keep the entry at each slot's color instead (e.g. the distance to the agent's own landmark)
+    :param own_type: keep the entry at each slot's color instead (e.g. the distance to the agent's own landmark)
     :param features_fn: policy features of every agent on observations, ``fn(obs [M, D]) -> [N, M, P]``; defaults
-        to ``model.policy.agent_features``
-    :param groups: group of each agent ``[N]`` for the same/cross-group means; read from the env's
-        ``agent_group`` when ``None``
+        to ``model.policy.agent_features``. On an env with action masks a function with an ``action_masks`` parameter
+        is called as ``fn(obs, action_masks=masks [M, A])``; any other gets the observations only
+    :param types: type of each agent ``[N]`` for the same/cross-type means; read from the env's
+        ``agent_types`` when ``None``
     :param log_pairs: also log one scalar per unordered pair ``mapd/d_i_j`` (``N (N − 1) / 2`` scalars)
     :param log_figure: log a heatmap figure when a TensorBoard output is configured
     :param prefix: logger key prefix
@@ -151,9 +156,9 @@ class MAPDCallback(BaseCallback):
         config: MAPDConfig | None = None,
         customized: str | FeatureFn | None = None,
         feature_index: int | Sequence[int] | None = None,
-        own_color: bool = False,
+        own_type: bool = False,
         features_fn: FeaturesFn | None = None,
-        groups: Sequence[int] | np.ndarray | None = None,
+        types: Sequence[int] | np.ndarray | None = None,
         log_pairs: bool = False,
         log_figure: bool = True,
         prefix: str = "mapd",
@@ -173,13 +178,14 @@ class MAPDCallback(BaseCallback):
         if config is not None and not isinstance(config, MAPDConfig):
             raise ValueError(f"config={config!r}: expected a MAPDConfig, a mapping of its fields, or None")
         self.config = config or MAPDConfig()
-        if customized is None and (feature_index is not None or own_color):
-            raise ValueError(f"feature_index={feature_index!r} / own_color={own_color!r} need customized= (an infos key)")
-        self.feature = None if customized is None else InfoFeature(customized, feature_index, own_color)
+        if customized is None and (feature_index is not None or own_type):
+            raise ValueError(f"feature_index={feature_index!r} / own_type={own_type!r} need customized= (an infos key)")
+        self.feature = None if customized is None else InfoFeature(customized, feature_index, own_type)
         if features_fn is not None and not callable(features_fn):
             raise ValueError(f"features_fn={features_fn!r}: expected a function obs [M, D] -> features [N, M, P]")
         self.features_fn = features_fn
-        self.groups = None if groups is None else _int_array("groups", groups)
+        self._features_fn_takes_masks = features_fn is not None and _takes_action_masks(features_fn)
+        self.types = None if types is None else _int_array("types", types)
         if not isinstance(prefix, str) or not prefix:
             raise ValueError(f"prefix={prefix!r}: expected a non-empty string")
         self.prefix = prefix
@@ -220,11 +226,11 @@ class MAPDCallback(BaseCallback):
         self.slot_agents = np.asarray(self.model.slot_agent_ids, dtype=np.int64)  # [S]
         n_slots = self.slot_agents.shape[0]
         self.obs_dim = int(np.prod(self.model.observation_space.shape))
-        if self.groups is None:
-            self.groups = _env_groups(self.training_env, self.n_agents)
-        elif self.groups.shape != (self.n_agents,):
-            raise ValueError(f"groups={self.groups.tolist()}: expected one group per agent ({self.n_agents})")
-        self.slot_groups = None if self.groups is None else self.groups[self.slot_agents]  # [S]
+        if self.types is None:
+            self.types = _env_types(self.training_env, self.n_agents)
+        elif self.types.shape != (self.n_agents,):
+            raise ValueError(f"types={self.types.tolist()}: expected one type per agent ({self.n_agents})")
+        self.slot_types = None if self.types is None else self.types[self.slot_agents]  # [S]
         shape = (self.window, n_slots, self.obs_dim)
         if getattr(self, "_window_model", None) is self.model and self._obs.shape == shape:
             return  # a further learn() call on the same model: the window goes on
@@ -233,12 +239,14 @@ class MAPDCallback(BaseCallback):
             self._window_model = self.model
             self._obs, self._valid = pending["window_obs"].copy(), pending["window_valid"].copy()
             self._custom = pending["window_custom"].copy() if "window_custom" in pending else None
+            self._masks = pending["window_masks"].copy() if "window_masks" in pending else None
             self._pos, self._count = int(pending["pos"]), int(pending["count"])
             self._pending_window = None
             return
         self._window_model = self.model
         self._obs = np.zeros(shape, dtype=np.float32)  # [W, S, D]
         self._custom: np.ndarray | None = None  # [W, S, C], allocated at the first step
+        self._masks: np.ndarray | None = None  # [W, S, A], allocated at the first step with action masks
         self._valid = np.zeros((self.window, n_slots), dtype=bool)  # [W, S]
         self._pos = self._count = 0
 
@@ -251,16 +259,32 @@ class MAPDCallback(BaseCallback):
         row = self._pos
         self._obs[row] = obs
         if self.feature is not None:
-            custom = self.feature.read(self.locals["infos"], self.slot_agents, self.slot_groups)  # [S, C]
+            custom = self.feature.read(self.locals["infos"], self.slot_agents, self.slot_types)  # [S, C]
             if self._custom is None:
                 self._custom = np.zeros((self.window, *custom.shape), dtype=np.float32)  # [W, S, C]
             elif custom.shape != self._custom.shape[1:]:
                 raise ValueError(f"customized feature changed shape from {self._custom.shape[1:]} to {custom.shape}")
             self._custom[row] = custom
             self._valid[row] = ~np.asarray(self.locals["dones"], dtype=bool)  # c^{t+1} of a reset copy is not o^t's
+        self._record_masks(row, self.locals.get("action_masks"))
         self._pos = (row + 1) % self.window
         self._count = min(self._count + 1, self.window)
         return True
+
+    def _record_masks(self, row: int, masks: np.ndarray | None) -> None:
+        """Keep the action masks ``[S, A]`` the rollout loop sampled ``_last_obs`` under (``None`` without masks).
+
+        Rows recorded without masks (before the masks appeared, or after they went) count as all actions available.
+        """
+        if masks is None and self._masks is None:
+            return
+        if masks is None:
+            self._masks[row] = True
+            return
+        masks = np.asarray(masks, dtype=bool).reshape(self.slot_agents.shape[0], -1)  # [S, A]
+        if self._masks is None or self._masks.shape[1:] != masks.shape:
+            self._masks = np.ones((self.window, *masks.shape), dtype=bool)  # [W, S, A]
+        self._masks[row] = masks
 
     def _on_rollout_end(self) -> None:
         now = clock(self.num_timesteps, self.n_agents, self.unit)
@@ -269,20 +293,24 @@ class MAPDCallback(BaseCallback):
             self.measure()
 
     # -- measurement
-    def _agent_features(self, obs: np.ndarray) -> th.Tensor:
-        """Every agent's policy features on ``obs [M, D]`` → ``[N, M, P]``."""
+    def _agent_features(self, obs: np.ndarray, masks: np.ndarray | None = None) -> th.Tensor:
+        """Every agent's policy features on ``obs [M, D]`` (under the action masks ``[M, A]``) → ``[N, M, P]``."""
         if self.features_fn is None:
-            return self.model.policy.agent_features(obs)
-        features = as_tensor(self.features_fn(obs), "features_fn output")  # [N, M, P]
+            return self.model.policy.agent_features(obs, action_masks=masks)
+        if masks is not None and self._features_fn_takes_masks:
+            raw = self.features_fn(obs, action_masks=masks)
+        else:
+            raw = self.features_fn(obs)
+        features = as_tensor(raw, "features_fn output")  # [N, M, P]
         if features.dim() != 3 or features.shape[:2] != (self.n_agents, obs.shape[0]):
             raise ValueError(f"features_fn must return [{self.n_agents}, {obs.shape[0]}, P], got {tuple(features.shape)}")
         return features
 
-    def _own_features(self, obs: np.ndarray, agents: np.ndarray) -> th.Tensor:
-        """Each row's own agent's policy features ``[K, P]`` for ``obs [K, D]`` and ``agents [K]``."""
+    def _own_features(self, obs: np.ndarray, agents: np.ndarray, masks: np.ndarray | None = None) -> th.Tensor:
+        """Each row's own agent's policy features ``[K, P]`` for ``obs [K, D]``, ``agents [K]`` (masks ``[K, A]``)."""
         if self.features_fn is not None:
-            return self._agent_features(obs)[th.as_tensor(agents), th.arange(obs.shape[0])]  # [K, P]
-        return own_agent_features(self.model.policy, obs, agents)
+            return self._agent_features(obs, masks)[th.as_tensor(agents), th.arange(obs.shape[0])]  # [K, P]
+        return own_agent_features(self.model.policy, obs, agents, masks)
 
     def measure(self) -> MAPDResult:
         """Measure now on the current window, record the result in :attr:`history` and log it.
@@ -300,10 +328,11 @@ class MAPDCallback(BaseCallback):
             self.slot_agents,
             self._custom[:count] if customized else None,  # [W', S, C]
             self._valid[:count] if customized else None,  # [W', S]
+            masks=None if self._masks is None else self._masks[:count],  # [W', S, A]
         )
         result, _ = measure_window(window, self._agent_features, self._own_features, self.config, self.n_samples, self._rng)
         seconds = time.perf_counter() - start
-        same, cross = group_means(result.matrix, self.groups)
+        same, cross = type_means(result.matrix, self.types)
         record = MAPDRecord(int(self.num_timesteps), result.matrix, result.mean_distance, same, cross, seconds)
         self.history.append(record)
         self.last_result = result
@@ -314,22 +343,22 @@ class MAPDCallback(BaseCallback):
     def _log(self, record: MAPDRecord) -> None:
         p = self.prefix
         self.logger.record(f"{p}/mean_distance", record.mean_distance)
-        if self.groups is not None:
-            self.logger.record(f"{p}/same_group_mean", record.same_group_mean)
-            self.logger.record(f"{p}/cross_group_mean", record.cross_group_mean)
+        if self.types is not None:
+            self.logger.record(f"{p}/same_type_mean", record.same_type_mean)
+            self.logger.record(f"{p}/cross_type_mean", record.cross_type_mean)
         self.logger.record(f"{p}/seconds", record.seconds)
         if self.log_pairs:
             for i, j in zip(*np.triu_indices(self.n_agents, k=1)):
                 self.logger.record(f"{p}/d_{i}_{j}", float(record.matrix[i, j]))
         if self.log_figure and any(isinstance(f, TensorBoardOutputFormat) for f in self.logger.output_formats):
             title = f"{p} at {record.timestep} steps" + (f" ({self.feature.name})" if self.feature else "")
-            figure = plot_distance_heatmap(record.matrix, groups=self.groups, title=title)
+            figure = plot_distance_heatmap(record.matrix, types=self.types, title=title)
             self.logger.record(f"{p}/heatmap", Figure(figure, close=True), exclude=FIGURE_EXCLUDE)
         if self.verbose >= 1:
-            groups = ""
-            if self.groups is not None:
-                groups = f", same {record.same_group_mean:.3f}, cross {record.cross_group_mean:.3f}"
-            print(f"{p} at {record.timestep}: mean {record.mean_distance:.3f}{groups} ({record.seconds:.2f} s)")
+            types = ""
+            if self.types is not None:
+                types = f", same {record.same_type_mean:.3f}, cross {record.cross_type_mean:.3f}"
+            print(f"{p} at {record.timestep}: mean {record.mean_distance:.3f}{types} ({record.seconds:.2f} s)")
 
     # -- persistence
     def state_dict(self) -> dict[str, np.ndarray]:
@@ -348,6 +377,8 @@ class MAPDCallback(BaseCallback):
             state["window_obs"], state["window_valid"] = self._obs, self._valid
             if self._custom is not None:
                 state["window_custom"] = self._custom
+            if self._masks is not None:
+                state["window_masks"] = self._masks
         return state
 
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
@@ -372,8 +403,8 @@ class MAPDCallback(BaseCallback):
             "timesteps": np.asarray([r.timestep for r in self.history], dtype=np.int64),
             "matrices": np.asarray([r.matrix for r in self.history], dtype=np.float64).reshape(len(self.history), n, n),
             "mean_distance": np.asarray([r.mean_distance for r in self.history], dtype=np.float64),
-            "same_group_mean": np.asarray([r.same_group_mean for r in self.history], dtype=np.float64),
-            "cross_group_mean": np.asarray([r.cross_group_mean for r in self.history], dtype=np.float64),
+            "same_type_mean": np.asarray([r.same_type_mean for r in self.history], dtype=np.float64),
+            "cross_type_mean": np.asarray([r.cross_type_mean for r in self.history], dtype=np.float64),
             "seconds": np.asarray([r.seconds for r in self.history], dtype=np.float64),
         }
 
@@ -381,14 +412,17 @@ class MAPDCallback(BaseCallback):
     def _records_from(arrays: dict[str, np.ndarray]) -> list[MAPDRecord]:
         if "timesteps" not in arrays:
             return []
+        for old, new in EARLIER_HISTORY_KEYS.items():  # files written before the agent-type vocabulary
+            if old in arrays and new not in arrays:
+                arrays[new] = arrays[old]
         return [
             MAPDRecord(int(t), np.asarray(m), float(mean), float(same), float(cross), float(sec))
             for t, m, mean, same, cross, sec in zip(
                 arrays["timesteps"],
                 arrays["matrices"],
                 arrays["mean_distance"],
-                arrays["same_group_mean"],
-                arrays["cross_group_mean"],
+                arrays["same_type_mean"],
+                arrays["cross_type_mean"],
                 arrays["seconds"],
             )
         ]
@@ -396,8 +430,8 @@ class MAPDCallback(BaseCallback):
     def save(self, path: str | Path) -> tuple[Path, Path]:
         """Write the history to ``<path>.npz`` and ``<path>.csv`` (a ``.npz`` / ``.csv`` suffix is replaced).
 
-        The archive holds ``timesteps [R]``, ``matrices [R, N, N]``, ``mean_distance``, ``same_group_mean``,
-        ``cross_group_mean``, ``seconds`` ``[R]`` and ``groups [N]`` (if known); the CSV one row per record and
+        The archive holds ``timesteps [R]``, ``matrices [R, N, N]``, ``mean_distance``, ``same_type_mean``,
+        ``cross_type_mean``, ``seconds`` ``[R]`` and ``types [N]`` (if known); the CSV one row per record and
         ordered pair: ``timestep, agent_i, agent_j, distance``.
 
         :param path: output path
@@ -409,8 +443,8 @@ class MAPDCallback(BaseCallback):
         base.parent.mkdir(parents=True, exist_ok=True)
         npz_path, csv_path = base.with_name(base.name + ".npz"), base.with_name(base.name + ".csv")
         arrays = self._history_arrays()
-        if self.groups is not None:
-            arrays["groups"] = self.groups
+        if self.types is not None:
+            arrays["types"] = self.types
         np.savez(npz_path, **arrays)
         with open(csv_path, "w", newline="") as handle:
             writer = csv.writer(handle)
@@ -434,6 +468,19 @@ class MAPDCallback(BaseCallback):
             return MAPDCallback._records_from({key: data[key] for key in data.files})
 
 
+#: History keys of earlier files (same meaning, earlier names) -> today's keys.
+EARLIER_HISTORY_KEYS = {"same_group_mean": "same_type_mean", "cross_group_mean": "cross_type_mean", "groups": "types"}
+
+
+def _takes_action_masks(fn: Callable[..., Any]) -> bool:
+    """Whether ``fn`` has an ``action_masks`` parameter (or takes ``**kwargs``)."""
+    try:
+        parameters = inspect.signature(fn).parameters.values()
+    except (TypeError, ValueError):  # no signature to read (some builtins)
+        return False
+    return any(p.name == "action_masks" or p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters)
+
+
 def _int_array(name: str, value: Sequence[int] | np.ndarray) -> np.ndarray:
     array = np.asarray(value)
     if array.ndim != 1 or not np.issubdtype(array.dtype, np.integer):
@@ -441,14 +488,14 @@ def _int_array(name: str, value: Sequence[int] | np.ndarray) -> np.ndarray:
     return array.astype(np.int64)
 
 
-def _env_groups(env: Any, n_agents: int) -> np.ndarray | None:
-    """The env's ``agent_group`` (group of each agent ``[N]``), or ``None`` when it has none."""
+def _env_types(env: Any, n_agents: int) -> np.ndarray | None:
+    """The env's ``agent_types`` (type of each agent ``[N]``), or ``None`` when it has none."""
     if env is None:
         return None
     try:
-        groups = np.asarray(env.get_attr("agent_group", indices=[0])[0])
+        types = np.asarray(env.get_attr("agent_types", indices=[0])[0])
     except (AttributeError, NotImplementedError, IndexError, TypeError):
         return None
-    if groups.shape != (n_agents,) or not np.issubdtype(groups.dtype, np.integer):
+    if types.shape != (n_agents,) or not np.issubdtype(types.dtype, np.integer):
         return None
-    return groups.astype(np.int64)
+    return types.astype(np.int64)

@@ -18,8 +18,8 @@ from scipy.spatial.distance import squareform
 
 from sb3_mapd.relabel import relabel_by_first_appearance
 
-#: Colors of agent groups: matplotlib's tab10.
-GROUP_COLORS = tuple(to_hex(color) for color in colormaps["tab10"].colors)
+#: Colors of agent types: matplotlib's tab10.
+TYPE_COLORS = tuple(to_hex(color) for color in colormaps["tab10"].colors)
 
 
 def _square(matrix: np.ndarray | Sequence[Sequence[float]]) -> np.ndarray:
@@ -62,11 +62,11 @@ def _axes(ax: Axes | None, size: tuple[float, float]) -> tuple[Figure, Axes]:
 MAX_LABELLED_AGENTS = 48
 
 
-def heatmap_order(matrix: np.ndarray, groups: Sequence[int] | None = None) -> np.ndarray:
-    """Agent order for a readable large heatmap: by group, and by the average-linkage dendrogram within a group.
+def heatmap_order(matrix: np.ndarray, types: Sequence[int] | None = None) -> np.ndarray:
+    """Agent order for a readable large heatmap: by type, and by the average-linkage dendrogram within a type.
 
     :param matrix: distances ``[N, N]``
-    :param groups: group id per agent ``[N]``, or ``None`` (the dendrogram order of all agents)
+    :param types: type id per agent ``[N]``, or ``None`` (the dendrogram order of all agents)
     :return: a permutation of the agents ``[N]``
     """
     m = _square(matrix)
@@ -74,25 +74,25 @@ def heatmap_order(matrix: np.ndarray, groups: Sequence[int] | None = None) -> np
     leaves = leaves_list(linkage(condensed_distances(m), method="average")) if n > 1 else np.zeros(1, dtype=int)
     rank = np.empty(n, dtype=np.int64)
     rank[leaves] = np.arange(n)  # [N] position of each agent in the dendrogram
-    if groups is None:
+    if types is None:
         return np.argsort(rank, kind="stable")
-    return np.lexsort((rank, np.asarray(groups)))
+    return np.lexsort((rank, np.asarray(types)))
 
 
-def _plot_large_heatmap(m: np.ndarray, groups: Sequence[int] | None, ax: Axes | None, title: str, cmap: str) -> Figure:
-    """The heatmap of many agents: ordered (:func:`heatmap_order`), a tick per group instead of a label per agent."""
+def _plot_large_heatmap(m: np.ndarray, types: Sequence[int] | None, ax: Axes | None, title: str, cmap: str) -> Figure:
+    """The heatmap of many agents: ordered (:func:`heatmap_order`), a tick per type instead of a label per agent."""
     n = m.shape[0]
-    order = heatmap_order(m, groups)  # [N]
+    order = heatmap_order(m, types)  # [N]
     fig, ax = _axes(ax, (8.0, 7.0))
     image = ax.imshow(m[np.ix_(order, order)], cmap=cmap, vmin=0.0, interpolation="nearest")
     fig.colorbar(image, ax=ax, shrink=0.8)
     ax.set_title(f"{title} ({n} agents)")
-    if groups is None:
+    if types is None:
         ax.set_xticks([]), ax.set_yticks([])
         ax.set_xlabel("agents, in dendrogram order")
         return fig
-    ordered = np.asarray(groups)[order]  # [N]
-    boundaries = np.flatnonzero(ordered[1:] != ordered[:-1]) + 1  # first index of each new group
+    ordered = np.asarray(types)[order]  # [N]
+    boundaries = np.flatnonzero(ordered[1:] != ordered[:-1]) + 1  # first index of each new type
     starts, ends = np.r_[0, boundaries], np.r_[boundaries, n]
     centers = (starts + ends - 1) / 2
     names = [f"{ordered[a]} ({b - a})" for a, b in zip(starts, ends)]
@@ -100,13 +100,13 @@ def _plot_large_heatmap(m: np.ndarray, groups: Sequence[int] | None, ax: Axes | 
     for boundary in boundaries:
         ax.axhline(boundary - 0.5, color="white", linewidth=1.0)
         ax.axvline(boundary - 0.5, color="white", linewidth=1.0)
-    ax.set_xlabel("group (agents)")
+    ax.set_xlabel("type (agents)")
     return fig
 
 
 def plot_distance_heatmap(
     matrix: np.ndarray | Sequence[Sequence[float]],
-    groups: Sequence[int] | None = None,
+    types: Sequence[int] | None = None,
     labels: Sequence[str] | None = None,
     ax: Axes | None = None,
     title: str = "Policy distance",
@@ -116,8 +116,8 @@ def plot_distance_heatmap(
     """Heatmap of a policy-distance matrix with agent labels.
 
     :param matrix: distances ``[N, N]``
-    :param groups: optional group id per agent (e.g. color); tick labels are colored by group and lines separate
-        consecutive agents of different groups
+    :param types: optional type id per agent (e.g. color); tick labels are colored by type and lines separate
+        consecutive agents of different types
     :param labels: agent names; default ``0 … N-1``
     :param ax: axes to draw into; a new figure is created if omitted
     :param title: axes title
@@ -128,7 +128,7 @@ def plot_distance_heatmap(
     m = _square(matrix)
     n = m.shape[0]
     if n > MAX_LABELLED_AGENTS:
-        return _plot_large_heatmap(m, groups, ax, title, cmap)
+        return _plot_large_heatmap(m, types, ax, title, cmap)
     names = _labels(labels, n)
     fig, ax = _axes(ax, (1.0 + 0.45 * n, 0.6 + 0.4 * n))
     image = ax.imshow(m, cmap=cmap, vmin=0.0)
@@ -137,15 +137,15 @@ def plot_distance_heatmap(
     ax.set_yticks(range(n), names)
     ax.set_title(title)
 
-    if groups is not None:
-        group_ids = np.asarray(groups)
-        if group_ids.shape != (n,):
-            raise ValueError(f"groups must hold one id per agent ({n}), got shape {group_ids.shape}")
-        _, codes = np.unique(group_ids, return_inverse=True)
+    if types is not None:
+        type_ids = np.asarray(types)
+        if type_ids.shape != (n,):
+            raise ValueError(f"types must hold one id per agent ({n}), got shape {type_ids.shape}")
+        _, codes = np.unique(type_ids, return_inverse=True)
         for tick_labels in (ax.get_xticklabels(), ax.get_yticklabels()):
             for tick, code in zip(tick_labels, codes):
-                tick.set_color(GROUP_COLORS[code % len(GROUP_COLORS)])
-        for boundary in np.flatnonzero(group_ids[1:] != group_ids[:-1]):
+                tick.set_color(TYPE_COLORS[code % len(TYPE_COLORS)])
+        for boundary in np.flatnonzero(type_ids[1:] != type_ids[:-1]):
             ax.axhline(boundary + 0.5, color="white", linewidth=1.5)
             ax.axvline(boundary + 0.5, color="white", linewidth=1.5)
 
@@ -163,7 +163,7 @@ def plot_dendrogram(
     labels: Sequence[str] | None = None,
     ax: Axes | None = None,
     title: str = "Average-linkage clustering of policies",
-    groups: Sequence[int] | None = None,
+    types: Sequence[int] | None = None,
 ) -> Figure:
     """Dendrogram of agents from average linkage on the (symmetrised, zero-diagonal) distance matrix.
 
@@ -171,8 +171,8 @@ def plot_dendrogram(
     :param labels: agent names; default ``0 … N-1``
     :param ax: axes to draw into; a new figure is created if omitted
     :param title: axes title
-    :param groups: optional group id per agent (e.g. color); leaf labels are colored by group as in
-        :func:`plot_distance_heatmap` and the links are drawn in gray, so the only colors are the groups'
+    :param types: optional type id per agent (e.g. color); leaf labels are colored by type as in
+        :func:`plot_distance_heatmap` and the links are drawn in gray, so the only colors are the types'
     :return: the figure
     """
     condensed = condensed_distances(matrix)
@@ -181,15 +181,15 @@ def plot_dendrogram(
         raise ValueError("A dendrogram needs at least 2 agents")
     names = _labels(labels, n)
     fig, ax = _axes(ax, (max(4.0, 0.4 * n), 3.5))
-    if groups is None:
+    if types is None:
         dendrogram(linkage(condensed, method="average"), labels=names, ax=ax, color_threshold=None)
     else:
-        group_ids = np.asarray(groups)
-        if group_ids.shape != (n,):
-            raise ValueError(f"groups must hold one id per agent ({n}), got shape {group_ids.shape}")
-        _, codes = np.unique(group_ids, return_inverse=True)
+        type_ids = np.asarray(types)
+        if type_ids.shape != (n,):
+            raise ValueError(f"types must hold one id per agent ({n}), got shape {type_ids.shape}")
+        _, codes = np.unique(type_ids, return_inverse=True)
         dendrogram(linkage(condensed, method="average"), labels=names, ax=ax, link_color_func=lambda _: "#555555")
-        color_of = {name: GROUP_COLORS[code % len(GROUP_COLORS)] for name, code in zip(names, codes)}
+        color_of = {name: TYPE_COLORS[code % len(TYPE_COLORS)] for name, code in zip(names, codes)}
         for tick in ax.get_xticklabels():
             tick.set_color(color_of.get(tick.get_text(), "black"))
     ax.set_ylabel("policy distance")
@@ -198,7 +198,7 @@ def plot_dendrogram(
 
 
 def cluster_agents(matrix: np.ndarray | Sequence[Sequence[float]], n_clusters: int) -> np.ndarray:
-    """Cluster agents into ``n_clusters`` groups by average linkage on the distance matrix.
+    """Cluster agents into ``n_clusters`` types by average linkage on the distance matrix.
 
     Labels are renumbered in order of first appearance, so agent 0 is always in cluster 0.
 

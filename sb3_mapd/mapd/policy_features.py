@@ -21,6 +21,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import torch
 import torch as th
+from sb3_contrib.common.maskable.distributions import MaskableCategoricalDistribution
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.distributions import CategoricalDistribution, DiagGaussianDistribution, Distribution
 
@@ -239,11 +240,12 @@ def policy_features_from_fn(
 def distribution_features(distribution: Distribution) -> th.Tensor:
     """Policy features of an SB3 action distribution over a batch.
 
-    :param distribution: a ``CategoricalDistribution`` or ``DiagGaussianDistribution`` over ``B`` observations
+    :param distribution: a ``CategoricalDistribution``, sb3-contrib's ``MaskableCategoricalDistribution`` (masked
+        actions at probability 0) or a ``DiagGaussianDistribution`` over ``B`` observations
     :return: ``[B, A]`` probabilities or ``[B, 2A]`` means and standard deviations
     :raises ValueError: for other distributions
     """
-    if isinstance(distribution, CategoricalDistribution):
+    if isinstance(distribution, CategoricalDistribution | MaskableCategoricalDistribution):
         return distribution.distribution.probs  # [B, A]
     if isinstance(distribution, DiagGaussianDistribution):
         return th.cat([distribution.distribution.mean, distribution.distribution.stddev], dim=-1)  # [B, 2A]
@@ -252,25 +254,32 @@ def distribution_features(distribution: Distribution) -> th.Tensor:
     )
 
 
-def own_agent_features(policy: MultiAgentPolicy, obs: np.ndarray | th.Tensor, agents: np.ndarray | th.Tensor) -> th.Tensor:
+def own_agent_features(
+    policy: MultiAgentPolicy,
+    obs: np.ndarray | th.Tensor,
+    agents: np.ndarray | th.Tensor,
+    action_masks: np.ndarray | th.Tensor | None = None,
+) -> th.Tensor:
     """Each row's own agent's policy features, one batched pass (no ``N``-fold evaluation).
 
     :param policy: the multi-agent policy
     :param obs: observations ``[K, D]``
     :param agents: agent index of each row ``[K]``
+    :param action_masks: the action mask of each row ``bool [K, A]`` (masked probabilities), or ``None``
     :return: features ``[K, P]``
     """
     with th.no_grad():
         obs_t = th.as_tensor(obs, dtype=th.float32, device=policy.device)  # [K, D]
         agent_t = th.as_tensor(agents, device=policy.device).long()  # [K]
-        return distribution_features(policy.get_distribution(obs_t, agent_ids=agent_t))  # [K, P]
+        return distribution_features(policy.get_distribution(obs_t, agent_ids=agent_t, action_masks=action_masks))  # [K, P]
 
 
 def sb3_models_features(models: Sequence[BaseAlgorithm]) -> Callable[[np.ndarray | th.Tensor], th.Tensor]:
     """Policy features of separately trained single-agent SB3 models, one model per agent.
 
     :param models: ``N`` SB3 models (PPO, A2C, ...) sharing one observation space and action-space size
-    :return: ``fn(obs [M, D]) -> [N, M, P]`` evaluating every model on the same observations
+    :return: ``fn(obs [M, D], action_masks=None) -> [N, M, P]`` evaluating every model on the same observations; with
+        masks ``[M, A]`` (discrete actions), unavailable actions get probability 0 and each row is renormalised
     :raises ValueError: for an empty list or an object without a ``policy``
     """
     if len(models) == 0:
@@ -279,13 +288,19 @@ def sb3_models_features(models: Sequence[BaseAlgorithm]) -> Callable[[np.ndarray
         if not hasattr(model, "policy") or not hasattr(model.policy, "get_distribution"):
             raise ValueError(f"models[{i}] is a {type(model).__name__}: expected an SB3 model with a policy")
 
-    def features(obs: np.ndarray | th.Tensor) -> th.Tensor:
+    def features(obs: np.ndarray | th.Tensor, action_masks: ArrayLike | None = None) -> th.Tensor:
         obs_np = obs.detach().cpu().numpy() if isinstance(obs, th.Tensor) else np.asarray(obs)
         per_agent = []
         with th.no_grad():
             for model in models:
                 obs_t, _ = model.policy.obs_to_tensor(obs_np)  # [M, D]
                 per_agent.append(distribution_features(model.policy.get_distribution(obs_t)).cpu())  # [M, P]
-        return th.stack(per_agent)  # [N, M, P]
+        stacked = th.stack(per_agent)  # [N, M, P]
+        if action_masks is None:
+            return stacked
+        categorical = CategoricalDistribution | MaskableCategoricalDistribution
+        if not all(isinstance(model.policy.action_dist, categorical) for model in models):
+            raise ValueError("action_masks given for models without a categorical action distribution")
+        return _apply_action_mask(stacked, action_masks)  # [N, M, A]
 
     return features

@@ -6,16 +6,18 @@ single-agent SB3 models, one per agent, acting in the slots of their agent::
     rollout = collect_observations(model, "15a_3c", steps=100, seed=0, customized="landmark_distances")
     measurement = measure_trained(model, rollout)
     measurement.result.matrix             # [N, N]
-    measurement.same_group_mean, measurement.cross_group_mean
+    measurement.same_type_mean, measurement.cross_type_mean
 
 The pooled set ``O'`` is every slot's observations of the rollout (``steps × n_envs × N``), optionally a seeded
 subset of ``n_samples``; customized MAPD trains on each slot's own ``(o^t, c^{t+1})`` pairs of the rollout, the
-pairs whose step ended the episode excluded.
+pairs whose step ended the episode excluded. On an env with action masks the rollout acts under the masks and keeps
+the mask of every observation; the policy features are then the masked action probabilities.
 """
 
 from __future__ import annotations
 
 import functools
+import inspect
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -25,12 +27,13 @@ import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_mapd.envs.vec import find_multi_agent_vec_env, make_vec_env
-from sb3_mapd.mapd.callback import group_means
+from sb3_mapd.mapd.callback import type_means
 from sb3_mapd.mapd.customized import FeatureFn, InfoFeature
 from sb3_mapd.mapd.measure import MAPDConfig, MAPDResult
 from sb3_mapd.mapd.policy_features import own_agent_features, sb3_models_features
 from sb3_mapd.mapd.tensors import as_tensor
 from sb3_mapd.mapd.window import Window, measure_window
+from sb3_mapd.masking import check_action_masks, reported_action_masks, vec_env_action_masks
 from sb3_mapd.ppo import MultiAgentPPO
 from sb3_mapd.validation import checked_int
 
@@ -43,11 +46,11 @@ class Rollout(Window):
     number of agents and their colors.
 
     :param n_agents: number of agents ``N``
-    :param groups: group of each agent ``[N]`` (the env's ``agent_group``), or ``None``
+    :param types: type of each agent ``[N]`` (the env's ``agent_types``), or ``None``
     """
 
     n_agents: int = 0
-    groups: np.ndarray | None = None
+    types: np.ndarray | None = None
 
 
 @dataclass
@@ -55,22 +58,22 @@ class Measurement:
     """A (customized) MAPD measurement of trained models.
 
     :param result: the MAPD result (matrix ``[N, N]``, diagnostics)
-    :param groups: group of each agent ``[N]`` or ``None``
-    :param same_group_mean: mean distance over same-group pairs ``i ≠ j`` (NaN without groups)
-    :param cross_group_mean: mean distance over cross-group pairs (NaN without groups)
+    :param types: type of each agent ``[N]`` or ``None``
+    :param same_type_mean: mean distance over same-type pairs ``i ≠ j`` (NaN without types)
+    :param cross_type_mean: mean distance over cross-type pairs (NaN without types)
     """
 
     result: MAPDResult
-    groups: np.ndarray | None
-    same_group_mean: float
-    cross_group_mean: float
+    types: np.ndarray | None
+    same_type_mean: float
+    cross_type_mean: float
 
     @property
     def ratio(self) -> float:
-        """:return: ``cross_group_mean / same_group_mean`` (NaN without groups, inf if the same-group mean is 0)"""
-        if not np.isfinite(self.same_group_mean) or not np.isfinite(self.cross_group_mean):
+        """:return: ``cross_type_mean / same_type_mean`` (NaN without types, inf if the same-type mean is 0)"""
+        if not np.isfinite(self.same_type_mean) or not np.isfinite(self.cross_type_mean):
             return float("nan")
-        return float("inf") if self.same_group_mean == 0 else self.cross_group_mean / self.same_group_mean
+        return float("inf") if self.same_type_mean == 0 else self.cross_type_mean / self.same_type_mean
 
 
 def _n_agents(model: Models) -> int:
@@ -87,7 +90,7 @@ def features_function(model: Models) -> Any:
     """Every agent's policy features on shared observations.
 
     :param model: a :class:`~sb3_mapd.MultiAgentPPO` or a list of SB3 models, one per agent
-    :return: ``fn(obs [M, D]) -> [N, M, P]``
+    :return: ``fn(obs [M, D], action_masks=None) -> [N, M, P]`` (masked probabilities with masks ``[M, A]``)
     """
     if isinstance(model, MultiAgentPPO):
         return model.policy.agent_features
@@ -95,14 +98,21 @@ def features_function(model: Models) -> Any:
     return sb3_models_features(list(model))
 
 
-def _act(model: Models, obs: np.ndarray, slot_agents: np.ndarray, deterministic: bool) -> np.ndarray:
-    """Actions of every slot ``[S, ...]`` for observations ``[S, D]``."""
+def _act(
+    model: Models, obs: np.ndarray, slot_agents: np.ndarray, deterministic: bool, masks: np.ndarray | None = None
+) -> np.ndarray:
+    """Actions of every slot ``[S, ...]`` for observations ``[S, D]``, under the action masks ``[S, A]`` if given
+    (for a list of models, those whose ``predict`` takes ``action_masks``, as sb3-contrib's ``MaskablePPO``)."""
     if isinstance(model, MultiAgentPPO):
-        actions, _ = model.predict(obs, deterministic=deterministic, agent_ids=slot_agents)
+        actions, _ = model.predict(obs, deterministic=deterministic, agent_ids=slot_agents, action_masks=masks)
         return actions
-    per_agent = [
-        model[agent].predict(obs[slot_agents == agent], deterministic=deterministic)[0] for agent in range(len(model))
-    ]
+    per_agent = []
+    for agent in range(len(model)):
+        rows = slot_agents == agent  # [S]
+        kwargs = {}
+        if masks is not None and "action_masks" in inspect.signature(model[agent].predict).parameters:
+            kwargs["action_masks"] = masks[rows]
+        per_agent.append(model[agent].predict(obs[rows], deterministic=deterministic, **kwargs)[0])
     actions = np.empty((obs.shape[0], *np.shape(per_agent[0])[1:]), dtype=np.asarray(per_agent[0]).dtype)
     for agent, agent_actions in enumerate(per_agent):
         actions[slot_agents == agent] = agent_actions
@@ -117,8 +127,9 @@ def collect_observations(
     n_envs: int = 8,
     customized: str | FeatureFn | None = None,
     feature_index: int | Sequence[int] | None = None,
-    own_color: bool = False,
+    own_type: bool = False,
     deterministic: bool = False,
+    use_masks: bool = True,
     **env_kwargs: Any,
 ) -> Rollout:
     """Run the model in a fresh vec env and record what every slot observed.
@@ -130,8 +141,10 @@ def collect_observations(
     :param n_envs: env copies
     :param customized: also record a customized feature: an ``infos`` key or ``fn(info, agent) -> array``
     :param feature_index: entries of the ``infos`` array to keep
-    :param own_color: keep the entry at each agent's color (e.g. the distance to its own landmark)
+    :param own_type: keep the entry at each agent's color (e.g. the distance to its own landmark)
     :param deterministic: act greedily instead of sampling
+    :param use_masks: on an env that reports action masks, act under them and keep the mask of every observation
+        (``rollout.masks [T, S, A]``); ``False`` ignores them
     :param env_kwargs: passed to the env (e.g. ``continuous_actions=True``, ``landmark_distance_obs="own"``): those
         the model was trained with
     :return: the rollout
@@ -139,9 +152,9 @@ def collect_observations(
     """
     steps = checked_int("steps", steps)
     n_envs = checked_int("n_envs", n_envs)
-    if customized is None and (feature_index is not None or own_color):
-        raise ValueError("feature_index / own_color select entries of a customized feature: pass customized")
-    feature = None if customized is None else InfoFeature(customized, feature_index, own_color)
+    if customized is None and (feature_index is not None or own_type):
+        raise ValueError("feature_index / own_type select entries of a customized feature: pass customized")
+    feature = None if customized is None else InfoFeature(customized, feature_index, own_type)
     n_agents = _n_agents(model)
     venv = make_vec_env(env_name, n_envs=n_envs, seed=seed, monitor=False, **env_kwargs)
     try:
@@ -150,23 +163,28 @@ def collect_observations(
             raise ValueError(f"the env {env_name!r} has {inner.n_agents} agents but the model has {n_agents}")
         _check_observation_shape(model, venv.observation_space.shape, env_name)
         slot_agents = inner.agent_ids.copy()  # [S]
-        groups = _groups(venv, n_agents)
-        slot_groups = None if groups is None else groups[slot_agents]  # [S]
+        types = _types(venv, n_agents)
+        slot_types = None if types is None else types[slot_agents]  # [S]
         obs = np.asarray(venv.reset(), dtype=np.float32)  # [S, D]
+        masks = reported_action_masks(venv) if use_masks else None  # [S, A]
         all_obs = np.empty((steps, *obs.shape), dtype=np.float32)  # [T, S, D]
+        all_masks = None if masks is None else np.empty((steps, *masks.shape), dtype=bool)  # [T, S, A]
         custom_rows: list[np.ndarray] = []
         valid = np.ones((steps, obs.shape[0]), dtype=bool)  # [T, S]
         for t in range(steps):
             all_obs[t] = obs
-            obs, _, dones, infos = venv.step(_act(model, obs, slot_agents, deterministic))
+            if all_masks is not None:
+                masks = check_action_masks(vec_env_action_masks(venv), *all_masks.shape[1:])  # [S, A]
+                all_masks[t] = masks
+            obs, _, dones, infos = venv.step(_act(model, obs, slot_agents, deterministic, masks))
             if feature is not None:
-                custom_rows.append(feature.read(infos, slot_agents, slot_groups))  # [S, C]
+                custom_rows.append(feature.read(infos, slot_agents, slot_types))  # [S, C]
                 valid[t] = ~np.asarray(dones, dtype=bool)
     finally:
         venv.close()
     custom = np.stack(custom_rows) if feature is not None else None  # [T, S, C]
     valid_pairs = valid if feature is not None else None
-    return Rollout(all_obs, slot_agents, custom=custom, valid=valid_pairs, n_agents=n_agents, groups=groups)
+    return Rollout(all_obs, slot_agents, custom=custom, valid=valid_pairs, masks=all_masks, n_agents=n_agents, types=types)
 
 
 def _check_observation_shape(model: Models, shape: tuple[int, ...], env_name: Any) -> None:
@@ -184,12 +202,12 @@ def _check_observation_shape(model: Models, shape: tuple[int, ...], env_name: An
         )
 
 
-def _groups(venv: Any, n_agents: int) -> np.ndarray | None:
+def _types(venv: Any, n_agents: int) -> np.ndarray | None:
     try:
-        groups = np.asarray(venv.get_attr("agent_group", indices=[0])[0])
+        types = np.asarray(venv.get_attr("agent_types", indices=[0])[0])
     except (AttributeError, NotImplementedError, IndexError, TypeError):
         return None
-    return groups.astype(np.int64) if groups.shape == (n_agents,) else None
+    return types.astype(np.int64) if types.shape == (n_agents,) else None
 
 
 def measure_trained(
@@ -197,8 +215,9 @@ def measure_trained(
     data: Rollout | np.ndarray | th.Tensor,
     config: MAPDConfig | None = None,
     n_samples: int | None = None,
-    groups: Sequence[int] | np.ndarray | None = None,
+    types: Sequence[int] | np.ndarray | None = None,
     seed: int = 0,
+    action_masks: np.ndarray | th.Tensor | None = None,
 ) -> Measurement:
     """MAPD (or customized MAPD, when the rollout holds a customized feature) of trained models.
 
@@ -206,8 +225,10 @@ def measure_trained(
     :param data: a :class:`Rollout` from :func:`collect_observations`, or pooled observations ``[M, D]``
     :param config: CVAE and distance settings; the paper's by default
     :param n_samples: use a seeded random subset of this many pooled observations (all if ``None`` or fewer)
-    :param groups: group of each agent ``[N]``; defaults to the rollout's
+    :param types: type of each agent ``[N]``; defaults to the rollout's
     :param seed: seed of the observation subset
+    :param action_masks: with pooled observations ``[M, D]`` as ``data``, the action mask of each ``[M, A]`` (a
+        :class:`Rollout` brings its own)
     :return: the measurement
     """
     n_agents = _n_agents(model)
@@ -216,23 +237,26 @@ def measure_trained(
         pooled = as_tensor(data, "obs").numpy()  # [M, D]
         if pooled.ndim != 2 or pooled.shape[0] == 0:
             raise ValueError(f"observations must have shape [M, D] with M > 0, got {tuple(pooled.shape)}")
-        window = Window(pooled[None], np.zeros(pooled.shape[0], dtype=np.int64))  # one "step" of M slots
+        masks = None if action_masks is None else np.asarray(action_masks, dtype=bool)[None]  # [1, M, A]
+        window = Window(pooled[None], np.zeros(pooled.shape[0], dtype=np.int64), masks=masks)  # one "step" of M slots
     else:
+        if action_masks is not None:
+            raise ValueError("action_masks are for pooled observations: a Rollout carries its own masks")
         window = rollout
     own = functools.partial(_own_features, model)
     result, _ = measure_window(window, features_function(model), own, config, n_samples, np.random.default_rng(seed))
-    if groups is not None:
-        group_ids = np.asarray(groups, dtype=np.int64)
-        if group_ids.shape != (n_agents,):
-            raise ValueError(f"groups={np.asarray(groups).tolist()}: expected one group per agent ({n_agents})")
+    if types is not None:
+        type_ids = np.asarray(types, dtype=np.int64)
+        if type_ids.shape != (n_agents,):
+            raise ValueError(f"types={np.asarray(types).tolist()}: expected one type per agent ({n_agents})")
     else:
-        group_ids = rollout.groups if rollout is not None else None
-    same, cross = group_means(result.matrix, group_ids)
-    return Measurement(result, group_ids, same, cross)
+        type_ids = rollout.types if rollout is not None else None
+    same, cross = type_means(result.matrix, type_ids)
+    return Measurement(result, type_ids, same, cross)
 
 
-def _own_features(model: Models, obs: np.ndarray, agents: np.ndarray) -> th.Tensor:
+def _own_features(model: Models, obs: np.ndarray, agents: np.ndarray, masks: np.ndarray | None = None) -> th.Tensor:
     if isinstance(model, MultiAgentPPO):
-        return own_agent_features(model.policy, obs, agents)  # [K, P]
-    per_agent = sb3_models_features(list(model))(obs)  # [N, K, P]
+        return own_agent_features(model.policy, obs, agents, masks)  # [K, P]
+    per_agent = sb3_models_features(list(model))(obs, masks)  # [N, K, P]
     return per_agent[th.as_tensor(agents), th.arange(obs.shape[0])]  # [K, P]

@@ -4,6 +4,10 @@ Actor: a *shallow* group (obs -> 64 -> 64) then a *deep* group (64 -> 64 -> acti
 group (obs -> 64 -> 64 -> 1) whose assignment follows the deep group by default, as in the paper's reference
 code. Every method takes the agent index of each observation row (``agent_ids``); rows are regrouped
 agent-major once per call so each layer is one batched matmul over the agents' gathered copies.
+
+Action masks (discrete actions only) ride along as ``action_masks`` (bool ``[B, A]``, True = available): the
+distribution is then sb3-contrib's ``MaskableCategoricalDistribution``, whose masked actions have probability 0.
+Without masks the policy takes SB3's ``CategoricalDistribution`` path unchanged.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from typing import Any
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from sb3_contrib.common.maskable.distributions import MaskableCategoricalDistribution
 from stable_baselines3.common.distributions import CategoricalDistribution, DiagGaussianDistribution, Distribution
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
@@ -31,6 +36,8 @@ INIT_ALIASES = {"same": "identical"}
 CRITIC_FOLLOWS = ("deep", "shallow", None)
 
 SharingSpec = str | Mapping[str, Sequence[int] | np.ndarray]
+#: Action masks as accepted by the policy: bool (or 0/1 integer) ``[B, A]``, True / 1 = the action is available.
+MaskLike = th.Tensor | np.ndarray
 
 
 def initial_assignments(sharing: SharingSpec, n_agents: int) -> dict[str, np.ndarray]:
@@ -172,6 +179,8 @@ class MultiAgentPolicy(ActorCriticPolicy):
                 f"critic assignment {critic_assignment.tolist()} differs from the {self.critic_follows} assignment it "
                 f"follows ({self._initial[self.critic_follows].tolist()}); pass critic_follows=None for an independent critic"
             )
+        # masked twin of the categorical action distribution (used only when action masks are given)
+        self.masked_action_dist = None if continuous else MaskableCategoricalDistribution(action_dim)
         self.groups = nn.ModuleDict(
             {
                 "shallow": LayerGroup({"body": shallow}, self._initial["shallow"]),
@@ -281,7 +290,47 @@ class MultiAgentPolicy(ActorCriticPolicy):
         critic = self.groups["critic"]
         return critic.nets["body"](x, critic.plan)  # [N, B, 1]
 
-    def _distribution(self, out: th.Tensor, log_std: th.Tensor | None) -> Distribution:
+    def _masks_for(self, action_masks: MaskLike | None, n_rows: int) -> th.Tensor | None:
+        """Action masks as a bool tensor ``[B, A]`` on the policy's device, checked for dtype and shape.
+
+        :param action_masks: ``None``, or bool / integer masks ``[B, A]`` (``[A]`` for a single row)
+        :param n_rows: ``B``, the number of observation rows
+        :raises ValueError: for masks with a continuous action space, a float or other dtype, or a wrong shape
+        """
+        if action_masks is None:
+            return None
+        if self.masked_action_dist is None:
+            raise ValueError(
+                f"action masks were given but the action space is {self.action_space}: masks need a Discrete action space"
+            )
+        try:
+            masks = th.as_tensor(action_masks, device=self.device)
+        except (TypeError, ValueError, RuntimeError):
+            dtype = getattr(action_masks, "dtype", type(action_masks).__name__)
+            expected = "expected bool (or 0/1 integers), True = action available"
+            raise ValueError(f"action_masks of dtype {dtype}: {expected}") from None
+        if masks.dtype != th.bool:
+            if masks.is_floating_point() or masks.is_complex():
+                raise ValueError(
+                    f"action_masks of dtype {masks.dtype}: expected bool (or 0/1 integers), True = action available"
+                )
+            masks = masks != 0
+        n_actions = self.masked_action_dist.action_dim
+        if masks.dim() == 1 and n_rows == 1:
+            masks = masks.unsqueeze(0)  # [1, A]
+        if tuple(masks.shape) != (n_rows, n_actions):
+            raise ValueError(
+                f"action_masks of shape {tuple(masks.shape)}: expected ({n_rows}, {n_actions}), one row of "
+                f"{n_actions} actions per observation"
+            )
+        return masks  # [B, A]
+
+    def _distribution(self, out: th.Tensor, log_std: th.Tensor | None, masks: th.Tensor | None = None) -> Distribution:
+        """The action distribution of actor outputs ``[B, A]``; masked (sb3-contrib's) when ``masks [B, A]`` are given."""
+        if masks is not None:
+            distribution = self.masked_action_dist.proba_distribution(action_logits=out)
+            distribution.apply_masking(masks)
+            return distribution
         if isinstance(self.action_dist, CategoricalDistribution):
             return self.action_dist.proba_distribution(action_logits=out)
         return self.action_dist.proba_distribution(out, log_std.expand_as(out))
@@ -308,34 +357,63 @@ class MultiAgentPolicy(ActorCriticPolicy):
 
     # -- SB3 interface, with the agent index of each row
     def forward(
-        self, obs: PyTorchObs, deterministic: bool = False, agent_ids: th.Tensor | np.ndarray | int | None = None
+        self,
+        obs: PyTorchObs,
+        deterministic: bool = False,
+        agent_ids: th.Tensor | np.ndarray | int | None = None,
+        action_masks: MaskLike | None = None,
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """Actions, values and log-probabilities of the actions (SB3's ``forward``).
+
+        :param action_masks: bool ``[B, A]`` (True = available), or ``None`` for no masking
+        """
+        masks = self._masks_for(action_masks, obs.shape[0])
         out, log_std, values = self._flat_heads(obs, agent_ids)
-        distribution = self._distribution(out, log_std)
+        distribution = self._distribution(out, log_std, masks)
         actions = distribution.get_actions(deterministic=deterministic)
         log_prob = distribution.log_prob(actions)
         actions = actions.reshape((-1, *self.action_space.shape))  # type: ignore[misc]
         return actions, values, log_prob
 
     def evaluate_actions(
-        self, obs: PyTorchObs, actions: th.Tensor, agent_ids: th.Tensor | np.ndarray | int | None = None
+        self,
+        obs: PyTorchObs,
+        actions: th.Tensor,
+        agent_ids: th.Tensor | np.ndarray | int | None = None,
+        action_masks: MaskLike | None = None,
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
+        """Values, log-probabilities and entropy of ``actions`` (SB3's ``evaluate_actions``).
+
+        :param action_masks: bool ``[B, A]`` masks the actions were sampled under, or ``None``
+        """
+        masks = self._masks_for(action_masks, obs.shape[0])
         out, log_std, values = self._flat_heads(obs, agent_ids)
-        distribution = self._distribution(out, log_std)
+        distribution = self._distribution(out, log_std, masks)
         return values, distribution.log_prob(actions), distribution.entropy()
 
-    def get_distribution(self, obs: PyTorchObs, agent_ids: th.Tensor | np.ndarray | int | None = None) -> Distribution:
+    def get_distribution(
+        self,
+        obs: PyTorchObs,
+        agent_ids: th.Tensor | np.ndarray | int | None = None,
+        action_masks: MaskLike | None = None,
+    ) -> Distribution:
+        """Each row's own agent's action distribution (masked when ``action_masks [B, A]`` are given)."""
+        masks = self._masks_for(action_masks, obs.shape[0])
         out, log_std, _ = self._flat_heads(obs, agent_ids, with_critic=False)
-        return self._distribution(out, log_std)
+        return self._distribution(out, log_std, masks)
 
     def predict_values(self, obs: PyTorchObs, agent_ids: th.Tensor | np.ndarray | int | None = None) -> th.Tensor:
         _, _, values = self._flat_heads(obs, agent_ids, with_actor=False)
         return values
 
     def _predict(
-        self, observation: PyTorchObs, deterministic: bool = False, agent_ids: th.Tensor | np.ndarray | int | None = None
+        self,
+        observation: PyTorchObs,
+        deterministic: bool = False,
+        agent_ids: th.Tensor | np.ndarray | int | None = None,
+        action_masks: MaskLike | None = None,
     ) -> th.Tensor:
-        return self.get_distribution(observation, agent_ids).get_actions(deterministic=deterministic)
+        return self.get_distribution(observation, agent_ids, action_masks).get_actions(deterministic=deterministic)
 
     def predict(
         self,
@@ -344,20 +422,26 @@ class MultiAgentPolicy(ActorCriticPolicy):
         episode_start: np.ndarray | None = None,
         deterministic: bool = False,
         agent_ids: np.ndarray | int | None = None,
+        action_masks: MaskLike | None = None,
     ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
         """Actions for observations of the vec env (rows in slot order) or of given agents.
 
         :param observation: ``[B, D]`` rows of the vec env (agent ``row % N`` when ``agent_ids`` is None), or one
             observation ``[D]`` with ``agent_ids`` an int.
         :param agent_ids: agent index of each row (``[B]``) or one int for all rows: act as that agent.
+        :param action_masks: available actions of each row, bool (or 0/1 integers) ``[B, A]`` (``[A]`` with one
+            unbatched observation), e.g. ``env.get_action_masks()``; ``None`` samples from all actions.
         :return: actions and the (unused) state.
+        :raises ValueError: for masks of a wrong shape or dtype, masks with values other than 0/1, a row that allows no
+            action, or masks with a continuous action space
         """
         self.set_training_mode(False)
         obs_tensor, vectorized = self.obs_to_tensor(observation)
         if not vectorized and agent_ids is None:
             raise ValueError("one unbatched observation needs agent_ids: the agent to act as")
+        masks = self._checked_user_masks(action_masks, obs_tensor.shape[0])
         with th.no_grad():
-            actions = self._predict(obs_tensor, deterministic=deterministic, agent_ids=agent_ids)
+            actions = self._predict(obs_tensor, deterministic=deterministic, agent_ids=agent_ids, action_masks=masks)
         actions = actions.cpu().numpy().reshape((-1, *self.action_space.shape))  # type: ignore[misc]
         if isinstance(self.action_space, spaces.Box):
             actions = np.clip(actions, self.action_space.low, self.action_space.high)
@@ -365,15 +449,36 @@ class MultiAgentPolicy(ActorCriticPolicy):
             actions = actions.squeeze(axis=0)
         return actions, state
 
+    def _checked_user_masks(self, action_masks: MaskLike | None, n_rows: int) -> th.Tensor | None:
+        """:meth:`_masks_for` plus the value checks of masks a user passes: 0/1 entries, an available action per row.
+
+        :raises ValueError: naming the bad dtype, shape, value or row
+        """
+        if action_masks is None:
+            return None
+        masks = self._masks_for(action_masks, n_rows)  # [B, A]
+        values = th.as_tensor(action_masks, device=self.device)
+        if values.dtype != th.bool and bool(((values != 0) & (values != 1)).any()):
+            raise ValueError(f"action_masks holds values {values.unique().tolist()}: expected only 0 and 1 (or bools)")
+        empty = (~masks.any(dim=1)).nonzero()  # [K, 1] rows without an available action
+        if empty.numel():
+            raise ValueError(f"action_masks row {int(empty[0, 0])} allows no action: expected at least one True per row")
+        return masks
+
     # -- every agent on one observation set (MAPD)
-    def agent_features(self, obs: th.Tensor | np.ndarray) -> th.Tensor:
+    def agent_features(self, obs: th.Tensor | np.ndarray, action_masks: MaskLike | None = None) -> th.Tensor:
         """Every agent's action distribution on every observation: the policy features MAPD encodes.
 
         :param obs: pooled observations ``[M, D]``.
+        :param action_masks: available actions at each pooled observation, bool ``[M, A]`` (the mask the env
+            reported with the observation; every agent is evaluated under it), or ``None``. Masked features are the
+            probabilities of the masked distribution: unavailable actions at exactly 0, the rest renormalised.
         :return: ``[N, M, A]`` action probabilities (discrete) or ``[N, M, 2A]`` means and standard deviations
             (continuous).
+        :raises ValueError: for masks of a wrong shape or dtype, or masks with a continuous action space
         """
         obs_tensor = th.as_tensor(obs, dtype=th.float32, device=self.device)
+        masks = self._masks_for(action_masks, obs_tensor.shape[0])  # [M, A]
         with th.no_grad():
             features = self.extract_features(obs_tensor, self.features_extractor)  # [M, D]
             n, m = self.n_agents, features.shape[0]
@@ -382,6 +487,9 @@ class MultiAgentPolicy(ActorCriticPolicy):
                 one_hot = th.eye(n, dtype=features.dtype, device=features.device)  # [N, N]
                 x = th.cat([x, one_hot.unsqueeze(1).expand(n, m, n)], dim=2)  # [N, M, D + N]
             out, log_std = self._actor_heads(x.contiguous())  # [N, M, A], [N, 1, A]
+            if log_std is None and masks is not None:
+                distribution = self._distribution(out.reshape(n * m, -1), None, masks.repeat(n, 1))  # [N * M, A]
+                return distribution.distribution.probs.reshape(out.shape)  # [N, M, A]
             if log_std is None:
                 return th.softmax(out, dim=-1)
             return th.cat([out, log_std.exp().expand_as(out)], dim=-1)
