@@ -1,37 +1,67 @@
-"""Write the tutorial notebooks of ``notebooks/`` from the cell sources below (no outputs, no execution counts).
+"""Write the tutorial notebooks of ``notebooks/`` from the cell sources below, execute them and store their outputs.
 
-Edit the cells here, then run ``python notebooks/build_notebooks.py``; the ``.ipynb`` files are generated and kept
-without outputs in version control.
+The ``.ipynb`` files are generated: edit the cells here, then run
+
+    python notebooks/build_notebooks.py            # build and execute all four (a few minutes on two cores)
+    python notebooks/build_notebooks.py 02 04      # only some of them
+    python notebooks/build_notebooks.py --check    # exit 1 if a committed notebook is not the output of this file
+
+The notebooks are committed *with* their outputs, so that readers see the figures and numbers without running
+anything (GitHub renders them). Each notebook's metadata holds a hash of its cell sources and of the files whose
+content decides its outputs (the zoo configs it trains with, the benchmark results it reads); ``tests/test_notebooks.py``
+checks that the hash matches what this file builds now, so outputs cannot silently go stale. Notebooks are executed
+at their default settings (``SB3_MAPD_NOTEBOOK_STEPS`` unset), with one torch thread and fixed seeds, in a temporary
+working directory, and their outputs are checked for machine paths before they are written.
 """
 
 from __future__ import annotations
 
+import argparse
+import contextlib
+import hashlib
+import json
+import os
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import nbformat
 from nbformat.v4 import new_code_cell, new_markdown_cell, new_notebook
 
 HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+KERNEL_NAME = "sb3-mapd-notebooks"
+#: the kernel's environment variables beyond the caller's (inline figures, a fixed hash seed)
+KERNEL_ENV = {"MPLBACKEND": "module://matplotlib_inline.backend_inline", "PYTHONHASHSEED": "0"}
+#: the variable that changes the training budget of notebooks 01-03; unset while executing
+STEPS_VARIABLE = "SB3_MAPD_NOTEBOOK_STEPS"
+CELL_TIMEOUT = 600  # seconds
+BENCHMARK = "benchmarks/results/sharing/15a_3c"
+BENCHMARK_METHODS = ("nps", "fps", "fps_id", "seps", "madps")
+
+# ---------------------------------------------------------------------------------------------------------- shared cells
 
 BUDGET_NOTE = """\
-**Budget.** Every training run here lasts `SB3_MAPD_NOTEBOOK_STEPS` agent-steps (one agent-step is one agent acting \
-once, so one step of a 15-agent env counts 15). The default, {default:,}, runs the notebook top to bottom in about a \
-minute on two CPU cores: it shows how the pieces fit together, but the policies have barely started to learn, so the \
-numbers are close to noise. For the picture of the paper, start Jupyter with
-
-```bash
-SB3_MAPD_NOTEBOOK_STEPS={real} jupyter lab
-```
-
-({real_note})."""
+**Budget.** Training lasts `STEPS` = {default:,} agent-steps (one agent-step is one agent acting once, so one step of \
+the 15-agent env counts 15): {seconds} of training on one CPU core. That is enough for the paper's picture to \
+appear, and the test suite runs this notebook at this default and checks every statement the text makes about the \
+results against the numbers printed in the last cell. To watch the early phase instead, start Jupyter with another \
+budget, e.g. `{variable}=90000 jupyter lab` (on `15a_3c` BENCHMARKS.md measured every distance below 0.2 at \
+114,000 agent-steps and the colors clearly apart at 228,000); the text's statements are then no longer \
+guaranteed."""
 
 SETUP = """\
+import json
 import os
 
 import matplotlib.pyplot as plt
-{numpy}import torch as th
+import numpy as np
+import torch as th
 
 th.set_num_threads(1)  # these small networks run several times faster on one CPU thread
+plt.rcParams["figure.dpi"] = 72  # modest figures (the notebook is stored with its outputs)
 
 STEPS = int(os.environ.get("SB3_MAPD_NOTEBOOK_STEPS", "{default}"))
 SCENARIO = "15a_3c"
@@ -42,15 +72,17 @@ from sb3_mapd.envs import colored_spread_v0
 
 env = colored_spread_v0.parallel_env(scenario=SCENARIO, render_mode="rgb_array")
 env.reset(seed=0)
-groups = env.agent_group  # color of every agent: [0, 0, 0, 0, 0, 1, ..., 2]
-print("agent colors:", groups.tolist())
-plt.figure(figsize=(4, 4))
+types = env.agent_types  # color of every agent: [0, 0, 0, 0, 0, 1, ..., 2]
+print("agent colors:", types.tolist())
+plt.figure(figsize=(3.5, 3.5))
 plt.imshow(env.render())
 plt.axis("off")
-plt.title(f"{SCENARIO} at reset: 15 agents, 3 colors, one landmark per color")
+plt.title(f"{SCENARIO} at reset: 15 agents, 3 colors")
 plt.show()"""
 
 TRAIN_NPS = """\
+import time
+
 from sb3_mapd import MultiAgentPPO, make_vec_env
 from sb3_mapd.zoo import build_run_config
 
@@ -58,13 +90,43 @@ config = build_run_config("nps", SCENARIO, overrides={"n_timesteps": STEPS})  # 
 vec_env = make_vec_env(SCENARIO, n_envs=config.n_envs, seed=0)
 model = MultiAgentPPO(config.policy, vec_env, seed=0, **config.model_kwargs)
 print("sharing:", config.model_kwargs["sharing"], "| initialisation:", config.model_kwargs["init"])
+start = time.perf_counter()
 model.learn(config.n_timesteps)
-print(f"trained for {model.num_timesteps:,} agent-steps")"""
+print(f"trained for {model.num_timesteps:,} agent-steps in {time.perf_counter() - start:.0f} s")"""
+
+SUMMARY_NOTE = """\
+## The numbers behind the text
+
+Every statement above about this notebook's results is checked by `tests/test_notebooks.py`, which runs the \
+notebook at its default settings and reads this cell's output."""
 
 
-def notebook_01() -> nbformat.NotebookNode:
-    default = 12_000
-    cells = [
+PRINT_SUMMARY = """
+
+def rounded(value):
+    \"\"\"``value`` with every float rounded to 4 decimals (numpy scalars included), for printing.\"\"\"
+    if isinstance(value, dict):
+        return {str(key): rounded(item) for key, item in value.items()}
+    if isinstance(value, list | tuple):
+        return [rounded(item) for item in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    return round(value, 4) if isinstance(value, float) else value
+
+
+print("{\\n" + ",\\n".join(f" {json.dumps(key)}: {json.dumps(rounded(item))}" for key, item in summary.items()) + "\\n}")"""
+
+
+def _steps_default(default: int) -> str:
+    return SETUP.format(default=default)
+
+
+# ------------------------------------------------------------------------------------------------------------ notebooks
+
+
+def notebook_01() -> list[nbformat.NotebookNode]:
+    default = 300_000
+    return [
         new_markdown_cell(
             """\
 # Measuring the policy distance between agents (MAPD)
@@ -89,13 +151,9 @@ This notebook trains that system, measures its MAPD matrix, and checks whether c
 finds the colors again. It ends with two simpler metrics for comparison.
 
 """
-            + BUDGET_NOTE.format(
-                default=default,
-                real="1500000",
-                real_note="a few minutes of training on one core; the measurement adds seconds",
-            )
+            + BUDGET_NOTE.format(default=default, seconds="10–20 s", variable=STEPS_VARIABLE)
         ),
-        new_code_cell(SETUP.format(default=default, numpy="import numpy as np\n")),
+        new_code_cell(_steps_default(default)),
         new_markdown_cell(
             """\
 ## The environment
@@ -110,8 +168,9 @@ position and the offsets to all three landmarks, but not its color or its index.
 ## Independent networks (NPS), trained with PPO
 
 `MultiAgentPPO` trains all 15 policies from one vectorised env: every env copy contributes one row per agent. The \
-hyperparameters are those of `zoo_configs/nps.yml` (the same file `python -m sb3_mapd train --algo nps` reads); \
-`init="identical"` starts all networks from identical weights, so any distance that appears is learned."""
+hyperparameters are those of `zoo_configs/nps.yml` (the same file `python -m sb3_mapd train --algo nps` reads), \
+only the budget is shorter; `init="identical"` starts all networks from identical weights, so any distance that \
+appears is learned."""
         ),
         new_code_cell(TRAIN_NPS),
         new_markdown_cell(
@@ -124,50 +183,57 @@ and returns the 15 × 15 matrix."""
         ),
         new_code_cell(
             """\
+from sb3_mapd.mapd.callback import type_pair_statistics
 from sb3_mapd.mapd.standalone import collect_observations, measure_trained
 
 rollout = collect_observations(model, SCENARIO, steps=100, n_envs=8, seed=1)
 measurement = measure_trained(model, rollout, n_samples=1000)
 matrix = measurement.result.matrix  # [15, 15]
+pairs = type_pair_statistics(matrix, types)  # same-color mean / max, different-color min / mean
 print(f"observations collected: {rollout.pooled_obs.shape[0]:,}, pooled for the measurement: 1,000")
-print(f"mean distance, same color:      {measurement.same_group_mean:.3f}")
-print(f"mean distance, different color: {measurement.cross_group_mean:.3f}")
-print(f"ratio different / same:         {measurement.ratio:.2f}")"""
+print(f"same color:      mean {pairs['same_mean']:.3f}, largest pair  {pairs['same_max']:.3f}")
+print(f"different color: mean {pairs['cross_mean']:.3f}, smallest pair {pairs['cross_min']:.3f}")
+print(f"ratio of the means different / same: {measurement.ratio:.2f}")"""
         ),
         new_markdown_cell(
             """\
+The colors show: the mean same-color distance is below the paper's 1.1 and *every* different-color pair is above \
+its 2.1, so every different-color pair is farther apart than every same-color pair, and the mean different-color \
+distance is more than twice the same-color one.
+
 ### The distance matrix
 
 Rows and columns are agents, their labels colored by the agent's color; white lines separate the color blocks. The \
-diagonal is 0 (an agent is at distance 0 from itself). With enough training the three diagonal blocks are dark \
-(same color, similar policies) and everything off them is bright (different colors: under the same observation \
-these agents head for different landmarks). At the default budget the matrix is nearly uniform: the policies are \
-still close to their common initialisation."""
+diagonal is 0 (an agent is at distance 0 from itself). The three diagonal blocks are dark (same color, similar \
+policies) and everything off them is bright (different colors: under the same observation these agents head for \
+different landmarks)."""
         ),
         new_code_cell(
             """\
 from sb3_mapd.mapd import cluster_agents, plot_dendrogram, plot_distance_heatmap
 
-plot_distance_heatmap(matrix, groups=groups, title=f"MAPD after {STEPS:,} agent-steps")"""
+plot_distance_heatmap(matrix, types=types, title=f"MAPD after {STEPS:,} agent-steps")"""
         ),
         new_markdown_cell(
             """\
 ### Do the distances know the colors?
 
 Average-linkage clustering merges the closest agents first. If MAPD captures the task, the three clusters it \
-finds at the top of the tree are the three colors. The adjusted Rand index compares the clusters with the colors: \
-1 is a perfect match, around 0 is chance."""
+finds at the top of the tree are the three colors. The adjusted Rand index (ARI) compares the clusters with the \
+colors: 1 is a perfect match, around 0 is chance. Here it is 1: the clustering, which never saw the colors, finds \
+them exactly."""
         ),
         new_code_cell(
             """\
 from IPython.display import display
 from sklearn.metrics import adjusted_rand_score
 
-display(plot_dendrogram(matrix, groups=groups, title="Average-linkage clustering of the 15 policies"))
+display(plot_dendrogram(matrix, types=types, title="Average-linkage clustering of the 15 policies"))
 clusters = cluster_agents(matrix, 3)
+ari = adjusted_rand_score(types, clusters)
 print("clusters:", clusters.tolist())
-print("colors:  ", groups.tolist())
-print(f"adjusted Rand index: {adjusted_rand_score(groups, clusters):.2f}")"""
+print("colors:  ", types.tolist())
+print(f"adjusted Rand index: {ari:.2f}")"""
         ),
         new_markdown_cell(
             """\
@@ -187,7 +253,7 @@ one space, and its distances are what MADPS builds its fusion and division thres
         new_code_cell(
             """\
 from sb3_mapd.mapd import system_neural_diversity, vanilla_discrete_distance
-from sb3_mapd.mapd.callback import group_means
+from sb3_mapd.mapd.callback import type_means
 
 pooled = rollout.pooled_obs[np.random.default_rng(0).choice(rollout.pooled_obs.shape[0], 1000, replace=False)]
 probs = model.policy.agent_features(pooled)  # action probabilities of every agent on every observation [15, 1000, 5]
@@ -196,40 +262,55 @@ metrics = {
     "vanilla, Hellinger": vanilla_discrete_distance(probs, "hellinger"),
     "vanilla, Wasserstein": vanilla_discrete_distance(probs, "wasserstein"),
 }
-figure, axes = plt.subplots(1, 3, figsize=(15, 4.6), layout="constrained")
+figure, axes = plt.subplots(1, 3, figsize=(13, 4), layout="constrained")
 for ax, (name, values) in zip(axes, metrics.items()):
-    plot_distance_heatmap(values, groups=groups, ax=ax, title=name, annotate=False)
+    plot_distance_heatmap(values, types=types, ax=ax, title=name, annotate=False)
 plt.show()
 
+ratios = {}
 for name, values in metrics.items():
-    same, cross = group_means(values, groups)
-    print(f"{name:22s} same color {same:.3f}   different color {cross:.3f}   ratio {cross / same:.2f}")
-print(f"SND of the team: {system_neural_diversity(probs).value:.3f}")"""
+    same, cross = type_means(values, types)
+    ratios[name] = cross / same
+    print(f"{name:22s} same color {same:.3f}   different color {cross:.3f}   ratio {ratios[name]:.2f}")
+snd = system_neural_diversity(probs).value
+print(f"SND of the team: {snd:.3f}")"""
         ),
         new_markdown_cell(
             """\
+The vanilla distances show the same blocks, less contrasted: their ratio of different-color to same-color distance \
+is smaller than MAPD's (though still above 1.5).
+
 ## What to take away
 
 * MAPD turns "how different are these policies?" into a matrix computed from 100 env steps of data.
 * On the colored spread task the matrix shows the hidden colors: small distances inside a color, large ones across \
-colors, and clustering recovers the colors. In one run of 900,000 agent-steps (seed 0) we measured a mean of 0.91 \
-within colors and 2.99 across colors, and the clustering matched the colors exactly; the paper reports below 1.1 \
-and above 2.1.
-* The vanilla distances show the same blocks, less contrasted: in a run of 300,000 agent-steps (seed 0) the ratio \
-of different-color to same-color distance was 3.8 for MAPD, 2.9 for the vanilla Hellinger distance and 2.7 for the \
-vanilla Wasserstein distance.
+colors, within the paper's bounds (same-color mean below 1.1, every different-color pair above 2.1), and clustering \
+recovers the colors exactly.
 * The paper reports the same when every color sees its observations in a different order: try \
 `SCENARIO = "15a_3c_shuffle"`.
 * From the command line: `python -m sb3_mapd train --algo nps`, then \
-`python -m sb3_mapd measure runs/nps/15a_3c_s0/model.zip`."""
+`python -m sb3_mapd measure runs/nps/15a_3c_s0/model.zip`.
+* `04_your_own_models.ipynb` measures separately trained stock SB3 models the same way."""
+        ),
+        new_markdown_cell(SUMMARY_NOTE),
+        new_code_cell(
+            """\
+summary = {
+    "steps": STEPS,
+    "mapd": {**pairs, "ratio": measurement.ratio},
+    "ari": ari,
+    "vanilla_ratio": {"hellinger": ratios["vanilla, Hellinger"], "wasserstein": ratios["vanilla, Wasserstein"]},
+    "snd": snd,
+}
+"""
+            + PRINT_SUMMARY
         ),
     ]
-    return _notebook(cells)
 
 
-def notebook_02() -> nbformat.NotebookNode:
-    default = 12_000
-    cells = [
+def notebook_02() -> list[nbformat.NotebookNode]:
+    default = 300_000
+    return [
         new_markdown_cell(
             """\
 # Customized policy distance: how different are the agents *in one respect*?
@@ -249,13 +330,9 @@ plain MAPD: heading for landmark No. 1 or not is part of what makes the colors' 
 agent has the same goal in this respect, so the paper finds all distances very small (below 0.01).
 
 """
-            + BUDGET_NOTE.format(
-                default=default,
-                real="1500000",
-                real_note="a few minutes of training on one core; the measurements add seconds",
-            )
+            + BUDGET_NOTE.format(default=default, seconds="10–20 s", variable=STEPS_VARIABLE)
         ),
-        new_code_cell(SETUP.format(default=default, numpy="")),
+        new_code_cell(_steps_default(default)),
         new_code_cell(SHOW_ENV),
         new_markdown_cell(
             """\
@@ -273,39 +350,45 @@ each of the 3 landmarks. `collect_observations(..., customized="landmark_distanc
 step next to the observation before it, and keeps one entry of it:
 
 * `feature_index=0`: the distance to landmark No. 1, the same landmark for everyone;
-* `own_color=True`: the entry at the agent's own color, the distance to its own landmark.
+* `own_type=True`: the entry at the agent's own type (here its color), the distance to its own landmark.
 
 Pairs whose step ended the episode are left out (the next observation belongs to a new episode)."""
         ),
         new_code_cell(
             """\
+from sklearn.metrics import adjusted_rand_score
+
+from sb3_mapd.mapd import cluster_agents
+from sb3_mapd.mapd.callback import type_pair_statistics
 from sb3_mapd.mapd.standalone import collect_observations, measure_trained
 
 aspects = {
     "distance to landmark No. 1": {"feature_index": 0},
-    "distance to the own landmark": {"own_color": True},
+    "distance to the own landmark": {"own_type": True},
 }
-measurements = {}
+measurements, results = {}, {}
 for name, selection in aspects.items():
     rollout = collect_observations(model, SCENARIO, steps=100, n_envs=8, seed=1, customized="landmark_distances", **selection)
-    measurements[name] = measure_trained(model, rollout, n_samples=1000)
-    m = measurements[name]
-    print(f"{name:30s} same color {m.same_group_mean:.4f}   different color {m.cross_group_mean:.4f}   ratio {m.ratio:.2f}")"""
+    m = measurements[name] = measure_trained(model, rollout, n_samples=1000)
+    ari = adjusted_rand_score(types, cluster_agents(m.result.matrix, 3))
+    results[name] = {**type_pair_statistics(m.result.matrix, types), "ratio": m.ratio, "ari": ari}
+    print(f"{name:30s} same color {m.same_type_mean:.4f}   different color {m.cross_type_mean:.4f}   ratio {m.ratio:.2f}")"""
         ),
         new_markdown_cell(
             """\
 ## The two matrices
 
-Left, the distance to landmark No. 1: after enough training, color 0's agents close in on that landmark while the \
-others pass it by, so the matrix has the block structure of plain MAPD. In one run of 900,000 agent-steps (seed 0) \
-we measured 0.09 within colors and 0.27 across colors, three times as much, as in the paper.
+Left, the distance to landmark No. 1: it is color 0's landmark, so color 0's agents are rewarded for heading \
+there and the others are not, and the matrix has the block structure of plain MAPD: the different-color mean is \
+more than twice the same-color mean (the paper reports about three times), and clustering this matrix alone \
+recovers the three colors.
 
 Right, the distance to the own landmark. The paper finds this matrix close to 0 everywhere. We have **not** \
-reproduced that: in the same run the own-landmark aspect still separated the colors (0.28 within, 0.81 across). A \
-likely reason is that the CVAE predicts the feature from the observation, and the observation here does not reveal \
-the agent's color (the env leaves out the own-landmark distance of the paper's reference code, which would give the \
-color away), so "closing in on the own landmark" means a different direction for every color. Treat this aspect as \
-an open point.
+reproduced that: here too the own-landmark aspect separates the colors, with a different-color mean more than \
+twice the same-color one, far from the paper's values below 0.01. A likely reason is that the CVAE predicts the \
+feature from the observation, and the observation here does not reveal the agent's color (the env leaves out the \
+own-landmark distance of the paper's reference code, which would give the color away), so "closing in on the own \
+landmark" means a different direction for every color. Treat this aspect as an open point.
 
 Note the separate color scales: compare the printed means, not the colors across panels."""
         ),
@@ -313,9 +396,9 @@ Note the separate color scales: compare the printed means, not the colors across
             """\
 from sb3_mapd.mapd import plot_distance_heatmap
 
-figure, axes = plt.subplots(1, 2, figsize=(13, 5.2), layout="constrained")
+figure, axes = plt.subplots(1, 2, figsize=(11, 4.4), layout="constrained")
 for ax, (name, m) in zip(axes, measurements.items()):
-    plot_distance_heatmap(m.result.matrix, groups=groups, ax=ax, title=f"customized MAPD: {name}", annotate=False)
+    plot_distance_heatmap(m.result.matrix, types=types, ax=ax, title=f"customized MAPD: {name}", annotate=False)
 plt.show()"""
         ),
         new_markdown_cell(
@@ -324,9 +407,8 @@ plt.show()"""
 
 To follow an aspect while the agents learn, pass a `MAPDCallback` in customized mode to `learn`. It keeps the last \
 `window` env steps of every agent, measures every `every` env steps (here agent-steps: `unit="agent_steps"`), \
-logs `<prefix>/same_group_mean`, \
-`<prefix>/cross_group_mean` and a heatmap to TensorBoard, and keeps the history. Here: two more rollouts of training \
-with one measurement of the own-landmark aspect."""
+logs `<prefix>/same_type_mean`, `<prefix>/cross_type_mean` and a heatmap to TensorBoard, and keeps the history. \
+Here: two more rollouts of training with measurements of the own-landmark aspect."""
         ),
         new_code_cell(
             """\
@@ -339,14 +421,14 @@ own_landmark = MAPDCallback(
     window=100,
     n_samples=1000,
     customized="landmark_distances",
-    own_color=True,
+    own_type=True,
     prefix="mapd_own",
 )
 model.learn(2 * rollout_size, callback=own_landmark, reset_num_timesteps=False)
 for record in own_landmark.history:
     print(
-        f"at {record.timestep:,} agent-steps: same color {record.same_group_mean:.4f}, "
-        f"different color {record.cross_group_mean:.4f}"
+        f"at {record.timestep:,} agent-steps: same color {record.same_type_mean:.4f}, "
+        f"different color {record.cross_type_mean:.4f}"
     )"""
         ),
         new_markdown_cell(
@@ -355,19 +437,29 @@ for record in own_landmark.history:
 
 * A customized feature turns MAPD into a question about one aspect of behaviour; the feature only needs to be \
 observable after each step (here an `infos` entry, in general any function `fn(info, agent) -> array`).
-* On the colored spread task the colors differ in *whether they head for landmark No. 1* in the same proportion as \
-in their policies overall (the paper's first result, which we reproduce). The paper's second result, that agents \
-hardly differ in *heading for their own landmark*, did not show in our runs (see above).
+* On the colored spread task the colors differ in *whether they head for landmark No. 1* in the same way as in \
+their policies overall (the paper's first result, which we reproduce). The paper's second result, that agents \
+hardly differ in *heading for their own landmark*, does not show here (see above).
 * From the command line: `python -m sb3_mapd measure MODEL.zip --customized landmark_distances --feature-index 0`, \
-or `--own-color` for the second aspect."""
+or `--own-type` for the second aspect."""
+        ),
+        new_markdown_cell(SUMMARY_NOTE),
+        new_code_cell(
+            """\
+summary = {
+    "steps": STEPS,
+    "landmark_1": results["distance to landmark No. 1"],
+    "own_landmark": results["distance to the own landmark"],
+    "callback_measurements": len(own_landmark.history),
+}
+"""
+            + PRINT_SUMMARY
         ),
     ]
-    return _notebook(cells)
 
 
-def notebook_03() -> nbformat.NotebookNode:
-    default = 18_000
-    cells = [
+def notebook_03() -> list[nbformat.NotebookNode]:
+    return [
         new_markdown_cell(
             """\
 # Multi-agent dynamic parameter sharing (MADPS)
@@ -387,141 +479,229 @@ paper sets `ε2 = 2·ε1`, leaving a single hyperparameter. Fusion and division 
 different landmarks), sharing with an agent index (FPS-id) gets close to 0 but never triggers the gathering bonus, \
 independent networks (NPS) are mediocre, and MADPS, with one hyperparameter for all scenarios, does best.
 
-This notebook trains MADPS next to FPS and NPS, with one seed each, and shows how MADPS's sharing structure evolves.
+A comparison of five sharing methods needs several seeds at the full budget of 2M agent-steps per run: 25 runs of \
+2–4 minutes each, half an hour on two cores, far more than a tutorial should take. So this notebook does two things:
 
-"""
-            + BUDGET_NOTE.format(
-                default=default,
-                real="2000000",
-                real_note="the budget of `zoo_configs/*.yml`; roughly 5 to 10 minutes per run on one core; "
-                "for several seeds and all five methods use `python -m sb3_mapd compare`",
-            )
-        ),
-        new_code_cell(SETUP.format(default=default, numpy="import numpy as np\n")),
-        new_markdown_cell(
-            """\
-## A learning curve recorder
-
-The vec env of `make_vec_env` is wrapped in a `VecMonitor`, so finished episodes appear in `infos`. This callback \
-records, after every rollout, the mean per-agent return of the episodes that ended during it."""
+1. it **loads the comparison committed in the repository** (`benchmarks/results/sharing/15a_3c/`: 5 methods × 5 \
+seeds × 2M agent-steps, the learning curves and every MADPS round) and plots it;
+2. it **trains one short MADPS run live** (324,000 agent-steps, well under a minute) with a schedule shortened for \
+the demo, and shows how its sharing structure forms."""
         ),
         new_code_cell(
             """\
-from stable_baselines3.common.callbacks import BaseCallback
+import json
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+import torch as th
+
+import sb3_mapd
+
+th.set_num_threads(1)  # these small networks run several times faster on one CPU thread
+plt.rcParams["figure.dpi"] = 72  # modest figures (the notebook is stored with its outputs)
+
+SCENARIO = "15a_3c"
+BENCHMARK = Path("benchmarks/results/sharing") / SCENARIO  # relative to the root of an sb3_mapd checkout
+METHODS = ("nps", "fps", "fps_id", "seps", "madps")
 
 
-class LearningCurve(BaseCallback):
-    \"\"\"Mean per-agent episode return of the episodes that finished in each rollout.\"\"\"
+def find_checkout() -> Path:
+    \"\"\"The root of the sb3_mapd checkout: above the working directory (Jupyter starts in notebooks/) or the package.\"\"\"
+    for start in (Path.cwd().resolve(), Path(sb3_mapd.__file__).resolve().parent):
+        for folder in (start, *start.parents):
+            if (folder / BENCHMARK / "results.json").is_file():
+                return folder
+    raise FileNotFoundError(
+        f"{BENCHMARK}/results.json not found: the first part of this notebook reads the comparison committed in the "
+        "sb3_mapd repository, so run it inside a checkout (git clone the repository, pip install -e .). Or make your "
+        f"own: sb3-mapd compare --env {SCENARIO} --methods nps fps fps_id seps madps --seeds 5 --out results, and set "
+        "BENCHMARK to the folder it writes."
+    )
 
-    def __init__(self) -> None:
-        super().__init__()
-        self.timesteps: list[int] = []
-        self.returns: list[float] = []
-        self._episodes: list[float] = []
 
-    def _on_step(self) -> bool:
-        self._episodes += [info["episode"]["r"] for info in self.locals["infos"] if "episode" in info]
-        return True
-
-    def _on_rollout_end(self) -> None:
-        if self._episodes:
-            self.timesteps.append(self.num_timesteps)
-            self.returns.append(float(np.mean(self._episodes)))
-            self._episodes = []"""
+benchmark = find_checkout() / BENCHMARK
+table = {row["method"]: row for row in json.loads((benchmark / "results.json").read_text())["rows"]}
+print(f"read {BENCHMARK}/: methods {list(table)}")"""
         ),
         new_markdown_cell(
             """\
-## Three runs: FPS, NPS and MADPS
+## Learning curves: five methods, five seeds each
 
-All three use the hyperparameters of their `zoo_configs/<algo>.yml`, MADPS also its starting structure and its \
-`MADPSCallback` settings (printed below): a round of fusion and division every `every` env steps after a warm-up, \
-each round fitting the conditional VAE on the last 100 env steps of every agent. The zoo config's schedule is meant \
-for 2M agent-steps; with smaller budgets the notebook shrinks `every` and `warmup` in proportion so that rounds \
-happen at all."""
+Made by `bash benchmarks/full_comparison.sh` (which calls `benchmarks/compare_sharing.py`, the script behind \
+`sb3-mapd compare`), each method with the hyperparameters of its `zoo_configs/<algo>.yml`; BENCHMARKS.md gives the \
+dates, commits and machine. Below, the mean training return per agent over the 5 seeds (a moving average over \
+60,000 agent-steps; the band spans the seeds), and the final deterministic evaluation: the interquartile mean over \
+seeds (IQM) with its 95% bootstrap interval."""
+        ),
+        new_code_cell(
+            """\
+def read_curve(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    data = np.genfromtxt(path, delimiter=",", names=True)
+    return data["timesteps"], data["mean_return"]
+
+
+def smooth(values: np.ndarray, width: int = 10) -> np.ndarray:
+    kernel = np.ones(width) / width
+    return np.convolve(np.pad(values, (width // 2, width - 1 - width // 2), mode="edge"), kernel, mode="valid")
+
+
+labels = {"nps": "NPS", "fps": "FPS", "fps_id": "FPS-id", "seps": "SePS", "madps": "MADPS"}
+figure, ax = plt.subplots(figsize=(8, 4.2), layout="constrained")
+for method in METHODS:
+    curves = [read_curve(benchmark / "curves" / f"{method}_s{seed}.csv") for seed in table[method]["seeds"]]
+    length = min(len(timesteps) for timesteps, _ in curves)
+    timesteps = curves[0][0][:length]
+    returns = np.stack([smooth(values[:length]) for _, values in curves])  # [seeds, T]
+    line = ax.plot(timesteps, returns.mean(axis=0), label=labels[method])[0]
+    ax.fill_between(timesteps, returns.min(axis=0), returns.max(axis=0), color=line.get_color(), alpha=0.15)
+ax.set_xlabel("agent-steps")
+ax.set_ylabel("mean episode return per agent")
+ax.set_title(f"{SCENARIO}: 5 seeds per method (committed benchmark)")
+ax.grid(alpha=0.3)
+ax.legend(loc="lower right")
+plt.show()
+
+print(f"{'method':20s} {'final IQM':>9s}  95% interval      P(MADPS > method)  shallow/deep copies per seed")
+for method in table:
+    row = table[method]
+    low, high = row["iqm_ci95"]
+    better = row.get("focus_improvement")
+    improvement = "" if better is None else f"{better[0]:.2f} [{better[1]:.2f}, {better[2]:.2f}]"
+    copies = ", ".join(f"{shallow}/{deep}" for shallow, deep in row["copies_per_seed"])
+    print(f"{method:20s} {row['iqm']:9.1f}  [{low:6.1f}, {high:6.1f}]  {improvement:17s}  {copies}")"""
+        ),
+        new_markdown_cell(
+            """\
+What the committed runs show (returns are negative because every step costs the distance to the own landmark; \
+positive values mean the gathering bonus is being earned):
+
+* **FPS fails**, as in the paper: one network for all colors ends far below every other method (its interval lies \
+entirely below theirs).
+* **FPS-id** (the shared network plus a one-hot agent index) does not get close to 0 here: it ends near NPS, far \
+above FPS and below SePS and MADPS.
+* **MADPS has the highest final IQM** of the five, and beats NPS, FPS and FPS-id in every bootstrap sample \
+(P(MADPS > method) = 1). Over SePS it is a lead, not a demonstrated improvement: the interval of P(MADPS > SePS) \
+contains 0.5. The table also lists the two MADPS variants of the benchmark (the paper's rule, and MADPS started \
+from SePS's clusters).
+
+## How MADPS found the groups in the committed runs
+
+Every run starts from independent copies (`sharing="nps"`). The zoo config waits 25,000 env steps (375,000 \
+agent-steps with 15 agents) before its first round, then holds a round every 12,500 env steps, backing off when a \
+round changes nothing. In the timeline below (seed 0) each column is a round; in the top two panels rows are agents \
+and each color is one network copy: agents drawn in the same color share that copy after the round. White lines \
+separate the agent colors of the task. The bottom panel is the mean MAPD distance the round saw."""
+        ),
+        new_code_cell(
+            """\
+from IPython.display import display
+from sklearn.metrics import adjusted_rand_score
+
+from sb3_mapd.madps.plots import plot_sharing_timeline
+
+
+def color_wise(assignment: list[int], types: list[int]) -> bool:
+    \"\"\"True if agents share a copy exactly when they have the same color.\"\"\"
+    return adjusted_rand_score(types, assignment) == 1.0
+
+
+def mixed_copies(assignment: list[int], types: list[int]) -> int:
+    \"\"\"Number of copies used by agents of more than one color.\"\"\"
+    return sum(len({t for a, t in zip(assignment, types) if a == copy}) > 1 for copy in set(assignment))
+
+
+committed = {}
+for seed in table["madps"]["seeds"]:
+    run = json.loads((benchmark / "runs" / f"madps_s{seed}.json").read_text())
+    types, rounds = run["groups"], run["madps"]["rounds"]  # "groups": the agents' colors
+    committed[seed] = {
+        "rounds": len(rounds),
+        "color_wise_after": next(
+            (r["timestep"] for r in rounds if color_wise(r["shallow"], types) and color_wise(r["deep"], types)), None
+        ),
+        "final_color_wise": color_wise(run["assignment"]["shallow"], types) and color_wise(run["assignment"]["deep"], types),
+        "max_mixed_copies": max(mixed_copies(r[group], types) for r in rounds for group in ("shallow", "deep")),
+        "mapd_share": run["madps"]["mapd_seconds"] / run["train_seconds"],  # the rounds' MAPD time / training time
+    }
+    if seed == table["madps"]["seeds"][0]:
+        display(
+            plot_sharing_timeline(
+                [r["timestep"] for r in rounds],
+                np.array([r["shallow"] for r in rounds]),
+                np.array([r["deep"] for r in rounds]),
+                [r["mean_distance"] for r in rounds],
+                types=types,
+                title=f"MADPS on {SCENARIO}, seed {seed} (committed benchmark)",
+            )
+        )
+for seed, result in committed.items():
+    print(
+        f"seed {seed}: {result['rounds']} rounds, shallow and deep copies exactly the colors from the round at "
+        f"{result['color_wise_after']:,} agent-steps on; most copies holding two colors in any round: "
+        f"{result['max_mixed_copies']}; MAPD took {100 * result['mapd_share']:.1f}% of the training time"
+    )"""
+        ),
+        new_markdown_cell(
+            """\
+In all five seeds MADPS ends with the shallow and the deep group split exactly by color (three copies each), \
+without being told the colors, and no copy ever held agents of two colors.
+
+## One MADPS run, live
+
+The same `MADPSCallback` with the zoo config's thresholds and MAPD settings, but a schedule **shortened for this \
+demo**: the first round at 16,000 env steps instead of 25,000 and one every 1,600 instead of 12,500, in a run of \
+324,000 agent-steps (21,600 env steps) instead of 2M. On `15a_3c` the colors are visible in MAPD from about \
+15,000 env steps on (BENCHMARKS.md, "MAPD distance scale over training"); the zoo config waits longer because the \
+five-color scenarios separate later, and a round that comes before the colors have separated fuses across colors, \
+a fusion that can persist: agents fused early train one copy and stay alike. Keep the zoo config's warmup in real \
+use."""
         ),
         new_code_cell(
             """\
 import time
 
 from sb3_mapd import MADPSCallback, MultiAgentPPO, make_vec_env
-from sb3_mapd.evaluation import evaluate_multi_agent
 from sb3_mapd.zoo import build_run_config
 
-zoo = build_run_config("madps", SCENARIO).callbacks[0]  # the MADPSCallback of zoo_configs/madps.yml
-scale = min(1.0, STEPS / 2_000_000)
-rollout_size = 8 * 50  # env copies x n_steps (zoo_configs): env steps per rollout, the schedule's unit
+config = build_run_config("madps", SCENARIO, overrides={"n_timesteps": 324_000})  # zoo_configs/madps.yml, shorter
+zoo = config.callbacks[0]  # the MADPSCallback of zoo_configs/madps.yml
 madps = MADPSCallback(
     epsilon1=zoo.thresholds.epsilon1,  # epsilon2 = 2 epsilon1; under the layerwise rule epsilon0 (deep) = epsilon1
     rule=zoo.rule,
-    every=max(int(zoo.every * scale), rollout_size),
-    warmup=int(zoo.warmup * scale),
+    warmup=16_000,  # the demo's schedule (env steps); the zoo config: warmup 25,000, every 12,500
+    every=1_600,
+    backoff=zoo.backoff,
+    max_every=zoo.max_every,
     mapd_kwargs={"window": zoo.mapd.window, "n_samples": zoo.mapd.n_samples},
-    verbose=1,
 )
 thresholds = madps.thresholds
 print(f"epsilon1 {thresholds.epsilon1}, epsilon2 {thresholds.epsilon2}, epsilon0 {thresholds.epsilon0}")
-print(f"rounds every {madps.every:,} env steps after {madps.warmup:,}")
-runs = {}
-for algo in ("fps", "nps", "madps"):
-    config = build_run_config(algo, SCENARIO, overrides={"n_timesteps": STEPS})
-    model = MultiAgentPPO(config.policy, make_vec_env(SCENARIO, n_envs=config.n_envs, seed=0), seed=0, **config.model_kwargs)
-    curve = LearningCurve()
-    start = time.perf_counter()
-    # the MADPS run uses the callback above instead of the zoo config's own instance
-    model.learn(config.n_timesteps, callback=[curve, madps] if algo == "madps" else curve)
-    seconds = time.perf_counter() - start
-    evaluation = evaluate_multi_agent(model, make_vec_env(SCENARIO, n_envs=8, seed=10_000), n_episodes=8)
-    runs[algo] = {"model": model, "curve": curve, "eval": evaluation.mean, "seconds": seconds}
-    copies = {group: model.policy.sharing.n_copies(group) for group in ("shallow", "deep", "critic")}
-    print(f"{algo:6s} {seconds:5.1f} s   final evaluation {evaluation.mean:8.2f}   copies in use {copies}")"""
+print(f"start: sharing={config.model_kwargs['sharing']!r}; rounds every {madps.every:,} env steps after {madps.warmup:,}")
+model = MultiAgentPPO(config.policy, make_vec_env(SCENARIO, n_envs=config.n_envs, seed=0), seed=0, **config.model_kwargs)
+start = time.perf_counter()
+model.learn(config.n_timesteps, callback=madps)  # this callback instead of the zoo config's own instance
+print(f"trained for {model.num_timesteps:,} agent-steps in {time.perf_counter() - start:.0f} s")
+print(model.policy.sharing)"""
         ),
         new_markdown_cell(
             """\
-## Learning curves
-
-Mean episode return per agent during training (higher is better; it is negative because every step costs the \
-distance to the own landmark). With one seed and a small budget, differences between the curves are mostly noise. \
-In the paper, at the full budget, FPS stays low, NPS is mediocre and MADPS ends highest; `python -m sb3_mapd compare` \
-runs that comparison here with several seeds."""
+The live run's timeline, and the matrix its first round saw. That round already fuses most agents of each color \
+onto one copy; the following rounds complete the colors and then change nothing more: the shallow and the deep \
+group end split exactly by color, and no copy ever holds two colors."""
         ),
         new_code_cell(
             """\
-figure, ax = plt.subplots(figsize=(7, 4), layout="constrained")
-for algo, run in runs.items():
-    ax.plot(run["curve"].timesteps, run["curve"].returns, marker="o", label=f"{algo} (final eval {run['eval']:.1f})")
-ax.set_xlabel("agent-steps")
-ax.set_ylabel("mean episode return per agent")
-ax.set_title(f"{SCENARIO}, seed 0")
-ax.grid(alpha=0.3)
-ax.legend()
-plt.show()"""
-        ),
-        new_markdown_cell(
-            """\
-## The sharing timeline
+from sb3_mapd.mapd import plot_distance_heatmap
 
-One column per MADPS round. In the top two panels rows are agents and each color is one network copy: agents drawn \
-in the same color in a column share that copy after the round. White lines separate the agent colors of the task. \
-The bottom panel is the mean MAPD distance the round saw.
-
-What to look for: with `init="identical"` all independent copies start identical, so a round on policies that have not \
-diverged yet sees small distances and fuses many agents; later, as the colors' policies drift apart, distances above \
-the division threshold split agents off again. Agents fused early keep training one copy and stay alike, so an early \
-fusion across colors can persist: this is why the zoo config waits before the first round. At the default budget \
-there are only a few rounds on nearly untrained policies, so expect fusions only: most of the network ends up shared, \
-close to FPS. \
-Rounds that come too early have the same effect at any budget, so in real use keep the warm-up near the zoo \
-config's."""
-        ),
-        new_code_cell(
-            """\
-from IPython.display import display
-
+types = madps.mapd.types.tolist()
 display(madps.plot())  # the agent colors are read from the env
+first = madps.history[0]
+display(plot_distance_heatmap(first.matrix, types=types, title=f"MAPD at the first round ({first.timestep:,} agent-steps)"))
 for record in madps.history:
     kinds = [operation.kind for operation in record.operations]
     print(
-        f"round at {record.timestep:>9,}: mean distance {record.mean_distance:.3f}, "
+        f"round at {record.timestep:>7,}: mean distance {record.mean_distance:.3f}, "
         f"{kinds.count('fuse')} fusions, {kinds.count('divide')} divisions, "
         f"shallow copies {len(set(record.shallow))}, deep copies {len(set(record.deep))}"
     )"""
@@ -532,44 +712,429 @@ for record in madps.history:
 
 * MADPS needs no prior knowledge of which agents belong together: the MAPD matrix, measured on 100 env steps of \
 data per round, decides which agents share which part of the network.
-* The rounds are cheap next to training; the single hyperparameter `ε1` is the same for every scenario.
-* For a real comparison, train every method with several seeds at the full budget:
+* The rounds are cheap next to training: in the committed runs their MAPD measurements took less than a tenth of \
+each run's training time (printed above). The single hyperparameter `ε1` is the same for every scenario.
+* To run the comparison yourself, train every method with several seeds at the full budget:
 
 ```bash
-python -m sb3_mapd compare --env 15a_3c --methods nps fps fps_id seps madps --seeds 3 --jobs 2
+python -m sb3_mapd compare --env 15a_3c --methods nps fps fps_id seps madps --seeds 5 --jobs 2
 ```
 
 which writes learning curves with confidence intervals, a table of final returns and the MADPS timelines."""
         ),
+        new_markdown_cell(SUMMARY_NOTE),
+        new_code_cell(
+            """\
+live_types = madps.mapd.types.tolist()
+summary = {
+    "benchmark": {
+        method: {key: table[method].get(key) for key in ("iqm", "iqm_ci95", "focus_improvement")} for method in METHODS
+    },
+    "benchmark_madps_seeds": committed,
+    "live": {
+        "steps": int(model.num_timesteps),
+        "rounds": len(madps.history),
+        "shallow": model.policy.sharing.shallow.tolist(),
+        "deep": model.policy.sharing.deep.tolist(),
+        "types": live_types,
+        "final_color_wise": color_wise(model.policy.sharing.shallow.tolist(), live_types)
+        and color_wise(model.policy.sharing.deep.tolist(), live_types),
+        "max_mixed_copies": max(
+            mixed_copies(getattr(r, group).tolist(), live_types) for r in madps.history for group in ("shallow", "deep")
+        ),
+        "color_wise_from_round": next(
+            index + 1
+            for index, r in enumerate(madps.history)
+            if color_wise(r.shallow.tolist(), live_types) and color_wise(r.deep.tolist(), live_types)
+        ),
+        "changes_per_round": [len(r.operations) for r in madps.history],
+        # after the first round: the fewest agents of one color on one copy, over colors and both groups
+        "first_round_largest_color_share": min(
+            np.unique(getattr(madps.history[0], group)[np.asarray(live_types) == color], return_counts=True)[1].max()
+            for color in set(live_types)
+            for group in ("shallow", "deep")
+        ),
+    },
+}
+"""
+            + PRINT_SUMMARY
+        ),
     ]
-    return _notebook(cells)
 
 
-def _notebook(cells: list[nbformat.NotebookNode]) -> nbformat.NotebookNode:
-    notebook = new_notebook(cells=cells)
-    notebook.metadata = {
-        "kernelspec": {"display_name": "Python 3 (ipykernel)", "language": "python", "name": "python3"},
-        "language_info": {"name": "python"},
-    }
-    return notebook
+def notebook_04() -> list[nbformat.NotebookNode]:
+    return [
+        new_markdown_cell(
+            """\
+# MAPD on your own SB3 models
+
+You do not need `MultiAgentPPO` to measure policy distances. `collect_observations` and `measure_trained` also take a \
+**list of SB3 models, one per agent**: the models act together in the PettingZoo env (each in its own agent's \
+slots), every model is evaluated on the pooled observations, and MAPD compares them.
+
+Here, on `6a_3c` (6 agents in 3 colors, agents 0–1, 2–3, 4–5), every agent gets its own stock \
+`stable_baselines3.PPO`, trained separately with its own seed: a short gymnasium wrapper gives PPO one agent's view \
+of the PettingZoo env while the other agents stand still. Nothing is shared between the models, and none is told \
+its color: only its reward (the distance to its own landmark) differs. Which models learned the same job? MAPD \
+answers from the policies alone.
+
+**Budget.** 20,000 steps of PPO per model, 6 models: about half a minute in all on one CPU core. The test suite runs the \
+notebook as it is and checks what the text says against the numbers of the last cell."""
+        ),
+        new_code_cell(
+            """\
+import json
+
+import gymnasium
+import matplotlib.pyplot as plt
+import numpy as np
+import torch as th
+
+from sb3_mapd.envs import colored_spread_v0
+
+th.set_num_threads(1)  # small networks run several times faster on one CPU thread
+plt.rcParams["figure.dpi"] = 72  # modest figures (the notebook is stored with its outputs)
+
+SCENARIO = "6a_3c"
+STEPS_PER_MODEL = 20_000
+env = colored_spread_v0.parallel_env(scenario=SCENARIO)
+env.reset(seed=0)
+types = env.agent_types  # only to label the results: the models never see it
+print("agents:", env.possible_agents)
+print("colors:", types.tolist())"""
+        ),
+        new_markdown_cell(
+            """\
+## One agent's view of a PettingZoo env
+
+A gymnasium env for agent `agent`: its observation, its reward, its episode end. The other agents take action 0 \
+(no-op) and stay near their start. Any other way of training one model per agent works the same for MAPD: \
+independent learners acting together, a SuperSuit pipeline per role, models from different projects."""
+        ),
+        new_code_cell(
+            """\
+class OneAgentView(gymnasium.Env):
+    \"\"\"Agent ``agent`` of a PettingZoo parallel env as a single-agent gymnasium env; the others stand still.\"\"\"
+
+    def __init__(self, scenario: str, agent: int) -> None:
+        self.env = colored_spread_v0.parallel_env(scenario=scenario)
+        self.agent = self.env.possible_agents[agent]
+        self.observation_space = self.env.observation_space(self.agent)
+        self.action_space = self.env.action_space(self.agent)
+
+    def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        observations, infos = self.env.reset(seed=seed, options=options)
+        return observations[self.agent], infos[self.agent]
+
+    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict]:
+        actions = {agent: 0 for agent in self.env.agents}  # everyone else: no-op
+        actions[self.agent] = action
+        observations, rewards, terminations, truncations, infos = self.env.step(actions)
+        a = self.agent
+        return observations[a], float(rewards[a]), terminations[a], truncations[a], infos[a]"""
+        ),
+        new_markdown_cell(
+            """\
+## Train one stock PPO per agent
+
+Plain `stable_baselines3.PPO("MlpPolicy", ...)` on 8 copies of the agent's view, seed = agent index. The evaluation \
+return (deterministic, 16 episodes of 50 steps, in the agent's own view) is printed before and after training."""
+        ),
+        new_code_cell(
+            """\
+import time
+
+from stable_baselines3 import PPO
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+models, returns = [], []
+start = time.perf_counter()
+for agent in range(len(env.possible_agents)):
+    train_env = DummyVecEnv([lambda agent=agent: OneAgentView(SCENARIO, agent) for _ in range(8)])
+    model = PPO("MlpPolicy", train_env, n_steps=64, batch_size=256, n_epochs=5, learning_rate=1e-3, gamma=0.95, seed=agent)
+    eval_env = DummyVecEnv([lambda agent=agent: Monitor(OneAgentView(SCENARIO, agent))])
+    eval_env.seed(1000 + agent)
+    before, _ = evaluate_policy(model, eval_env, n_eval_episodes=16)
+    model.learn(STEPS_PER_MODEL)
+    eval_env.seed(1000 + agent)
+    after, _ = evaluate_policy(model, eval_env, n_eval_episodes=16)
+    models.append(model)
+    returns.append({"before": before, "after": after})
+    print(f"agent {agent} (color {types[agent]}): evaluation return {before:7.1f} before, {after:7.1f} after training")
+print(f"{len(models)} models trained in {time.perf_counter() - start:.0f} s")"""
+        ),
+        new_markdown_cell(
+            """\
+Every model improved on its own task. Now measure them: `collect_observations(models, ...)` runs the six models \
+together for 100 env steps on 8 copies of the multi-agent env (model `i` acts for agent `i`), and `measure_trained` \
+evaluates every model on 1000 of the pooled observations and fits the conditional VAE. The models must share the \
+observation space and the number of actions, and come in the env's agent order. The colors are read from the env's \
+`agent_types`, only for the same/different-color means; for an env without them, pass `types=[...]` to \
+`measure_trained`, or nothing."""
+        ),
+        new_code_cell(
+            """\
+from sklearn.metrics import adjusted_rand_score
+
+from sb3_mapd.mapd import cluster_agents, plot_distance_heatmap
+from sb3_mapd.mapd.callback import type_pair_statistics
+from sb3_mapd.mapd.standalone import collect_observations, measure_trained
+
+rollout = collect_observations(models, SCENARIO, steps=100, n_envs=8, seed=1)
+measurement = measure_trained(models, rollout, n_samples=1000)
+matrix = measurement.result.matrix  # [6, 6]
+pairs = type_pair_statistics(matrix, types)
+ari = adjusted_rand_score(types, cluster_agents(matrix, 3))
+print(np.array2string(matrix, precision=2, suppress_small=True))
+same_min = matrix[(types[:, None] == types[None, :]) & ~np.eye(len(types), dtype=bool)].min()
+print(f"same color:      mean {pairs['same_mean']:.3f}, smallest pair {same_min:.3f}, largest pair {pairs['same_max']:.3f}")
+print(f"different color: mean {pairs['cross_mean']:.3f}, smallest pair {pairs['cross_min']:.3f}")
+print(f"adjusted Rand index of 3 clusters against the colors: {ari:.2f}")
+
+figure, ax = plt.subplots(figsize=(4.6, 3.8), layout="constrained")
+plot_distance_heatmap(matrix, types=types, ax=ax, title="MAPD of 6 separately trained PPO models")
+plt.show()"""
+        ),
+        new_markdown_cell(
+            """\
+Each model is closest to the other model of its color: every different-color pair is farther apart than every \
+same-color pair, and clustering the matrix into three groups gives back the colors. The same-color distances are not \
+0: two models trained with different seeds for the same job still decide differently in places, and MAPD says by \
+how much.
+
+What else works the same way:
+
+* **continuous actions** (SB3's Gaussian policies): MAPD compares their means and standard deviations;
+* **customized MAPD**: `collect_observations(models, SCENARIO, customized="landmark_distances", feature_index=0)` \
+(notebook 02);
+* **models of different algorithms** (PPO, A2C, or sb3-contrib's `MaskablePPO`, whose action masks the rollout \
+respects), as long as each has an SB3 `policy`;
+* **other PettingZoo envs**: `collect_observations` takes anything `sb3_mapd.make_vec_env` accepts, e.g. a function \
+returning your parallel env."""
+        ),
+        new_markdown_cell(SUMMARY_NOTE),
+        new_code_cell(
+            """\
+summary = {
+    "steps_per_model": STEPS_PER_MODEL,
+    "returns": returns,
+    "mapd": {**pairs, "same_min": same_min, "ratio": measurement.ratio},
+    "ari": ari,
+}
+"""
+            + PRINT_SUMMARY
+        ),
+    ]
 
 
-NOTEBOOKS = {
+NOTEBOOKS: dict[str, Callable[[], list[nbformat.NotebookNode]]] = {
     "01_policy_distance.ipynb": notebook_01,
     "02_customized_distance.ipynb": notebook_02,
     "03_dynamic_parameter_sharing.ipynb": notebook_03,
+    "04_your_own_models.ipynb": notebook_04,
 }
 
+#: files besides the cell sources whose content decides a notebook's outputs (paths relative to the repository)
+INPUTS: dict[str, tuple[str, ...]] = {
+    "01_policy_distance.ipynb": ("zoo_configs/nps.yml",),
+    "02_customized_distance.ipynb": ("zoo_configs/nps.yml",),
+    "03_dynamic_parameter_sharing.ipynb": (
+        "zoo_configs/madps.yml",
+        f"{BENCHMARK}/results.json",
+        *(f"{BENCHMARK}/curves/{method}_s{seed}.csv" for method in BENCHMARK_METHODS for seed in range(5)),
+        *(f"{BENCHMARK}/runs/madps_s{seed}.json" for seed in range(5)),
+    ),
+    "04_your_own_models.ipynb": (),
+}
 
-def main() -> None:
-    for name, build in NOTEBOOKS.items():
-        notebook = build()
-        for index, cell in enumerate(notebook.cells):
-            cell["id"] = f"{Path(name).stem[:2]}-{index:02d}"  # stable ids: regenerating leaves git diffs clean
-        nbformat.validate(notebook)
+# ----------------------------------------------------------------------------------------------------------- building
+
+
+def build(name: str) -> nbformat.NotebookNode:
+    """The notebook ``name`` as this file defines it, without outputs, its metadata holding the source hash.
+
+    :param name: a key of :data:`NOTEBOOKS`
+    :return: the notebook
+    """
+    notebook = new_notebook(cells=NOTEBOOKS[name]())
+    for index, cell in enumerate(notebook.cells):
+        cell["id"] = f"{name[:2]}-{index:02d}"  # stable ids: regenerating leaves git diffs clean
+    notebook.metadata = _metadata(notebook, name)
+    nbformat.validate(notebook)
+    return notebook
+
+
+def _metadata(notebook: nbformat.NotebookNode, name: str) -> dict:
+    return {
+        "kernelspec": {"display_name": "Python 3 (ipykernel)", "language": "python", "name": "python3"},
+        "language_info": {"name": "python"},
+        "sb3_mapd": {"source_hash": source_hash(notebook, name), "inputs": list(INPUTS[name])},
+    }
+
+
+def source_hash(notebook: nbformat.NotebookNode, name: str) -> str:
+    """SHA-256 over the cells (type and source), the execution settings and the content of the notebook's inputs.
+
+    :param notebook: the notebook (only its cells are read)
+    :param name: its file name, which selects its inputs in :data:`INPUTS`
+    :return: the hex digest
+    """
+    digest = hashlib.sha256()
+    digest.update(json.dumps({"kernel_env": KERNEL_ENV, "unset": STEPS_VARIABLE}, sort_keys=True).encode())
+    for cell in notebook.cells:
+        digest.update(json.dumps([cell.cell_type, cell.source]).encode())
+    for relative in INPUTS[name]:
+        path = ROOT / relative
+        if not path.is_file():
+            raise FileNotFoundError(f"{relative}: an input of {name} is missing")
+        digest.update(relative.encode() + b"\0" + path.read_bytes() + b"\0")
+    return digest.hexdigest()
+
+
+# ---------------------------------------------------------------------------------------------------------- executing
+
+
+@contextlib.contextmanager
+def _default_settings() -> Iterator[None]:
+    """Unset the budget variable while the kernel starts, so notebooks run at their defaults."""
+    saved = os.environ.pop(STEPS_VARIABLE, None)
+    try:
+        yield
+    finally:
+        if saved is not None:
+            os.environ[STEPS_VARIABLE] = saved
+
+
+def execute(notebook: nbformat.NotebookNode, cwd: Path, timeout: int = CELL_TIMEOUT) -> nbformat.NotebookNode:
+    """Run every cell of ``notebook`` in place, in a kernel on this interpreter, with ``cwd`` as working directory.
+
+    :param notebook: the notebook; its cells get their outputs
+    :param cwd: the kernel's working directory
+    :param timeout: seconds allowed per cell
+    :return: the notebook
+    :raises nbclient.exceptions.CellExecutionError: with the failing cell and its traceback, if a cell fails
+    """
+    from jupyter_client.kernelspec import KernelSpecManager
+    from jupyter_client.manager import AsyncKernelManager
+    from nbclient import NotebookClient
+
+    with tempfile.TemporaryDirectory() as kernels, _default_settings():
+        spec_dir = Path(kernels) / KERNEL_NAME
+        spec_dir.mkdir()
+        spec = {
+            "argv": [sys.executable, "-m", "ipykernel_launcher", "-f", "{connection_file}"],
+            "display_name": "sb3_mapd notebooks",
+            "language": "python",
+            "env": KERNEL_ENV,
+        }
+        (spec_dir / "kernel.json").write_text(json.dumps(spec))
+        specs = KernelSpecManager()
+        specs.kernel_dirs = [kernels]
+        client = NotebookClient(
+            notebook,
+            km=AsyncKernelManager(kernel_name=KERNEL_NAME, kernel_spec_manager=specs),
+            timeout=timeout,
+            kernel_name=KERNEL_NAME,
+            record_timing=False,
+            resources={"metadata": {"path": str(cwd)}},
+        )
+        client.execute()
+    return notebook
+
+
+def machine_paths() -> list[str]:
+    """Absolute paths of this machine that must not appear in stored outputs."""
+    paths = {str(ROOT), str(Path.home()), tempfile.gettempdir(), sys.prefix, sys.base_prefix}
+    return sorted(path for path in paths if len(path) > 1)
+
+
+def output_texts(notebook: nbformat.NotebookNode) -> Iterator[str]:
+    """Every text of every output (streams, errors, plain-text representations)."""
+    for cell in notebook.cells:
+        for output in cell.get("outputs", []):
+            if "text" in output:
+                yield output["text"]
+            if "traceback" in output:
+                yield "\n".join(output["traceback"])
+            for mime, value in output.get("data", {}).items():
+                if mime.startswith("text/"):
+                    yield value if isinstance(value, str) else "".join(value)
+
+
+def summary_of(notebook: nbformat.NotebookNode) -> dict:
+    """The JSON summary printed by the notebook's last code cell."""
+    last = [cell for cell in notebook.cells if cell.cell_type == "code"][-1]
+    text = "".join(output["text"] for output in last.outputs if output.get("name") == "stdout")
+    return json.loads(text)
+
+
+def build_and_execute(name: str) -> tuple[nbformat.NotebookNode, float]:
+    """Build ``name``, execute it in a temporary working directory and check its outputs.
+
+    :return: the executed notebook and the seconds it took
+    :raises RuntimeError: if an output holds a machine path or the notebook wrote files into its working directory
+    """
+    notebook = build(name)
+    with tempfile.TemporaryDirectory() as cwd:
+        start = time.perf_counter()
+        execute(notebook, Path(cwd))
+        seconds = time.perf_counter() - start
+        if list(Path(cwd).iterdir()):
+            raise RuntimeError(f"{name} wrote files into its working directory: {sorted(p.name for p in Path(cwd).iterdir())}")
+    for cell in notebook.cells:
+        for output in cell.get("outputs", []):
+            data = output.get("data", {})
+            if str(data.get("text/plain", "")).startswith("<Figure") and "image/png" not in data:
+                raise RuntimeError(f"{name}: a figure was shown as text, without its image:\n{cell.source}")
+    for text in output_texts(notebook):
+        for path in machine_paths():
+            if path in text:
+                raise RuntimeError(f"{name}: an output shows the machine path {path!r}:\n{text[:2000]}")
+    notebook.metadata = _metadata(notebook, name)  # drop what the kernel added (versions), keep the hash
+    summary_of(notebook)  # the last cell printed valid JSON
+    return notebook, seconds
+
+
+def stale(name: str) -> str | None:
+    """Why the committed ``name`` is not what this file builds now, or ``None`` if it is."""
+    path = HERE / name
+    if not path.is_file():
+        return "missing"
+    committed = nbformat.read(path, as_version=4)
+    expected = build(name)
+    if committed.metadata.get("sb3_mapd", {}).get("source_hash") != expected.metadata["sb3_mapd"]["source_hash"]:
+        return "its source hash differs from the current cells and inputs: rebuild it"
+    if [(c.cell_type, c.source) for c in committed.cells] != [(c.cell_type, c.source) for c in expected.cells]:
+        return "its cells differ from the builder's"
+    if any(cell.cell_type == "code" and cell.execution_count is None for cell in committed.cells):
+        return "it is stored without its outputs"
+    return None
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("only", nargs="*", help="notebook name prefixes (e.g. 01 04); default all")
+    parser.add_argument("--check", action="store_true", help="only report notebooks that are not up to date")
+    args = parser.parse_args(argv)
+    names = [name for name in NOTEBOOKS if not args.only or any(name.startswith(prefix) for prefix in args.only)]
+    if not names:
+        parser.error(f"no notebook matches {args.only}; the notebooks are {list(NOTEBOOKS)}")
+    if args.check:
+        problems = {name: reason for name in names if (reason := stale(name)) is not None}
+        for name, reason in problems.items():
+            print(f"notebooks/{name}: {reason}")
+        return 1 if problems else 0
+    if os.environ.get(STEPS_VARIABLE):
+        print(f"{STEPS_VARIABLE} is ignored: notebooks are stored as executed at their defaults")
+    for name in names:
+        notebook, seconds = build_and_execute(name)
         nbformat.write(notebook, HERE / name)
-        print(f"wrote {HERE / name}")
+        size = (HERE / name).stat().st_size
+        print(f"wrote notebooks/{name}: executed in {seconds:.0f} s, {size / 1e3:.0f} kB")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
