@@ -108,13 +108,21 @@ def test_ctrl_c_saves_the_model_and_exits_130(tmp_path):
     conf = write_config(tmp_path, "6a_2c:\n  n_envs: 2\n  n_timesteps: 100000000\n")
     argv = [sys.executable, "-m", "sb3_mapd", "train", "--algo", "nps", "--env", "6a_2c", "--conf", str(conf)]
     argv += ["--no-progress-bar", "--tensorboard-log", "", "--log-folder", str(tmp_path / "runs"), "--params", *TINY_PARAMS]
-    process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    assert process.stdout is not None
-    line = process.stdout.readline()  # "training nps on 6a_2c: ..." printed right before learn()
-    assert line.startswith("training nps"), line
-    time.sleep(3)
-    process.send_signal(signal.SIGINT)
-    out, err = process.communicate(timeout=120)
+    # a shell starts background jobs with SIGINT ignored, and an ignored signal stays ignored across exec: give the
+    # child Python's default Ctrl-C whatever way the test run itself was started
+    restore_sigint = lambda: signal.signal(signal.SIGINT, signal.SIG_DFL)  # noqa: E731
+    process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=restore_sigint)
+    try:
+        assert process.stdout is not None
+        line = process.stdout.readline()  # "training nps on 6a_2c: ..." printed right before learn()
+        assert line.startswith("training nps"), line
+        time.sleep(3)
+        process.send_signal(signal.SIGINT)
+        out, err = process.communicate(timeout=120)
+    finally:
+        if process.poll() is None:  # never leave a 100M-step training behind
+            process.kill()
+            process.wait()
     assert process.returncode == 130, err
     assert "interrupted at" in out and "Traceback" not in err
     assert (tmp_path / "runs" / "nps" / "6a_2c_s0" / "model.zip").is_file()
