@@ -107,6 +107,15 @@ CASES: list[tuple[str, list[str], str]] = [
     ("compare seeds", ["compare", "--seeds", "0"], "--seeds=0"),
     ("compare rule", ["compare", "--methods", "madps[rule=greedy]"], "rule='greedy'"),
     ("compare out folder", ["compare", "--methods", "nps", "--out", "{file}/cmp"], "--out="),
+    ("smax map", ["train", "--env", "smax:nope"], "unknown SMAX map 'nope': expected one of 3m, 2s3z,"),
+    ("smax option", ["train", "--env", "smax:3m", "--env-kwargs", "bogus:1"], "expected among max_steps, observation_type"),
+    ("smax max_steps", ["train", "--env", "smax:3m", "--env-kwargs", "max_steps:0"], "max_steps=0: expected a positive"),
+    ("smax obs type", ["train", "--env", "smax:3m", "--env-kwargs", "observation_type:pixels"], "observation_type='pixels'"),
+    ("smax map_name", ["train", "--env", "smax:3m", "--env-kwargs", "map_name:8m"], "map_name is set by --env"),
+    ("env neither family", ["train", "--env", "banana"], "or a SMAX map smax:<map>"),
+    ("measure smax map", ["measure", "{model}", "--env", "smax:nope"], "unknown SMAX map 'nope'"),
+    ("record smax", ["record", "{model}", "--env", "smax:3m"], "SMAX envs render none"),
+    ("compare smax map", ["compare", "--env", "smax:nope"], "unknown SMAX map 'nope'"),
 ]
 
 

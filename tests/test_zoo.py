@@ -24,6 +24,38 @@ def test_shipped_configs_cover_the_six_paper_scenarios():
             assert config.n_envs >= 1 and config.n_timesteps >= 1
 
 
+#: agents of the SMAX maps of the shipped configs
+SMAX_AGENTS = {"smax:3m": 3, "smax:3s5z_vs_3s6z": 8, "smax:6h_vs_8z": 6}
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_shipped_configs_cover_the_smax_maps_with_one_setting(algo):
+    from sb3_mapd.experiments.specs import madps_config_kwargs
+
+    for env, n_agents in SMAX_AGENTS.items():
+        config = build_run_config(algo, env)
+        kwargs = config.model_kwargs
+        assert config.n_envs == 32 and kwargs["n_steps"] == 100  # 3200 env steps per update, as MAPPO's 8 x 400
+        assert kwargs["batch_size"] == config.n_envs * kwargs["n_steps"] * n_agents  # one minibatch: the whole rollout
+        assert config.n_timesteps == 2_000_000 * n_agents  # 2M env steps, as the comment says
+        assert (kwargs["learning_rate"], kwargs["gamma"], kwargs["gae_lambda"], kwargs["clip_range"]) == (
+            5e-4,
+            0.99,
+            0.95,
+            0.2,
+        )
+        assert kwargs["n_epochs"] == 5 and config.env_kwargs == {}
+        # the sharing method's callbacks are those of the colored spread scenarios: one setting for everything
+        spread = build_run_config(algo, "15a_3c")
+        assert kwargs["sharing"] == spread.model_kwargs["sharing"]
+        assert [type(cb) for cb in config.callbacks] == [type(cb) for cb in spread.callbacks]
+        assert madps_config_kwargs(algo, env) == madps_config_kwargs(algo, "15a_3c")
+    if algo == "seps":
+        (seps,) = build_run_config(algo, "smax:3m").callbacks
+        (spread_seps,) = build_run_config(algo, "15a_3c").callbacks
+        assert seps.describe() == spread_seps.describe()
+
+
 def test_float_tags_strings_and_linear_schedules(tmp_path):
     path = write_config(
         tmp_path,

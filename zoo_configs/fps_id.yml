@@ -29,3 +29,41 @@ default: &default
 30a_3c_shuffle:
   <<: *default
   n_timesteps: !!float 4e6
+
+# SMAX maps (JaxMARL's StarCraft micromanagement, `--env smax:<map>`, pip install sb3_mapd[smax]). The hyper-parameters
+# are those of MAPPO on SMAC (Yu et al. 2022, "The Surprising Effectiveness of PPO in Cooperative Multi-Agent Games",
+# and the SMAC scripts of its code, marlbenchmark/on-policy), not tuned here: learning rate 5e-4, gamma 0.99,
+# gae_lambda 0.95, clip 0.2, entropy 0.01, value-loss coefficient 1, gradient norm 10, 64-unit layers, 5 epochs
+# (MAPPO's value on the hard maps; one value for all maps here) on one minibatch, the whole rollout (batch_size =
+# n_envs x n_steps x agents), and 3200 env steps per update (MAPPO: 8 envs x 400 steps; here 32 copies x 100 steps, as
+# the batched JAX env makes copies cheap). SMAX's own time limit (max_steps 100) is kept.
+# Budget: SMAC papers train 10M env steps (80M agent-steps on 3s5z_vs_3s6z). For a CPU these configs train 2M env
+# steps (n_timesteps = 2M x the number of agents); 3m is usually solved well within that in the SMAC literature, the
+# hard maps 3s5z_vs_3s6z and 6h_vs_8z are not expected to reach the literature's win rates. Pass --n-timesteps for more.
+smax_default: &smax_default
+  n_envs: 32
+  policy: MultiAgentPolicy
+  n_steps: 100
+  n_epochs: 5
+  learning_rate: 0.0005
+  gamma: 0.99
+  gae_lambda: 0.95
+  ent_coef: 0.01
+  vf_coef: 1.0
+  max_grad_norm: 10.0
+  clip_range: 0.2
+  init: identical
+  policy_kwargs: "dict(shallow_arch=[64, 64], deep_arch=[64], critic_arch=[64, 64])"
+
+"smax:3m":  # 3 marines vs 3 marines
+  <<: *smax_default
+  n_timesteps: !!float 6e6
+  batch_size: 9600
+"smax:3s5z_vs_3s6z":  # 3 stalkers and 5 zealots vs 3 stalkers and 6 zealots
+  <<: *smax_default
+  n_timesteps: !!float 16e6
+  batch_size: 25600
+"smax:6h_vs_8z":  # 6 hydralisks vs 8 zealots
+  <<: *smax_default
+  n_timesteps: !!float 12e6
+  batch_size: 19200

@@ -3,7 +3,7 @@
 The arguments (scenario, every method spec, budgets) are checked before any run starts; then
 :func:`sb3_mapd.experiments.run_comparison` runs every (method, seed) pair in its own process, caches each finished
 run under ``<out>/runs`` (a rerun of the same command resumes), and writes the learning curves and the table of
-final returns (``results.md`` / ``.json``) under ``--out``.
+final returns (``results.md`` / ``.json``; on a SMAX map ``smax:<map>`` also the win rates) under ``--out``.
 """
 
 from __future__ import annotations
@@ -11,7 +11,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from sb3_mapd.commands.train import writable_folder
+from sb3_mapd.commands.train import checked_env_kwargs, writable_folder
+from sb3_mapd.envs.vec import env_folder_name
 from sb3_mapd.experiments import DEFAULT_METHODS, check_comparison, run_comparison
 from sb3_mapd.zoo import ALGOS, ConfigError
 
@@ -20,7 +21,7 @@ DEFAULT_ENV = "15a_3c"
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("compare", help="compare sharing methods on a scenario: curves, final returns, speed")
-    parser.add_argument("--env", default=DEFAULT_ENV, help=f"scenario name (default {DEFAULT_ENV})")
+    parser.add_argument("--env", default=DEFAULT_ENV, help=f"scenario name or SMAX map smax:<map> (default {DEFAULT_ENV})")
     parser.add_argument(
         "--methods",
         nargs="+",
@@ -34,7 +35,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--n-timesteps", type=int, default=None, help="agent-steps per run (default: the zoo config's)")
     parser.add_argument("--jobs", type=int, default=2, help="runs in parallel, one torch thread each (default 2)")
     parser.add_argument("--eval-episodes", type=int, default=32, help="episodes of each run's final evaluation (default 32)")
-    parser.add_argument("--out", default=None, help="tables, figures and the run cache (default runs/compare/<env>)")
+    parser.add_argument(
+        "--out", default=None, help="tables, figures and the run cache (default runs/compare/<env>, ':' written '_')"
+    )
     parser.add_argument("--runs", default="runs/compare/models", help="models and raw per-run files")
     parser.add_argument("--rerun", action="store_true", help="run again what the cache under --out already holds")
     parser.add_argument("--backend", default="local", choices=["local", "ray"], help="where runs execute (default local)")
@@ -55,6 +58,7 @@ def _check_args(args: argparse.Namespace) -> None:
         if algo not in ALGOS:
             raise ConfigError(f"unknown method {method!r}: expected one of {', '.join(ALGOS)}, optionally with [key=value]")
     check_comparison(args.env, args.methods, args.n_timesteps)
+    checked_env_kwargs([], args.env)  # builds the env once: a SMAX map without the smax extra fails here, in one line
     if args.out is not None:
         writable_folder(args.out, "--out")
     writable_folder(args.runs, "--runs")
@@ -62,7 +66,7 @@ def _check_args(args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace) -> int:
     _check_args(args)
-    args.out = args.out or str(Path("runs") / "compare" / args.env)
+    args.out = args.out or str(Path("runs") / "compare" / env_folder_name(args.env))
     n_runs = len(args.methods) * args.seeds
     print(f"comparing {', '.join(args.methods)} on {args.env}: {n_runs} runs, {args.jobs} at a time", flush=True)
     run_comparison(

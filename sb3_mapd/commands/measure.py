@@ -1,7 +1,8 @@
 """``python -m sb3_mapd measure``: policy distances of a trained model on a short rollout.
 
 Writes the heatmap (``--out``), a dendrogram next to it (``<stem>_dendrogram.png``) and the matrix
-(``<stem>.npz``, ``<stem>.csv``), and prints the mean same-type and cross-type distances.
+(``<stem>.npz``, ``<stem>.csv``), and prints the mean same-type and cross-type distances (types: the colors of a
+colored spread scenario, the unit types of a SMAX map ``smax:<map>``, whose rollout acts under its action masks).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import numpy as np
 import torch as th
 
 from sb3_mapd.commands.train import add_env_kwargs_argument, checked_env_kwargs, writable_folder
-from sb3_mapd.envs.scenarios import parse_scenario
+from sb3_mapd.envs.vec import check_env_name
 from sb3_mapd.mapd.plots import cluster_agents, plot_dendrogram, plot_distance_heatmap
 from sb3_mapd.mapd.standalone import collect_observations, measure_trained
 from sb3_mapd.policies.policy import MultiAgentPolicy
@@ -29,7 +30,7 @@ DEFAULT_ENV = "15a_3c"
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("measure", help="measure the policy distances of a trained model (MAPD)")
     parser.add_argument("model", help="a model saved by MultiAgentPPO.save (model.zip)")
-    parser.add_argument("--env", default=DEFAULT_ENV, help=f"scenario to collect observations on (default {DEFAULT_ENV})")
+    parser.add_argument("--env", default=DEFAULT_ENV, help=f"scenario or SMAX map smax:<map> to run (default {DEFAULT_ENV})")
     parser.add_argument("--steps", type=int, default=DEFAULT_STEPS, help=f"env steps of data (default {DEFAULT_STEPS})")
     parser.add_argument("--n-envs", type=int, default=8, help="env copies run in parallel (default 8)")
     parser.add_argument("--out", default="distances.png", help="heatmap PNG; the other outputs are written next to it")
@@ -78,7 +79,7 @@ def load_model(path: str | Path) -> MultiAgentPPO:
 
 def _check_args(args: argparse.Namespace) -> None:
     try:
-        parse_scenario(args.env)
+        check_env_name(args.env)
     except ValueError as error:
         raise ConfigError(str(error)) from None
     for name in ("steps", "n_envs", "threads"):

@@ -1,5 +1,7 @@
 """``python -m sb3_mapd record``: one episode of a trained model on a colored spread scenario, as an animated GIF.
 
+SMAX maps (``smax:<map>``) are refused: their envs render no frames.
+
 Every agent acts with its own policy through one vectorised ``model.predict(obs_rows, agent_ids=...)`` call per
 step; the frames are the environment's ``rgb_array`` renders (agents as disks in their color, landmarks as a dot
 inside a light disk of the gathering radius), with the step and the mean return so far written in a corner.
@@ -22,6 +24,7 @@ from sb3_mapd.commands.measure import load_model
 from sb3_mapd.commands.train import add_env_kwargs_argument, checked_env_kwargs, writable_folder
 from sb3_mapd.envs import colored_spread_v0
 from sb3_mapd.envs.scenarios import parse_scenario
+from sb3_mapd.envs.smax_v0 import is_smax_name
 from sb3_mapd.ppo import MultiAgentPPO
 from sb3_mapd.zoo import ConfigError
 
@@ -47,6 +50,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _check_args(args: argparse.Namespace) -> None:
+    if is_smax_name(args.env):
+        raise ConfigError(
+            f"--env={args.env!r}: record needs an env that renders frames, and SMAX envs render none; "
+            "record takes colored spread scenarios (e.g. 15a_3c)"
+        )
     try:
         parse_scenario(args.env)
     except ValueError as error:

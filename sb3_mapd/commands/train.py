@@ -5,8 +5,12 @@ goes to ``<log-folder>/<algo>/<env>_s<seed>``, or ``..._1``, ``..._2`` when that
 convention; ``--overwrite`` reuses it). Ctrl-C saves the model and the MADPS state reached so far and exits 130.
 ``--save-freq`` writes checkpoints; ``--trained-agent`` continues a saved run, MADPS schedule included (the
 ``madps_state.npz`` written next to its model). ``--env-kwargs KEY:VALUE`` sets env options on top of the config's
-``env_kwargs`` (e.g. ``landmark_distance_obs:own``); ``measure`` and ``record`` take the same option, so that they
-build the env a model was trained on.
+``env_kwargs`` (e.g. ``landmark_distance_obs:own``, or ``max_steps:150`` on a SMAX map); ``measure`` and ``record``
+take the same option, so that they build the env a model was trained on.
+
+``--env`` is a colored spread scenario (``15a_3c``) or a SMAX map (``smax:3s5z_vs_3s6z``, ``pip install
+sb3_mapd[smax]``); in folder names the map is written ``smax_3s5z_vs_3s6z``. On SMAX the final evaluation also
+reports the win rate.
 """
 
 from __future__ import annotations
@@ -23,9 +27,9 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import CheckpointCallback
 
-from sb3_mapd.envs import colored_spread_v0
-from sb3_mapd.envs.scenarios import parse_scenario
-from sb3_mapd.envs.vec import make_vec_env
+from sb3_mapd.envs import colored_spread_v0, smax_v0
+from sb3_mapd.envs.jax_runtime import MissingSMAXDependencyError
+from sb3_mapd.envs.vec import check_env_name, env_folder_name, make_vec_env
 from sb3_mapd.evaluation import evaluate_multi_agent
 from sb3_mapd.madps.callback import MADPSCallback
 from sb3_mapd.ppo import MultiAgentPPO, NonFiniteTrainingError
@@ -71,7 +75,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("train", help="train a sharing method on a scenario (rl-zoo style)")
     parser.add_argument("--algo", default=DEFAULT_ALGO, help=f"one of {', '.join(ALGOS)} (default {DEFAULT_ALGO})")
     parser.add_argument(
-        "--env", default=DEFAULT_ENV, help=f"scenario name, e.g. 15a_3c or 30a_5c_super (default {DEFAULT_ENV})"
+        "--env",
+        default=DEFAULT_ENV,
+        help=f"scenario name, e.g. 15a_3c or 30a_5c_super, or a SMAX map smax:<map> (default {DEFAULT_ENV})",
     )
     parser.add_argument("--conf", default=None, help="hyperparameter YAML (default zoo_configs/<algo>.yml)")
     parser.add_argument("--n-timesteps", type=int, default=None, help="override the budget (agent-steps)")
@@ -100,25 +106,47 @@ def add_env_kwargs_argument(parser: argparse.ArgumentParser) -> None:
         nargs="*",
         default=[],
         metavar="KEY:VALUE",
-        help="env options, e.g. landmark_distance_obs:own (on top of the config's env_kwargs for train)",
+        help="env options, e.g. landmark_distance_obs:own or, for SMAX, max_steps:150 (on top of the config's "
+        "env_kwargs for train)",
     )
 
 
-def checked_env_kwargs(items: list[str] | None, scenario: str, reserved: Mapping[str, str] | None = None) -> dict[str, Any]:
-    """The ``--env-kwargs`` entries of a command, checked by building the scenario's env with them once.
+def checked_env_kwargs(items: list[str] | None, env: str, reserved: Mapping[str, str] | None = None) -> dict[str, Any]:
+    """The ``--env-kwargs`` entries of a command, checked by building the env of ``--env`` with them once.
+
+    A colored spread scenario builds ``colored_spread_v0.parallel_env(scenario=env, ...)``; a SMAX map
+    ``smax:<map>`` builds ``smax_v0.parallel_env(map_name=<map>, ...)`` (options ``max_steps``, ``observation_type``),
+    which also checks that the ``smax`` extra is installed. The SMAX kernel built here is the one training reuses.
 
     :param items: the ``KEY:VALUE`` entries
-    :param scenario: the scenario of ``--env``
-    :param reserved: keys the command sets itself, each with what sets it (``scenario`` is always reserved)
+    :param env: the env name of ``--env`` (checked with :func:`~sb3_mapd.envs.vec.check_env_name`)
+    :param reserved: keys the command sets itself, each with what sets it (``scenario``, resp. ``map_name``, is
+        always reserved)
     :return: the env keyword arguments
-    :raises ConfigError: on a malformed entry, a reserved key, or an option or value the env refuses
+    :raises ConfigError: on a bad env name, a malformed entry, a reserved key, an option or value the env refuses, or
+        a SMAX map without the ``smax`` extra (the one line names the install command)
     """
     env_kwargs = parse_overrides(items, option="--env-kwargs")
-    for key, origin in {"scenario": "--env", **(reserved or {})}.items():
+    try:
+        check_env_name(env)
+    except ValueError as error:
+        raise ConfigError(str(error)) from None
+    smax = smax_v0.is_smax_name(env)
+    for key, origin in {("map_name" if smax else "scenario"): "--env", **(reserved or {})}.items():
         if key in env_kwargs:
             raise ConfigError(f"--env-kwargs {key}:{env_kwargs[key]!r}: {key} is set by {origin}, not by --env-kwargs")
+    unknown = sorted(set(env_kwargs) - set(smax_v0.SMAX_OPTIONS)) if smax else []
+    if unknown:
+        raise ConfigError(
+            f"--env-kwargs {', '.join(unknown)}: not an option of SMAX envs; expected among {', '.join(smax_v0.SMAX_OPTIONS)}"
+        )
     try:
-        colored_spread_v0.parallel_env(scenario=scenario, **env_kwargs).close()
+        if smax:
+            smax_v0.parallel_env(map_name=smax_v0.parse_smax_name(env), **env_kwargs).close()
+        else:
+            colored_spread_v0.parallel_env(scenario=env, **env_kwargs).close()
+    except MissingSMAXDependencyError as error:
+        raise ConfigError(f"--env={env}: {_one_line(error)}") from None
     except (TypeError, ValueError) as error:
         raise ConfigError(f"--env-kwargs {env_kwargs}: {_one_line(error)}") from None
     return env_kwargs
@@ -141,7 +169,7 @@ def writable_folder(path: str | Path, option: str) -> Path:
 
 def run_folder(log_folder: Path, algo: str, env: str, seed: int, overwrite: bool) -> Path:
     """``<log>/<algo>/<env>_s<seed>``, or the first ``_1``, ``_2``, ... that holds no model (unless ``overwrite``)."""
-    base = log_folder / algo / f"{env}_s{seed}"
+    base = log_folder / algo / f"{env_folder_name(env)}_s{seed}"
     if overwrite or not (base / "model.zip").exists():
         return base
     index = 1
@@ -152,7 +180,7 @@ def run_folder(log_folder: Path, algo: str, env: str, seed: int, overwrite: bool
 
 def _check_args(args: argparse.Namespace) -> None:
     try:
-        parse_scenario(args.env)
+        check_env_name(args.env)
     except ValueError as error:
         raise ConfigError(str(error)) from None
     for name, minimum in (("eval_episodes", 1), ("threads", 1), ("seed", 0), ("n_timesteps", 1), ("save_freq", 1)):
@@ -208,7 +236,7 @@ def run(args: argparse.Namespace) -> int:
             config.n_timesteps,
             callback=callbacks or None,
             progress_bar=not args.no_progress_bar,
-            tb_log_name=f"{args.algo}_{args.env}_s{args.seed}",
+            tb_log_name=f"{args.algo}_{env_folder_name(args.env)}_s{args.seed}",
             reset_num_timesteps=args.trained_agent is None,
         )
     except KeyboardInterrupt:
@@ -236,6 +264,7 @@ def run(args: argparse.Namespace) -> int:
         "eval_episodes": int(result.episode_returns.shape[0]),
         "eval_mean_return": round(result.mean, 3),
         "eval_std_return": round(result.std, 3),
+        **({} if result.win_rate is None else {"win_rate": round(result.win_rate, 4)}),
         "sharing": {name: assignment.tolist() for name, assignment in sharing.as_dict().items()},
         "model": str(model_path),
         "tensorboard": str(Path(model.logger.dir)) if args.tensorboard_log and model.logger.dir else None,
@@ -252,6 +281,8 @@ def _print_summary(summary: dict, per_agent: np.ndarray) -> None:
     print(f"evaluation over {summary['eval_episodes']} episodes (deterministic):")
     print(f"  mean episode return per agent {summary['eval_mean_return']:.2f} +- {summary['eval_std_return']:.2f}")
     print(f"  per agent: {np.array2string(per_agent, precision=1, max_line_width=120)}")
+    if "win_rate" in summary:
+        print(f"  win rate {summary['win_rate']:.3f}")
     for group, assignment in summary["sharing"].items():
         print(f"  {group:8s} copies in use {len(set(assignment)):3d}: {assignment}")
     print(f"model:       {summary['model']}")

@@ -51,7 +51,7 @@ Conventions, and why:
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
@@ -109,12 +109,19 @@ def check_map_name(map_name: Any) -> str:
     return map_name
 
 
+def is_smax_name(name: Any) -> bool:
+    """:param name: an env name
+    :return: whether it names a SMAX map (starts with :data:`SMAX_PREFIX`; the map itself is not checked)
+    """
+    return isinstance(name, str) and name.startswith(SMAX_PREFIX)
+
+
 def parse_smax_name(name: str) -> str:
     """:param name: an env name ``"smax:<map>"``
     :return: the map name
     :raises ValueError: if the prefix is missing or the map is unknown
     """
-    if not isinstance(name, str) or not name.startswith(SMAX_PREFIX):
+    if not is_smax_name(name):
         raise ValueError(f"SMAX env name {name!r}: expected {SMAX_PREFIX!r} followed by one of {', '.join(SMAX_MAPS)}")
     return check_map_name(name[len(SMAX_PREFIX) :])
 
@@ -140,6 +147,10 @@ class SMAXConfig:
         if observation_type not in OBSERVATION_TYPES:
             raise ValueError(f"observation_type={observation_type!r}: expected one of {', '.join(OBSERVATION_TYPES)}")
         return cls(check_map_name(map_name), checked_int("max_steps", max_steps), str(observation_type))
+
+
+SMAX_OPTIONS: tuple[str, ...] = tuple(f.name for f in fields(SMAXConfig) if f.name != "map_name")
+"""The options of a SMAX env besides its map (``env_kwargs`` of ``make_vec_env("smax:<map>")``, ``--env-kwargs``)."""
 
 
 def seed_keys(seeds: np.ndarray) -> np.ndarray:

@@ -31,7 +31,8 @@ from pettingzoo.utils.env import ParallelEnv
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
-from sb3_mapd.envs.smax_v0 import SMAX_PREFIX, parse_smax_name
+from sb3_mapd.envs.scenarios import parse_scenario
+from sb3_mapd.envs.smax_v0 import SMAX_MAPS, SMAX_PREFIX, is_smax_name, parse_smax_name
 from sb3_mapd.validation import checked_int
 
 EnvSource = str | ParallelEnv | Callable[..., ParallelEnv]
@@ -41,6 +42,36 @@ ACTION_MASKS_METHOD = "action_masks"
 
 BACKENDS = ("auto", "supersuit", "jax")
 """Vectorisation backends of :func:`make_vec_env`."""
+
+
+def check_env_name(name: str) -> str:
+    """Check an env name of :func:`make_vec_env`: a colored spread scenario (``"15a_3c"``) or a SMAX map
+    (``"smax:3s5z_vs_3s6z"``), without building the env (so without importing JAX).
+
+    :param name: the env name
+    :return: the name
+    :raises ValueError: naming the bad value and the valid names (the SMAX maps, or the scenario pattern)
+    """
+    if is_smax_name(name):
+        parse_smax_name(name)
+        return name
+    try:
+        parse_scenario(name)
+    except ValueError as error:
+        if not str(error).startswith("unknown scenario"):  # a scenario name, but one that cannot be built
+            raise
+        raise ValueError(f"{error}; or a SMAX map {SMAX_PREFIX}<map>, e.g. {SMAX_PREFIX}{SMAX_MAPS[0]}") from None
+    return name
+
+
+def env_folder_name(name: str) -> str:
+    """The form of an env name used in file and folder names: ``"smax:3m"`` -> ``"smax_3m"`` (no ``:``, which Windows
+    refuses in paths and TensorBoard reads as a run-name separator); scenario names stay as they are.
+
+    :param name: the env name
+    :return: the folder-name form
+    """
+    return name.replace(":", "_")
 
 
 class MultiAgentSlots:
@@ -210,7 +241,7 @@ def _env_attr(env: ParallelEnv, name: str) -> Any:
 
 
 def _make_parallel_env(source: EnvSource, env_kwargs: dict[str, Any]) -> ParallelEnv:
-    if isinstance(source, str) and source.startswith(SMAX_PREFIX):
+    if is_smax_name(source):
         from sb3_mapd.envs import smax_v0
 
         return smax_v0.parallel_env(map_name=parse_smax_name(source), **env_kwargs)
@@ -276,7 +307,7 @@ def make_vec_env(
     num_cpus = checked_int("num_cpus", num_cpus, minimum=0)
     if backend not in BACKENDS:
         raise ValueError(f"backend={backend!r}: expected one of {', '.join(BACKENDS)}")
-    is_smax = isinstance(scenario_or_env_fn, str) and scenario_or_env_fn.startswith(SMAX_PREFIX)
+    is_smax = is_smax_name(scenario_or_env_fn)
     if backend == "jax" and not is_smax:
         raise ValueError(f"backend='jax' needs a SMAX env name {SMAX_PREFIX}<map>, got {scenario_or_env_fn!r}")
     if is_smax and backend != "supersuit":

@@ -15,7 +15,7 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
-from sb3_mapd.envs.scenarios import parse_scenario
+from sb3_mapd.envs.vec import check_env_name, env_folder_name
 from sb3_mapd.experiments.report import write_scenario_report
 from sb3_mapd.experiments.runs import RunCache, run_one
 from sb3_mapd.experiments.specs import build_config, parse_method
@@ -40,7 +40,7 @@ def check_comparison(scenario: str, methods: Sequence[str], timesteps: int | Non
     :raises ConfigError: naming the bad scenario, method or value.
     """
     try:
-        parse_scenario(scenario)
+        check_env_name(scenario)
     except ValueError as error:
         raise ConfigError(str(error)) from None
     if not methods:
@@ -73,14 +73,15 @@ def run_comparison(
 ) -> list[dict[str, Any]]:
     """Train (or read from the cache) every (method, seed) run and write the scenario report.
 
-    :param scenario: colored spread scenario name.
+    :param scenario: colored spread scenario name or SMAX map ``smax:<map>``.
     :param methods: method specs (:func:`sb3_mapd.experiments.parse_method`).
     :param seeds: runs per method.
     :param first_seed: seeds are ``first_seed, first_seed + 1, ...``.
     :param timesteps: budget in agent-steps per run (``None``: each zoo config's).
     :param jobs: runs in parallel.
     :param eval_episodes: episodes of each run's final evaluation.
-    :param out: folder of the report and of the run cache (``<out>/runs``); default ``runs/compare/<scenario>``.
+    :param out: folder of the report and of the run cache (``<out>/runs``); default ``runs/compare/<scenario>`` (a SMAX
+        map's ``:`` written ``_``).
     :param runs_dir: folder of the models and raw per-run files.
     :param rerun: ignore cached records and run everything again.
     :param focus: the method whose probability of improvement is reported (default: the first MADPS spec).
@@ -100,7 +101,7 @@ def run_comparison(
     methods = list(methods)
     checked_choice("backend", backend, BACKENDS)
     check_comparison(scenario, methods, timesteps)
-    out = Path(out) if out is not None else Path("runs") / "compare" / scenario
+    out = Path(out) if out is not None else Path("runs") / "compare" / env_folder_name(scenario)
     cache = RunCache(out / "runs")
     records: list[dict[str, Any]] = []
     todo: list[tuple[str, int]] = []
@@ -119,8 +120,9 @@ def run_comparison(
         cache.put(record)
         records.append(record)
         if verbose:
+            win_rate = f", win rate {record['win_rate']:.3f}" if "win_rate" in record else ""
             print(
-                f"done {record['method']} s{record['seed']}: eval {record['eval_mean_return']:.2f}, "
+                f"done {record['method']} s{record['seed']}: eval {record['eval_mean_return']:.2f}{win_rate}, "
                 f"{record['agent_steps_per_cpu_second']:.0f} agent-steps per CPU-s, copies {record['copies']}",
                 flush=True,
             )

@@ -1,11 +1,12 @@
 """Comparison results in marl-eval's exchange format (Gorsane et al. 2022), the layout BenchMARL writes.
 
 ``{environment: {task: {algorithm: {run: {"step_<k>": {"step_count": int, metric: [values]}, ...,
-"absolute_metrics": {metric: [values]}}}}}}`` with the environment ``"colored_spread"``, a task per scenario, an
-algorithm per method spec and a run per seed (``"seed_<s>"``). Logged steps are the rollouts of training, cut to the
-length every run of the scenario has (marl-eval assumes equal step counts); ``return`` at a step is the mean
-per-agent return of the episodes that ended in that rollout (one value), and ``absolute_metrics.return`` holds the
-final deterministic evaluation, one value per episode (the mean over agents).
+"absolute_metrics": {metric: [values]}}}}}}`` with the environment ``"colored_spread"`` (a task per scenario) or
+``"smax"`` (a task per map, ``smax:3m`` -> ``3m``), an algorithm per method spec and a run per seed (``"seed_<s>"``).
+Logged steps are the rollouts of training, cut to the length every run of the scenario has (marl-eval assumes equal
+step counts); ``return`` at a step is the mean per-agent return of the episodes that ended in that rollout (one value),
+and ``absolute_metrics.return`` holds the final deterministic evaluation, one value per episode (the mean over agents);
+on SMAX ``absolute_metrics.win_rate`` holds the run's win rate (one value).
 
 The ``id-marl-eval`` package itself (0.0.4) pins ``pandas==1.4.4``, which does not install on Python 3.11 with
 numpy 2, so this module writes the documented layout and the tests check it against the package's own reading rules.
@@ -18,8 +19,12 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from sb3_mapd.envs.smax_v0 import SMAX_PREFIX, is_smax_name
+
 #: The environment name of the colored spread tasks in the exchange format.
 ENVIRONMENT = "colored_spread"
+#: The environment name of the SMAX tasks in the exchange format.
+SMAX_ENVIRONMENT = "smax"
 
 
 def to_marl_eval(records_by_scenario: Mapping[str, Sequence[Mapping[str, Any]]]) -> dict[str, Any]:
@@ -28,7 +33,7 @@ def to_marl_eval(records_by_scenario: Mapping[str, Sequence[Mapping[str, Any]]])
     :param records_by_scenario: scenario -> run records (:func:`sb3_mapd.experiments.run_one`).
     :return: ``{environment: {task: {algorithm: {run: {...}}}}}``.
     """
-    tasks: dict[str, Any] = {}
+    environments: dict[str, dict[str, Any]] = {}
     for scenario, records in records_by_scenario.items():
         records = [r for r in records if r.get("curve")]
         if not records:
@@ -42,9 +47,14 @@ def to_marl_eval(records_by_scenario: Mapping[str, Sequence[Mapping[str, Any]]])
             }
             final = record.get("eval_episode_returns") or [record["eval_mean_return"]]
             run["absolute_metrics"] = {"return": [float(value) for value in final]}
+            if "win_rate" in record:
+                run["absolute_metrics"]["win_rate"] = [float(record["win_rate"])]
             algorithms.setdefault(record["method"], {})[f"seed_{record['seed']}"] = run
-        tasks[scenario] = algorithms
-    return {ENVIRONMENT: tasks}
+        if is_smax_name(scenario):
+            environments.setdefault(SMAX_ENVIRONMENT, {})[scenario[len(SMAX_PREFIX) :]] = algorithms
+        else:
+            environments.setdefault(ENVIRONMENT, {})[scenario] = algorithms
+    return environments or {ENVIRONMENT: {}}
 
 
 def write_marl_eval(records_by_scenario: Mapping[str, Sequence[Mapping[str, Any]]], path: str | Path) -> Path:

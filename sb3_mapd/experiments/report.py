@@ -84,6 +84,9 @@ def scenario_rows(records: Sequence[dict[str, Any]], methods: Sequence[str], foc
             row["focus_improvement"] = list(probability_of_improvement(_scores(records, focus), _scores(records, method)))
         if any("madps" in r for r in runs):
             row["madps_rounds"] = [len(r["madps"]["rounds"]) for r in runs]
+        if all("win_rate" in r for r in runs):  # envs that report won battles (SMAX)
+            row["win_rate_mean"], row["win_rate_ci95"] = mean_ci([r["win_rate"] for r in runs])
+            row["win_rate_per_seed"] = [r["win_rate"] for r in runs]
         rows.append(row)
     return rows
 
@@ -93,12 +96,14 @@ def _fmt(mean: float, ci: float) -> str:
 
 
 def scenario_markdown(rows: Sequence[dict[str, Any]], focus: str | None) -> str:
-    """The scenario table in markdown."""
+    """The scenario table in markdown; with a win-rate column (mean ± 95% CI over seeds) when every row has one."""
     focus_label = focus or "MADPS"
+    wins = bool(rows) and all("win_rate_mean" in row for row in rows)
     lines = [
         f"| method | runs | IQM [95% CI] | mean ± 95% CI | last-10% training | P({focus_label} > method) [95% CI] "
-        "| shallow/deep copies per seed | mixed-color copies | CPU speed vs FPS (median, range) |",
-        "|---|---:|---:|---:|---:|---:|---|---:|---:|",
+        "| shallow/deep copies per seed | mixed-color copies | CPU speed vs FPS (median, range) |"
+        + (" win rate ± 95% CI |" if wins else ""),
+        "|---|---:|---:|---:|---:|---:|---|---:|---:|" + ("---:|" if wins else ""),
     ]
     for row in rows:
         low, high = row["iqm_ci95"]
@@ -115,6 +120,7 @@ def scenario_markdown(rows: Sequence[dict[str, Any]], focus: str | None) -> str:
             f"| {row['method']} | {len(row['seeds'])} | {row['iqm']:.2f} [{low:.2f}, {high:.2f}] "
             f"| {_fmt(row['eval_mean'], row['eval_ci95'])} | {_fmt(row['last10_mean'], row['last10_ci95'])} | {improvement} "
             f"| {copies} | {row['mixed_copies']} | {speed} |"
+            + (f" {_fmt(row['win_rate_mean'], row['win_rate_ci95'])} |" if wins else "")
         )
     return "\n".join(lines) + "\n"
 
@@ -174,7 +180,9 @@ def write_scenario_report(
     header = (
         f"# {scenario}\n\nBudget {', '.join(f'{b:,}' for b in budgets)} agent-steps; score = final deterministic evaluation, "
         f"mean return per agent over {records[0]['eval_episodes'] if records else '?'} episodes; IQM and probability of "
-        "improvement with 95% stratified-bootstrap intervals (rliable); ± = 95% t-interval over seeds.\n\n"
+        "improvement with 95% stratified-bootstrap intervals (rliable); ± = 95% t-interval over seeds."
+        + (" Win rate: the fraction of those episodes won." if any("win_rate_mean" in row for row in rows) else "")
+        + "\n\n"
     )
     (out / "results.md").write_text(header + table)
     write_marl_eval({scenario: records}, out / "marl_eval.json")

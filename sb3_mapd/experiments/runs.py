@@ -1,7 +1,8 @@
 """One run of a comparison: train a method on a scenario with one seed, evaluate it, record everything but the model.
 
 A run's record (:func:`run_one`) is a JSON-ready mapping: the method, scenario, seed and budget, the code commit,
-times, the final deterministic evaluation, the copies in use at the end, the learning curve and, for MADPS, every
+times, the final deterministic evaluation (with ``win_rate``, the fraction of won evaluation episodes, on envs that
+report ``infos[agent]["won"]``: SMAX), the copies in use at the end, the learning curve and, for MADPS, every
 round (assignments, operations and the distance matrix it saw). :class:`RunCache` keeps finished records as one JSON
 file each, written atomically, so that a killed comparison restarts where it stopped: a finished run is read back, an
 unfinished one leaves no file and is run again from its start.
@@ -89,7 +90,7 @@ def run_one(
     """Train, evaluate and record one run, in the calling process (with one torch thread).
 
     :param spec: method spec (:func:`sb3_mapd.experiments.parse_method`).
-    :param scenario: colored spread scenario name.
+    :param scenario: colored spread scenario name or SMAX map ``smax:<map>``.
     :param seed: seed of the model and of the training env copies (evaluation uses ``seed +`` :data:`EVAL_SEED_OFFSET`).
     :param timesteps: budget in agent-steps (``None``: the zoo config's).
     :param eval_episodes: episodes of the final deterministic evaluation.
@@ -100,7 +101,7 @@ def run_one(
     """
     import torch as th
 
-    from sb3_mapd.envs.vec import make_vec_env
+    from sb3_mapd.envs.vec import env_folder_name, make_vec_env
     from sb3_mapd.evaluation import evaluate_multi_agent
     from sb3_mapd.madps.callback import MADPSCallback
     from sb3_mapd.ppo import MultiAgentPPO
@@ -109,7 +110,7 @@ def run_one(
     th.set_num_threads(1)
     algo, overrides = parse_method(spec)
     config = build_config(algo, overrides, scenario, timesteps)
-    run_dir = Path(runs_dir) / scenario / method_slug(spec) / f"s{seed}"
+    run_dir = Path(runs_dir) / env_folder_name(scenario) / method_slug(spec) / f"s{seed}"
     run_dir.mkdir(parents=True, exist_ok=True)
     env = make_vec_env(scenario, n_envs=config.n_envs, seed=seed, **config.env_kwargs)
     types = np.asarray(env.get_attr("agent_types", indices=[0])[0])
@@ -143,6 +144,7 @@ def run_one(
         "eval_mean_return": evaluation.mean,
         "eval_episode_returns": [round(float(r), 4) for r in evaluation.episode_returns.mean(axis=1)],
         "eval_episodes": int(evaluation.episode_returns.shape[0]),
+        **({} if evaluation.win_rate is None else {"win_rate": evaluation.win_rate}),
         "copies": {name: int(sharing.n_copies(name)) for name in sharing.group_names},
         "mixed_copies": {name: mixed_copies(np.asarray(a), types) for name, a in assignment.items()},
         "assignment": assignment,
