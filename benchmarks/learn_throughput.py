@@ -40,11 +40,9 @@ from stable_baselines3.common.callbacks import BaseCallback
 from torch import nn
 
 from sb3_mapd import MultiAgentPPO, make_vec_env
-from sb3_mapd.zoo import build_run_config
+from sb3_mapd.zoo import ConfigError, build_run_config
 
 VARIANTS = ("nps", "fps", "madps", "sb3")
-#: Scenarios with their own entry in the zoo configs; any other scenario is timed with 15a_3c's hyper-parameters.
-CONFIG_SCENARIOS = ("15a_3c", "15a_3c_shuffle", "30a_3c", "30a_3c_shuffle", "30a_5c", "30a_5c_super")
 
 
 class PhaseTimer(BaseCallback):
@@ -85,7 +83,10 @@ def build_model(variant: str, scenario: str, n_envs: int, seed: int, overrides: 
     :param seed: seed of the env copies and of the model.
     :param overrides: PPO hyper-parameters that replace the zoo config's (e.g. ``n_steps``, ``n_epochs``).
     """
-    config = build_run_config("nps", scenario if scenario in CONFIG_SCENARIOS else "15a_3c")  # other N: 15a_3c's
+    try:
+        config = build_run_config("nps", scenario)
+    except ConfigError:  # a scenario without its own zoo entry (e.g. 600a_6c): 15a_3c's hyper-parameters
+        config = build_run_config("nps", "15a_3c")
     kwargs = {key: value for key, value in config.model_kwargs.items() if key not in ("sharing", "init", "policy_kwargs")}
     kwargs.update(overrides or {})
     env = make_vec_env(scenario, n_envs=n_envs, seed=seed)

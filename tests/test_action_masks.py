@@ -33,18 +33,6 @@ SMALL = {"n_steps": 16, "batch_size": 96, "n_epochs": 2}
 ROLLOUT = 16 * 2 * N_AGENTS  # agent-steps of one rollout with n_envs=2
 FAST = MAPDConfig(cvae=CVAEConfig(epochs=2))
 
-needs_jaxmarl = pytest.mark.skipif(
-    __import__("importlib").util.find_spec("jaxmarl") is None, reason="needs the smax extra (JaxMARL)"
-)
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
-
 
 def observation_mask(obs: np.ndarray, n_actions: int = N_ACTIONS) -> np.ndarray:
     """A deterministic random mask of one observation: about half the actions, at least one.
@@ -476,7 +464,7 @@ class MaskAudit(VecEnvWrapper):
         return self.venv.step_wait()
 
 
-@needs_jaxmarl
+@pytest.mark.smax
 def test_smax_3m_masked_training_never_takes_an_unavailable_action():
     venv = MaskAudit(make_vec_env("smax:3m", n_envs=4, seed=0, max_steps=15))
     model = MultiAgentPPO(env=venv, seed=0, n_steps=16, batch_size=48, n_epochs=1)

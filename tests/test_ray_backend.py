@@ -7,12 +7,11 @@ import sys
 from pathlib import Path
 
 import pytest
+import ray  # the ray extra, part of dev (what make test installs)
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_mapd.experiments import load_records, method_slug, run_comparison, run_one
 from sb3_mapd.zoo import ConfigError
-
-ray = pytest.importorskip("ray", reason="the ray extra is not installed")
 
 METHODS = ["nps[n_envs=1,batch_size=750,n_epochs=1]", "fps[n_envs=1,batch_size=750,n_epochs=1]"]
 COMMON = {"seeds": 1, "timesteps": 750, "jobs": 2, "eval_episodes": 1, "verbose": 0}

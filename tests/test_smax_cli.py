@@ -20,10 +20,6 @@ from sb3_mapd.cli import main
 from sb3_mapd.commands import train as train_command
 from sb3_mapd.evaluation import evaluate_multi_agent
 
-needs_jaxmarl = pytest.mark.skipif(
-    __import__("importlib").util.find_spec("jaxmarl") is None, reason="needs the smax extra (JaxMARL)"
-)
-
 MAP = "smax:3m"
 N_ENVS = 2
 MAX_STEPS = 30
@@ -65,7 +61,7 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> dict:
     return {"code": code, "root": root, "built": built}
 
 
-@needs_jaxmarl
+@pytest.mark.smax
 def test_train_saves_the_model_and_a_summary_with_the_win_rate(trained, capsys):
     assert trained["code"] == 0
     run_dir = trained["root"] / "nps" / "smax_3m_s0"  # the map's ':' is not written into folder names
@@ -79,7 +75,7 @@ def test_train_saves_the_model_and_a_summary_with_the_win_rate(trained, capsys):
     assert all(b["max_steps"] == MAX_STEPS and b["n_envs"] == N_ENVS for b in trained["built"])
 
 
-@needs_jaxmarl
+@pytest.mark.smax
 def test_measure_a_model_trained_on_smax(trained, tmp_path, capsys):
     model = trained["root"] / "nps" / "smax_3m_s0" / "model.zip"
     out = tmp_path / "distances.png"
@@ -92,7 +88,7 @@ def test_measure_a_model_trained_on_smax(trained, tmp_path, capsys):
     assert f"MAPD of 3 agents on {MAP}: {10 * N_ENVS * 3} pooled observations" in printed
 
 
-@needs_jaxmarl
+@pytest.mark.smax
 def test_the_evaluation_win_rate_counts_the_won_episodes():
     env = make_vec_env(MAP, n_envs=N_ENVS, seed=0, max_steps=MAX_STEPS)
     result = evaluate_multi_agent(AttackLast(), env, n_episodes=12)
@@ -114,7 +110,7 @@ def test_colored_spread_evaluations_report_no_win_rate():
     assert result.episode_wins is None and result.win_rate is None
 
 
-@needs_jaxmarl
+@pytest.mark.smax
 def test_compare_two_methods_on_smax_records_the_win_rate(tmp_path):
     out, runs = tmp_path / "out", tmp_path / "runs"
     argv = ["compare", "--env", MAP, "--methods", *TINY_METHODS, "--seeds", "1", "--n-timesteps", "300"]
@@ -148,7 +144,7 @@ def test_colored_spread_tables_and_records_carry_no_win_rate():
     assert list(to_marl_eval({"15a_3c": records})) == ["colored_spread"]
 
 
-@needs_jaxmarl
+@pytest.mark.smax
 def test_a_map_without_a_config_entry_exits_2(tmp_path, capsys):
     assert main(["train", "--env", "smax:8m", "--log-folder", str(tmp_path), *ENV_KWARGS]) == 2
     err = capsys.readouterr().err

@@ -20,10 +20,6 @@ from sb3_mapd import make_vec_env
 from sb3_mapd.envs import smax_v0
 from sb3_mapd.envs.vec import find_multi_agent_vec_env
 
-needs_jaxmarl = pytest.mark.skipif(
-    __import__("importlib").util.find_spec("jaxmarl") is None, reason="needs the smax extra (JaxMARL)"
-)
-
 SMALL = {"map_name": "3m", "max_steps": 15}
 SMALL_VEC = {"max_steps": 15}
 UNIT_FEATURES = 10  # per unit in the world state: health, x, y, cooldown, 6 unit-type bits
@@ -45,7 +41,7 @@ def small_env() -> smax_v0.SMAXParallelEnv:
 # ---------------------------------------------------------------------------------------------- the parallel env
 
 
-@needs_jaxmarl
+@pytest.mark.smax
 @pytest.mark.parametrize("map_name", ["3m", "3s5z_vs_3s6z", "6h_vs_8z"])
 def test_parallel_api_test_passes_without_warnings(map_name):
     from pettingzoo.test import parallel_api_test
@@ -64,7 +60,7 @@ def test_parallel_api_test_passes_without_warnings(map_name):
     assert env.state().shape == env.state_space.shape == (12 * (n_allies + n_enemies),)
 
 
-@needs_jaxmarl
+@pytest.mark.smax
 def test_unit_types_and_agent_types():
     env = smax_v0.parallel_env(**{**SMALL, "map_name": "3s5z_vs_3s6z"})
     assert env.unit_types.tolist() == [2, 2, 2, 3, 3, 3, 3, 3]
@@ -78,7 +74,7 @@ def test_unit_types_and_agent_types():
     assert set(hydras.unit_type_names) == {"hydralisk"} and hydras.agent_types.tolist() == [0] * 6
 
 
-@needs_jaxmarl
+@pytest.mark.smax
 def test_same_seed_same_trajectory_and_episodes_chain(small_env):
     def rollout(env, seed, steps):
         rng = np.random.default_rng(1)
@@ -104,7 +100,7 @@ def test_same_seed_same_trajectory_and_episodes_chain(small_env):
     assert not np.array_equal(first[0], different[0])
 
 
-@needs_jaxmarl
+@pytest.mark.smax
 def test_dead_agents_stay_with_zero_observation_and_only_the_no_op(small_env):
     observations, infos = small_env.reset(seed=3)
     stop = {agent: smax_v0.STOP_ACTION for agent in small_env.agents}  # allies wait: enemies walk up and shoot
@@ -134,7 +130,7 @@ def test_dead_agents_stay_with_zero_observation_and_only_the_no_op(small_env):
     assert not any(info["won"] for info in infos.values())
 
 
-@needs_jaxmarl
+@pytest.mark.smax
 def test_mask_shape_and_dtype(small_env):
     observations, infos = small_env.reset(seed=0)
     n_actions = 5 + 3
@@ -162,7 +158,7 @@ def play(env, seed, policy):
     return steps, rewards, terminations, truncations, infos
 
 
-@needs_jaxmarl
+@pytest.mark.smax
 def test_won_battles_terminate_with_the_bonus_and_the_time_limit_truncates(small_env):
     outcomes = [play(small_env, seed, "focus_fire") for seed in range(4)]
     won = [o for o in outcomes if o[4]["ally_0"]["won"]]
@@ -180,7 +176,7 @@ def test_won_battles_terminate_with_the_bonus_and_the_time_limit_truncates(small
         small_env.step(dict.fromkeys(small_env.possible_agents, 0))
 
 
-@needs_jaxmarl
+@pytest.mark.smax
 def test_bad_actions_name_the_agent(small_env):
     small_env.reset(seed=0)
     with pytest.raises(ValueError, match=r"invalid action 8 for ally_1: expected an integer in \[0, 7\]"):
@@ -194,7 +190,7 @@ def test_bad_actions_name_the_agent(small_env):
 # ---------------------------------------------------------------------------------------------- the vector envs
 
 
-@needs_jaxmarl
+@pytest.mark.smax
 def test_batched_env_matches_supersuit_across_episode_ends():
     n_envs = 3
     batched = make_vec_env("smax:3m", n_envs=n_envs, seed=11, monitor=False, **SMALL_VEC)
@@ -229,7 +225,7 @@ def test_batched_env_matches_supersuit_across_episode_ends():
     )
 
 
-@needs_jaxmarl
+@pytest.mark.smax
 def test_batched_env_seeding_layout_and_attributes():
     venv = make_vec_env("smax:3m", n_envs=3, seed=2, **SMALL_VEC)
     first = venv.reset()  # [S, D]
@@ -252,9 +248,9 @@ def test_batched_env_seeding_layout_and_attributes():
         venv.env_method("render")
 
 
-@needs_jaxmarl
+@pytest.mark.smax
 def test_maskable_ppo_learns_on_both_vector_envs():
-    sb3_contrib = pytest.importorskip("sb3_contrib")
+    from sb3_contrib import MaskablePPO
     from sb3_contrib.common.maskable.utils import get_action_masks, is_masking_supported
 
     for backend in ("jax", "supersuit"):
@@ -262,7 +258,7 @@ def test_maskable_ppo_learns_on_both_vector_envs():
         venv.reset()
         assert is_masking_supported(venv)
         assert get_action_masks(venv).shape == (9, 8)
-        model = sb3_contrib.MaskablePPO("MlpPolicy", venv, n_steps=16, batch_size=48, n_epochs=1, seed=0)
+        model = MaskablePPO("MlpPolicy", venv, n_steps=16, batch_size=48, n_epochs=1, seed=0)
         model.learn(200)
         assert model.num_timesteps >= 200
 
@@ -345,7 +341,7 @@ def test_xla_flags_and_thread_variable_are_defaults_the_user_overrides(monkeypat
         jax_runtime.requested_threads()
 
 
-@needs_jaxmarl
+@pytest.mark.smax
 @pytest.mark.skipif(not hasattr(os, "sched_getaffinity"), reason="the thread cap needs os.sched_setaffinity")
 def test_first_jax_import_applies_the_settings():
     from sb3_mapd.envs import jax_runtime

@@ -8,6 +8,7 @@ import json
 import sys
 from pathlib import Path
 
+import optuna  # the tune extra, part of dev (what make test installs)
 import pytest
 import yaml
 
@@ -18,8 +19,6 @@ from sb3_mapd.experiments.references import ReturnScale
 from sb3_mapd.experiments.tune import tune
 from sb3_mapd.madps.callback import MADPSCallback
 from sb3_mapd.zoo import CONFIG_DIR, ConfigError, build_run_config
-
-optuna = pytest.importorskip("optuna", reason="the tune extra is not installed")
 
 #: One env copy of 15 agents: a rollout is 750 agent-steps, so 2250 agent-steps are three rollouts.
 PARAMS = {"n_envs": 1, "batch_size": 750, "n_epochs": 1}
