@@ -20,6 +20,7 @@ import argparse
 from pathlib import Path
 
 from sb3_mapd.experiments import DEFAULT_METHODS, load_records, run_comparison, write_summary
+from sb3_mapd.zoo import parse_overrides
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -36,9 +37,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rerun", action="store_true", help="ignore cached runs")
     parser.add_argument("--backend", default="local", choices=["local", "ray"], help="where runs execute")
     parser.add_argument("--address", default=None, help="with --backend ray: the cluster to join ('auto')")
+    parser.add_argument(
+        "--env-kwargs",
+        nargs="*",
+        default=[],
+        metavar="KEY:VALUE",
+        help="env options of every run, e.g. landmark_distance_obs:own (give such a comparison its own --out)",
+    )
     parser.add_argument("--summary", action="store_true", help="only write the cross-scenario summary from cached runs")
     args = parser.parse_args(argv)
     out = Path(args.out)
+    env_kwargs = parse_overrides(args.env_kwargs, option="--env-kwargs")
     if not args.summary:
         for scenario in args.scenarios:
             run_comparison(
@@ -54,6 +63,7 @@ def main(argv: list[str] | None = None) -> int:
                 rerun=args.rerun,
                 backend=args.backend,
                 address=args.address,
+                env_kwargs=env_kwargs,
             )
     records = {s: [r for r in load_records(out / s) if r["method"] in args.methods] for s in args.scenarios}
     print(write_summary(records, args.methods, out))

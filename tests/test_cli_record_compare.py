@@ -120,6 +120,8 @@ def test_compare_writes_its_table_and_resumes_from_the_cache(tmp_path: Path):
         (["--env", "bad"], "unknown scenario 'bad'"),
         (["--seeds", "0"], "--seeds=0: expected a positive integer"),
         (["--n-timesteps", "-5"], "--n-timesteps=-5"),
+        (["--env-kwargs", "landmark_distance_obs:far"], "landmark_distance_obs='far'"),
+        (["--env-kwargs", "bogus:1"], "bogus"),
     ],
 )
 def test_compare_bad_arguments_exit_2_before_any_run(
@@ -141,6 +143,24 @@ def test_a_comparison_with_other_methods_adds_to_the_scenario_table(tmp_path: Pa
     run_comparison("15a_3c", [TINY_METHODS[1]], runs_dir=tmp_path / "runs", **common)
     table = (tmp_path / "out" / "results.md").read_text()
     assert f"| {TINY_METHODS[0]} |" in table and f"| {TINY_METHODS[1]} |" in table
+
+
+def test_a_comparison_with_env_options_trains_on_that_env_and_keeps_its_folder_to_it(tmp_path: Path):
+    from sb3_mapd.experiments import run_comparison
+    from sb3_mapd.experiments.specs import method_slug
+    from sb3_mapd.zoo import ConfigError
+
+    common = {"seeds": 1, "timesteps": 750, "jobs": 1, "eval_episodes": 1, "out": tmp_path / "out", "verbose": 0}
+    own = {"landmark_distance_obs": "own"}
+    (record,) = run_comparison("15a_3c", [TINY_METHODS[0]], runs_dir=tmp_path / "runs", env_kwargs=own, **common)
+    assert record["env_kwargs"] == own
+    model = MultiAgentPPO.load(tmp_path / "runs" / "15a_3c" / method_slug(TINY_METHODS[0]) / "s0" / "model.zip")
+    plain = make_vec_env("15a_3c", n_envs=1, seed=0)
+    assert model.observation_space.shape == (plain.observation_space.shape[0] + 1,)  # the appended distance
+    with pytest.raises(ConfigError, match=r"made with env_kwargs \{'landmark_distance_obs': 'own'\}, not \{\}"):
+        run_comparison("15a_3c", [TINY_METHODS[1]], runs_dir=tmp_path / "runs", **common)
+    again = run_comparison("15a_3c", [TINY_METHODS[0]], runs_dir=tmp_path / "runs", env_kwargs=own, **common)
+    assert again[0]["date"] == record["date"] and again[0]["commit"] == record["commit"]  # read from the cache
 
 
 def test_marl_eval_json_has_the_documented_layout(tmp_path: Path):

@@ -57,14 +57,23 @@ class _KillWorker(BaseCallback):
         return True
 
 
-def _killed_once(spec: str, scenario: str, seed: int, timesteps: int, eval_episodes: int, runs_dir: str) -> dict:
+def _killed_once(
+    spec: str,
+    scenario: str,
+    seed: int,
+    timesteps: int,
+    eval_episodes: int,
+    runs_dir: str,
+    callbacks: tuple = (),
+    env_kwargs: dict | None = None,
+) -> dict:
     """``run_one``, whose first attempt at the first method's run dies half-way through its training."""
     marker = Path(runs_dir) / f"killed_{method_slug(spec)}_s{seed}"
     if spec == METHODS[0] and not marker.exists():
         marker.parent.mkdir(parents=True, exist_ok=True)
         marker.touch()
-        return run_one(spec, scenario, seed, timesteps, eval_episodes, runs_dir, callbacks=[_KillWorker(timesteps // 2)])
-    return run_one(spec, scenario, seed, timesteps, eval_episodes, runs_dir)
+        callbacks = [*callbacks, _KillWorker(timesteps // 2)]
+    return run_one(spec, scenario, seed, timesteps, eval_episodes, runs_dir, callbacks, env_kwargs)
 
 
 @pytest.mark.parametrize("ray_retries", [2, 0], ids=["retried_by_ray", "resubmitted_by_the_driver"])

@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from sb3_mapd.commands.train import checked_env_kwargs, writable_folder
+from sb3_mapd.commands.train import add_env_kwargs_argument, checked_env_kwargs, writable_folder
 from sb3_mapd.envs.vec import env_folder_name
 from sb3_mapd.experiments import DEFAULT_METHODS, check_comparison, run_comparison
 from sb3_mapd.zoo import ALGOS, ConfigError
@@ -40,6 +40,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--runs", default="runs/compare/models", help="models and raw per-run files")
     parser.add_argument("--rerun", action="store_true", help="run again what the cache under --out already holds")
+    add_env_kwargs_argument(parser)
     parser.add_argument("--backend", default="local", choices=["local", "ray"], help="where runs execute (default local)")
     parser.add_argument("--address", default=None, help="with --backend ray: the cluster to join ('auto': a running one)")
     parser.set_defaults(run=run)
@@ -58,7 +59,8 @@ def _check_args(args: argparse.Namespace) -> None:
         if algo not in ALGOS:
             raise ConfigError(f"unknown method {method!r}: expected one of {', '.join(ALGOS)}, optionally with [key=value]")
     check_comparison(args.env, args.methods, args.n_timesteps)
-    checked_env_kwargs([], args.env)  # builds the env once: a SMAX map without the smax extra fails here, in one line
+    # builds the env once: a SMAX map without the smax extra, or a bad env option, fails here in one line
+    args.env_kwargs = checked_env_kwargs(args.env_kwargs, args.env)
     if args.out is not None:
         writable_folder(args.out, "--out")
     writable_folder(args.runs, "--runs")
@@ -82,6 +84,7 @@ def run(args: argparse.Namespace) -> int:
         rerun=args.rerun,
         backend=args.backend,
         address=args.address,
+        env_kwargs=args.env_kwargs,
     )
     print(f"results in {args.out}: results.md, results.json, learning_curves.png, curves/, runs/")
     return 0

@@ -9,13 +9,13 @@ arguments, it runs only what is missing.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
-from sb3_mapd.envs.vec import check_env_name, env_folder_name
+from sb3_mapd.envs.vec import check_env_name, env_folder_name, make_vec_env
 from sb3_mapd.experiments.report import write_scenario_report
 from sb3_mapd.experiments.runs import RunCache, run_one
 from sb3_mapd.experiments.specs import build_config, parse_method
@@ -34,15 +34,25 @@ RAY_RESUBMITS = 2
 DEFAULT_METHODS = ("nps", "fps", "fps_id", "seps", "madps")
 
 
-def check_comparison(scenario: str, methods: Sequence[str], timesteps: int | None) -> None:
-    """Build every method's run configuration once, so that a bad scenario or spec fails before any run.
+def check_comparison(
+    scenario: str, methods: Sequence[str], timesteps: int | None, env_kwargs: Mapping[str, Any] | None = None
+) -> None:
+    """Build every method's run configuration once, and the env with ``env_kwargs`` once, so that a bad scenario, env
+    option or spec fails before any run.
 
-    :raises ConfigError: naming the bad scenario, method or value.
+    :raises ConfigError: naming the bad scenario, env option, method or value.
     """
     try:
         check_env_name(scenario)
     except ValueError as error:
         raise ConfigError(str(error)) from None
+    if env_kwargs:
+        if not isinstance(env_kwargs, Mapping):
+            raise ConfigError(f"env_kwargs={env_kwargs!r}: expected a mapping of env options")
+        try:
+            make_vec_env(scenario, n_envs=1, seed=0, monitor=False, **env_kwargs).close()
+        except (ValueError, TypeError) as error:
+            raise ConfigError(f"env_kwargs {dict(env_kwargs)} on {scenario}: {error}") from None
     if not methods:
         raise ConfigError("methods: expected at least one method")
     if len(set(methods)) != len(methods):
@@ -70,6 +80,7 @@ def run_comparison(
     verbose: int = 1,
     backend: str = "local",
     address: str | None = None,
+    env_kwargs: Mapping[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
     """Train (or read from the cache) every (method, seed) run and write the scenario report.
 
@@ -90,6 +101,8 @@ def run_comparison(
         needs ``pip install 'sb3_mapd[ray]'``). Both store the same records and write the same report.
     :param address: with ``backend="ray"``: the cluster to join (``"auto"`` for a running one); ``None`` starts a local
         Ray with ``jobs`` CPUs.
+    :param env_kwargs: env options of every run (e.g. ``{"landmark_distance_obs": "own"}``), on top of each zoo config's
+        ``env_kwargs``. A cache folder holds runs of one set of options: ``out`` with runs of other options is refused.
     :return: the run records, in method then seed order.
     """
     seeds = checked_int("seeds", seeds)
@@ -100,9 +113,11 @@ def run_comparison(
         timesteps = checked_int("timesteps", timesteps)
     methods = list(methods)
     checked_choice("backend", backend, BACKENDS)
-    check_comparison(scenario, methods, timesteps)
+    check_comparison(scenario, methods, timesteps, env_kwargs)
+    env_kwargs = dict(env_kwargs or {})
     out = Path(out) if out is not None else Path("runs") / "compare" / env_folder_name(scenario)
     cache = RunCache(out / "runs")
+    cache.check_env_kwargs(env_kwargs)
     records: list[dict[str, Any]] = []
     todo: list[tuple[str, int]] = []
     for seed in range(first_seed, first_seed + seeds):
@@ -114,7 +129,7 @@ def run_comparison(
                 todo.append((method, seed))
     if verbose and records:
         print(f"{len(records)} runs read from {cache.folder}, {len(todo)} to run", flush=True)
-    arguments = [(method, scenario, seed, timesteps, eval_episodes, str(runs_dir)) for method, seed in todo]
+    arguments = [(method, scenario, seed, timesteps, eval_episodes, str(runs_dir), (), env_kwargs) for method, seed in todo]
     finished = _run_on_ray(arguments, jobs, address) if backend == "ray" else _run_locally(arguments, jobs)
     for record in finished:
         cache.put(record)
@@ -170,17 +185,18 @@ def _run_on_ray(arguments: list[tuple], jobs: int, address: str | None) -> Itera
     try:
         task = ray.remote(num_cpus=1, max_retries=RAY_RETRIES)(run_one)
         runs.update({task.remote(*args): args for args in arguments})
-        resubmits: dict[tuple, int] = {}
+        resubmits: dict[tuple[str, int], int] = {}  # (method, seed) -> submissions after the first
         while runs:
             (done,), _ = ray.wait(list(runs), num_returns=1)
             args = runs.pop(done)
             try:
                 record = ray.get(done)
             except stopped as error:
-                resubmits[args] = resubmits.get(args, 0) + 1
-                if resubmits[args] > RAY_RESUBMITS:
+                key = (args[0], args[2])
+                resubmits[key] = resubmits.get(key, 0) + 1
+                if resubmits[key] > RAY_RESUBMITS:
                     raise RuntimeError(
-                        f"run {args[0]} s{args[2]} on {args[1]} was stopped {resubmits[args]} times, last by "
+                        f"run {args[0]} s{args[2]} on {args[1]} was stopped {resubmits[key]} times, last by "
                         f"{type(error).__name__}; finished runs are cached: the same command again resumes"
                     ) from error
                 runs[task.remote(*args)] = args

@@ -15,7 +15,7 @@ import math
 import os
 import subprocess
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +24,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_mapd.experiments.specs import build_config, method_slug, parse_method
 from sb3_mapd.mapd.callback import type_pair_statistics
+from sb3_mapd.zoo import ConfigError
 
 #: Decimals kept of the distance matrices in a run record.
 MATRIX_DECIMALS = 4
@@ -86,6 +87,7 @@ def run_one(
     eval_episodes: int,
     runs_dir: str,
     callbacks: Sequence[BaseCallback] = (),
+    env_kwargs: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Train, evaluate and record one run, in the calling process (with one torch thread).
 
@@ -97,6 +99,8 @@ def run_one(
     :param runs_dir: folder for the model and the raw per-run files (not part of the record).
     :param callbacks: further callbacks of ``learn``, after the config's (e.g. intermediate evaluations of a tuning
         trial); they do not enter the record.
+    :param env_kwargs: env options on top of the zoo config's ``env_kwargs`` (e.g. ``{"landmark_distance_obs": "own"}``),
+        used for training and evaluation and stored in the record.
     :return: the run's record.
     """
     import torch as th
@@ -110,6 +114,7 @@ def run_one(
     th.set_num_threads(1)
     algo, overrides = parse_method(spec)
     config = build_config(algo, overrides, scenario, timesteps)
+    config.env_kwargs = {**config.env_kwargs, **(env_kwargs or {})}
     run_dir = Path(runs_dir) / env_folder_name(scenario) / method_slug(spec) / f"s{seed}"
     run_dir.mkdir(parents=True, exist_ok=True)
     env = make_vec_env(scenario, n_envs=config.n_envs, seed=seed, **config.env_kwargs)
@@ -131,6 +136,7 @@ def run_one(
         "scenario": scenario,
         "seed": seed,
         "budget": timesteps,
+        "env_kwargs": dict(env_kwargs or {}),
         "eval_episodes_requested": eval_episodes,
         "commit": code_commit(),
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
@@ -191,7 +197,9 @@ def mixed_copies(assignment: np.ndarray, types: np.ndarray) -> int:
 class RunCache:
     """Finished run records of one scenario, one JSON file per (method, seed) in a folder.
 
-    A record is reused when its budget and evaluation episodes match the request. Files are written to a temporary
+    A record is reused when its budget and evaluation episodes match the request (:meth:`get`); records made with other
+    env options (``env_kwargs``, absent in records written before the option: no options) are refused by
+    :meth:`check_env_kwargs`, so that one folder never mixes two envs. Files are written to a temporary
     name and renamed, so a killed process never leaves a half-written record.
 
     :param folder: the folder of the records.
@@ -216,6 +224,19 @@ class RunCache:
             return None
         record["curve"] = [tuple(row) for row in record["curve"]]
         return record
+
+    def check_env_kwargs(self, env_kwargs: Mapping[str, Any] | None) -> None:
+        """Refuse a folder whose records were made with other env options than ``env_kwargs``.
+
+        :raises ConfigError: naming the first such record, its options and the requested ones.
+        """
+        wanted = dict(env_kwargs or {})
+        for path in sorted(self.folder.glob("*.json")):
+            stored = json.loads(path.read_text()).get("env_kwargs") or {}
+            if stored != wanted:
+                raise ConfigError(
+                    f"{path} was made with env_kwargs {stored}, not {wanted}: give this comparison another output folder"
+                )
 
     def put(self, record: dict[str, Any]) -> Path:
         """Store a record (atomically). :return: its file."""
