@@ -12,6 +12,10 @@ copies (stochastic actions) and, on that data alone:
   each agent's own landmark; plus (2) again with the CVAE condition extended by the agent's current distance to
   its own landmark (a diagnostic: the paper's reference observation carries that entry, this env's does not).
 
+``--landmark-distance-obs own`` (or a landmark index) trains and measures on the authors' observation, which appends
+the distance to the agent's own landmark (or to that landmark); ``--kinds`` picks the distances to measure and
+``--cvae-epochs 10`` the reference CVAE budget (10 passes over the data) instead of the library's fixed step budget.
+
 Seeds run in parallel worker processes (one torch thread each). A separate cost measurement (run it alone,
 ``--skip-study``) times one measurement of :class:`~sb3_mapd.mapd.callback.MAPDCallback` with its defaults for
 N = 30 (``30a_3c``) on 100 steps × 8 copies of data against the training time of the default interval.
@@ -21,6 +25,8 @@ Usage::
     python benchmarks/mapd_case_study.py --timesteps 1500000 --seeds 0 1 2 3 --workers 2 --skip-cost \\
         --out benchmarks/results/mapd_case_study
     python benchmarks/mapd_case_study.py --skip-study --out benchmarks/results/mapd_case_study
+    python benchmarks/mapd_case_study.py --landmark-distance-obs own --kinds mapd own_landmark --cvae-epochs 10 \
+        --skip-cost --out benchmarks/results/mapd_case_study_authors_obs/own
 """
 
 from __future__ import annotations
@@ -43,7 +49,7 @@ from sb3_mapd import MultiAgentPPO, make_vec_env
 from sb3_mapd.envs.scenarios import observation_permutations, parse_scenario
 from sb3_mapd.envs.vec import find_multi_agent_vec_env
 from sb3_mapd.evaluation import evaluate_multi_agent
-from sb3_mapd.mapd import MAPDConfig, cluster_agents, measure_customized_distance, plot_distance_heatmap
+from sb3_mapd.mapd import CVAEConfig, MAPDConfig, cluster_agents, measure_customized_distance, plot_distance_heatmap
 from sb3_mapd.mapd.callback import DEFAULT_EVERY, DEFAULT_N_SAMPLES, DEFAULT_WINDOW, MAPDCallback
 from sb3_mapd.mapd.policy_features import own_agent_features
 from sb3_mapd.mapd.standalone import Rollout, collect_observations, measure_trained
@@ -105,14 +111,14 @@ def _customized(rollout: Rollout, kind: str) -> Rollout:
 def own_landmark_distance(obs: np.ndarray, slot_types: np.ndarray, scenario: str) -> np.ndarray:
     """Distance of every slot to its own landmark, read from its observation (undoing the per-color shuffle).
 
-    :param obs: observations ``[T, S, D]``
+    :param obs: observations ``[T, S, D]`` (the landmark offsets at ``4 + 2l``; an appended distance entry, if any, last)
     :param slot_types: color of each slot ``[S]``
     :param scenario: the scenario name
     :return: distances ``[T, S, 1]``
     """
     parsed = parse_scenario(scenario)
-    n_colors = len(parsed.types)
-    obs_dim = 4 + 2 * n_colors
+    n_colors = parsed.n_colors
+    obs_dim = obs.shape[2]
     if parsed.shuffle:
         position_of = np.argsort(observation_permutations(n_colors, obs_dim), axis=1)  # [C, D]: raw entry -> position
     else:
@@ -156,11 +162,17 @@ def measure_all(model: MultiAgentPPO, scenario: str, seed: int, job: dict[str, A
     :return: statistics per kind, and the number of pooled observations
     """
     rollout = collect_observations(
-        model, scenario, steps=job["steps"], seed=seed + 20_000, n_envs=N_ENVS, customized="landmark_distances"
+        model,
+        scenario,
+        steps=job["steps"],
+        seed=seed + 20_000,
+        n_envs=N_ENVS,
+        customized="landmark_distances",
+        **job["env_kwargs"],
     )
-    config = MAPDConfig()
+    config = mapd_config(job["cvae_epochs"])
     measured: dict[str, Any] = {}
-    for kind in KINDS:
+    for kind in job["kinds"]:
         start = time.perf_counter()
         if kind == "own_landmark_refobs":
             matrix = measure_with_own_distance_condition(model, rollout, scenario, config, job["n_samples"], seed)
@@ -175,6 +187,11 @@ def measure_all(model: MultiAgentPPO, scenario: str, seed: int, job: dict[str, A
     return measured, int(rollout.pooled_obs.shape[0])
 
 
+def mapd_config(cvae_epochs: int | None) -> MAPDConfig:
+    """The MAPD settings: the library's defaults, or the CVAE trained for ``cvae_epochs`` passes over the data."""
+    return MAPDConfig() if cvae_epochs is None else MAPDConfig(cvae=CVAEConfig(epochs=cvae_epochs))
+
+
 def run_one(job: dict[str, Any]) -> dict[str, Any]:
     """Train one seed on one scenario and measure the three distances on a short rollout.
 
@@ -183,7 +200,7 @@ def run_one(job: dict[str, Any]) -> dict[str, Any]:
     """
     th.set_num_threads(1)
     scenario, seed = job["scenario"], job["seed"]
-    env = make_vec_env(scenario, n_envs=N_ENVS, seed=seed)
+    env = make_vec_env(scenario, n_envs=N_ENVS, seed=seed, **job["env_kwargs"])
     model = MultiAgentPPO(env=env, sharing="nps", init="same", seed=seed, **PPO_KWARGS)
     out: dict[str, Any] = {"scenario": scenario, "seed": seed}
     train_seconds = 0.0
@@ -191,7 +208,7 @@ def run_one(job: dict[str, Any]) -> dict[str, Any]:
         start = time.perf_counter()
         model.learn(budget - model.num_timesteps, reset_num_timesteps=False)
         train_seconds += time.perf_counter() - start  # training only, measurements excluded
-        eval_env = make_vec_env(scenario, n_envs=N_ENVS, seed=seed + 10_000)
+        eval_env = make_vec_env(scenario, n_envs=N_ENVS, seed=seed + 10_000, **job["env_kwargs"])
         evaluation = evaluate_multi_agent(model, eval_env, n_episodes=16)
         measured, pooled = measure_all(model, scenario, seed, job, tag)
         out[tag] = {
@@ -265,7 +282,7 @@ def _aggregate(runs: list[dict[str, Any]]) -> dict[str, Any]:
                 "eval_mean_return": float(np.mean([p["eval_mean_return"] for p in phase])),
                 "train_seconds_mean": float(np.mean([p["train_seconds"] for p in phase])),
             }
-            for kind in KINDS:
+            for kind in [k for k in KINDS if k in phase[0]]:
                 keys = ("same_mean", "cross_mean", "ratio", "ari", "same_max", "cross_min", "seconds")
                 stats = {key: [p[kind][key] for p in phase] for key in keys}
                 entry[kind] = {
@@ -285,7 +302,7 @@ def _mean_heatmaps(runs: list[dict[str, Any]], out: Path) -> None:
     for scenario in sorted({r["scenario"] for r in runs}):
         rows = [r for r in runs if r["scenario"] == scenario]
         for tag in TAGS:
-            for kind in KINDS:
+            for kind in [k for k in KINDS if k in rows[0][tag]]:
                 mean = np.mean([np.asarray(r[tag][kind]["matrix"]) for r in rows], axis=0)  # [N, N]
                 title = f"{KIND_TITLES[kind]}\n{scenario}, {rows[0][tag]['timesteps']} agent-steps, mean of {len(rows)} seeds"
                 plot_distance_heatmap(mean, types=np.asarray(rows[0]["types"]), title=title).savefig(
@@ -311,7 +328,7 @@ def markdown_tables(out: Path) -> str:
         for scenario, phases in summary.items():
             for tag in TAGS:
                 phase = phases[tag]
-                for kind in KINDS:
+                for kind in [k for k in KINDS if k in phase]:
                     k = phase[kind]
                     aris = ", ".join(f"{a:.2f}" for a in k["ari_per_seed"])
                     lines.append(
@@ -364,7 +381,15 @@ def main() -> None:
     parser.add_argument("--cost-train-timesteps", type=int, default=480_000)
     parser.add_argument("--cost-every", type=int, default=DEFAULT_EVERY)
     parser.add_argument("--markdown", action="store_true", help="print tables of the saved results and exit")
+    parser.add_argument("--kinds", nargs="+", default=list(KINDS), choices=KINDS, help="distances to measure")
+    parser.add_argument(
+        "--landmark-distance-obs",
+        default=None,
+        help="the env's landmark_distance_obs for training and measuring: own, a landmark index, or none (default)",
+    )
+    parser.add_argument("--cvae-epochs", type=int, default=None, help="CVAE passes over the data (default: the step budget)")
     args = parser.parse_args()
+    env_kwargs = landmark_distance_kwargs(args.landmark_distance_obs)
     out = Path(args.out)
     if args.markdown:
         print(markdown_tables(out))
@@ -373,7 +398,13 @@ def main() -> None:
     report: dict[str, Any] = {
         "machine": {"cpus": os.cpu_count(), "processor": platform.processor(), "python": platform.python_version()},
         "load_before": os.getloadavg(),
-        "settings": {**vars(args), "ppo": PPO_KWARGS, "n_envs": N_ENVS, "mapd": MAPDConfig().cvae.to_dict()},
+        "settings": {
+            **vars(args),
+            "env_kwargs": env_kwargs,
+            "ppo": PPO_KWARGS,
+            "n_envs": N_ENVS,
+            "mapd": mapd_config(args.cvae_epochs).cvae.to_dict(),
+        },
     }
     if not args.skip_study:
         jobs = [
@@ -385,6 +416,9 @@ def main() -> None:
                 "steps": args.steps,
                 "n_samples": args.n_samples,
                 "out": str(out),
+                "env_kwargs": env_kwargs,
+                "kinds": list(args.kinds),
+                "cvae_epochs": args.cvae_epochs,
             }
             for s in args.scenarios
             for seed in args.seeds
@@ -400,7 +434,7 @@ def main() -> None:
                         f"{run['scenario']} seed {run['seed']} {tag}: return {phase['eval_mean_return']:.2f}; "
                         + "; ".join(
                             f"{k} {phase[k]['same_mean']:.3f}/{phase[k]['cross_mean']:.3f} ARI {phase[k]['ari']:.2f}"
-                            for k in KINDS
+                            for k in args.kinds
                         ),
                         flush=True,
                     )
@@ -419,6 +453,13 @@ def main() -> None:
     (out / name).write_text(json.dumps(report, indent=1))
     if "summary" in report:
         print(json.dumps(report["summary"], indent=1))
+
+
+def landmark_distance_kwargs(value: str | None) -> dict[str, Any]:
+    """``--landmark-distance-obs`` as env kwargs: ``{}`` for none, ``"own"``, or a landmark index."""
+    if value is None or value.lower() == "none":
+        return {}
+    return {"landmark_distance_obs": int(value) if value.lstrip("-").isdigit() else value}
 
 
 if __name__ == "__main__":
