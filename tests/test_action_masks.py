@@ -27,6 +27,8 @@ from sb3_mapd.mapd.callback import MAPDCallback
 from sb3_mapd.mapd.policy_features import own_agent_features
 from sb3_mapd.mapd.standalone import collect_observations, measure_trained
 from sb3_mapd.policies.policy import MultiAgentPolicy
+from sb3_mapd.seps import SePSCallback, SePSConfig
+from sb3_mapd.seps.callback import random_available_actions
 
 N_AGENTS, N_ACTIONS, OBS_DIM = 6, 5, 8
 SMALL = {"n_steps": 16, "batch_size": 96, "n_epochs": 2}
@@ -125,6 +127,26 @@ def test_no_unavailable_action_is_ever_sampled():
     actions, _ = model.predict(venv.reset(), action_masks=venv.get_action_masks())
     stored = model.rollout_buffer.action_masks  # [T * S, A] flattened by the last update
     assert stored.shape == (16 * 12, N_ACTIONS) and not stored.all()
+
+
+def test_seps_pretraining_acts_only_among_the_available_actions():
+    """SePS's random-action phase draws from each slot's available actions (an env such as SMAX refuses the others)."""
+    venv = masked_env()
+    seps = SePSCallback(pretrain_steps=40, config=SePSConfig(n_clusters=2, epochs=1))
+    model = MultiAgentPPO(env=venv, seed=0, sharing="fps", **SMALL)
+    model.learn(ROLLOUT, callback=seps)
+    checked, violations, masked_out = audit(venv)
+    assert checked >= 40 * 12 + ROLLOUT and masked_out > checked // 2  # pretraining steps checked against real masks
+    assert violations == 0 and seps.clusters is not None
+
+
+def test_random_available_actions_are_uniform_over_the_available_ones():
+    space = spaces.Discrete(4, seed=0)
+    masks = np.array([[True, False, True, False], [False, False, False, True]] * 2000)  # [S, A]
+    actions = random_available_actions(space, masks)  # [S]
+    assert masks[np.arange(len(actions)), actions].all()
+    share = np.mean(actions[0::2] == 0)  # slots of the first kind pick 0 or 2, half the time each
+    assert 0.45 < share < 0.55 and set(actions[1::2].tolist()) == {3}
 
 
 def test_a_model_that_ignores_masks_samples_unavailable_actions():

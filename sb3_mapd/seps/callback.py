@@ -1,7 +1,8 @@
 """``SePSCallback``: the SePS baseline as a sharing method beside MADPS (Christianos et al. 2021).
 
 At the start of training (before the first rollout) the callback runs the SePS pretraining phase on the model's
-env: ``pretrain_steps`` env steps of uniformly random actions in every slot (not counted in ``num_timesteps``),
+env: ``pretrain_steps`` env steps of uniformly random actions in every slot (not counted in ``num_timesteps``; on
+an env that reports action masks, uniform over each slot's available actions),
 the SePS VAE on those transitions and k-means on the agents' latent means
 (:func:`sb3_mapd.seps.seps_clusters`). It then sets every layer group of ``model.policy.sharing`` to the clusters
 (agents of one cluster share all parameters, clusters share none) and resets the env, so training starts from fresh
@@ -21,6 +22,7 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 
+from sb3_mapd.masking import reported_action_masks, vec_env_action_masks
 from sb3_mapd.ppo import MultiAgentPPO
 from sb3_mapd.seps.grouping import SePSConfig, seps_clusters
 from sb3_mapd.validation import checked_int
@@ -88,10 +90,16 @@ class SePSCallback(BaseCallback):
         """
         env, action_space = self.training_env, self.model.action_space
         obs = self.model._last_obs  # [S, D], just reset by learn()
+        masks = reported_action_masks(env) if isinstance(action_space, spaces.Discrete) else None  # [S, A] or None
         records: dict[str, list[np.ndarray]] = {"obs": [], "actions": [], "next_obs": [], "rewards": []}
         for _ in range(self.pretrain_steps):
-            actions = random_actions(action_space, env.num_envs)  # [S] or [S, A]
+            if masks is None:
+                actions = random_actions(action_space, env.num_envs)  # [S] or [S, A]
+            else:
+                actions = random_available_actions(action_space, masks)  # [S]
             new_obs, rewards, dones, infos = env.step(actions)
+            if masks is not None:
+                masks = vec_env_action_masks(env)  # [S, A], of the new observations
             next_obs = new_obs.copy()
             for slot in np.flatnonzero(dones):
                 next_obs[slot] = infos[slot]["terminal_observation"]
@@ -111,6 +119,17 @@ class SePSCallback(BaseCallback):
             "config": asdict(self.config),
             "clusters": None if self.clusters is None else self.clusters.tolist(),
         }
+
+
+def random_available_actions(action_space: spaces.Discrete, masks: np.ndarray) -> np.ndarray:
+    """Uniform random actions among each slot's available ones, from the action space's own generator.
+
+    :param action_space: the discrete action space
+    :param masks: ``bool [S, A]``, True = available (every slot has at least one)
+    :return: ``[S]``
+    """
+    keys = action_space.np_random.random(masks.shape)  # [S, A]
+    return action_space.start + np.where(masks, keys, -1.0).argmax(axis=1)  # [S]: the largest key of the available
 
 
 def random_actions(action_space: spaces.Space, n_slots: int) -> np.ndarray:
