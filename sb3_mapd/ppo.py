@@ -8,6 +8,10 @@ Action masks follow sb3-contrib's ``MaskablePPO``: when the env reports masks (d
 reset in ``learn``; see :mod:`sb3_mapd.masking`), every rollout step reads them, samples under them, stores them in
 the rollout buffer next to the agent identities, and ``train`` evaluates the stored actions under the stored masks.
 Without masks nothing of this runs.
+
+Agents whose observation spaces differ train in the padded common space ``O_P`` (``make_vec_env(..., pad=True)``): the
+model reads every agent's true observation shape from the vec env (:func:`resolve_observation_shapes`), hands it to
+the policy and saves it, so ``predict`` and MAPD accept true-size observations after a reload too.
 """
 
 from __future__ import annotations
@@ -70,6 +74,29 @@ def resolve_slot_agents(
     return int(n_agents), ids.astype(np.int64)
 
 
+def resolve_observation_shapes(env: VecEnv | None, shapes: Any = None) -> list[tuple[int, ...]] | None:
+    """Every agent's true observation shape when the vec env pads observations into a common space.
+
+    :param env: the (possibly wrapped) training vec env, or ``None``
+    :param shapes: shapes given explicitly (or saved with a model), one per agent, or ``None``
+    :return: the vec env's record (:attr:`~sb3_mapd.envs.vec.MultiAgentSlots.observation_shapes`), else ``shapes``
+    :raises ValueError: if ``shapes`` are given and differ from the record of an sb3_mapd vec env (or it records
+        none: its agents all observe one space)
+    """
+    given = None if shapes is None else [tuple(int(size) for size in shape) for shape in shapes]
+    found = find_multi_agent_vec_env(env) if env is not None else None
+    recorded = None if found is None or found.observation_shapes is None else [tuple(s) for s in found.observation_shapes]
+    if found is None:
+        return given
+    if given is not None and given != recorded:
+        got = "no padding (every agent observes the same space)" if recorded is None else f"true shapes {recorded}"
+        raise ValueError(
+            f"observation_shapes={[list(s) for s in given]} (the model's agents' true observation shapes), but the vec env "
+            f"records {got}: build the env as the model was trained, e.g. make_vec_env(..., pad=True)"
+        )
+    return recorded
+
+
 def check_hyperparameters(kwargs: dict[str, Any]) -> None:
     """Check PPO's hyper-parameters with ``ValueError``s (SB3's own checks are ``assert``s, gone under ``python -O``).
 
@@ -113,6 +140,8 @@ class MultiAgentPPO(PPO):
         spelling) or ``"different"``.
     :param n_agents: number of agents, only for a vec env that does not carry it.
     :param agent_ids: agent index of each slot, only with ``n_agents`` and a non-SuperSuit slot order.
+    :param observation_shapes: every agent's true observation shape, only for a vec env that pads observations into a
+        common space but does not record it (one from :func:`sb3_mapd.make_vec_env` with ``pad=True`` does).
     :param use_masking: action masks in rollouts and updates: ``None`` (default) when the env reports them (asked
         once per env, after its first reset in ``learn``), ``True`` requires them, ``False`` ignores them. Masks need
         a ``Discrete`` action space.
@@ -135,6 +164,7 @@ class MultiAgentPPO(PPO):
         n_agents: int | None = None,
         agent_ids: Any = None,
         use_masking: bool | None = None,
+        observation_shapes: Any = None,
         **kwargs: Any,
     ):
         if use_masking is not None and not isinstance(use_masking, bool | np.bool_):
@@ -149,6 +179,7 @@ class MultiAgentPPO(PPO):
                 "sb3_mapd.seps.SePSCallback(pretrain_steps=..., config=...) to learn()"
             )
         self.n_agents, self.slot_agent_ids = resolve_slot_agents(env, n_agents, agent_ids)
+        self.observation_shapes = resolve_observation_shapes(env, observation_shapes)
         if self.n_agents is not None:
             initial_assignments(sharing, self.n_agents)  # fail now on a bad spec, not after the first rollout
         self.initial_sharing = sharing
@@ -161,6 +192,8 @@ class MultiAgentPPO(PPO):
     def _setup_model(self) -> None:
         if self.env is not None:
             self.n_agents, self.slot_agent_ids = resolve_slot_agents(self.env, self.n_agents)
+        # the env's record, else the one given or saved with the model (JSON lists after a load)
+        self.observation_shapes = resolve_observation_shapes(self.env, getattr(self, "observation_shapes", None))
         if self.n_agents is None or self.slot_agent_ids is None:
             raise ValueError("MultiAgentPPO needs an env with agent information before it can set up the model")
         if self.use_masking and not isinstance(self.action_space, spaces.Discrete):
@@ -178,12 +211,15 @@ class MultiAgentPPO(PPO):
             "sharing": self.initial_sharing,
             "init": self.init,
         }
+        if self.observation_shapes is not None:
+            self.policy_kwargs["observation_shapes"] = [list(shape) for shape in self.observation_shapes]
         super()._setup_model()
 
     def set_env(self, env: VecEnv, force_reset: bool = True) -> None:
         n_agents, slot_agent_ids = resolve_slot_agents(env, self.n_agents)
         if n_agents != self.n_agents:
             raise ValueError(f"the new env holds {n_agents} agents, the model was built for {self.n_agents}")
+        resolve_observation_shapes(env, self.observation_shapes)
         super().set_env(env, force_reset=force_reset)
         self.slot_agent_ids = slot_agent_ids
         self._action_masking = None  # the new env is asked at the next learn
@@ -404,9 +440,9 @@ class MultiAgentPPO(PPO):
 
                 self.policy.optimizer.zero_grad()
                 loss.backward()
-                grad_norm = th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+                grad_norm = self.policy.clip_gradients(self.max_grad_norm)  # over the used copies (bit-identical)
                 self._check_finite(epoch, policy_loss, value_loss, entropy_loss, grad_norm)
-                self.policy.optimizer.step()
+                self.policy.step_optimizer()
             self._n_updates += 1
             if not continue_training:
                 break

@@ -34,14 +34,14 @@ from sb3_mapd.envs.colored_spread_v0 import (
     group_color,
     starting_state_from_options,
 )
-from sb3_mapd.envs.scenarios import Scenario, observation_permutations, resolve_scenario
+from sb3_mapd.envs.scenarios import Scenario, hetero_observation_columns, observation_permutations, resolve_scenario
 
 
 class ColoredSpreadScenario(BaseScenario):
     """Colored spread as an mpe2 scenario; see :class:`~sb3_mapd.envs.colored_spread_v0.ColoredSpreadEnv`
     for the rules.
 
-    :param scenario: group sizes and observation shuffling
+    :param scenario: group sizes, observation shuffling and heterogeneous layouts
     :param collisions: penalise overlaps with agents of other colors
     :param collision_penalty: penalty per overlapping agent of another color
     :param gather_bonus: give the gathering bonus
@@ -75,6 +75,9 @@ class ColoredSpreadScenario(BaseScenario):
         self.agent_size = agent_size
         self.agent_types: list[int] = [g for g, size in enumerate(scenario.groups) for _ in range(size)]
         self.landmark_distance_obs = checked_landmark_distance_obs(landmark_distance_obs, scenario.n_colors)
+        if scenario.hetero and self.landmark_distance_obs is not None:
+            raise ValueError(f"landmark_distance_obs={landmark_distance_obs!r} with a _hetero scenario: expected None")
+        self.hetero_columns = hetero_observation_columns(scenario.n_colors) if scenario.hetero else None
         obs_dim = 4 + 2 * scenario.n_colors + (0 if self.landmark_distance_obs is None else 1)
         self.permutations = observation_permutations(scenario.n_colors, obs_dim) if scenario.shuffle else None
 
@@ -145,10 +148,20 @@ class ColoredSpreadScenario(BaseScenario):
         """:param agent: the observing agent
         :param world: the world
         :return: own velocity, own position, every landmark relative to the agent, the distance to the chosen
-            landmark if ``landmark_distance_obs`` is set; the whole vector permuted per group if shuffled
+            landmark if ``landmark_distance_obs`` is set; the whole vector permuted per group if shuffled. In a
+            ``_hetero`` scenario the color's layout instead: the offsets only (layout 0), velocity, position and
+            offsets (layout 1), or those and the distance to every landmark (layout 2)
         """
         group = self.agent_types[world.agents.index(agent)]
         landmark_offsets = [landmark.state.p_pos - agent.state.p_pos for landmark in world.landmarks]
+        if self.hetero_columns is not None:
+            layout = group % 3
+            if layout == 0:
+                return np.concatenate(landmark_offsets)
+            entries = [agent.state.p_vel, agent.state.p_pos, *landmark_offsets]
+            if layout == 2:
+                entries.append(np.array([_distance(agent.state.p_pos, landmark.state.p_pos) for landmark in world.landmarks]))
+            return np.concatenate(entries)
         entries = [agent.state.p_vel, agent.state.p_pos, *landmark_offsets]
         if self.landmark_distance_obs is not None:
             key = group if self.landmark_distance_obs == OWN_LANDMARK else self.landmark_distance_obs
@@ -170,7 +183,7 @@ class raw_env(SimpleEnv, EzPickle):
     """The colored spread scenario in mpe2's ``SimpleEnv`` (AEC). Same arguments as
     :class:`~sb3_mapd.envs.colored_spread_v0.ColoredSpreadEnv`.
 
-    :param scenario: a scenario name ``{N}a_{C}c[_super][_shuffle]``
+    :param scenario: a scenario name ``{N}a_{C}c[_super][_shuffle|_hetero]``
     :param groups: explicit group sizes; overrides the group sizes of ``scenario``
     :param max_cycles: number of steps after which all agents are truncated
     :param continuous_actions: ``Box(0, 1, (5,))`` actions instead of ``Discrete(5)``

@@ -97,7 +97,7 @@ def test_super_groups_follow_the_weights(n_colors: int, extra: int) -> None:
 def test_bad_names_raise_naming_value_and_pattern(name: str, bad_value: str) -> None:
     with pytest.raises(ValueError, match=bad_value) as error:
         parse_scenario(name)
-    assert r"{N}a_{C}c[_super][_shuffle]" in str(error.value)
+    assert r"{N}a_{C}c[_super][_shuffle|_hetero]" in str(error.value)
 
 
 def test_non_string_name_raises() -> None:

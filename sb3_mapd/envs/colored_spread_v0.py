@@ -8,6 +8,11 @@ Multi-Agent Reinforcement Learning*. It follows the conventions of the MPE modul
 * :func:`env` the AEC env behind PettingZoo's standard wrappers (out-of-bounds assertion for discrete
   actions, clipping for continuous actions, order enforcing).
 
+Scenarios named ``…_hetero`` (e.g. ``15a_3c_hetero``) give the colors observations of different layouts and sizes,
+color ``g`` layout ``g % 3``: the landmark offsets only (``2L`` entries), the plain observation (``4 + 2L``), or the
+plain observation and the distance to every landmark (``4 + 3L``); ``observation_space(agent)`` is each agent's own
+``Box``. Vectorise them with ``make_vec_env(..., pad=True)`` (the padded common space ``O_P``).
+
 The physics are those of mpe2's ``World.step`` for movable agents that do not collide physically and fixed
 landmarks, vectorised over all agents. The same scenario on mpe2's own engine lives in
 ``tests/mpe2_scenario.py`` and serves as the reference in the tests.
@@ -27,7 +32,7 @@ from pettingzoo import AECEnv, ParallelEnv
 from pettingzoo.utils import wrappers
 from pettingzoo.utils.conversions import parallel_to_aec
 
-from sb3_mapd.envs.scenarios import observation_permutations, resolve_scenario
+from sb3_mapd.envs.scenarios import hetero_observation_columns, observation_permutations, resolve_scenario
 from sb3_mapd.validation import checked_int
 
 AgentID = str
@@ -73,6 +78,16 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
     agent of group ``g`` (the appended distance included) are permuted by the fixed permutation
     ``observation_permutations(L, D)[g]`` (every group, group 0 included; independent of the seed).
 
+    **Heterogeneous observations** (``…_hetero`` scenarios). Color ``g`` observes layout ``g % 3`` of the entries
+    ``[own velocity (2), own position (2), landmark offsets (2L), landmark distances ‖L_k − p_i‖ (L)]``
+    (:func:`~sb3_mapd.envs.scenarios.hetero_observation_columns`): layout 0 the landmark offsets only (``D = 2L``),
+    layout 1 velocity, position and offsets (``D = 4 + 2L``, the plain observation), layout 2 all of them
+    (``D = 4 + 3L``). ``15a_3c_hetero``: agents 0–4 observe 6 entries, 5–9 ten, 10–14 thirteen.
+    ``observation_space(agent)`` is each agent's own ``Box``, :attr:`obs_dims` the size of every agent and
+    :attr:`obs_dim` the largest one (the size of the padded space ``O_P`` of ``make_vec_env(..., pad=True)``).
+    ``landmark_distance_obs`` is refused with these scenarios (layout 2 already observes every distance) and so is
+    ``shuffle_obs=True`` (the layouts already differ per color).
+
     **Reward** of agent ``i`` of group ``g`` after the step, with ``d_ij = ‖p_i − p_j‖``:
 
     .. math::
@@ -103,7 +118,7 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
 
     Rendering supports ``"rgb_array"`` only (a numpy rasterisation, no display needed).
 
-    :param scenario: a scenario name ``{N}a_{C}c[_super][_shuffle]`` (see :mod:`sb3_mapd.envs.scenarios`)
+    :param scenario: a scenario name ``{N}a_{C}c[_super][_shuffle|_hetero]`` (see :mod:`sb3_mapd.envs.scenarios`)
     :param groups: agents per color (e.g. ``[5, 5, 5]``); overrides the color sizes of ``scenario``
     :param max_cycles: number of steps after which all agents are truncated
     :param continuous_actions: ``Box(0, 1, (5,))`` actions instead of ``Discrete(5)``
@@ -118,7 +133,7 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
     :param render_mode: ``None`` or ``"rgb_array"``
     :param landmark_distance_obs: append the distance to one landmark to the observation: ``None`` (default, no
         entry), ``"own"`` (the agent's own landmark) or a landmark index ``k`` in ``[0, L)`` (the same landmark
-        for every agent)
+        for every agent); only ``None`` with a ``_hetero`` scenario
     """
 
     metadata = {"name": "colored_spread_v0", "render_modes": ["rgb_array"], "is_parallelizable": True, "render_fps": 10}
@@ -174,6 +189,11 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
         self._same_group_pairs = same_group & ~np.eye(n_agents, dtype=bool)  # [N, N]
 
         self.landmark_distance_obs = checked_landmark_distance_obs(landmark_distance_obs, self.n_colors)
+        if self.scenario.hetero and self.landmark_distance_obs is not None:
+            raise ValueError(
+                f"landmark_distance_obs={landmark_distance_obs!r} with the _hetero scenario {self.scenario.name!r}: expected "
+                "None (its colors have fixed observation layouts; layout 2 already observes the distance to every landmark)"
+            )
         self._distance_obs_index: np.ndarray | None = None  # [N] flat index into [N, L] of the appended distance
         if self.landmark_distance_obs == OWN_LANDMARK:
             self._distance_obs_index = self._own_landmark_index
@@ -185,11 +205,17 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
             permutations = observation_permutations(self.n_colors, self.obs_dim)  # [C, D]
             rows = permutations[self.agent_types] + self.obs_dim * self._agent_index[:, None]  # [N, D]
             self._shuffle_index = rows.reshape(-1)  # [N * D] flat gather index
+        self.obs_dims = np.full(n_agents, self.obs_dim, dtype=np.int64)  # [N] observation size of every agent
+        self._hetero_index: np.ndarray | None = None  # [ΣD_i] flat gather index into the full observations [N, F]
+        self._hetero_splits: np.ndarray | None = None  # [N - 1] where each agent's observation ends in the gather
+        if self.scenario.hetero:
+            self._set_hetero_layouts()
         self._continuous_columns = (np.array([2, 4]), np.array([1, 3]))
         self._discrete_force = _as_complex(DISCRETE_MOVES * self.sensitivity)  # [5] complex
 
         self._observation_spaces: dict[AgentID, spaces.Box] = {
-            agent: spaces.Box(-np.inf, np.inf, shape=(self.obs_dim,), dtype=np.float32) for agent in self.possible_agents
+            agent: spaces.Box(-np.inf, np.inf, shape=(int(size),), dtype=np.float32)
+            for agent, size in zip(self.possible_agents, self.obs_dims)
         }
         self._action_spaces: dict[AgentID, spaces.Space] = {
             agent: spaces.Box(0.0, 1.0, shape=(N_ACTIONS,), dtype=np.float32)
@@ -207,6 +233,16 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
         self._landmark_pos = np.zeros(self.n_colors, dtype=np.complex128)  # [L]
         self._steps = 0
         self._has_reset = False
+
+    def _set_hetero_layouts(self) -> None:
+        """Observation sizes and the gather index of a ``_hetero`` scenario (see the class docstring)."""
+        columns = hetero_observation_columns(self.n_colors)  # one [D_g] per color
+        full_dim = 4 + 3 * self.n_colors
+        self.obs_dims = np.array([len(c) for c in columns], dtype=np.int64)[self.agent_types]  # [N]
+        self.obs_dim = int(self.obs_dims.max())
+        rows = [columns[g] + full_dim * i for i, g in enumerate(self._group_of)]  # built once, not per step
+        self._hetero_index = np.concatenate(rows)  # [ΣD_i]
+        self._hetero_splits = np.cumsum(self.obs_dims)[:-1]  # [N - 1]
 
     # ----------------------------------------------------------------------------------------------- spaces
 
@@ -375,13 +411,21 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
                 raise ValueError(f"invalid action {value!r} for {agent}: expected finite values in [0, 1], got NaN or inf")
         raise ValueError(f"invalid continuous actions {values!r}: expected one array of shape ({N_ACTIONS},) per agent")
 
-    def _observe(self, landmark_offset: np.ndarray, landmark_dist: np.ndarray) -> np.ndarray:
+    def _observe(self, landmark_offset: np.ndarray, landmark_dist: np.ndarray) -> np.ndarray | list[np.ndarray]:
         """:param landmark_offset: ``L_k − p_i`` as complex numbers ``[N, L]``
         :param landmark_dist: ``‖L_k − p_i‖`` ``[N, L]``
         :return: observations ``[N, D]`` float32, with the chosen landmark distance last if
-            ``landmark_distance_obs`` is set, then shuffled per group if the scenario says so
+            ``landmark_distance_obs`` is set, then shuffled per group if the scenario says so; for a ``_hetero``
+            scenario one float32 array ``[D_i]`` per agent, in its color's layout
         """
         n_agents = len(self._agent_pos)
+        if self._hetero_index is not None:
+            full = np.empty((n_agents, 4 + 3 * self.n_colors), dtype=np.float32)  # [N, F]
+            full[:, 0:2] = _as_xy(self._agent_vel)
+            full[:, 2:4] = _as_xy(self._agent_pos)
+            full[:, 4 : 4 + 2 * self.n_colors] = landmark_offset.view(np.float64)  # [N, 2L]
+            full[:, 4 + 2 * self.n_colors :] = landmark_dist  # [N, L]
+            return np.split(full.reshape(-1)[self._hetero_index], self._hetero_splits)  # N arrays [D_i]
         observation = np.empty((n_agents, self.obs_dim), dtype=np.float32)  # [N, D]
         observation[:, 0:2] = _as_xy(self._agent_vel)
         observation[:, 2:4] = _as_xy(self._agent_pos)

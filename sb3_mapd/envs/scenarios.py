@@ -1,6 +1,6 @@
 """Scenario names of the colored multi-agent spread family and what they stand for.
 
-A scenario name reads ``{N}a_{C}c[_super][_shuffle]``: ``N`` agents split into ``C`` color groups by index
+A scenario name reads ``{N}a_{C}c[_super][_shuffle|_hetero]``: ``N`` agents split into ``C`` color groups by index
 blocks (agents ``0 … n_0 - 1`` get color 0, the next ``n_1`` color 1, and so on), one landmark per color.
 
 * Without ``_super`` the groups are as equal as possible: every group gets ``N // C`` agents and the first
@@ -13,6 +13,16 @@ blocks (agents ``0 … n_0 - 1`` get color 0, the next ``n_1`` color 1, and so o
   (``30a_5c_super`` → ``[10, 8, 6, 4, 2]``, ``5a_5c_super`` → ``[1, 1, 1, 1, 1]``).
 * ``_shuffle`` gives every color group its own fixed permutation of the observation entries
   (see :func:`observation_permutations`), so groups see different observation layouts.
+* ``_hetero`` gives the colors observations of different layouts *and sizes* (see :func:`hetero_observation_columns`):
+  color ``g`` observes layout ``g % 3`` of :data:`HETERO_LAYOUTS`. With ``L = C`` landmarks, layout 0 (``"landmarks"``)
+  is the landmark offsets ``L_k − p_i`` only (``2L`` entries), layout 1 (``"kinematics"``) the plain observation, own
+  velocity, own position and the landmark offsets (``4 + 2L``), layout 2 (``"distances"``) the plain observation and
+  the distance ``‖L_k − p_i‖`` to every landmark (``4 + 3L``); ``15a_3c_hetero`` gives sizes 6, 10 and 13. The agents
+  then live in different observation spaces, and training and MAPD compare them in the padded common space ``O_P``
+  (``make_vec_env(..., pad=True)``: every observation zero-padded at the end to the largest size, as SuperSuit's
+  ``pad_observations_v0`` does). ``_hetero`` combines with ``_super``; it does not combine with ``_shuffle``:
+  the colors already observe different layouts, and a per-color permutation on top of them would mix two ways of
+  making layouts differ in one name, so ``_shuffle_hetero`` and ``_hetero_shuffle`` are refused with an error.
 """
 
 from __future__ import annotations
@@ -29,10 +39,15 @@ from sb3_mapd.validation import checked_int
 SCENARIOS: tuple[str, ...] = ("15a_3c", "30a_3c", "30a_5c", "30a_5c_super", "15a_3c_shuffle", "30a_3c_shuffle")
 """The scenarios of the paper's experiments."""
 
-SCENARIO_PATTERN = "{N}a_{C}c[_super][_shuffle]"
+SCENARIO_PATTERN = "{N}a_{C}c[_super][_shuffle|_hetero]"
 """Human-readable form of the accepted scenario names."""
 
-_SCENARIO_REGEX = re.compile(r"^(?P<n_agents>\d+)a_(?P<n_colors>\d+)c(?P<super>_super)?(?P<shuffle>_shuffle)?$")
+_SCENARIO_REGEX = re.compile(
+    r"^(?P<n_agents>\d+)a_(?P<n_colors>\d+)c(?P<super>_super)?(?P<layout>_shuffle|_hetero|_shuffle_hetero|_hetero_shuffle)?$"
+)
+
+HETERO_LAYOUTS: tuple[str, ...] = ("landmarks", "kinematics", "distances")
+"""The observation layouts of a ``_hetero`` scenario; color ``g`` observes layout ``g % 3`` (see the module docstring)."""
 
 SHUFFLE_SEED = 20240506
 """Root seed of the per-group observation permutations; fixed so that a scenario always means the same layout."""
@@ -45,11 +60,13 @@ class Scenario:
     :param name: the scenario name (``15a_3c``, … or a descriptive name for explicit groups)
     :param groups: number of agents of every color, in agent-index order
     :param shuffle: whether every color group sees its own fixed permutation of the observation entries
+    :param hetero: whether the colors observe layouts of different sizes (:func:`hetero_observation_columns`)
     """
 
     name: str
     groups: tuple[int, ...]
     shuffle: bool
+    hetero: bool = False
 
     @property
     def n_agents(self) -> int:
@@ -113,11 +130,12 @@ def check_n_agents(n_agents: int, name: str) -> None:
 
 
 def parse_scenario(name: str) -> Scenario:
-    """Parse a scenario name of the form ``{N}a_{C}c[_super][_shuffle]``.
+    """Parse a scenario name of the form ``{N}a_{C}c[_super][_shuffle|_hetero]``.
 
-    :param name: e.g. ``"15a_3c"``, ``"30a_5c_super"``, ``"15a_3c_shuffle"``
+    :param name: e.g. ``"15a_3c"``, ``"30a_5c_super"``, ``"15a_3c_shuffle"``, ``"15a_3c_hetero"``
     :return: the scenario
-    :raises ValueError: if the name does not follow the pattern, or ``N < C``, or ``C < 1``
+    :raises ValueError: if the name does not follow the pattern, combines ``_shuffle`` with ``_hetero``, or has
+        ``N < C`` or ``C < 1``
     """
     if not isinstance(name, str):
         raise ValueError(f"scenario name must be a string of the form {SCENARIO_PATTERN!r}, got {name!r}")
@@ -126,30 +144,43 @@ def parse_scenario(name: str) -> Scenario:
         raise ValueError(
             f"unknown scenario {name!r}: expected a name of the form {SCENARIO_PATTERN!r} (e.g. one of {', '.join(SCENARIOS)})"
         )
+    layout = match["layout"] or ""
+    if "_shuffle" in layout and "_hetero" in layout:
+        raise ValueError(
+            f"scenario {name!r} combines _shuffle with _hetero: expected at most one of them (pattern {SCENARIO_PATTERN!r}); "
+            "the _hetero colors already observe different layouts"
+        )
     n_agents, n_colors = int(match["n_agents"]), int(match["n_colors"])
     check_n_agents(n_agents, name)
     try:
         groups = super_groups(n_agents, n_colors) if match["super"] else equal_groups(n_agents, n_colors)
     except ValueError as error:
         raise ValueError(f"invalid scenario {name!r}: {error} (pattern {SCENARIO_PATTERN!r})") from None
-    return Scenario(name=name, groups=groups, shuffle=match["shuffle"] is not None)
+    return Scenario(name=name, groups=groups, shuffle=layout == "_shuffle", hetero=layout == "_hetero")
 
 
 def resolve_scenario(scenario: str, groups: Sequence[int] | None, shuffle_obs: bool | None) -> Scenario:
     """The scenario an environment runs: the named one, with explicit group sizes and shuffling overriding it.
 
-    Explicit groups get the descriptive name ``groups_{n_0}-{n_1}-…[_shuffle]``.
+    Explicit groups get the descriptive name ``groups_{n_0}-{n_1}-…[_shuffle|_hetero]`` (``_hetero`` kept from
+    ``scenario``).
 
     :param scenario: a scenario name (parsed, hence validated, even when ``groups`` overrides its sizes)
     :param groups: explicit group sizes, or ``None`` for those of ``scenario``
     :param shuffle_obs: whether to shuffle observations, or ``None`` for the choice of the scenario name
     :return: the scenario
-    :raises ValueError: on an unknown scenario name, or groups that are not a non-empty list of positive integers
+    :raises ValueError: on an unknown scenario name, ``shuffle_obs=True`` with a ``_hetero`` scenario, or groups that
+        are not a non-empty list of positive integers
     """
     named = parse_scenario(scenario)
     shuffle = named.shuffle if shuffle_obs is None else bool(shuffle_obs)
+    if shuffle and named.hetero:
+        raise ValueError(
+            f"shuffle_obs={shuffle_obs!r} with the _hetero scenario {scenario!r}: expected shuffle_obs None or False "
+            "(the _hetero colors already observe different layouts)"
+        )
     if groups is None:
-        return Scenario(name=named.name, groups=named.groups, shuffle=shuffle)
+        return Scenario(name=named.name, groups=named.groups, shuffle=shuffle, hetero=named.hetero)
     if isinstance(groups, str | bytes) or not isinstance(groups, Sequence | np.ndarray) or len(groups) == 0:
         raise ValueError(f"groups must be a non-empty list of positive group sizes, got {groups!r}")
     sizes: list[int] = []
@@ -158,9 +189,10 @@ def resolve_scenario(scenario: str, groups: Sequence[int] | None, shuffle_obs: b
             sizes.append(checked_int("group size", size))
         except ValueError:
             raise ValueError(f"groups must contain positive integers, got {size!r} in {groups!r}") from None
-    name = "groups_" + "-".join(str(s) for s in sizes) + ("_shuffle" if shuffle else "")
+    suffix = "_shuffle" if shuffle else "_hetero" if named.hetero else ""
+    name = "groups_" + "-".join(str(s) for s in sizes) + suffix
     check_n_agents(sum(sizes), name)
-    return Scenario(name=name, groups=tuple(sizes), shuffle=shuffle)
+    return Scenario(name=name, groups=tuple(sizes), shuffle=shuffle, hetero=named.hetero)
 
 
 def observation_permutations(n_colors: int, obs_dim: int) -> np.ndarray:
@@ -187,6 +219,23 @@ def observation_permutations(n_colors: int, obs_dim: int) -> np.ndarray:
         seen.add(tuple(permutation))
         permutations[g] = permutation
     return permutations
+
+
+def hetero_observation_columns(n_colors: int) -> list[np.ndarray]:
+    """The entries every color of a ``_hetero`` scenario observes, as columns of the full observation.
+
+    The full observation of an agent ``i`` has ``F = 4 + 3L`` entries (``L = n_colors`` landmarks): own velocity
+    (columns 0–1), own position (2–3), the landmark offsets ``L_k − p_i`` (``4 … 3 + 2L``, ``x_k, y_k`` per
+    landmark) and the landmark distances ``‖L_k − p_i‖`` (``4 + 2L … 3 + 3L``). Color ``g`` observes layout
+    ``g % 3`` of :data:`HETERO_LAYOUTS`: ``"landmarks"`` the offsets, ``"kinematics"`` velocity, position and offsets,
+    ``"distances"`` all ``F`` entries, in this order.
+
+    :param n_colors: number of colors ``C`` (also the number of landmarks)
+    :return: one int64 column array per color, ``[D_g]`` with ``D_g`` = ``2L``, ``4 + 2L`` or ``4 + 3L``
+    """
+    offsets = 4 + 2 * n_colors
+    layouts = (np.arange(4, offsets), np.arange(offsets), np.arange(offsets + n_colors))  # one per HETERO_LAYOUTS entry
+    return [layouts[g % len(HETERO_LAYOUTS)].astype(np.int64) for g in range(n_colors)]
 
 
 def _check_counts(n_agents: int, n_colors: int) -> None:

@@ -15,6 +15,11 @@ SuperSuit turns a parallel env with ``N`` agents into a vector env of ``N`` slot
   ``get_action_masks()`` stacks them (``bool [S, A]``) and ``env_method("action_masks")`` gives them per slot, as
   sb3-contrib's ``MaskablePPO`` asks for them.
 
+With ``pad=True`` the agents' observation and action spaces are padded into a common space (SuperSuit's
+``pad_observations_v0`` / ``pad_action_space_v0``, checked first by :mod:`sb3_mapd.envs.padding` with errors that name
+the agent); when padding changed any agent's observation, :attr:`MultiAgentVecEnv.observation_shapes` records every
+agent's true observation shape, and :class:`~sb3_mapd.MultiAgentPPO` keeps that record with the model.
+
 ``make_vec_env("smax:<map>")`` builds the batched JAX env of :mod:`sb3_mapd.envs.smax_vec` instead (same slot
 layout, one jitted call for all copies); ``backend="supersuit"`` takes the SuperSuit path over the SMAX parallel env.
 """
@@ -31,6 +36,7 @@ from pettingzoo.utils.env import ParallelEnv
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
+from sb3_mapd.envs.padding import check_paddable_actions, padded_observation_shape
 from sb3_mapd.envs.scenarios import parse_scenario
 from sb3_mapd.envs.smax_v0 import SMAX_MAPS, SMAX_PREFIX, is_smax_name, parse_smax_name
 from sb3_mapd.validation import checked_int
@@ -85,6 +91,8 @@ class MultiAgentSlots:
     possible_agents: list[str]
     agent_ids: np.ndarray
     copy_ids: np.ndarray
+    #: every agent's true observation shape when the vec env pads observations into a common space, else ``None``
+    observation_shapes: list[tuple[int, ...]] | None = None
 
     def _set_slot_layout(self, possible_agents: Sequence[str], n_copies: int) -> None:
         """:param possible_agents: the agents of one copy, in slot order
@@ -105,14 +113,23 @@ class MultiAgentVecEnv(MultiAgentSlots, VecEnvWrapper):
     :param prototype: the parallel env that SuperSuit cloned into every copy (read for ``possible_agents`` and,
         with multiprocessing, for ``get_attr``).
     :param n_copies: how many copies SuperSuit concatenated.
+    :param observation_shapes: every agent's true observation shape, when the copies pad observations into a common
+        space (``make_vec_env(..., pad=True)`` on agents whose spaces differ); ``None`` otherwise.
     """
 
-    def __init__(self, venv: VecEnv, prototype: ParallelEnv, n_copies: int):
+    def __init__(
+        self,
+        venv: VecEnv,
+        prototype: ParallelEnv,
+        n_copies: int,
+        observation_shapes: Sequence[tuple[int, ...]] | None = None,
+    ):
         n_agents = len(prototype.possible_agents)
         if venv.num_envs != n_agents * n_copies:
             raise ValueError(f"vec env has {venv.num_envs} slots, expected n_agents * n_copies = {n_agents} * {n_copies}")
         self._prototype = prototype
         self._set_slot_layout(prototype.possible_agents, n_copies)  # slot k holds agent k % N of copy k // N
+        self.observation_shapes = None if observation_shapes is None else [tuple(shape) for shape in observation_shapes]
         self._copy_seeds: list[int] | None = None
         self._has_reset = False
         self._latest_infos: list[dict[str, Any]] | None = None  # of the last reset or step, after auto-resets
@@ -292,7 +309,9 @@ def make_vec_env(
     :param seed: base seed; copy ``c`` is reset with ``seed + c``. ``None`` seeds copies from fresh entropy.
     :param num_cpus: worker processes for SuperSuit (0 or 1: all copies in this process).
     :param pad: pad heterogeneous observation and action spaces to a common space (SuperSuit's
-        ``pad_observations_v0`` and ``pad_action_space_v0``), the paper's padded space :math:`O_P`.
+        ``pad_observations_v0`` and ``pad_action_space_v0``: zeros appended at the end), the paper's padded space
+        :math:`O_P`; needed for agents whose spaces differ, e.g. the ``…_hetero`` scenarios. The vec env's
+        ``observation_shapes`` then records every agent's true observation shape.
     :param monitor: wrap with SB3's ``VecMonitor`` so episode returns reach the logger (``ep_rew_mean`` is then
         per agent-slot).
     :param env_kwargs: keyword arguments for the env (e.g. ``continuous_actions=True``,
@@ -324,17 +343,32 @@ def make_vec_env(
             batched.seed(seed)
         return VecMonitor(batched) if monitor else batched
     env = _make_parallel_env(scenario_or_env_fn, env_kwargs)
+    observation_shapes = None
     if pad:
+        observation_shapes = _padded_observation_shapes(env)
         env = ss.pad_action_space_v0(ss.pad_observations_v0(env))
     _check_homogeneous(env, pad)
     slots = ss.pettingzoo_env_to_vec_env_v1(env)
     stacked = ss.concat_vec_envs_v1(slots, n_envs, num_cpus=num_cpus, base_class="stable_baselines3")
-    venv: VecEnv = MultiAgentVecEnv(stacked, env, n_envs)
+    venv: VecEnv = MultiAgentVecEnv(stacked, env, n_envs, observation_shapes)
     if seed is not None:
         venv.seed(seed)
     if monitor:
         venv = VecMonitor(venv)
     return venv
+
+
+def _padded_observation_shapes(env: ParallelEnv) -> list[tuple[int, ...]] | None:
+    """Check that the env's spaces can be padded; the agents' true observation shapes if padding changes any.
+
+    :raises ValueError: naming the agent whose observation or action space SuperSuit cannot pad
+    """
+    agents = list(env.possible_agents)
+    obs_spaces = [env.observation_space(agent) for agent in agents]
+    padded = padded_observation_shape(obs_spaces, agents)
+    check_paddable_actions([env.action_space(agent) for agent in agents], agents)
+    shapes = [tuple(int(size) for size in space.shape) for space in obs_spaces]
+    return None if all(shape == padded for shape in shapes) else shapes
 
 
 def _check_homogeneous(env: ParallelEnv, pad: bool) -> None:

@@ -11,12 +11,16 @@ Observations of different sizes are zero-padded to the common observation space 
 
 For Stable-Baselines3 models, :func:`distribution_features` reads them off an SB3 distribution,
 :func:`own_agent_features` gives each row's own agent's features of a :class:`sb3_mapd.MultiAgentPolicy`, and
-:func:`sb3_models_features` evaluates a list of separately trained SB3 models, one per agent.
+:func:`sb3_models_features` evaluates a list of separately trained SB3 models, one per agent. Models whose observation
+spaces differ are aligned through the padded space ``O_P`` (:func:`align_sb3_models`): pooled observations live in
+``O_P``, and each model reads its own leading block of them (SuperSuit pads zeros at the end); action probabilities
+(or Gaussian means and standard deviations) of models with fewer actions are zero-padded to the largest action size.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -25,6 +29,7 @@ from sb3_contrib.common.maskable.distributions import MaskableCategoricalDistrib
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.distributions import CategoricalDistribution, DiagGaussianDistribution, Distribution
 
+from sb3_mapd.envs.padding import Shape, check_paddable_actions, padded_observation_shape, true_observation
 from sb3_mapd.mapd.tensors import PROB_ATOL, ArrayLike, as_tensor, check_finite, validate_probabilities
 from sb3_mapd.policies.policy import MultiAgentPolicy
 
@@ -274,28 +279,95 @@ def own_agent_features(
         return distribution_features(policy.get_distribution(obs_t, agent_ids=agent_t, action_masks=action_masks))  # [K, P]
 
 
-def sb3_models_features(models: Sequence[BaseAlgorithm]) -> Callable[[np.ndarray | th.Tensor], th.Tensor]:
-    """Policy features of separately trained single-agent SB3 models, one model per agent.
+@dataclass(frozen=True)
+class ModelAlignment:
+    """How separately trained SB3 models meet in one padded space.
 
-    :param models: ``N`` SB3 models (PPO, A2C, ...) sharing one observation space and action-space size
-    :return: ``fn(obs [M, D], action_masks=None) -> [N, M, P]`` evaluating every model on the same observations; with
-        masks ``[M, A]`` (discrete actions), unavailable actions get probability 0 and each row is renormalised
-    :raises ValueError: for an empty list or an object without a ``policy``
+    :param padded_shape: the observation shape of ``O_P`` (every axis the largest over the models)
+    :param observation_shapes: each model's own observation shape
+    :param n_actions: each model's action count (``Discrete``) or action size (1-D ``Box``)
+    :param gaussian: whether the actions are continuous (features ``[mean, std]``)
+    """
+
+    padded_shape: Shape
+    observation_shapes: tuple[Shape, ...]
+    n_actions: tuple[int, ...]
+    gaussian: bool
+
+    @property
+    def padded(self) -> bool:
+        """:return: whether any model's observation or action space differs from the common one"""
+        return any(shape != self.padded_shape for shape in self.observation_shapes) or len(set(self.n_actions)) > 1
+
+
+def align_sb3_models(models: Sequence[BaseAlgorithm]) -> ModelAlignment:
+    """Align SB3 models through the padded space ``O_P``, as SuperSuit pads agents' spaces.
+
+    :param models: ``N`` SB3 models, one per agent
+    :return: the alignment
+    :raises ValueError: with one line naming the model and its space, for an empty list, an object without a policy,
+        observation spaces that are not all ``Box`` of one dtype and rank, or action spaces that are not all
+        ``Discrete`` or all 1-D ``Box`` of one dtype
     """
     if len(models) == 0:
         raise ValueError("models: got an empty list, expected one SB3 model per agent")
     for i, model in enumerate(models):
         if not hasattr(model, "policy") or not hasattr(model.policy, "get_distribution"):
             raise ValueError(f"models[{i}] is a {type(model).__name__}: expected an SB3 model with a policy")
+    names = [f"models[{i}]" for i in range(len(models))]
+    observation_spaces = [model.observation_space for model in models]
+    action_spaces = [model.action_space for model in models]
+    padded_shape = padded_observation_shape(observation_spaces, names)
+    check_paddable_actions(action_spaces, names)
+    gaussian = not hasattr(action_spaces[0], "n")
+    for name, space in zip(names, action_spaces):
+        if gaussian and len(space.shape) != 1:
+            raise ValueError(f"action space of {name} is {space}: expected a 1-D Box to pad Gaussian policy features")
+    n_actions = tuple(int(space.shape[0]) if gaussian else int(space.n) for space in action_spaces)
+    observation_shapes = tuple(tuple(int(size) for size in space.shape) for space in observation_spaces)
+    return ModelAlignment(padded_shape, observation_shapes, n_actions, gaussian)
+
+
+def _padded_features(per_agent: Sequence[th.Tensor], alignment: ModelAlignment) -> th.Tensor:
+    """Stack per-model features ``[M, P_i]``, zero-padding probabilities, or means and stds separately, to ``max A_i``.
+
+    :return: ``[N, M, P]``
+    """
+    if len(set(alignment.n_actions)) == 1:
+        return th.stack(list(per_agent))  # [N, M, P]
+    size = max(alignment.n_actions)
+    if not alignment.gaussian:
+        return th.stack([pad_last_dim(f, size) for f in per_agent])  # [N, M, A]
+    halves = [f.split(n, dim=-1) for f, n in zip(per_agent, alignment.n_actions)]  # ([M, A_i], [M, A_i]) each
+    return th.stack([th.cat([pad_last_dim(mean, size), pad_last_dim(std, size)], dim=-1) for mean, std in halves])
+
+
+def sb3_models_features(models: Sequence[BaseAlgorithm]) -> Callable[[np.ndarray | th.Tensor], th.Tensor]:
+    """Policy features of separately trained single-agent SB3 models, one model per agent.
+
+    :param models: ``N`` SB3 models (PPO, A2C, ...); observation spaces and action spaces may differ when they can be
+        padded into one space (:func:`align_sb3_models`)
+    :return: ``fn(obs [M, *O_P], action_masks=None) -> [N, M, P]`` evaluating every model on the same observations
+        (each model on its leading block of them); with masks ``[M, A]`` (discrete actions), unavailable actions get
+        probability 0 and each row is renormalised
+    :raises ValueError: for an empty list, an object without a ``policy``, or spaces that cannot be padded
+    """
+    alignment = align_sb3_models(models)
 
     def features(obs: np.ndarray | th.Tensor, action_masks: ArrayLike | None = None) -> th.Tensor:
         obs_np = obs.detach().cpu().numpy() if isinstance(obs, th.Tensor) else np.asarray(obs)
+        if alignment.padded and tuple(obs_np.shape[1:]) != alignment.padded_shape:
+            raise ValueError(
+                f"observations of shape {tuple(obs_np.shape)}: expected [M, *{alignment.padded_shape}], the padded space "
+                "of models whose observation spaces differ"
+            )
         per_agent = []
         with th.no_grad():
-            for model in models:
-                obs_t, _ = model.policy.obs_to_tensor(obs_np)  # [M, D]
-                per_agent.append(distribution_features(model.policy.get_distribution(obs_t)).cpu())  # [M, P]
-        stacked = th.stack(per_agent)  # [N, M, P]
+            for model, shape in zip(models, alignment.observation_shapes):
+                own = true_observation(obs_np, shape) if alignment.padded else obs_np  # [M, *shape_i]
+                obs_t, _ = model.policy.obs_to_tensor(own)  # [M, D_i]
+                per_agent.append(distribution_features(model.policy.get_distribution(obs_t)).cpu())  # [M, P_i]
+        stacked = _padded_features(per_agent, alignment)  # [N, M, P]
         if action_masks is None:
             return stacked
         categorical = CategoricalDistribution | MaskableCategoricalDistribution

@@ -12,6 +12,12 @@ The pooled set ``O'`` is every slot's observations of the rollout (``steps × n_
 subset of ``n_samples``; customized MAPD trains on each slot's own ``(o^t, c^{t+1})`` pairs of the rollout, the
 pairs whose step ended the episode excluded. On an env with action masks the rollout acts under the masks and keeps
 the mask of every observation; the policy features are then the masked action probabilities.
+
+Agents whose observation spaces differ (the ``…_hetero`` scenarios, or a list of models trained on different spaces)
+are measured in the padded space ``O_P``: the rollout runs on ``make_vec_env(..., pad=True)`` (chosen automatically
+when the model recorded padding or the models' spaces differ), the pooled set holds every slot's observation
+zero-padded at the end as SuperSuit pads it, and each separately trained model acts on and is evaluated on its own
+leading block of it (:func:`~sb3_mapd.mapd.policy_features.align_sb3_models`).
 """
 
 from __future__ import annotations
@@ -26,11 +32,12 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 
+from sb3_mapd.envs.padding import pad_observation, true_observation
 from sb3_mapd.envs.vec import find_multi_agent_vec_env, make_vec_env
 from sb3_mapd.mapd.callback import type_means
 from sb3_mapd.mapd.customized import FeatureFn, InfoFeature
 from sb3_mapd.mapd.measure import MAPDConfig, MAPDResult
-from sb3_mapd.mapd.policy_features import own_agent_features, sb3_models_features
+from sb3_mapd.mapd.policy_features import align_sb3_models, own_agent_features, sb3_models_features
 from sb3_mapd.mapd.tensors import as_tensor
 from sb3_mapd.mapd.window import Window, measure_window
 from sb3_mapd.masking import check_action_masks, reported_action_masks, vec_env_action_masks
@@ -98,21 +105,38 @@ def features_function(model: Models) -> Any:
     return sb3_models_features(list(model))
 
 
+def padded_observation_shapes(model: Models) -> list[tuple[int, ...]] | None:
+    """Every agent's true observation shape when the model's agents observe different spaces, else ``None``.
+
+    :param model: a :class:`~sb3_mapd.MultiAgentPPO` (its record of the padding) or a list of SB3 models (their spaces)
+    :return: one shape per agent, or ``None`` when all agents observe one space
+    :raises ValueError: for a list of models whose spaces cannot be padded into one space
+    """
+    if isinstance(model, MultiAgentPPO):
+        return None if model.observation_shapes is None else [tuple(shape) for shape in model.observation_shapes]
+    _n_agents(model)
+    alignment = align_sb3_models(list(model))
+    return list(alignment.observation_shapes) if alignment.padded else None
+
+
 def _act(
     model: Models, obs: np.ndarray, slot_agents: np.ndarray, deterministic: bool, masks: np.ndarray | None = None
 ) -> np.ndarray:
     """Actions of every slot ``[S, ...]`` for observations ``[S, D]``, under the action masks ``[S, A]`` if given
-    (for a list of models, those whose ``predict`` takes ``action_masks``, as sb3-contrib's ``MaskablePPO``)."""
+    (for a list of models, those whose ``predict`` takes ``action_masks``, as sb3-contrib's ``MaskablePPO``; each model
+    on its own leading block of padded observations)."""
     if isinstance(model, MultiAgentPPO):
         actions, _ = model.predict(obs, deterministic=deterministic, agent_ids=slot_agents, action_masks=masks)
         return actions
+    shapes = padded_observation_shapes(model)
     per_agent = []
     for agent in range(len(model)):
         rows = slot_agents == agent  # [S]
         kwargs = {}
         if masks is not None and "action_masks" in inspect.signature(model[agent].predict).parameters:
             kwargs["action_masks"] = masks[rows]
-        per_agent.append(model[agent].predict(obs[rows], deterministic=deterministic, **kwargs)[0])
+        own = obs[rows] if shapes is None else true_observation(obs[rows], shapes[agent])  # [S_i, *shape_i]
+        per_agent.append(model[agent].predict(own, deterministic=deterministic, **kwargs)[0])
     actions = np.empty((obs.shape[0], *np.shape(per_agent[0])[1:]), dtype=np.asarray(per_agent[0]).dtype)
     for agent, agent_actions in enumerate(per_agent):
         actions[slot_agents == agent] = agent_actions
@@ -146,9 +170,10 @@ def collect_observations(
     :param use_masks: on an env that reports action masks, act under them and keep the mask of every observation
         (``rollout.masks [T, S, A]``); ``False`` ignores them
     :param env_kwargs: passed to the env (e.g. ``continuous_actions=True``, ``landmark_distance_obs="own"``): those
-        the model was trained with
-    :return: the rollout
-    :raises ValueError: on ``steps <= 0`` or an env whose agent count or observation shape differs from the model's
+        the model was trained with; ``pad`` (of :func:`~sb3_mapd.make_vec_env`) defaults to ``True`` when the model's
+        agents observe different spaces (:func:`padded_observation_shapes`)
+    :return: the rollout, its observations in the padded space ``O_P`` when the agents' spaces differ
+    :raises ValueError: on ``steps <= 0`` or an env whose agent count or observation shapes differ from the model's
     """
     steps = checked_int("steps", steps)
     n_envs = checked_int("n_envs", n_envs)
@@ -156,12 +181,17 @@ def collect_observations(
         raise ValueError("feature_index / own_type select entries of a customized feature: pass customized")
     feature = None if customized is None else InfoFeature(customized, feature_index, own_type)
     n_agents = _n_agents(model)
+    model_shapes = padded_observation_shapes(model)
+    env_kwargs.setdefault("pad", model_shapes is not None)
     venv = make_vec_env(env_name, n_envs=n_envs, seed=seed, monitor=False, **env_kwargs)
     try:
         inner = find_multi_agent_vec_env(venv)
         if inner.n_agents != n_agents:
             raise ValueError(f"the env {env_name!r} has {inner.n_agents} agents but the model has {n_agents}")
-        _check_observation_shape(model, venv.observation_space.shape, env_name)
+        if model_shapes is None:
+            _check_observation_shape(model, venv.observation_space.shape, env_name)
+        else:
+            _check_padded_shapes(model_shapes, inner.observation_shapes, venv.observation_space.shape, env_name)
         slot_agents = inner.agent_ids.copy()  # [S]
         types = _types(venv, n_agents)
         slot_types = None if types is None else types[slot_agents]  # [S]
@@ -202,6 +232,19 @@ def _check_observation_shape(model: Models, shape: tuple[int, ...], env_name: An
         )
 
 
+def _check_padded_shapes(
+    model_shapes: list[tuple[int, ...]], env_shapes: list[tuple[int, ...]] | None, padded: tuple[int, ...], env_name: Any
+) -> None:
+    """:raises ValueError: if the env's agents do not observe the true shapes the model's agents were trained on"""
+    shapes = env_shapes if env_shapes is not None else [tuple(padded)] * len(model_shapes)
+    for agent, (expected, got) in enumerate(zip(model_shapes, shapes)):
+        if tuple(expected) != tuple(got):
+            raise ValueError(
+                f"agent {agent} of the env {env_name!r} observes shape {tuple(got)}, the model's agent {agent} expects "
+                f"{tuple(expected)}: build the env with the scenario and options the models were trained with"
+            )
+
+
 def _types(venv: Any, n_agents: int) -> np.ndarray | None:
     try:
         types = np.asarray(venv.get_attr("agent_types", indices=[0])[0])
@@ -234,7 +277,7 @@ def measure_trained(
     n_agents = _n_agents(model)
     rollout = data if isinstance(data, Rollout) else None
     if rollout is None:
-        pooled = as_tensor(data, "obs").numpy()  # [M, D]
+        pooled = _in_padded_space(model, as_tensor(data, "obs").numpy())  # [M, D]
         if pooled.ndim != 2 or pooled.shape[0] == 0:
             raise ValueError(f"observations must have shape [M, D] with M > 0, got {tuple(pooled.shape)}")
         masks = None if action_masks is None else np.asarray(action_masks, dtype=bool)[None]  # [1, M, A]
@@ -253,6 +296,25 @@ def measure_trained(
         type_ids = rollout.types if rollout is not None else None
     same, cross = type_means(result.matrix, type_ids)
     return Measurement(result, type_ids, same, cross)
+
+
+def _in_padded_space(model: Models, pooled: np.ndarray) -> np.ndarray:
+    """Pooled observations of a model with padding, in ``O_P``: as given, or of one agent's true shape zero-padded.
+
+    :raises ValueError: for a shape that is neither ``O_P`` nor an agent's true shape
+    """
+    shapes = padded_observation_shapes(model)
+    if shapes is None or pooled.ndim < 2:
+        return pooled
+    padded = tuple(int(size) for size in np.max(shapes, axis=0))
+    if tuple(pooled.shape[1:]) == padded:
+        return pooled
+    if tuple(pooled.shape[1:]) not in set(shapes):
+        raise ValueError(
+            f"observations of shape {tuple(pooled.shape)}: expected [M, *{padded}] (the padded space) or [M, *shape] "
+            f"with an agent's true shape (one of {sorted(set(shapes))})"
+        )
+    return pad_observation(pooled, padded)  # [M, *O_P]
 
 
 def _own_features(model: Models, obs: np.ndarray, agents: np.ndarray, masks: np.ndarray | None = None) -> th.Tensor:

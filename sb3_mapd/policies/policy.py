@@ -8,6 +8,11 @@ agent-major once per call so each layer is one batched matmul over the agents' g
 Action masks (discrete actions only) ride along as ``action_masks`` (bool ``[B, A]``, True = available): the
 distribution is then sb3-contrib's ``MaskableCategoricalDistribution``, whose masked actions have probability 0.
 Without masks the policy takes SB3's ``CategoricalDistribution`` path unchanged.
+
+Agents whose observation spaces differ share one padded observation space ``O_P`` (SuperSuit's zero-padding at the
+end, :mod:`sb3_mapd.envs.padding`); the policy then keeps every agent's true observation shape
+(``observation_shapes``, saved with the model), so :meth:`MultiAgentPolicy.predict` and
+:meth:`MultiAgentPolicy.agent_features` also take an agent's true-size observation and pad it into ``O_P``.
 """
 
 from __future__ import annotations
@@ -25,6 +30,8 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
+from sb3_mapd.envs.padding import Shape, pad_observation
+from sb3_mapd.policies.copy_step import UsedCopyStep, zero_copy_fixed_point
 from sb3_mapd.policies.layers import AgentMajorLayout, StackedLinear, StackedMLP
 from sb3_mapd.policies.sharing import GROUP_NAMES, LayerGroup, ParameterSharing, validate_assignment
 from sb3_mapd.validation import checked_int
@@ -70,6 +77,41 @@ def initial_assignments(sharing: SharingSpec, n_agents: int) -> dict[str, np.nda
     return {name: validate_assignment(sharing[name], n_agents, n_agents, name) for name in sharing}
 
 
+def checked_observation_shapes(
+    shapes: Sequence[Sequence[int]] | None, n_agents: int, observation_space: spaces.Space
+) -> tuple[Shape, ...] | None:
+    """Validate the agents' true observation shapes of a padded observation space ``O_P``.
+
+    :param shapes: one shape per agent, or ``None``
+    :param n_agents: ``N``
+    :param observation_space: the padded space ``O_P`` (a ``Box``)
+    :return: the shapes as tuples, or ``None``
+    :raises ValueError: naming the bad value: not ``N`` shapes, a shape of another rank than ``O_P``, larger than it,
+        or shapes whose largest sizes are not ``O_P``'s shape
+    """
+    if shapes is None:
+        return None
+    padded = tuple(getattr(observation_space, "shape", None) or ())
+    try:
+        checked = tuple(tuple(int(size) for size in shape) for shape in shapes)
+    except (TypeError, ValueError):
+        raise ValueError(f"observation_shapes={shapes!r}: expected one shape (a list of ints) per agent") from None
+    if len(checked) != n_agents:
+        raise ValueError(f"observation_shapes has {len(checked)} shapes: expected one per agent ({n_agents})")
+    for agent, shape in enumerate(checked):
+        if len(shape) != len(padded) or any(size < 1 or size > p for size, p in zip(shape, padded)):
+            raise ValueError(
+                f"observation_shapes[{agent}]={shape}: expected a shape of rank {len(padded)} with positive sizes no "
+                f"larger than the padded observation space {padded}"
+            )
+    if tuple(int(size) for size in np.max(checked, axis=0)) != padded:
+        raise ValueError(
+            f"observation_shapes={[list(s) for s in checked]}: their largest sizes {tuple(np.max(checked, axis=0).tolist())} "
+            f"should make up the padded observation space {padded}"
+        )
+    return checked
+
+
 class MultiAgentPolicy(ActorCriticPolicy):
     """Actor-critic policy with per-agent layer groups for ``N`` agents.
 
@@ -90,6 +132,9 @@ class MultiAgentPolicy(ActorCriticPolicy):
     :param activation_fn: activation between layers (ReLU, as the paper).
     :param ortho_init: orthogonal initialisation with SB3's gains (sqrt(2) hidden, 0.01 policy head, 1 value).
     :param log_std_init: initial log standard deviation for continuous actions (one per copy and action).
+    :param observation_shapes: every agent's true observation shape when ``observation_space`` is the padded common
+        space ``O_P`` of agents whose spaces differ (``N`` shapes of the rank of ``observation_space``, none larger
+        than it, their largest sizes making it up); ``None`` when every agent observes ``observation_space`` itself.
     :param kwargs: passed on to SB3's ``ActorCriticPolicy`` (optimizer class and kwargs, features extractor).
     """
 
@@ -109,8 +154,10 @@ class MultiAgentPolicy(ActorCriticPolicy):
         activation_fn: type[nn.Module] = nn.ReLU,
         ortho_init: bool = True,
         log_std_init: float = 0.0,
+        copy_aware_step: bool = True,
         use_sde: bool = False,
         net_arch: Any = None,
+        observation_shapes: Sequence[Sequence[int]] | None = None,
         **kwargs: Any,
     ):
         n_agents = checked_int("n_agents", n_agents)
@@ -134,7 +181,11 @@ class MultiAgentPolicy(ActorCriticPolicy):
                 raise ValueError(f"{name}={list(arch)}: expected positive layer widths")
         if len(shallow_arch) == 0:
             raise ValueError("shallow_arch=[]: expected at least one hidden layer in the shallow group")
+        if not isinstance(copy_aware_step, bool | np.bool_):
+            raise ValueError(f"copy_aware_step={copy_aware_step!r}: expected True or False")
+        self.copy_aware_step = bool(copy_aware_step)
         self.n_agents = int(n_agents)
+        self.observation_shapes = checked_observation_shapes(observation_shapes, self.n_agents, observation_space)
         self.sharing_spec = sharing
         self._initial = initial_assignments(sharing, self.n_agents)
         self.init = init
@@ -193,6 +244,12 @@ class MultiAgentPolicy(ActorCriticPolicy):
             # one fused kernel over all stacked copies: half the time of the per-tensor loop torch picks on CPU
             self.optimizer_kwargs = {**self.optimizer_kwargs, "fused": True}
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+        #: why the copy-aware step is not taken although asked for (``None`` when it is, or was not asked for)
+        self.copy_aware_step_note: str | None = None
+        self.copy_step: UsedCopyStep | None = None
+        if self.copy_aware_step:
+            self.copy_aware_step_note = zero_copy_fixed_point(self.optimizer_class, self.optimizer_kwargs)
+            self.copy_step = UsedCopyStep(self.groups) if self.copy_aware_step_note is None else None
 
     def _initialise_weights(self) -> None:
         same = self.init == "identical"
@@ -204,6 +261,23 @@ class MultiAgentPolicy(ActorCriticPolicy):
         if self.ortho_init:
             self.groups["deep"].nets["head"].reset_parameters(gain=0.01, same=same)
             self.groups["critic"].nets["body"].layers[-1].reset_parameters(gain=1.0, same=same)
+
+    def clip_gradients(self, max_norm: float) -> th.Tensor:
+        """``torch.nn.utils.clip_grad_norm_(self.parameters(), max_norm)``; with the copy-aware step only the used copies'
+        gradients are scaled (the norm is still taken over every copy, bit-identical).
+
+        :return: the total gradient norm.
+        """
+        if self.copy_step is None:
+            return th.nn.utils.clip_grad_norm_(self.parameters(), max_norm)
+        return self.copy_step.clip_grad_norm_(self.parameters(), max_norm, self.optimizer)
+
+    def step_optimizer(self) -> None:
+        """``self.optimizer.step()``; with the copy-aware step over the used copies only (bit-identical)."""
+        if self.copy_step is None:
+            self.optimizer.step()
+        else:
+            self.copy_step.step(self.optimizer)
 
     @property
     def sharing(self) -> ParameterSharing:
@@ -228,6 +302,8 @@ class MultiAgentPolicy(ActorCriticPolicy):
             critic_arch=self.critic_arch,
             critic_follows=self.critic_follows,
         )
+        if self.observation_shapes is not None:
+            data["observation_shapes"] = [list(shape) for shape in self.observation_shapes]
         return data
 
     # -- core computation
@@ -436,6 +512,8 @@ class MultiAgentPolicy(ActorCriticPolicy):
             action, or masks with a continuous action space
         """
         self.set_training_mode(False)
+        if self.observation_shapes is not None:
+            observation = self.padded_observation(observation, agent_ids)
         obs_tensor, vectorized = self.obs_to_tensor(observation)
         if not vectorized and agent_ids is None:
             raise ValueError("one unbatched observation needs agent_ids: the agent to act as")
@@ -465,11 +543,66 @@ class MultiAgentPolicy(ActorCriticPolicy):
             raise ValueError(f"action_masks row {int(empty[0, 0])} allows no action: expected at least one True per row")
         return masks
 
+    # -- agents whose observation spaces differ: the padded space O_P
+    def padded_observation(self, observation: np.ndarray, agent_ids: np.ndarray | int | None = None) -> np.ndarray:
+        """Observations in the padded space ``O_P``: given in it, or the true-size observations of ``agent_ids``
+        zero-padded at the end as SuperSuit pads them. Without :attr:`observation_shapes`, ``observation`` itself.
+
+        :param observation: ``[B, *O_P]`` / ``[*O_P]``, or ``[B, *shape_i]`` / ``[*shape_i]`` for agents whose true
+            shape is ``shape_i``
+        :param agent_ids: agent index of each row, or one int (needed for true-size observations)
+        :return: the observations in ``O_P``
+        :raises ValueError: for a true-size observation without ``agent_ids``, or a shape that is neither ``O_P`` nor
+            the true shape of every agent in ``agent_ids``
+        """
+        if self.observation_shapes is None or isinstance(observation, dict):
+            return observation
+        obs = np.asarray(observation)
+        padded = tuple(self.observation_space.shape)
+        if obs.shape[obs.ndim - len(padded) :] == padded:
+            return observation
+        shape = obs.shape if obs.ndim == len(padded) else obs.shape[1:]
+        known = sorted({tuple(s) for s in self.observation_shapes})
+        if agent_ids is None:
+            raise ValueError(
+                f"observation of shape {shape}: expected the padded shape {padded}, or an agent's true shape (one of "
+                f"{known}) with agent_ids"
+            )
+        ids = np.asarray(agent_ids).reshape(-1)
+        if ids.dtype.kind not in "iu" or ids.size == 0 or ids.min() < 0 or ids.max() >= self.n_agents:
+            raise ValueError(f"agent_ids={ids.tolist()!r}: expected integer agent indices in [0, {self.n_agents})")
+        wrong = [int(i) for i in np.unique(ids) if tuple(self.observation_shapes[i]) != shape]
+        if wrong:
+            raise ValueError(
+                f"observation of shape {shape} for agents {wrong}, whose true shape is "
+                f"{tuple(self.observation_shapes[wrong[0]])}: expected an agent's true shape or the padded shape {padded}"
+            )
+        return pad_observation(obs, padded)
+
+    def _pooled_in_padded_space(self, obs: th.Tensor | np.ndarray) -> th.Tensor | np.ndarray:
+        """Pooled observations ``[M, *O_P]``, or ``[M, *shape_i]`` of an agent's true shape padded into ``O_P``.
+
+        :raises ValueError: for a shape that is neither ``O_P`` nor an agent's true shape
+        """
+        padded = tuple(self.observation_space.shape)
+        shape = tuple(obs.shape[1:])
+        if shape == padded:
+            return obs
+        if shape not in {tuple(s) for s in self.observation_shapes}:
+            known = sorted({tuple(s) for s in self.observation_shapes})
+            raise ValueError(
+                f"pooled observations of shape {tuple(obs.shape)}: expected [M, *{padded}] (the padded space) or "
+                f"[M, *shape] with an agent's true shape (one of {known})"
+            )
+        widths = [p - t for t, p in zip(reversed(shape), reversed(padded))]  # last axis first, as F.pad reads them
+        return nn.functional.pad(th.as_tensor(obs, dtype=th.float32), [w for width in widths for w in (0, width)])
+
     # -- every agent on one observation set (MAPD)
     def agent_features(self, obs: th.Tensor | np.ndarray, action_masks: MaskLike | None = None) -> th.Tensor:
         """Every agent's action distribution on every observation: the policy features MAPD encodes.
 
-        :param obs: pooled observations ``[M, D]``.
+        :param obs: pooled observations ``[M, D]``; with :attr:`observation_shapes`, in the padded space ``O_P`` or of
+            one agent's true shape ``[M, D_i]`` (zero-padded into ``O_P`` here, as SuperSuit pads).
         :param action_masks: available actions at each pooled observation, bool ``[M, A]`` (the mask the env
             reported with the observation; every agent is evaluated under it), or ``None``. Masked features are the
             probabilities of the masked distribution: unavailable actions at exactly 0, the rest renormalised.
@@ -477,6 +610,8 @@ class MultiAgentPolicy(ActorCriticPolicy):
             (continuous).
         :raises ValueError: for masks of a wrong shape or dtype, or masks with a continuous action space
         """
+        if self.observation_shapes is not None:
+            obs = self._pooled_in_padded_space(obs)  # [M, *O_P]
         obs_tensor = th.as_tensor(obs, dtype=th.float32, device=self.device)
         masks = self._masks_for(action_masks, obs_tensor.shape[0])  # [M, A]
         with th.no_grad():
