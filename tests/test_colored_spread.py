@@ -6,6 +6,7 @@ import pickle
 import warnings
 from typing import Any
 
+import gymnasium
 import mpe2_scenario
 import numpy as np
 import pytest
@@ -47,6 +48,16 @@ def noop_step(env: ColoredSpreadEnv) -> tuple[dict[str, Any], ...]:
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_pettingzoo_api(scenario: str, continuous_actions: bool, shuffle_obs: bool) -> None:
     kwargs = {"scenario": scenario, "continuous_actions": continuous_actions, "shuffle_obs": shuffle_obs}
+    parallel_api_test(colored_spread_v0.parallel_env(**kwargs), num_cycles=8)
+    parallel_seed_test(lambda: colored_spread_v0.parallel_env(max_cycles=8, **kwargs), num_cycles=8)
+    api_test(colored_spread_v0.env(max_cycles=4, **kwargs), num_cycles=4)
+
+
+@pytest.mark.filterwarnings("ignore:Observations are different shapes")  # api_test notes it; they differ on purpose
+@pytest.mark.parametrize("continuous_actions", [False, True])
+@pytest.mark.parametrize("scenario", ["15a_3c_hetero", "10a_5c_super_hetero"])
+def test_pettingzoo_api_of_hetero_scenarios(scenario: str, continuous_actions: bool) -> None:
+    kwargs = {"scenario": scenario, "continuous_actions": continuous_actions}
     parallel_api_test(colored_spread_v0.parallel_env(**kwargs), num_cycles=8)
     parallel_seed_test(lambda: colored_spread_v0.parallel_env(max_cycles=8, **kwargs), num_cycles=8)
     api_test(colored_spread_v0.env(max_cycles=4, **kwargs), num_cycles=4)
@@ -125,6 +136,20 @@ def test_matches_mpe2_engine(scenario: str, continuous_actions: bool, landmark_d
     counts = run_side_by_side(kwargs, seed=7)
     assert counts["steps"] == 100
     assert counts["overlap"] > 0  # the run did exercise the cross-color penalty
+
+
+@pytest.mark.parametrize("continuous_actions", [False, True])
+@pytest.mark.parametrize("scenario", ["15a_3c_hetero", "10a_5c_super_hetero"])
+def test_hetero_matches_mpe2_engine(scenario: str, continuous_actions: bool) -> None:
+    kwargs = {"scenario": scenario, "continuous_actions": continuous_actions}
+    fast, reference = colored_spread_v0.parallel_env(**kwargs), mpe2_scenario.parallel_env(**kwargs)
+    sizes = [fast.observation_space(agent).shape[0] for agent in fast.possible_agents]
+    assert len(set(sizes)) == 3  # three layouts of different sizes
+    for agent in fast.possible_agents:
+        assert fast.observation_space(agent) == reference.observation_space(agent)
+    counts = run_side_by_side(kwargs, seed=7)
+    assert counts["steps"] == 100
+    assert counts["overlap"] > 0
 
 
 @pytest.mark.parametrize("continuous_actions", [False, True])
@@ -216,6 +241,38 @@ def test_shuffled_observations_use_a_fixed_permutation_per_group() -> None:
     assert not np.array_equal(shuffled["agent_0"], shuffled["agent_2"])
     assert not np.array_equal(shuffled["agent_2"], shuffled["agent_4"])
     np.testing.assert_array_equal(shuffled["agent_0"], shuffled["agent_1"])
+
+
+def test_hetero_observation_layouts_and_sizes_per_color() -> None:
+    env = colored_spread_v0.parallel_env(scenario="4a_4c_hetero")  # one agent per color, the fourth cycles to layout 0
+    agent_pos = np.array([[0.1, 0.2], [0.3, -0.4], [-0.5, 0.6], [0.7, 0.0]])
+    agent_vel = np.array([[1.0, -1.0], [0.5, 0.25], [0.0, 2.0], [-1.0, 0.5]])
+    landmark_pos = np.array([[1.0, 1.0], [-2.0, 0.0], [0.0, 3.0], [2.0, -2.0]])
+    obs, _ = env.reset(options={"agent_pos": agent_pos, "agent_vel": agent_vel, "landmark_pos": landmark_pos})
+    offsets = landmark_pos[None] - agent_pos[:, None]  # [N, L, 2]
+    expected = [
+        offsets[0].ravel(),
+        np.concatenate([agent_vel[1], agent_pos[1], offsets[1].ravel()]),
+        np.concatenate([agent_vel[2], agent_pos[2], offsets[2].ravel(), np.linalg.norm(offsets[2], axis=1)]),
+        offsets[3].ravel(),
+    ]
+    for i, want in enumerate(expected):
+        agent = f"agent_{i}"
+        assert env.observation_space(agent) == gymnasium.spaces.Box(-np.inf, np.inf, (len(want),), np.float32)
+        assert obs[agent].dtype == np.float32 and obs[agent] in env.observation_space(agent)
+        np.testing.assert_allclose(obs[agent], want, atol=1e-6)
+    np.testing.assert_array_equal(env.obs_dims, [8, 12, 16, 8])
+    assert env.obs_dim == 16
+    assert colored_spread_v0.parallel_env(scenario="15a_3c").obs_dims.tolist() == [10] * 15
+
+
+def test_hetero_refuses_landmark_distance_obs_and_shuffle() -> None:
+    with pytest.raises(ValueError, match="landmark_distance_obs='own' with the _hetero scenario '15a_3c_hetero'.*None"):
+        colored_spread_v0.parallel_env(scenario="15a_3c_hetero", landmark_distance_obs="own")
+    with pytest.raises(ValueError, match="shuffle_obs=True with the _hetero scenario"):
+        colored_spread_v0.parallel_env(scenario="15a_3c_hetero", shuffle_obs=True)
+    with pytest.raises(ValueError, match="combines _shuffle with _hetero"):
+        colored_spread_v0.parallel_env(scenario="15a_3c_shuffle_hetero")
 
 
 def test_shuffle_comes_from_the_scenario_name_unless_overridden() -> None:

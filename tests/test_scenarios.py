@@ -8,9 +8,11 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from sb3_mapd.envs.scenarios import (
+    HETERO_LAYOUTS,
     SCENARIOS,
     Scenario,
     equal_groups,
+    hetero_observation_columns,
     observation_permutations,
     parse_scenario,
     resolve_scenario,
@@ -98,6 +100,46 @@ def test_bad_names_raise_naming_value_and_pattern(name: str, bad_value: str) -> 
     with pytest.raises(ValueError, match=bad_value) as error:
         parse_scenario(name)
     assert r"{N}a_{C}c[_super][_shuffle|_hetero]" in str(error.value)
+
+
+@pytest.mark.parametrize(
+    ("name", "groups"),
+    [("15a_3c_hetero", (5, 5, 5)), ("30a_5c_super_hetero", (10, 8, 6, 4, 2)), ("1a_1c_hetero", (1,))],
+)
+def test_hetero_names_parse(name: str, groups: tuple[int, ...]) -> None:
+    assert parse_scenario(name) == Scenario(name=name, groups=groups, shuffle=False, hetero=True)
+    assert parse_scenario(name.removesuffix("_hetero")).hetero is False
+
+
+@pytest.mark.parametrize("name", ["15a_3c_shuffle_hetero", "15a_3c_hetero_shuffle", "30a_5c_super_shuffle_hetero"])
+def test_hetero_refuses_shuffle(name: str) -> None:
+    with pytest.raises(ValueError, match=f"{name}.*combines _shuffle with _hetero"):
+        parse_scenario(name)
+
+
+@pytest.mark.parametrize("name", ["15a_3c_hetero_super", "15a_3c_hetero_hetero", "15a_3c_heter"])
+def test_misplaced_hetero_is_an_unknown_name(name: str) -> None:
+    with pytest.raises(ValueError, match=f"unknown scenario '{name}'"):
+        parse_scenario(name)
+
+
+def test_resolve_scenario_keeps_hetero_and_refuses_shuffle_obs() -> None:
+    assert resolve_scenario("15a_3c_hetero", None, None).hetero
+    assert resolve_scenario("15a_3c_hetero", None, False).hetero
+    explicit = resolve_scenario("15a_3c_hetero", [2, 1], None)
+    assert explicit == Scenario(name="groups_2-1_hetero", groups=(2, 1), shuffle=False, hetero=True)
+    with pytest.raises(ValueError, match="shuffle_obs=True with the _hetero scenario '15a_3c_hetero'"):
+        resolve_scenario("15a_3c_hetero", None, True)
+
+
+def test_hetero_columns_cycle_over_three_layouts() -> None:
+    assert HETERO_LAYOUTS == ("landmarks", "kinematics", "distances")
+    columns = hetero_observation_columns(5)  # L = 5: F = 4 + 15 = 19 entries
+    assert [len(c) for c in columns] == [10, 14, 19, 10, 14]
+    np.testing.assert_array_equal(columns[0], np.arange(4, 14))  # the landmark offsets
+    np.testing.assert_array_equal(columns[1], np.arange(14))  # velocity, position, offsets
+    np.testing.assert_array_equal(columns[2], np.arange(19))  # and the distances
+    np.testing.assert_array_equal(columns[3], columns[0])
 
 
 def test_non_string_name_raises() -> None:
