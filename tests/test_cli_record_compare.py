@@ -154,6 +154,8 @@ def test_a_comparison_with_env_options_trains_on_that_env_and_keeps_its_folder_t
     own = {"landmark_distance_obs": "own"}
     (record,) = run_comparison("15a_3c", [TINY_METHODS[0]], runs_dir=tmp_path / "runs", env_kwargs=own, **common)
     assert record["env_kwargs"] == own
+    header = (tmp_path / "out" / "results.md").read_text().split("\n\n")[1]
+    assert 'Env options: {"landmark_distance_obs": "own"}.' in header and f"Code: commit {record['commit']}." in header
     model = MultiAgentPPO.load(tmp_path / "runs" / "15a_3c" / method_slug(TINY_METHODS[0]) / "s0" / "model.zip")
     plain = make_vec_env("15a_3c", n_envs=1, seed=0)
     assert model.observation_space.shape == (plain.observation_space.shape[0] + 1,)  # the appended distance

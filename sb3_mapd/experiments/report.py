@@ -158,6 +158,14 @@ def plot_curves(records: Sequence[dict[str, Any]], methods: Sequence[str], title
     plt.close(figure)
 
 
+def _env_and_code_line(records: Sequence[dict[str, Any]]) -> str:
+    """`` Env options: ... Code: commit(s) ...``: what the runs were made with, from their records."""
+    options = sorted({json.dumps(r.get("env_kwargs") or {}, sort_keys=True) for r in records})
+    commits = sorted({str(r.get("commit")) for r in records})
+    env = "" if options == ["{}"] else f" Env options: {', '.join(options)}."
+    return f"{env} Code: commit{'s' if len(commits) > 1 else ''} {', '.join(commits)}." if records else env
+
+
 def write_scenario_report(
     records: Sequence[dict[str, Any]], methods: Sequence[str], scenario: str, out: str | Path, focus: str | None = None
 ) -> str:
@@ -182,6 +190,7 @@ def write_scenario_report(
         f"mean return per agent over {records[0]['eval_episodes'] if records else '?'} episodes; IQM and probability of "
         "improvement with 95% stratified-bootstrap intervals (rliable); ± = 95% t-interval over seeds."
         + (" Win rate: the fraction of those episodes won." if any("win_rate_mean" in row for row in rows) else "")
+        + _env_and_code_line(records)
         + "\n\n"
     )
     (out / "results.md").write_text(header + table)
