@@ -7,7 +7,10 @@ Every run builds a fresh vec env (:func:`sb3_mapd.make_vec_env`, ``--n-envs`` co
 * ``nps`` / ``fps`` / ``madps``: :class:`sb3_mapd.MultiAgentPPO` with ``sharing="nps"`` (``N`` independent copies),
   ``"fps"`` or ``"madps"`` (MADPS's start: shallow shared, deep independent; no MAPD measurement is timed here);
 * ``sb3``: stock ``stable_baselines3.PPO("MlpPolicy")`` with the same widths and activation
-  (``net_arch=dict(pi=[64, 64, 64], vf=[64, 64])``, ReLU): one network for every slot.
+  (``net_arch=dict(pi=[64, 64, 64], vf=[64, 64])``, ReLU): one network for every slot;
+* ``nps_exact`` / ``fps_exact`` / ``madps_exact`` (``--copy-step both``): the same models with
+  ``copy_aware_step=False``, clipping and Adam over every allocated copy (bit-identical results), timed in the same
+  alternation so the two optimizer paths are compared under the same load.
 
 Each repeat (one per seed) builds fresh models of every variant and trains them in alternation, one ``learn``
 iteration (one rollout of ``n_steps`` x slots agent-steps and one update) at a time, so a change of machine load
@@ -20,6 +23,7 @@ Usage::
 
     python benchmarks/learn_throughput.py --timesteps 90000 --seeds 0 1 2 3 4 --out benchmarks/results
     python benchmarks/learn_throughput.py --quick
+    python benchmarks/learn_throughput.py --copy-step both --timesteps 30000 --name learn_throughput_copy_step.json
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ import json
 import os
 import platform
 import statistics
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -43,6 +48,8 @@ from sb3_mapd import MultiAgentPPO, make_vec_env
 from sb3_mapd.zoo import ConfigError, build_run_config
 
 VARIANTS = ("nps", "fps", "madps", "sb3")
+#: suffix of a MultiAgentPPO variant stepped over every copy (``copy_aware_step=False``)
+EXACT = "_exact"
 
 
 class PhaseTimer(BaseCallback):
@@ -77,7 +84,7 @@ class PhaseTimer(BaseCallback):
 def build_model(variant: str, scenario: str, n_envs: int, seed: int, overrides: dict[str, Any] | None = None) -> BaseAlgorithm:
     """A fresh vec env and model for one timed run.
 
-    :param variant: ``"nps"``, ``"fps"``, ``"madps"`` or ``"sb3"``.
+    :param variant: ``"nps"``, ``"fps"``, ``"madps"`` or ``"sb3"``; ``"nps_exact"`` etc. with ``copy_aware_step=False``.
     :param scenario: colored spread scenario name.
     :param n_envs: env copies.
     :param seed: seed of the env copies and of the model.
@@ -93,12 +100,15 @@ def build_model(variant: str, scenario: str, n_envs: int, seed: int, overrides: 
     if variant == "sb3":
         policy_kwargs = dict(net_arch=dict(pi=[64, 64, 64], vf=[64, 64]), activation_fn=nn.ReLU)
         return PPO("MlpPolicy", env, seed=seed, policy_kwargs=policy_kwargs, **kwargs)
+    policy_kwargs = dict(config.model_kwargs.get("policy_kwargs") or {})
+    if variant.endswith(EXACT):
+        policy_kwargs["copy_aware_step"] = False
     return MultiAgentPPO(
         config.policy,
         env,
-        sharing=variant,
+        sharing=variant.removesuffix(EXACT),
         init=config.model_kwargs.get("init", "same"),
-        policy_kwargs=config.model_kwargs.get("policy_kwargs"),
+        policy_kwargs=policy_kwargs or None,
         seed=seed,
         **kwargs,
     )
@@ -184,6 +194,17 @@ def summarise(runs: dict[str, list[dict[str, float]]], iterations: list[dict[str
             summary[variant]["median_update_ratio_to_sb3"] = statistics.median(
                 a["update_seconds"] / b["update_seconds"] for a, b in pairs
             )
+        exact = variant + EXACT
+        if exact in runs:
+            # the copy-aware step against the step over every copy, alternated within each iteration
+            speedups = [iteration[exact] / iteration[variant] for iteration in iterations]
+            summary[variant]["median_speedup_over_exact"] = statistics.median(speedups)
+            summary[variant]["speedup_over_exact_quartiles"] = (
+                statistics.quantiles(speedups, n=4) if len(speedups) > 1 else speedups
+            )
+            summary[variant]["median_update_speedup_over_exact"] = statistics.median(
+                b["update_seconds"] / a["update_seconds"] for a, b in zip(measured, runs[exact])
+            )
     return summary
 
 
@@ -197,6 +218,7 @@ def markdown_table(summary: dict[str, Any], timesteps: int) -> str:
         "madps": "MultiAgentPPO madps (start)",
         "sb3": 'SB3 PPO("MlpPolicy")',
     }
+    names.update({variant + EXACT: f"{names[variant]}, every copy stepped" for variant in ("nps", "fps", "madps")})
     lines = [
         f"| model ({timesteps:,} agent-steps per run) | agent-steps/s | vs SB3 PPO | vs SB3 (quartiles) "
         "| rollout s | update s "
@@ -215,6 +237,19 @@ def markdown_table(summary: dict[str, Any], timesteps: int) -> str:
             f"| {100 * values['median_rollout_share']:.0f}% | {'1' if rollout is None else f'{rollout:.2f}'}× "
             f"| {'1' if update is None else f'{update:.2f}'}× |"
         )
+    speedups = {variant: values for variant, values in summary.items() if "median_speedup_over_exact" in values}
+    if speedups:
+        lines += [
+            "",
+            "| model | copy-aware step: learn() speed-up over every copy stepped (median, quartiles) | update speed-up |",
+            "|---|---:|---:|",
+        ]
+        for variant, values in speedups.items():
+            quartiles = values["speedup_over_exact_quartiles"]
+            lines.append(
+                f"| {names[variant]} | {values['median_speedup_over_exact']:.2f}× ({quartiles[0]:.2f}–{quartiles[-1]:.2f}×) "
+                f"| {values['median_update_speedup_over_exact']:.2f}× |"
+            )
     return "\n".join(lines)
 
 
@@ -229,9 +264,18 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch.set_num_threads")
     parser.add_argument("--out", default="benchmarks/results", help="output directory")
     parser.add_argument("--quick", action="store_true", help="smoke check: 12k agent-steps, one seed")
+    parser.add_argument(
+        "--copy-step",
+        choices=("on", "both"),
+        default="on",
+        help="'both' also times every MultiAgentPPO variant with copy_aware_step=False (suffix _exact), alternated",
+    )
+    parser.add_argument("--name", default=None, help="output file name (default learn_throughput.json)")
     args = parser.parse_args()
     if args.quick:
         args.timesteps, args.seeds = 12_000, [0]
+    if args.copy_step == "both":
+        args.variants = [name for v in args.variants for name in ((v,) if v == "sb3" else (v, v + EXACT))]
     th.set_num_threads(args.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -253,8 +297,13 @@ def main() -> None:
     print(f"torch threads: {th.get_num_threads()}")
     print(table)
     print(f"load average (1, 5, 15 min) before: {load_before}, after: {load_after}")
+    from sb3_mapd.experiments.runs import code_commit
+
     report = {
         "benchmark": "learn_throughput",
+        "command": "python benchmarks/learn_throughput.py " + " ".join(sys.argv[1:]),
+        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "commit": code_commit(),
         "args": vars(args),
         "torch_threads": th.get_num_threads(),
         "torch": th.__version__,
@@ -265,7 +314,7 @@ def main() -> None:
         "summary": summary,
         "table": table,
     }
-    name = "learn_throughput_quick.json" if args.quick else "learn_throughput.json"
+    name = args.name or ("learn_throughput_quick.json" if args.quick else "learn_throughput.json")
     with open(out / name, "w") as file:
         json.dump(report, file, indent=2)
 
