@@ -122,6 +122,8 @@ def test_compare_two_methods_on_smax_records_the_win_rate(tmp_path):
     assert (runs / "smax_3m").is_dir()
     table = (out / "results.md").read_text()
     assert "win rate ± 95% CI |" in table and all(f"| {method} |" in table for method in TINY_METHODS)
+    if any(r.get("win_curve") for r in records):  # episodes finished during training: their win rate is plotted
+        assert (out / "win_rate_curves.png").is_file()
     rows = json.loads((out / "results.json").read_text())["rows"]
     assert [row["win_rate_per_seed"] for row in rows] == [
         [r["win_rate"]] for r in sorted(records, key=lambda r: TINY_METHODS.index(r["method"]))
@@ -129,6 +131,23 @@ def test_compare_two_methods_on_smax_records_the_win_rate(tmp_path):
     marl_eval = json.loads((out / "marl_eval.json").read_text())
     assert list(marl_eval) == ["smax"] and set(marl_eval["smax"]["3m"]) == set(TINY_METHODS)
     assert all("win_rate" in run["absolute_metrics"] for runs_ in marl_eval["smax"]["3m"].values() for run in runs_.values())
+
+
+def test_the_return_monitor_records_the_training_win_rate_of_finished_episodes():
+    from sb3_mapd.experiments.runs import ReturnMonitor
+
+    monitor = ReturnMonitor()
+    won, lost, running = {"episode": {"r": 1.0}, "won": True}, {"episode": {"r": 0.0}, "won": False}, {"won": False}
+    monitor.locals = {"infos": [won, lost, running, won]}  # the running slot's episode has not ended: not counted
+    monitor._on_step()
+    monitor.num_timesteps = 40
+    monitor._on_rollout_end()
+    monitor.locals = {"infos": [{"episode": {"r": 2.0}}]}  # colored spread: no "won", no win rate
+    monitor._on_step()
+    monitor.num_timesteps = 80
+    monitor._on_rollout_end()
+    assert monitor.win_rows == [(40, 2 / 3, 3)]
+    assert [row[2:] for row in monitor.rows] == [(2 / 3, 3), (2.0, 1)]
 
 
 def test_colored_spread_tables_and_records_carry_no_win_rate():

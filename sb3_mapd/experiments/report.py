@@ -125,8 +125,21 @@ def scenario_markdown(rows: Sequence[dict[str, Any]], focus: str | None) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot_curves(records: Sequence[dict[str, Any]], methods: Sequence[str], title: str, path: Path) -> None:
-    """Mean training return over runs with a 95% bootstrap band, per method, on the common rollout grid."""
+def plot_curves(
+    records: Sequence[dict[str, Any]],
+    methods: Sequence[str],
+    title: str,
+    path: Path,
+    key: str = "curve",
+    column: int = 2,
+    ylabel: str = "mean episode return per agent (training)",
+) -> None:
+    """Mean training curve over runs with a 95% bootstrap band, per method, on the common rollout grid.
+
+    :param key: the record's curve (``"curve"``: returns; ``"win_curve"``: win rates).
+    :param column: the plotted entry of a curve row (its first entry is the agent-steps).
+    :param ylabel: the y-axis label.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -134,22 +147,22 @@ def plot_curves(records: Sequence[dict[str, Any]], methods: Sequence[str], title
 
     figure, axis = plt.subplots(figsize=(8, 5))
     for method in methods:
-        runs = [r for r in records if r["method"] == method]
+        runs = [r for r in records if r["method"] == method and r.get(key)]
         if not runs:
             continue
-        length = min(len(r["curve"]) for r in runs)
+        length = min(len(r[key]) for r in runs)
         if length == 0:
             continue
         width = min(SMOOTHING, length)
         kernel = np.ones(width) / width
-        steps = np.asarray([row[0] for row in runs[0]["curve"][:length]], dtype=np.float64)[width - 1 :]  # [T']
-        curves = np.stack([np.convolve([row[2] for row in r["curve"][:length]], kernel, mode="valid") for r in runs])
+        steps = np.asarray([row[0] for row in runs[0][key][:length]], dtype=np.float64)[width - 1 :]  # [T']
+        curves = np.stack([np.convolve([row[column] for row in r[key][:length]], kernel, mode="valid") for r in runs])
         mean, band = bootstrap_curve(curves)  # [T'], [2, T']
         (line,) = axis.plot(steps, mean, label=f"{method} (n={len(runs)})")
         if len(runs) > 1:
             axis.fill_between(steps, band[0], band[1], color=line.get_color(), alpha=0.2)
     axis.set_xlabel("agent-steps")
-    axis.set_ylabel("mean episode return per agent (training)")
+    axis.set_ylabel(ylabel)
     axis.set_title(f"{title}: mean, 95% bootstrap CI over seeds")
     axis.grid(alpha=0.3)
     axis.legend(fontsize=8)
@@ -169,7 +182,8 @@ def _env_and_code_line(records: Sequence[dict[str, Any]]) -> str:
 def write_scenario_report(
     records: Sequence[dict[str, Any]], methods: Sequence[str], scenario: str, out: str | Path, focus: str | None = None
 ) -> str:
-    """Write ``results.md``, ``results.json``, ``learning_curves.png`` and ``curves/<method>_s<seed>.csv``.
+    """Write ``results.md``, ``results.json``, ``learning_curves.png`` and ``curves/<method>_s<seed>.csv`` (with the runs'
+    training win rates, on SMAX, also ``win_rate_curves.png``).
 
     :return: the markdown table.
     """
@@ -184,6 +198,8 @@ def write_scenario_report(
     rows = scenario_rows(records, methods, focus)
     table = scenario_markdown(rows, focus)
     plot_curves(records, methods, scenario, out / "learning_curves.png")
+    if any(r.get("win_curve") for r in records):
+        plot_curves(records, methods, scenario, out / "win_rate_curves.png", "win_curve", 1, "win rate (training episodes)")
     budgets = sorted({r["n_timesteps"] for r in records})
     header = (
         f"# {scenario}\n\nBudget {', '.join(f'{b:,}' for b in budgets)} agent-steps; score = final deterministic evaluation, "

@@ -35,13 +35,17 @@ EVAL_SEED_OFFSET = 10_000
 class ReturnMonitor(BaseCallback):
     """Mean per-agent return of the episodes that finished in each rollout (from ``VecMonitor`` infos).
 
-    ``rows`` holds ``(agent-steps, wall seconds since the start, mean return, episodes)`` per rollout.
+    ``rows`` holds ``(agent-steps, wall seconds since the start, mean return, episodes)`` per rollout. On an env whose
+    infos report ``won`` at the end of an episode (SMAX), ``win_rows`` holds ``(agent-steps, fraction of those episodes
+    won, episodes)`` per rollout, the training win rate.
     """
 
     def __init__(self) -> None:
         super().__init__()
         self.rows: list[tuple[int, float, float, int]] = []
+        self.win_rows: list[tuple[int, float, int]] = []
         self._returns: list[float] = []
+        self._wins: list[bool] = []
         self._start = 0.0
 
     def _on_training_start(self) -> None:
@@ -52,6 +56,8 @@ class ReturnMonitor(BaseCallback):
             episode = info.get("episode")
             if episode is not None:
                 self._returns.append(float(episode["r"]))
+                if "won" in info:
+                    self._wins.append(bool(info["won"]))
         return True
 
     def _on_rollout_end(self) -> None:
@@ -59,6 +65,9 @@ class ReturnMonitor(BaseCallback):
             elapsed = time.perf_counter() - self._start
             self.rows.append((int(self.num_timesteps), elapsed, float(np.mean(self._returns)), len(self._returns)))
             self._returns = []
+        if self._wins:
+            self.win_rows.append((int(self.num_timesteps), float(np.mean(self._wins)), len(self._wins)))
+            self._wins = []
 
 
 def code_commit() -> str | None:
@@ -156,6 +165,7 @@ def run_one(
         "assignment": assignment,
         "seps_clusters": next((cb.describe()["clusters"] for cb in config.callbacks if isinstance(cb, SePSCallback)), None),
         "curve": monitor.rows,
+        **({"win_curve": monitor.win_rows} if monitor.win_rows else {}),
     }
     madps = next((cb for cb in config.callbacks if isinstance(cb, MADPSCallback)), None)
     if madps is not None:
