@@ -268,6 +268,23 @@ def test_measure_models_whose_observation_spaces_differ() -> None:
         collect_observations(models, "6a_3c", steps=2, landmark_distance_obs="own", pad=True)
 
 
+def test_measure_command_on_sb3_models_whose_spaces_differ(tmp_path: Path, capsys) -> None:
+    paths = []
+    for i, shape in enumerate(SHAPES):
+        sb3_model(box(*shape), seed=i).save(tmp_path / f"agent_{i}.zip")
+        paths.append(str(tmp_path / f"agent_{i}.zip"))
+    out = tmp_path / "d.png"
+    assert main(["measure", *paths, "--env", SCENARIO, "--steps", "3", "--n-envs", "1", "--out", str(out)]) == 0
+    assert out.exists() and "MAPD of 6 agents" in capsys.readouterr().out
+    sb3_model(box(6, dtype=np.float64)).save(tmp_path / "float64.zip")
+    bad = [*paths[:5], str(tmp_path / "float64.zip")]
+    assert main(["measure", *bad, "--env", SCENARIO, "--steps", "3", "--out", str(out)]) == 2
+    error = capsys.readouterr().err
+    assert "observation space of models[5] has dtype float64, models[0]'s float32" in error and error.count("\n") == 1
+    assert main(["measure", *paths[:5], str(tmp_path / "none.zip"), "--out", str(out)]) == 2
+    assert "(agent 5) does not exist" in capsys.readouterr().err
+
+
 def test_models_with_different_action_sizes_are_padded() -> None:
     discrete = align_sb3_models([sb3_model(box(6), spaces.Discrete(3)), sb3_model(box(4), spaces.Discrete(5))])
     assert discrete.padded_shape == (6,) and discrete.n_actions == (3, 5) and discrete.padded

@@ -3,6 +3,12 @@
 Writes the heatmap (``--out``), a dendrogram next to it (``<stem>_dendrogram.png``) and the matrix
 (``<stem>.npz``, ``<stem>.csv``), and prints the mean same-type and cross-type distances (types: the colors of a
 colored spread scenario, the unit types of a SMAX map ``smax:<map>``, whose rollout acts under its action masks).
+
+Several model files instead of one are separately trained single-agent SB3 models, one per agent in agent order
+(loaded with ``--algo``, PPO by default). Their observation spaces may differ, e.g. the colors of a ``…_hetero``
+scenario: the rollout then runs in the padded space ``O_P`` and each model reads its own leading block of it; spaces
+that cannot be padded into one (another dtype or rank, not a ``Box``, Discrete and Box actions mixed) stop the command
+with one line naming the model.
 """
 
 from __future__ import annotations
@@ -14,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 import torch as th
+from stable_baselines3 import A2C, PPO
+from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_mapd.commands.train import add_env_kwargs_argument, checked_env_kwargs, writable_folder
 from sb3_mapd.envs.vec import check_env_name
@@ -25,11 +33,23 @@ from sb3_mapd.zoo import ConfigError
 
 DEFAULT_STEPS = 100
 DEFAULT_ENV = "15a_3c"
+#: SB3 algorithms a list of single-agent models can be loaded with (``--algo``).
+SB3_ALGOS: dict[str, type[BaseAlgorithm]] = {"ppo": PPO, "a2c": A2C}
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("measure", help="measure the policy distances of a trained model (MAPD)")
-    parser.add_argument("model", help="a model saved by MultiAgentPPO.save (model.zip)")
+    parser.add_argument(
+        "model",
+        nargs="+",
+        help="a model saved by MultiAgentPPO.save (model.zip), or one single-agent SB3 model per agent, in agent order",
+    )
+    parser.add_argument(
+        "--algo",
+        default="ppo",
+        choices=sorted(SB3_ALGOS),
+        help="SB3 algorithm of the single-agent models, with several model files (default ppo)",
+    )
     parser.add_argument("--env", default=DEFAULT_ENV, help=f"scenario or SMAX map smax:<map> to run (default {DEFAULT_ENV})")
     parser.add_argument("--steps", type=int, default=DEFAULT_STEPS, help=f"env steps of data (default {DEFAULT_STEPS})")
     parser.add_argument("--n-envs", type=int, default=8, help="env copies run in parallel (default 8)")
@@ -77,6 +97,27 @@ def load_model(path: str | Path) -> MultiAgentPPO:
         raise ConfigError(f"cannot load {str(path)!r} as a MultiAgentPPO: {type(error).__name__}: {error}") from None
 
 
+def load_sb3_models(paths: list[str], algo: str) -> list[BaseAlgorithm]:
+    """Load separately trained single-agent SB3 models, one per agent, with one-line errors for the user.
+
+    :param paths: the ``.zip`` files, in agent order
+    :param algo: a key of :data:`SB3_ALGOS`
+    :return: the models
+    :raises ConfigError: if a file is missing or does not load as that algorithm
+    """
+    models = []
+    for i, path in enumerate(Path(p) for p in paths):
+        if not path.is_file():
+            raise ConfigError(f"model file {str(path)!r} (agent {i}) does not exist")
+        try:
+            models.append(SB3_ALGOS[algo].load(path, device="cpu"))
+        except Exception as error:  # noqa: BLE001 - a corrupt archive fails in many ways; the user gets one line
+            raise ConfigError(
+                f"cannot load {str(path)!r} (agent {i}) as an SB3 {algo.upper()} model: {type(error).__name__}: {error}"
+            ) from None
+    return models
+
+
 def _check_args(args: argparse.Namespace) -> None:
     try:
         check_env_name(args.env)
@@ -102,7 +143,7 @@ def run(args: argparse.Namespace) -> int:
     _check_args(args)
     env_kwargs = checked_env_kwargs(args.env_kwargs, args.env)
     th.set_num_threads(args.threads)
-    model = load_model(args.model)
+    model = load_model(args.model[0]) if len(args.model) == 1 else load_sb3_models(args.model, args.algo)
     try:
         rollout = collect_observations(
             model,
@@ -116,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
             deterministic=args.deterministic,
             **env_kwargs,
         )
-        if rollout.obs.shape[-1] != int(np.prod(model.observation_space.shape)):
+        if isinstance(model, MultiAgentPPO) and rollout.obs.shape[-1] != int(np.prod(model.observation_space.shape)):
             raise ValueError(
                 f"the env {args.env!r} gives observations of size {rollout.obs.shape[-1]}, the model expects "
                 f"{model.observation_space.shape}"
