@@ -571,7 +571,11 @@ class MultiAgentPolicy(ActorCriticPolicy):
         ids = np.asarray(agent_ids).reshape(-1)
         if ids.dtype.kind not in "iu" or ids.size == 0 or ids.min() < 0 or ids.max() >= self.n_agents:
             raise ValueError(f"agent_ids={ids.tolist()!r}: expected integer agent indices in [0, {self.n_agents})")
-        wrong = [int(i) for i in np.unique(ids) if tuple(self.observation_shapes[i]) != shape]
+        true_shapes = np.asarray(self.observation_shapes)  # [N, R]
+        if len(shape) == true_shapes.shape[1]:
+            wrong = np.unique(ids[(true_shapes[ids] != np.asarray(shape)).any(axis=1)]).tolist()  # agents of another shape
+        else:
+            wrong = np.unique(ids).tolist()
         if wrong:
             raise ValueError(
                 f"observation of shape {shape} for agents {wrong}, whose true shape is "
