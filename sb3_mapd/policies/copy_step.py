@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -128,6 +129,19 @@ def zero_copy_fixed_point(optimizer_class: type[th.optim.Optimizer], hyperparame
     return None
 
 
+@dataclass(frozen=True)
+class _Planned:
+    """A parameter stepped over views: flat ranges of it, views of it and views of its moments (one per range).
+
+    The views stay valid while the parameter and its state keep their storage (the plan is rebuilt otherwise).
+    """
+
+    parameter: th.Tensor
+    intervals: list[tuple[int, int]]
+    views: list[th.Tensor]  # [end - start] each
+    moments: list[dict[str, th.Tensor]]  # the state tensors shaped like the parameter, viewed like ``views``
+
+
 class UsedCopyStep:
     """Gradient clipping and optimizer steps of a policy over the used copies of its layer groups.
 
@@ -135,11 +149,13 @@ class UsedCopyStep:
     """
 
     def __init__(self, groups: Mapping[str, LayerGroup]):
-        self._groups = dict(groups)
-        self._group_of = {id(parameter): group for group in self._groups.values() for parameter in group.parameters()}
+        self._groups = list(groups.values())
+        self._group_of = {id(parameter): group for group in self._groups for parameter in group.parameters()}
         self._intervals: dict[int, tuple[tuple[int, int], dict[int, Intervals | None]]] = {}
-        self._zero_checked: dict[int, tuple[Any, ...]] = {}
         self._probes: dict[tuple[type, str], str | None] = {}
+        self._plan: tuple[tuple[Any, ...], dict[int, _Planned]] | None = None
+        self._whole: tuple[tuple[int, int], ...] | None = None  # the assignments under which every copy is in use
+        self._pending: tuple[int, tuple[tuple[int, int], ...], list[_Planned]] | None = None
         #: optimizer steps taken over the used copies only, and over every copy
         self.counts = {"used_copies": 0, "all_copies": 0}
 
@@ -155,78 +171,101 @@ class UsedCopyStep:
         self._intervals[id(group)] = (key, intervals)
         return intervals
 
-    def _probe(self, optimizer: th.optim.Optimizer, group: Mapping[str, Any]) -> str | None:
-        hyperparameters = _constructor_hyperparameters(type(optimizer), group)
+    def _probe(self, optimizer: th.optim.Optimizer, param_group: Mapping[str, Any]) -> str | None:
+        hyperparameters = _constructor_hyperparameters(type(optimizer), param_group)
         key = (type(optimizer), repr(sorted(hyperparameters.items())))
         if key not in self._probes:
             self._probes[key] = zero_copy_fixed_point(type(optimizer), hyperparameters)
         return self._probes[key]
 
-    def plan(self, optimizer: th.optim.Optimizer) -> dict[int, Intervals] | None:
-        """The parameters (by ``id``) to step over views, with their ranges; ``None`` to step everything whole.
+    def _token(self, optimizer: th.optim.Optimizer, group_keys: tuple[tuple[int, int], ...]) -> tuple[Any, ...]:
+        """What the plan depends on: assignments, thread count, hyper-parameters but the learning rate, and each
+        parameter's storage and state (the dict and its size: state built, replaced by ``load_state_dict``, or grown)."""
+        token: list[Any] = [id(optimizer), th.get_num_threads(), group_keys]
+        for param_group in optimizer.param_groups:
+            token.append(tuple((key, repr(value)) for key, value in param_group.items() if key not in ("params", "lr")))
+            for parameter in param_group["params"]:
+                state = optimizer.state.get(parameter)
+                token.append((parameter.data_ptr(), id(state), 0 if state is None else len(state)))
+        return tuple(token)
 
-        A parameter is stepped whole when all its copies are in use, when it has no gradient or no optimizer state
-        yet, when its state holds a tensor neither shaped like it nor scalar, when its unused copies' moments are
-        not zero, and, for optimizers other than fused Adam / AdamW, when torch runs several threads and the
-        parameter is large enough to be split across them.
+    def _group_keys(self) -> tuple[tuple[int, int], ...]:
+        """The storage and version of every assignment (``_buffers`` read directly: this runs at every step)."""
+        assignments = [group._buffers["assignment"] for group in self._groups]
+        return tuple((assignment.data_ptr(), assignment._version) for assignment in assignments)
+
+    def plan(self, optimizer: th.optim.Optimizer) -> list[_Planned] | None:
+        """The parameters to step over views of their used copies; ``None`` to step everything whole.
+
+        A parameter is stepped whole when all its copies are in use, when it has no contiguous gradient or no
+        optimizer state yet, when its state holds a tensor neither shaped like it nor scalar, when its unused copies'
+        moments are not zero, and, for optimizers other than fused Adam / AdamW, when torch runs several threads and
+        the parameter is large enough to be split across them. Rebuilt only when :meth:`_token` changes; with every
+        copy in use (nps) this is a look-up of the cached ranges per layer group.
         """
-        groups = {id(group): self._group_intervals(group) for group in self._groups.values()}
-        if all(interval is None for intervals in groups.values() for interval in intervals.values()):
+        keys = self._group_keys()
+        if keys == self._whole:
+            return None  # every copy of every group in use (nps): nothing to plan
+        if all(interval is None for group in self._groups for interval in self._group_intervals(group).values()):
+            self._whole = keys
             return None
-        kind = type(optimizer)
+        token = self._token(optimizer, keys)
+        if self._plan is None or self._plan[0] != token:
+            self._plan = (token, self._build_plan(optimizer))
+        planned = [entry for entry in self._plan[1].values() if _has_flat_grad(entry.parameter)]
+        return planned or None
+
+    def _build_plan(self, optimizer: th.optim.Optimizer) -> dict[int, _Planned]:
+        groups = {id(group): self._group_intervals(group) for group in self._groups}
+        if all(interval is None for intervals in groups.values() for interval in intervals.values()):
+            return {}
         threads = th.get_num_threads()
-        plan: dict[int, Intervals] = {}
+        plan: dict[int, _Planned] = {}
         for param_group in optimizer.param_groups:
             if self._probe(optimizer, param_group) is not None:
                 continue
-            fused_adam = kind in (th.optim.Adam, th.optim.AdamW) and bool(param_group.get("fused"))
+            fused_adam = type(optimizer) in (th.optim.Adam, th.optim.AdamW) and bool(param_group.get("fused"))
             for parameter in param_group["params"]:
                 group = self._group_of.get(id(parameter))
                 intervals = None if group is None else groups[id(group)][id(parameter)]
-                if intervals is None or parameter.grad is None or not parameter.is_contiguous():
+                if intervals is None or not parameter.is_contiguous():
                     continue
-                split = not fused_adam and threads > 1 and parameter.numel() > PARALLEL_GRAIN  # thread splits would move
-                if split or not parameter.grad.is_contiguous():
-                    continue
+                if not fused_adam and threads > 1 and parameter.numel() > PARALLEL_GRAIN:
+                    continue  # torch would split the kernel across threads elsewhere on a view
                 state = optimizer.state.get(parameter)
-                if not state or not self._state_fits(parameter, state, intervals):
+                moments = self._moments(parameter, state, intervals)
+                if moments is None:
                     continue
-                plan[id(parameter)] = intervals
-        return plan or None
+                ranges = [(start, end) for start, end in intervals.tolist()]
+                flat = parameter.detach().view(-1)  # [P]
+                plan[id(parameter)] = _Planned(
+                    parameter=parameter,
+                    intervals=ranges,
+                    views=[flat[start:end] for start, end in ranges],
+                    moments=[{key: value.view(-1)[start:end] for key, value in moments.items()} for start, end in ranges],
+                )
+        return plan
 
-    def _state_fits(self, parameter: th.Tensor, state: Mapping[str, Any], intervals: Intervals) -> bool:
-        """Every state tensor is shaped like ``parameter`` (contiguous) or scalar, and is zero at the unused copies
-        (checked once per assignment and state storage)."""
-        moments = []
-        for value in state.values():
+    @staticmethod
+    def _moments(parameter: th.Tensor, state: Mapping[str, Any] | None, intervals: Intervals) -> dict[str, th.Tensor] | None:
+        """The state tensors shaped like ``parameter``, if the state is built, every other tensor in it is scalar, and
+        the moments are zero at the unused copies (outside ``intervals``); else ``None``."""
+        if not state:
+            return None
+        moments = {}
+        for key, value in state.items():
             if not isinstance(value, th.Tensor):
                 continue
             if value.shape == parameter.shape and value.is_contiguous():
-                moments.append(value)
+                moments[key] = value
             elif value.numel() > 1:
-                return False
-        key = (intervals.tobytes(), *(value.data_ptr() for value in moments))
-        if self._zero_checked.get(id(parameter)) == key:
-            return True
-        covered = th.zeros(parameter.numel(), dtype=th.bool, device=parameter.device)  # [P]
+                return None
+        outside = th.ones(parameter.numel(), dtype=th.bool, device=parameter.device)  # [P]
         for start, end in intervals.tolist():
-            covered[start:end] = True
-        if any(bool(value.detach().reshape(-1)[~covered].any()) for value in moments):
-            return False
-        self._zero_checked[id(parameter)] = key
-        return True
-
-    @staticmethod
-    def _views(parameter: th.Tensor, intervals: Intervals) -> list[th.Tensor]:
-        """Flat views ``[end - start]`` of ``parameter``, each with the matching view of its gradient as ``.grad``."""
-        flat = parameter.detach().view(-1)  # [P]
-        grad = parameter.grad.view(-1)  # [P]
-        views = []
-        for start, end in intervals.tolist():
-            view = flat[start:end]
-            view.grad = grad[start:end]
-            views.append(view)
-        return views
+            outside[start:end] = False
+        if any(bool(value.detach().reshape(-1)[outside].any()) for value in moments.values()):
+            return None
+        return moments
 
     # -- clipping and stepping
     def clip_grad_norm_(self, parameters: Iterable[th.Tensor], max_norm: float, optimizer: th.optim.Optimizer) -> th.Tensor:
@@ -238,51 +277,54 @@ class UsedCopyStep:
         :return: the total norm of all gradients, bit-identical to ``clip_grad_norm_``'s.
         """
         parameters = list(parameters)
-        plan = self.plan(optimizer)
-        if plan is None:
+        self._pending = None
+        planned = self.plan(optimizer)
+        if planned is None:
             return th.nn.utils.clip_grad_norm_(parameters, max_norm)
+        by_id = {id(entry.parameter): entry for entry in planned}
+        scaled: list[th.Tensor] = []
         with th.no_grad():
-            total_norm = th.nn.utils.get_total_norm([p.grad for p in parameters if p.grad is not None])  # over every copy
-            scaled: list[th.Tensor] = []
+            total_norm = th.nn.utils.get_total_norm([p.grad for p in parameters if p.grad is not None])  # every copy
             for parameter in parameters:
-                intervals = plan.get(id(parameter))
-                scaled += [parameter] if intervals is None else self._views(parameter, intervals)
+                entry = by_id.get(id(parameter))
+                scaled += [parameter] if entry is None else _with_grads(entry)
             th.nn.utils.clip_grads_with_norm_(scaled, max_norm, total_norm)
+        # the step right after (same assignments, the gradients just clipped) reuses the plan and the gradient views
+        self._pending = (id(optimizer), self._group_keys(), planned)
         return total_norm
 
     def step(self, optimizer: th.optim.Optimizer) -> None:
         """``optimizer.step()`` with each planned parameter replaced by views of its used copies' elements.
 
-        The views share the parameter's moments (views of its state tensors) and get their own copy of its scalar
-        state (the step counter); the first view's scalar state becomes the parameter's afterwards.
+        The views share the parameter's moments (views of its state tensors) and get their own copy of its other state
+        (the step counter); the first view's becomes the parameter's afterwards.
         """
-        plan = self.plan(optimizer)
-        if plan is None:
+        pending, self._pending = self._pending, None
+        if pending is not None and pending[:2] == (id(optimizer), self._group_keys()) and all(map(_holds_grad, pending[2])):
+            planned = pending[2]
+        else:
+            planned = self.plan(optimizer)
+        if planned is None:
             optimizer.step()
             self.counts["all_copies"] += 1
             return
+        by_id = {id(entry.parameter): entry for entry in planned}
         saved_params = [param_group["params"] for param_group in optimizer.param_groups]
-        stand_ins: list[tuple[th.Tensor, th.Tensor, int, int, bool, dict[str, Any]]] = []
         try:
             for param_group in optimizer.param_groups:
                 params = []
                 for parameter in param_group["params"]:
-                    intervals = plan.get(id(parameter))
-                    if intervals is None:
+                    entry = by_id.get(id(parameter))
+                    if entry is None:
                         params.append(parameter)
                         continue
                     state = optimizer.state[parameter]
-                    for index, (view, (start, end)) in enumerate(zip(self._views(parameter, intervals), intervals.tolist())):
-                        view_state = {}
+                    for index, view in enumerate(_with_grads(entry)):
+                        view_state = dict(entry.moments[index])
                         for key, value in state.items():
-                            if isinstance(value, th.Tensor) and value.shape == parameter.shape:
-                                view_state[key] = value.view(-1)[start:end]
-                            elif index == 0:
-                                view_state[key] = value
-                            else:
-                                view_state[key] = value.clone() if isinstance(value, th.Tensor) else value
+                            if key not in view_state:  # the step counter: the first view advances the parameter's own
+                                view_state[key] = value if index == 0 or not isinstance(value, th.Tensor) else value.clone()
                         optimizer.state[view] = view_state
-                        stand_ins.append((parameter, view, start, end, index == 0, dict(view_state)))
                         params.append(view)
                 param_group["params"] = params
             optimizer.step()
@@ -290,28 +332,50 @@ class UsedCopyStep:
         finally:
             for param_group, params in zip(optimizer.param_groups, saved_params):
                 param_group["params"] = params
-            for parameter, view, start, end, first, given in stand_ins:
-                self._write_back(optimizer, parameter, optimizer.state.pop(view, {}), given, start, end, first)
+            for entry in planned:
+                for index, view in enumerate(entry.views):
+                    _write_back(optimizer.state[entry.parameter], optimizer.state.pop(view, {}), entry, index)
+                _drop_grads(entry)
 
-    @staticmethod
-    def _write_back(
-        optimizer: th.optim.Optimizer,
-        parameter: th.Tensor,
-        view_state: Mapping[str, Any],
-        given: Mapping[str, Any],
-        start: int,
-        end: int,
-        first: bool,
-    ) -> None:
-        """Bring state the optimizer replaced rather than updated in place back into the parameter's state."""
-        state = optimizer.state[parameter]
-        with th.no_grad():
-            for key, value in view_state.items():
-                if value is given.get(key):
-                    continue
-                if isinstance(value, th.Tensor) and value.shape == (end - start,) and parameter.dim() > 0:
-                    if key not in state or not isinstance(state[key], th.Tensor) or state[key].shape != parameter.shape:
-                        state[key] = th.zeros_like(parameter)
-                    state[key].view(-1)[start:end].copy_(value)
-                elif first:
-                    state[key] = value
+
+def _has_flat_grad(parameter: th.Tensor) -> bool:
+    return parameter.grad is not None and parameter.grad.is_contiguous()
+
+
+def _holds_grad(entry: _Planned) -> bool:
+    """Whether the views of ``entry`` hold views of the parameter's current gradient."""
+    first = entry.views[0].grad
+    return first is not None and entry.parameter.grad is not None and first._base is entry.parameter.grad
+
+
+def _with_grads(entry: _Planned) -> list[th.Tensor]:
+    """The views of ``entry``, each given the matching view of the parameter's current gradient as ``.grad`` (kept from
+    the clipping until the step that follows it)."""
+    if _holds_grad(entry):
+        return entry.views
+    grad = entry.parameter.grad.view(-1)  # [P]
+    for view, (start, end) in zip(entry.views, entry.intervals):
+        view.grad = grad[start:end]
+    return entry.views
+
+
+def _drop_grads(entry: _Planned) -> None:
+    """Release the gradient views after the step (they would keep the whole gradient alive)."""
+    for view in entry.views:
+        view.grad = None
+
+
+def _write_back(state: dict[str, Any], view_state: Mapping[str, Any], entry: _Planned, index: int) -> None:
+    """Bring state the optimizer replaced rather than updated in place back into the parameter's state."""
+    moments = entry.moments[index]
+    start, end = entry.intervals[index]
+    with th.no_grad():
+        for key, value in view_state.items():
+            if moments.get(key) is value or (index == 0 and state.get(key) is value):
+                continue
+            if isinstance(value, th.Tensor) and value.shape == (end - start,) and entry.parameter.numel() > 1:
+                if not isinstance(state.get(key), th.Tensor) or state[key].shape != entry.parameter.shape:
+                    state[key] = th.zeros_like(entry.parameter)
+                state[key].view(-1)[start:end].copy_(value)
+            elif index == 0:
+                state[key] = value
