@@ -1,0 +1,86 @@
+"""Fingerprints of seeded training: has a code change altered what the comparison runs would train?
+
+The sharing comparison (``benchmarks/full_comparison.sh``) takes hours, and its records must hold for the code that is
+submitted. This script trains every method of the comparison briefly with the zoo configs (MADPS with a shortened
+schedule, so that its rounds fuse within the budget) and hashes the policy's parameters, the optimizer state and the
+final assignments. Run it on the commit of the runs and on the new code (``PYTHONPATH`` pointing at each checkout)
+and compare: equal hashes mean the change trains bit for bit as the runs did.
+
+Usage::
+
+    PYTHONPATH=<checkout of the runs' commit> python benchmarks/training_fingerprint.py --out old.json
+    PYTHONPATH=<new checkout> python benchmarks/training_fingerprint.py --out new.json --against old.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import torch as th
+
+#: (scenario, agent-steps) of the short runs.
+SCENARIOS = (("15a_3c", 60_000), ("30a_5c_super", 120_000))
+#: The methods of the comparison; MADPS rounds every 1000 env steps from the start so that it fuses within the budget.
+METHODS = (
+    "nps",
+    "fps",
+    "fps_id",
+    "seps",
+    "madps[warmup=1000,every=1000]",
+    "madps[rule=paper,warmup=1000,every=1000]",
+    "madps[sharing=seps,warmup=1000,every=1000]",
+)
+
+
+def fingerprint(scenario: str, spec: str, timesteps: int, seed: int = 3) -> dict[str, Any]:
+    """Train one method briefly and hash what it ends with.
+
+    :return: the hash of parameters and optimizer state, and the copies in use per layer group
+    """
+    from sb3_mapd import MultiAgentPPO, make_vec_env
+    from sb3_mapd.experiments.specs import build_config, parse_method
+
+    algo, overrides = parse_method(spec)
+    config = build_config(algo, overrides, scenario, timesteps)
+    env = make_vec_env(scenario, n_envs=config.n_envs, seed=seed, **config.env_kwargs)
+    model = MultiAgentPPO(config.policy, env, seed=seed, verbose=0, **config.model_kwargs)
+    model.learn(config.n_timesteps, callback=config.callbacks)
+    digest = hashlib.sha256()
+    for name, value in sorted(model.policy.state_dict().items()):
+        digest.update(name.encode())
+        digest.update(value.detach().contiguous().numpy().tobytes())
+    for _, state in sorted(model.policy.optimizer.state_dict()["state"].items()):
+        for _, value in sorted(state.items()):
+            digest.update(value.detach().contiguous().numpy().tobytes())
+    sharing = model.policy.sharing
+    return {"hash": digest.hexdigest(), "assignment": {g: a.tolist() for g, a in sharing.as_dict().items()}}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", required=True, help="JSON file of the fingerprints")
+    parser.add_argument("--against", default=None, help="fingerprints of another checkout to compare with")
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    prints = {}
+    for scenario, timesteps in SCENARIOS:
+        for spec in METHODS:
+            prints[f"{scenario} {spec}"] = fingerprint(scenario, spec, timesteps)
+            print(f"{scenario} {spec}: {prints[f'{scenario} {spec}']['hash'][:16]}", flush=True)
+    Path(args.out).write_text(json.dumps(prints, indent=1))
+    if args.against is None:
+        return 0
+    other = json.loads(Path(args.against).read_text())
+    differ = sorted(key for key in prints if other.get(key, {}).get("hash") != prints[key]["hash"])
+    suffix = f"; differ: {', '.join(differ)}" if differ else ""
+    print(f"{len(prints) - len(differ)} of {len(prints)} fingerprints equal{suffix}")
+    return 1 if differ else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
