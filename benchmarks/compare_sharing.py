@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from sb3_mapd.envs.vec import env_folder_name
 from sb3_mapd.experiments import DEFAULT_METHODS, load_records, run_comparison, write_summary
 from sb3_mapd.zoo import parse_overrides
 
@@ -58,14 +59,14 @@ def main(argv: list[str] | None = None) -> int:
                 timesteps=args.timesteps,
                 jobs=args.jobs,
                 eval_episodes=args.eval_episodes,
-                out=out / scenario,
+                out=out / env_folder_name(scenario),
                 runs_dir=args.runs,
                 rerun=args.rerun,
                 backend=args.backend,
                 address=args.address,
                 env_kwargs=env_kwargs,
             )
-    records = {s: [r for r in load_records(out / s) if r["method"] in args.methods] for s in args.scenarios}
+    records = {s: [r for r in load_records(out / env_folder_name(s)) if r["method"] in args.methods] for s in args.scenarios}
     print(write_summary(records, args.methods, out))
     return 0
 
