@@ -11,7 +11,8 @@ Optimizer rule (Adam and any optimizer whose per-parameter state holds tensors s
   gradients differ.
 - a copy that no agent points at any more (after a **fuse**, or a reassignment) has its optimizer moments
   cleared. Its gradient is zero from then on, so with zero moments Adam's update ``m / (sqrt(v) + eps)`` is
-  exactly zero: unused copies receive no updates.
+  exactly zero: unused copies receive no updates. That is what lets the copy-aware step
+  (:mod:`sb3_mapd.policies.copy_step`) skip them, bit-identical to stepping every copy.
 """
 
 from __future__ import annotations
