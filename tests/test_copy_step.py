@@ -157,7 +157,10 @@ def test_adam_over_aligned_views_equals_the_step_in_place(threads, optimizer_kwa
             return [view.clone(), state["exp_avg"].clone(), state["exp_avg_sq"].clone()]
 
         full = stepped(0, size)
-        for start, end in ((0, 64), (0, ALIGNMENT * 37), (ALIGNMENT * 3, ALIGNMENT * 9), (ALIGNMENT * 500, size)):
+        views = [(0, 64), (0, ALIGNMENT * 37), (ALIGNMENT * 3, ALIGNMENT * 9), (ALIGNMENT * 500, size)]
+        if optimizer_kwargs.get("fused") or threads == 1:  # others get views only below torch's grain with threads
+            views.append((ALIGNMENT * 300, ALIGNMENT * 320))  # across the full step's split between two threads
+        for start, end in views:
             for whole, part in zip(full, stepped(start, end)):
                 assert th.equal(whole[start:end], part), (start, end)
     finally:
