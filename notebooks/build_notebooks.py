@@ -148,7 +148,8 @@ color. The agents are not told their color: it is only visible in their behaviou
 same-color agents are at distance below 1.1 and different-color agents above 2.1.
 
 This notebook trains that system, measures its MAPD matrix, and checks whether clustering the agents by distance \
-finds the colors again. It ends with two simpler metrics for comparison.
+finds the colors again. It compares MAPD with two simpler metrics, and ends with agents whose observation spaces \
+differ, compared in a padded common space.
 
 """
             + BUDGET_NOTE.format(default=default, seconds="10–20 s", variable=STEPS_VARIABLE)
@@ -280,6 +281,45 @@ print(f"SND of the team: {snd:.3f}")"""
 The vanilla distances show the same blocks, less contrasted: their ratio of different-color to same-color distance \
 is smaller than MAPD's (though still above 1.5).
 
+## Agents that observe different spaces
+
+MAPD compares agents whose observation spaces differ through a padded common space `O_P` (§3). In `15a_3c_hetero` \
+the colors observe different layouts of different sizes: color 0 only the offsets to the three landmarks (6 \
+entries), color 1 also its own velocity and position (10), color 2 also its distance to every landmark (13). \
+`make_vec_env(..., pad=True)` zero-pads every observation at the end to 13 entries, as SuperSuit's \
+`pad_observations_v0` does, and the model records each agent's true shape: `predict` takes an agent's own \
+observation, and `collect_observations` / `measure_trained` measure in the padded space without being told. Same \
+hyperparameters and budget as above."""
+        ),
+        new_code_cell(
+            """\
+HETERO = "15a_3c_hetero"
+hetero_env = make_vec_env(HETERO, n_envs=config.n_envs, seed=0, pad=True)
+hetero_model = MultiAgentPPO(config.policy, hetero_env, seed=0, **config.model_kwargs)
+hetero_model.learn(config.n_timesteps)
+print("true observation size of every agent:", [shape[0] for shape in hetero_model.observation_shapes])
+print("padded space O_P:", hetero_model.observation_space.shape)
+own_obs, _ = colored_spread_v0.parallel_env(scenario=HETERO).reset(seed=0)
+action, _ = hetero_model.predict(own_obs["agent_0"], agent_ids=0, deterministic=True)  # 6 entries, padded inside
+print(f"agent 0 observes {own_obs['agent_0'].shape[0]} entries and acts {int(action)}")
+
+hetero_rollout = collect_observations(hetero_model, HETERO, steps=100, n_envs=8, seed=1)  # padded, as in training
+hetero = measure_trained(hetero_model, hetero_rollout, n_samples=1000)
+hetero_pairs = type_pair_statistics(hetero.result.matrix, types)
+hetero_ari = adjusted_rand_score(types, cluster_agents(hetero.result.matrix, 3))
+print(f"same color:      mean {hetero_pairs['same_mean']:.3f}, largest pair  {hetero_pairs['same_max']:.3f}")
+print(f"different color: mean {hetero_pairs['cross_mean']:.3f}, smallest pair {hetero_pairs['cross_min']:.3f}")
+print(f"ratio {hetero.ratio:.2f}, adjusted Rand index of the clustering {hetero_ari:.2f}")
+plot_distance_heatmap(hetero.result.matrix, types=types, title=f"MAPD in the padded space, {HETERO}")"""
+        ),
+        new_markdown_cell(
+            """\
+The padded comparison finds the colors as the shared space does: every different-color pair is farther apart than \
+every same-color pair, the mean different-color distance is more than twice the same-color one, and clustering \
+recovers the three colors exactly. Part of a different-color distance here can come from the spaces themselves: \
+every agent is evaluated on the pooled observations of all colors, so it also reads observations in a layout it \
+never trained on (BENCHMARKS.md has this case study at 1.5M agent-steps).
+
 ## What to take away
 
 * MAPD turns "how different are these policies?" into a matrix computed from 100 env steps of data.
@@ -290,6 +330,8 @@ recovers the colors exactly.
 `SCENARIO = "15a_3c_shuffle"`.
 * From the command line: `python -m sb3_mapd train --algo nps`, then \
 `python -m sb3_mapd measure runs/nps/15a_3c_s0/model.zip`.
+* Agents that observe different spaces are compared in the padded space `O_P`: `15a_3c_hetero` with \
+`make_vec_env(..., pad=True)`.
 * `04_your_own_models.ipynb` measures separately trained stock SB3 models the same way."""
         ),
         new_markdown_cell(SUMMARY_NOTE),
@@ -301,6 +343,7 @@ summary = {
     "ari": ari,
     "vanilla_ratio": {"hellinger": ratios["vanilla, Hellinger"], "wasserstein": ratios["vanilla, Wasserstein"]},
     "snd": snd,
+    "hetero": {**hetero_pairs, "ratio": hetero.ratio, "ari": hetero_ari},
 }
 """
             + PRINT_SUMMARY

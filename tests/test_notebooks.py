@@ -55,6 +55,12 @@ def claims_01(summary: dict) -> None:
     # still above 1.5)"
     for name, ratio in summary["vanilla_ratio"].items():
         assert 1.5 < ratio < mapd["ratio"], (name, ratio, mapd["ratio"])
+    hetero = summary["hetero"]
+    # "every different-color pair is farther apart than every same-color pair, the mean different-color distance is
+    # more than twice the same-color one, and clustering recovers the three colors exactly" (in the padded space)
+    assert hetero["cross_min"] > hetero["same_max"], hetero
+    assert hetero["ratio"] > 2, hetero
+    assert hetero["ari"] == 1.0, hetero
 
 
 def claims_02(summary: dict) -> None:
