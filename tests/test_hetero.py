@@ -10,6 +10,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pytest
+import supersuit as ss
 import torch as th
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
@@ -19,7 +20,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from sb3_mapd import MultiAgentPPO, make_vec_env
 from sb3_mapd.cli import main
 from sb3_mapd.envs import colored_spread_v0
-from sb3_mapd.envs.padding import pad_observation, true_observation
+from sb3_mapd.envs.padding import PaddedParallelEnv, pad_observation, true_observation
 from sb3_mapd.envs.vec import find_multi_agent_vec_env
 from sb3_mapd.mapd import CVAEConfig, MAPDConfig
 from sb3_mapd.mapd.callback import MAPDCallback
@@ -103,6 +104,68 @@ BOX6, BOX4 = spaces.Box(-1, 1, (6,), np.float32), spaces.Box(-1, 1, (4,), np.flo
 def test_pad_refuses_spaces_it_cannot_pad(obs: list[spaces.Space], act: list[spaces.Space], match: str) -> None:
     with pytest.raises(ValueError, match=match):
         make_vec_env(lambda: _MixedSpaces(obs, act), n_envs=1, pad=True)
+
+
+class _ToyMixedActions(ParallelEnv):
+    """Two agents with observations of 2 and 4 entries and 3 and 5 actions; every agent observes the last actions."""
+
+    metadata = {"name": "toy_mixed_v0"}
+    render_mode = None
+
+    def __init__(self) -> None:
+        self.possible_agents = ["a", "b"]
+        self.agents: list[str] = []
+        self._obs = {"a": spaces.Box(-10, 10, (2,), np.float32), "b": spaces.Box(-10, 10, (4,), np.float32)}
+        self._act = {"a": spaces.Discrete(3), "b": spaces.Discrete(5)}
+
+    def observation_space(self, agent: str) -> spaces.Space:
+        return self._obs[agent]
+
+    def action_space(self, agent: str) -> spaces.Space:
+        return self._act[agent]
+
+    def _observe(self, last: list[float]) -> dict[str, np.ndarray]:
+        return {"a": np.array(last, np.float32), "b": np.array([*last, 1.0, -1.0], np.float32)}
+
+    def reset(self, seed=None, options=None):
+        self.agents, self._t = list(self.possible_agents), 0
+        return self._observe([0.0, 0.0]), {agent: {} for agent in self.agents}
+
+    def step(self, actions):
+        self._t += 1
+        last = [float(actions["a"]), float(actions["b"])]
+        done = self._t >= 6
+        result = (self._observe(last), {"a": last[0], "b": last[1]}, dict.fromkeys(self.agents, False))
+        result = (*result, dict.fromkeys(self.agents, done), {agent: {} for agent in self.agents})
+        if done:
+            self.agents = []
+        return result
+
+
+@pytest.mark.parametrize("scenario", [SCENARIO, "10a_5c_super_hetero", "6a_2c", "toy"])
+def test_padded_env_is_supersuit_padding_without_the_aec_detour(scenario: str) -> None:
+    def build() -> ParallelEnv:
+        return _ToyMixedActions() if scenario == "toy" else colored_spread_v0.parallel_env(scenario=scenario)
+
+    ours = PaddedParallelEnv(build())
+    theirs = ss.pad_action_space_v0(ss.pad_observations_v0(build()))
+    for agent in ours.possible_agents:
+        assert ours.observation_space(agent) == theirs.observation_space(agent)
+        assert ours.action_space(agent) == theirs.action_space(agent)
+    obs_ours, _ = ours.reset(seed=3)
+    obs_theirs, _ = theirs.reset(seed=3)
+    rng = np.random.default_rng(0)
+    while theirs.agents:
+        for agent in ours.possible_agents:
+            np.testing.assert_array_equal(obs_ours[agent], obs_theirs[agent])
+            assert obs_ours[agent].dtype == obs_theirs[agent].dtype
+        actions = {agent: int(rng.integers(5)) for agent in theirs.agents}  # 3 and 4 are beyond agent a's range
+        obs_ours, rewards_ours, *done_ours, _ = ours.step(actions)
+        obs_theirs, rewards_theirs, *done_theirs, _ = theirs.step(actions)
+        assert rewards_ours == rewards_theirs and done_ours == done_theirs
+    assert ours.agents == []
+    if scenario != "toy":
+        np.testing.assert_array_equal(ours.agent_types, build().agent_types)  # attributes reach the wrapped env
 
 
 def test_padding_helpers_invert_each_other() -> None:

@@ -15,9 +15,10 @@ SuperSuit turns a parallel env with ``N`` agents into a vector env of ``N`` slot
   ``get_action_masks()`` stacks them (``bool [S, A]``) and ``env_method("action_masks")`` gives them per slot, as
   sb3-contrib's ``MaskablePPO`` asks for them.
 
-With ``pad=True`` the agents' observation and action spaces are padded into a common space (SuperSuit's
-``pad_observations_v0`` / ``pad_action_space_v0``, checked first by :mod:`sb3_mapd.envs.padding` with errors that name
-the agent); when padding changed any agent's observation, :attr:`MultiAgentVecEnv.observation_shapes` records every
+With ``pad=True`` the agents' observation and action spaces are padded into a common space exactly as SuperSuit's
+``pad_observations_v0`` / ``pad_action_space_v0`` pad them (:class:`~sb3_mapd.envs.padding.PaddedParallelEnv`, which
+skips their per-agent AEC round trip, and names the agent when a space cannot be padded); when padding changed any
+agent's observation, :attr:`MultiAgentVecEnv.observation_shapes` records every
 agent's true observation shape, and :class:`~sb3_mapd.MultiAgentPPO` keeps that record with the model.
 
 ``make_vec_env("smax:<map>")`` builds the batched JAX env of :mod:`sb3_mapd.envs.smax_vec` instead (same slot
@@ -36,7 +37,7 @@ from pettingzoo.utils.env import ParallelEnv
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
-from sb3_mapd.envs.padding import check_paddable_actions, padded_observation_shape
+from sb3_mapd.envs.padding import PaddedParallelEnv
 from sb3_mapd.envs.scenarios import parse_scenario
 from sb3_mapd.envs.smax_v0 import SMAX_MAPS, SMAX_PREFIX, is_smax_name, parse_smax_name
 from sb3_mapd.validation import checked_int
@@ -308,8 +309,8 @@ def make_vec_env(
     :param n_envs: number of env copies; the vec env has ``n_envs * n_agents`` slots.
     :param seed: base seed; copy ``c`` is reset with ``seed + c``. ``None`` seeds copies from fresh entropy.
     :param num_cpus: worker processes for SuperSuit (0 or 1: all copies in this process).
-    :param pad: pad heterogeneous observation and action spaces to a common space (SuperSuit's
-        ``pad_observations_v0`` and ``pad_action_space_v0``: zeros appended at the end), the paper's padded space
+    :param pad: pad heterogeneous observation and action spaces to a common space (as SuperSuit's
+        ``pad_observations_v0`` and ``pad_action_space_v0`` do: zeros appended at the end), the paper's padded space
         :math:`O_P`; needed for agents whose spaces differ, e.g. the ``…_hetero`` scenarios. The vec env's
         ``observation_shapes`` then records every agent's true observation shape.
     :param monitor: wrap with SB3's ``VecMonitor`` so episode returns reach the logger (``ep_rew_mean`` is then
@@ -345,8 +346,9 @@ def make_vec_env(
     env = _make_parallel_env(scenario_or_env_fn, env_kwargs)
     observation_shapes = None
     if pad:
-        observation_shapes = _padded_observation_shapes(env)
-        env = ss.pad_action_space_v0(ss.pad_observations_v0(env))
+        env = PaddedParallelEnv(env)
+        if any(shape != env.padded_shape for shape in env.observation_shapes):
+            observation_shapes = env.observation_shapes
     _check_homogeneous(env, pad)
     slots = ss.pettingzoo_env_to_vec_env_v1(env)
     stacked = ss.concat_vec_envs_v1(slots, n_envs, num_cpus=num_cpus, base_class="stable_baselines3")
@@ -356,19 +358,6 @@ def make_vec_env(
     if monitor:
         venv = VecMonitor(venv)
     return venv
-
-
-def _padded_observation_shapes(env: ParallelEnv) -> list[tuple[int, ...]] | None:
-    """Check that the env's spaces can be padded; the agents' true observation shapes if padding changes any.
-
-    :raises ValueError: naming the agent whose observation or action space SuperSuit cannot pad
-    """
-    agents = list(env.possible_agents)
-    obs_spaces = [env.observation_space(agent) for agent in agents]
-    padded = padded_observation_shape(obs_spaces, agents)
-    check_paddable_actions([env.action_space(agent) for agent in agents], agents)
-    shapes = [tuple(int(size) for size in space.shape) for space in obs_spaces]
-    return None if all(shape == padded for shape in shapes) else shapes
 
 
 def _check_homogeneous(env: ParallelEnv, pad: bool) -> None:
