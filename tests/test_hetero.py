@@ -291,6 +291,15 @@ def test_measure_command_on_a_hetero_model(trained: tuple[MultiAgentPPO, MAPDCal
     assert out.exists() and "same-type mean" in capsys.readouterr().out
 
 
+def test_train_command_pads_a_hetero_scenario(tmp_path: Path) -> None:
+    conf = tmp_path / "conf.yml"
+    conf.write_text(f"{SCENARIO}:\n  n_envs: 1\n  n_timesteps: 96\n  sharing: nps\n  n_steps: 16\n  batch_size: 48\n")
+    args = ["train", "--algo", "nps", "--env", SCENARIO, "--conf", str(conf), "--eval-episodes", "1", "--no-progress-bar"]
+    assert main([*args, "--log-folder", str(tmp_path / "runs"), "--tensorboard-log", str(tmp_path / "tb")]) == 0
+    model = MultiAgentPPO.load(tmp_path / "runs" / "nps" / f"{SCENARIO}_s0" / "model.zip", device="cpu")
+    assert model.observation_shapes == SHAPES
+
+
 # ------------------------------------------------------------------------------------------------ lists of SB3 models
 
 

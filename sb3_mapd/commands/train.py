@@ -29,7 +29,7 @@ from stable_baselines3.common.callbacks import CheckpointCallback
 
 from sb3_mapd.envs import colored_spread_v0, smax_v0
 from sb3_mapd.envs.jax_runtime import MissingSMAXDependencyError
-from sb3_mapd.envs.vec import check_env_name, env_folder_name, make_vec_env
+from sb3_mapd.envs.vec import check_env_name, env_folder_name, make_vec_env, scenario_needs_padding
 from sb3_mapd.evaluation import evaluate_multi_agent
 from sb3_mapd.madps.callback import MADPSCallback
 from sb3_mapd.ppo import MultiAgentPPO, NonFiniteTrainingError
@@ -206,7 +206,8 @@ def run(args: argparse.Namespace) -> int:
     th.set_num_threads(args.threads)
 
     try:
-        env = make_vec_env(args.env, n_envs=config.n_envs, seed=args.seed, **config.env_kwargs)
+        pad = scenario_needs_padding(args.env)  # a _hetero scenario trains in the padded space O_P
+        env = make_vec_env(args.env, n_envs=config.n_envs, seed=args.seed, pad=pad, **config.env_kwargs)
         if args.trained_agent is not None:
             model = _continued_model(args, env, config)
         else:
@@ -250,7 +251,7 @@ def run(args: argparse.Namespace) -> int:
     model.save(model_path)
     _save_callback_state(callbacks, run_dir)
 
-    eval_env = make_vec_env(args.env, n_envs=config.n_envs, seed=args.seed + 10_000, **config.env_kwargs)
+    eval_env = make_vec_env(args.env, n_envs=config.n_envs, seed=args.seed + 10_000, pad=pad, **config.env_kwargs)
     result = evaluate_multi_agent(model, eval_env, n_episodes=args.eval_episodes)
     sharing = model.policy.sharing
     summary = {

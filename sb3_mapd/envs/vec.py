@@ -71,6 +71,21 @@ def check_env_name(name: str) -> str:
     return name
 
 
+def scenario_needs_padding(name: EnvSource) -> bool:
+    """Whether an env name is a colored spread ``…_hetero`` scenario, whose agents observe spaces of different sizes
+    and so train and are measured with ``make_vec_env(..., pad=True)``.
+
+    :param name: an env name (or anything else :func:`make_vec_env` accepts: then ``False``)
+    :return: ``True`` for a ``…_hetero`` scenario name
+    """
+    if not isinstance(name, str) or is_smax_name(name):
+        return False
+    try:
+        return parse_scenario(name).hetero
+    except ValueError:
+        return False
+
+
 def env_folder_name(name: str) -> str:
     """The form of an env name used in file and folder names: ``"smax:3m"`` -> ``"smax_3m"`` (no ``:``, which Windows
     refuses in paths and TensorBoard reads as a run-name separator); scenario names stay as they are.
