@@ -130,7 +130,7 @@ def measure_models(
                 start = time.perf_counter()
                 measurement = measure_trained(model, rollout, config=MAPDConfig(cvae=_cvae_config(budget)), seed=index)
                 row = {
-                    "model": str(path),
+                    "model": "/".join(Path(path).parts[-4:-1]),  # <scenario>/<method>/s<seed>: no machine paths
                     "env_steps_of_data": n_steps,
                     "pooled_observations": int(rollout.pooled_obs.shape[0]),
                     "budget": budget,
@@ -184,7 +184,7 @@ def main() -> None:
         "commit": commit.strip(),
         "machine": platform.processor() or platform.machine(),
         "bounds": {"same": SAME_BOUND, "cross": CROSS_BOUND},
-        "settings": vars(args),
+        "settings": {**vars(args), "models": ["/".join(Path(m).parts[-4:-1]) for m in args.models]},
     }
     if args.case_study:
         report["case_study"] = case_study(Path(args.case_study))
