@@ -626,7 +626,8 @@ above FPS and below SePS and MADPS.
 * **MADPS has the highest final IQM** of the five, and beats NPS, FPS and FPS-id in every bootstrap sample \
 (P(MADPS > method) = 1). Over SePS it is a lead, not a demonstrated improvement: the interval of P(MADPS > SePS) \
 contains 0.5. The table also lists the two MADPS variants of the benchmark (the paper's rule, and MADPS started \
-from SePS's clusters).
+from SePS's clusters): their IQMs are close to MADPS's, and the interval of P(MADPS > variant) contains 0.5 for both, \
+so the three are not told apart by these five seeds.
 
 ## How MADPS found the groups in the committed runs
 
@@ -657,7 +658,8 @@ def mixed_copies(assignment: list[int], types: list[int]) -> int:
 committed = {}
 for seed in table["madps"]["seeds"]:
     run = json.loads((benchmark / "runs" / f"madps_s{seed}.json").read_text())
-    types, rounds = run["groups"], run["madps"]["rounds"]  # "groups": the agents' colors
+    types = run.get("agent_types", run.get("groups"))  # the agents' colors ("groups" in records before the rename)
+    rounds = run["madps"]["rounds"]
     committed[seed] = {
         "rounds": len(rounds),
         "color_wise_after": next(

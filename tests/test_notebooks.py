@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import ast
 import importlib.util
+import json
 import sys
 import types
 from collections.abc import Callable
@@ -88,7 +89,16 @@ def claims_03(summary: dict) -> None:
     assert bench["fps_id"]["iqm"] > bench["fps"]["iqm"] + 100, bench
     assert bench["fps_id"]["iqm"] < min(bench["seps"]["iqm"], bench["madps"]["iqm"]), bench
     # "MADPS has the highest final IQM of the five, and beats NPS, FPS and FPS-id in every bootstrap sample"
-    assert max(bench, key=lambda method: bench[method]["iqm"]) == "madps", bench
+    five = ("nps", "fps", "fps_id", "seps", "madps")
+    assert max(five, key=lambda method: bench[method]["iqm"]) == "madps", bench
+    # "their IQMs are close to MADPS's, and the interval of P(MADPS > variant) contains 0.5 for both"
+    # (the variants are in the table the notebook prints from the committed benchmark, not in its summary)
+    rows = json.loads((NOTEBOOK_DIR.parent / "benchmarks/results/sharing/15a_3c/results.json").read_text())["rows"]
+    variants = {row["method"]: row for row in rows if row["method"] not in five}
+    assert sorted(variants) == ["madps[rule=paper]", "madps[sharing=seps]"], sorted(variants)
+    for method, row in variants.items():
+        probability, low, high = row["focus_improvement"]
+        assert low < 0.5 < high and abs(row["iqm"] - bench["madps"]["iqm"]) < 10, (method, row)
     for method in ("nps", "fps", "fps_id"):
         assert bench[method]["focus_improvement"] == [1.0, 1.0, 1.0], (method, bench[method])
     # "Over SePS it is a lead, not a demonstrated improvement: the interval of P(MADPS > SePS) contains 0.5"
