@@ -625,9 +625,11 @@ entirely below theirs).
 above FPS and below SePS and MADPS.
 * **MADPS has the highest final IQM** of the five, and beats NPS, FPS and FPS-id in every bootstrap sample \
 (P(MADPS > method) = 1). Over SePS it is a lead, not a demonstrated improvement: the interval of P(MADPS > SePS) \
-contains 0.5. The table also lists the two MADPS variants of the benchmark (the paper's rule, and MADPS started \
-from SePS's clusters): their IQMs are close to MADPS's, and the interval of P(MADPS > variant) contains 0.5 for both, \
-so the three are not told apart by these five seeds.
+contains 0.5. The table also lists the MADPS variants of the benchmark. The paper's rule and MADPS started from \
+SePS's clusters are close to MADPS (the interval of P(MADPS > variant) contains 0.5 for both): the three are not told \
+apart by these five seeds. From the paper's start (shallow group shared, deep groups independent; 3 seeds) MADPS also \
+finds the colors but ends lower, and from full sharing it never divides: one shared network has no distance to \
+measure, so it stays FPS.
 
 ## How MADPS found the groups in the committed runs
 

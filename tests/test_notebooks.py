@@ -95,10 +95,16 @@ def claims_03(summary: dict) -> None:
     # (the variants are in the table the notebook prints from the committed benchmark, not in its summary)
     rows = json.loads((NOTEBOOK_DIR.parent / "benchmarks/results/sharing/15a_3c/results.json").read_text())["rows"]
     variants = {row["method"]: row for row in rows if row["method"] not in five}
-    assert sorted(variants) == ["madps[rule=paper]", "madps[sharing=seps]"], sorted(variants)
-    for method, row in variants.items():
-        probability, low, high = row["focus_improvement"]
-        assert low < 0.5 < high and abs(row["iqm"] - bench["madps"]["iqm"]) < 10, (method, row)
+    starts = ["madps[sharing=fps]", "madps[sharing=madps]"]
+    assert sorted(variants) == ["madps[rule=paper]", *starts, "madps[sharing=seps]"], sorted(variants)
+    for method in ("madps[rule=paper]", "madps[sharing=seps]"):
+        probability, low, high = variants[method]["focus_improvement"]
+        assert low < 0.5 < high and abs(variants[method]["iqm"] - bench["madps"]["iqm"]) < 10, (method, variants[method])
+    # "From the paper's start ... also finds the colors but ends lower, and from full sharing it never divides"
+    paper_start, shared_start = variants["madps[sharing=madps]"], variants["madps[sharing=fps]"]
+    assert paper_start["iqm"] < bench["madps"]["iqm"] and paper_start["mixed_copies"] == 0, paper_start
+    assert all(copies == [3, 3] for copies in paper_start["copies_per_seed"]), paper_start
+    assert all(copies == [1, 1] for copies in shared_start["copies_per_seed"]), shared_start
     for method in ("nps", "fps", "fps_id"):
         assert bench[method]["focus_improvement"] == [1.0, 1.0, 1.0], (method, bench[method])
     # "Over SePS it is a lead, not a demonstrated improvement: the interval of P(MADPS > SePS) contains 0.5"
