@@ -365,6 +365,47 @@ def markdown_tables(out: Path) -> str:
     return "\n".join(lines)
 
 
+def report_header(args: argparse.Namespace, env_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """The machine, the load and the settings of a study, the first entries of its ``results.json``."""
+    return {
+        "machine": {"cpus": os.cpu_count(), "processor": platform.processor(), "python": platform.python_version()},
+        "load_before": os.getloadavg(),
+        "settings": {
+            **vars(args),
+            "env_kwargs": env_kwargs,
+            "ppo": PPO_KWARGS,
+            "n_envs": N_ENVS,
+            "mapd": mapd_config(args.cvae_epochs).cvae.to_dict(),
+        },
+    }
+
+
+def study_job(args: argparse.Namespace, scenario: str, seed: int, env_kwargs: dict[str, Any], kinds: list[str]) -> dict:
+    """The :func:`run_one` job of one (scenario, seed) of a study."""
+    return {
+        "scenario": scenario,
+        "seed": seed,
+        "early_timesteps": args.early_timesteps,
+        "timesteps": args.timesteps,
+        "steps": args.steps,
+        "n_samples": args.n_samples,
+        "out": str(args.out),
+        "env_kwargs": env_kwargs,
+        "kinds": kinds,
+        "cvae_epochs": args.cvae_epochs,
+    }
+
+
+def print_run(run: dict[str, Any], kinds: list[str]) -> None:
+    """One progress line per measurement of a finished run."""
+    for tag in TAGS:
+        phase = run[tag]
+        distances = "; ".join(
+            f"{k} {phase[k]['same_mean']:.3f}/{phase[k]['cross_mean']:.3f} ARI {phase[k]['ari']:.2f}" for k in kinds
+        )
+        print(f"{run['scenario']} seed {run['seed']} {tag}: return {phase['eval_mean_return']:.2f}; {distances}", flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--timesteps", type=int, default=1_500_000, help="training budget per run (agent-steps)")
@@ -395,49 +436,15 @@ def main() -> None:
         print(markdown_tables(out))
         return
     out.mkdir(parents=True, exist_ok=True)
-    report: dict[str, Any] = {
-        "machine": {"cpus": os.cpu_count(), "processor": platform.processor(), "python": platform.python_version()},
-        "load_before": os.getloadavg(),
-        "settings": {
-            **vars(args),
-            "env_kwargs": env_kwargs,
-            "ppo": PPO_KWARGS,
-            "n_envs": N_ENVS,
-            "mapd": mapd_config(args.cvae_epochs).cvae.to_dict(),
-        },
-    }
+    report = report_header(args, env_kwargs)
     if not args.skip_study:
-        jobs = [
-            {
-                "scenario": s,
-                "seed": seed,
-                "early_timesteps": args.early_timesteps,
-                "timesteps": args.timesteps,
-                "steps": args.steps,
-                "n_samples": args.n_samples,
-                "out": str(out),
-                "env_kwargs": env_kwargs,
-                "kinds": list(args.kinds),
-                "cvae_epochs": args.cvae_epochs,
-            }
-            for s in args.scenarios
-            for seed in args.seeds
-        ]
+        jobs = [study_job(args, sc, seed, env_kwargs, list(args.kinds)) for sc in args.scenarios for seed in args.seeds]
         start = time.perf_counter()
         with mp.get_context("spawn").Pool(args.workers) as pool:
             runs = []
             for run in pool.imap_unordered(run_one, jobs):
                 runs.append(run)
-                for tag in TAGS:
-                    phase = run[tag]
-                    print(
-                        f"{run['scenario']} seed {run['seed']} {tag}: return {phase['eval_mean_return']:.2f}; "
-                        + "; ".join(
-                            f"{k} {phase[k]['same_mean']:.3f}/{phase[k]['cross_mean']:.3f} ARI {phase[k]['ari']:.2f}"
-                            for k in args.kinds
-                        ),
-                        flush=True,
-                    )
+                print_run(run, args.kinds)
         report["study_seconds"] = time.perf_counter() - start
         runs.sort(key=lambda r: (r["scenario"], r["seed"]))
         report["runs"] = runs

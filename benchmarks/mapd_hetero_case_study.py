@@ -23,13 +23,22 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mapd_case_study import KINDS, N_ENVS, PPO_KWARGS, TAGS, _aggregate, _mean_heatmaps, mapd_config, markdown_tables, run_one
+from mapd_case_study import (
+    KINDS,
+    TAGS,
+    _aggregate,
+    _mean_heatmaps,
+    markdown_tables,
+    print_run,
+    report_header,
+    run_one,
+    study_job,
+)
 
 from sb3_mapd import make_vec_env
 from sb3_mapd.envs.scenarios import HETERO_LAYOUTS, parse_scenario
@@ -107,17 +116,7 @@ def main() -> None:
     if not parse_scenario(args.scenario).hetero:
         parser.error(f"--scenario {args.scenario!r}: expected a …_hetero scenario, e.g. {SCENARIO}")
     out.mkdir(parents=True, exist_ok=True)
-    report: dict[str, Any] = {
-        "machine": {"cpus": os.cpu_count(), "processor": platform.processor(), "python": platform.python_version()},
-        "load_before": os.getloadavg(),
-        "settings": {
-            **vars(args),
-            "env_kwargs": {"pad": True},
-            "ppo": PPO_KWARGS,
-            "n_envs": N_ENVS,
-            "mapd": mapd_config(args.cvae_epochs).cvae.to_dict(),
-        },
-    }
+    report = report_header(args, {"pad": True})
     probe = make_vec_env(args.scenario, n_envs=1, pad=True, monitor=False)
     report["observation_shapes"] = [list(shape) for shape in find_multi_agent_vec_env(probe).observation_shapes]
     report["padded_shape"] = list(probe.observation_space.shape)
@@ -125,30 +124,11 @@ def main() -> None:
     start = time.perf_counter()
     runs = []
     for seed in args.seeds:  # one run at a time, in this process
-        job = {
-            "scenario": args.scenario,
-            "seed": seed,
-            "early_timesteps": args.early_timesteps,
-            "timesteps": args.timesteps,
-            "steps": args.steps,
-            "n_samples": args.n_samples,
-            "out": str(out),
-            "env_kwargs": {"pad": True},  # make_vec_env's and collect_observations' padding into O_P
-            "kinds": [k for k in KINDS if k in args.kinds],
-            "cvae_epochs": args.cvae_epochs,
-        }
+        # pad: make_vec_env's and collect_observations' padding into O_P
+        job = study_job(args, args.scenario, seed, {"pad": True}, [k for k in KINDS if k in args.kinds])
         run = run_one(job)
         runs.append(run)
-        for tag in TAGS:
-            phase = run[tag]
-            print(
-                f"{args.scenario} seed {seed} {tag}: return {phase['eval_mean_return']:.2f}; "
-                + "; ".join(
-                    f"{k} {phase[k]['same_mean']:.3f}/{phase[k]['cross_mean']:.3f} ARI {phase[k]['ari']:.2f}"
-                    for k in job["kinds"]
-                ),
-                flush=True,
-            )
+        print_run(run, job["kinds"])
     report["study_seconds"] = time.perf_counter() - start
     report["runs"] = runs
     report["summary"] = _aggregate(runs)
