@@ -300,6 +300,19 @@ def test_train_command_pads_a_hetero_scenario(tmp_path: Path) -> None:
     assert model.observation_shapes == SHAPES
 
 
+@pytest.mark.parametrize("algo", ["nps", "madps"])
+def test_a_comparison_on_a_hetero_scenario_of_the_zoo_configs_pads_on_its_own(algo: str, tmp_path: Path) -> None:
+    from sb3_mapd.experiments import run_comparison
+    from sb3_mapd.experiments.specs import method_slug
+
+    method = f"{algo}[n_envs=1,batch_size=750]"  # one rollout of 15 agents x 50 steps
+    common = {"seeds": 1, "timesteps": 750, "jobs": 1, "eval_episodes": 1, "verbose": 0}
+    (record,) = run_comparison("15a_3c_hetero", [method], out=tmp_path / "out", runs_dir=tmp_path / "runs", **common)
+    assert record["agent_types"] == [i // 5 for i in range(15)] and record["n_timesteps"] == 750
+    model = MultiAgentPPO.load(tmp_path / "runs" / "15a_3c_hetero" / method_slug(method) / "s0" / "model.zip", device="cpu")
+    assert model.observation_shapes == [(6,)] * 5 + [(10,)] * 5 + [(13,)] * 5 and model.observation_space.shape == (13,)
+
+
 # ------------------------------------------------------------------------------------------------ lists of SB3 models
 
 

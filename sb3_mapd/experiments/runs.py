@@ -114,7 +114,7 @@ def run_one(
     """
     import torch as th
 
-    from sb3_mapd.envs.vec import env_folder_name, make_vec_env
+    from sb3_mapd.envs.vec import env_folder_name, make_vec_env, scenario_needs_padding
     from sb3_mapd.evaluation import evaluate_multi_agent
     from sb3_mapd.madps.callback import MADPSCallback
     from sb3_mapd.ppo import MultiAgentPPO
@@ -126,7 +126,8 @@ def run_one(
     config.env_kwargs = {**config.env_kwargs, **(env_kwargs or {})}
     run_dir = Path(runs_dir) / env_folder_name(scenario) / method_slug(spec) / f"s{seed}"
     run_dir.mkdir(parents=True, exist_ok=True)
-    env = make_vec_env(scenario, n_envs=config.n_envs, seed=seed, **config.env_kwargs)
+    pad = scenario_needs_padding(scenario)  # a _hetero scenario trains and is evaluated in the padded space O_P
+    env = make_vec_env(scenario, n_envs=config.n_envs, seed=seed, pad=pad, **config.env_kwargs)
     types = np.asarray(env.get_attr("agent_types", indices=[0])[0])
     model = MultiAgentPPO(config.policy, env, seed=seed, verbose=0, **config.model_kwargs)
     monitor = ReturnMonitor()
@@ -135,7 +136,7 @@ def run_one(
     train_seconds, cpu_seconds = time.perf_counter() - start, time.process_time() - cpu_start
     model.save(run_dir / "model.zip")
 
-    eval_env = make_vec_env(scenario, n_envs=config.n_envs, seed=seed + EVAL_SEED_OFFSET, **config.env_kwargs)
+    eval_env = make_vec_env(scenario, n_envs=config.n_envs, seed=seed + EVAL_SEED_OFFSET, pad=pad, **config.env_kwargs)
     evaluation = evaluate_multi_agent(model, eval_env, n_episodes=eval_episodes)
     sharing = model.policy.sharing
     assignment = {name: a.tolist() for name, a in sharing.as_dict().items()}
