@@ -103,8 +103,16 @@ def config_path(algo: str, conf: str | Path | None = None) -> Path:
     return path
 
 
+#: suffix of the scenarios whose colors observe different spaces; without an entry of their own they take their base's
+HETERO_SUFFIX = "_hetero"
+
+
 def read_hyperparams(path: Path, env: str) -> dict[str, Any]:
-    """The hyperparameters of ``env`` in the YAML file at ``path``."""
+    """The hyperparameters of ``env`` in the YAML file at ``path``.
+
+    A ``…_hetero`` scenario without an entry of its own takes the entry of its base scenario (``15a_3c_hetero`` that
+    of ``15a_3c``): the same task and budget, trained in the padded observation space.
+    """
     try:
         content = yaml.safe_load(path.read_text(encoding="utf-8"))
     except yaml.YAMLError as error:
@@ -117,6 +125,8 @@ def read_hyperparams(path: Path, env: str) -> dict[str, Any]:
         raise ConfigError(
             f"config file {str(path)!r} must map scenario names to hyperparameters, got {type(content).__name__}"
         )
+    if env not in content and env.endswith(HETERO_SUFFIX) and env.removesuffix(HETERO_SUFFIX) in content:
+        env = env.removesuffix(HETERO_SUFFIX)
     if env not in content:
         raise ConfigError(f"scenario {env!r} not in config file {str(path)!r}; it has {sorted(content)}")
     params = content[env]

@@ -24,6 +24,22 @@ def test_shipped_configs_cover_the_six_paper_scenarios():
             assert config.n_envs >= 1 and config.n_timesteps >= 1
 
 
+@pytest.mark.parametrize("algo", ALGOS)
+def test_a_hetero_scenario_takes_its_base_scenarios_entry(algo, tmp_path):
+    for scenario in ["15a_3c", "30a_5c_super"]:
+        base, hetero = build_run_config(algo, scenario), build_run_config(algo, f"{scenario}_hetero")
+        assert (hetero.n_timesteps, hetero.n_envs, hetero.model_kwargs.keys()) == (
+            base.n_timesteps,
+            base.n_envs,
+            base.model_kwargs.keys(),
+        )
+    own = tmp_path / "own.yml"
+    own.write_text("15a_3c: {n_envs: 1, n_timesteps: 100}\n15a_3c_hetero: {n_envs: 1, n_timesteps: 200}\n")
+    assert build_run_config(algo, "15a_3c_hetero", conf=own).n_timesteps == 200  # an entry of its own wins
+    with pytest.raises(ConfigError, match="scenario '6a_2c_hetero' not in config file"):
+        build_run_config(algo, "6a_2c_hetero")
+
+
 #: agents of the SMAX maps of the shipped configs
 SMAX_AGENTS = {"smax:3m": 3, "smax:3s5z_vs_3s6z": 8, "smax:6h_vs_8z": 6}
 

@@ -30,19 +30,6 @@ default: &default
   <<: *default
   n_timesteps: !!float 4e6
 
-# The paper's scenarios with colors that observe different spaces (README, "Agents with different observation
-# spaces"): trained in the padded common space O_P, with the budgets of their base scenarios.
-15a_3c_hetero: *default
-30a_3c_hetero:
-  <<: *default
-  n_timesteps: !!float 4e6
-30a_5c_hetero:
-  <<: *default
-  n_timesteps: !!float 4e6
-30a_5c_super_hetero:
-  <<: *default
-  n_timesteps: !!float 4e6
-
 # SMAX maps (JaxMARL's StarCraft micromanagement, `--env smax:<map>`, pip install sb3_mapd[smax]). The hyper-parameters
 # are those of MAPPO on SMAC (Yu et al. 2022, "The Surprising Effectiveness of PPO in Cooperative Multi-Agent Games",
 # and the SMAC scripts of its code, marlbenchmark/on-policy), not tuned here: learning rate 5e-4, gamma 0.99,
