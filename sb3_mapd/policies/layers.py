@@ -65,8 +65,10 @@ class StackedLinear(nn.Module):
             flat = th.addmm(self.bias[plan.single], x.reshape(n * rows, self.in_features), self.weight[plan.single])
             return flat.view(n, rows, self.out_features)  # [N, B, out]
         else:
-            weight = self.weight[plan.copy_of_agent]  # [N, in, out]
-            bias = self.bias[plan.copy_of_agent]  # [N, out]
+            # index_select rather than advanced indexing: its backward (index_add_) sums the agents' gradients into their
+            # copy in the same order as indexing's (index_put_ with accumulate), bit for bit, in about half the time
+            weight = self.weight.index_select(0, plan.copy_of_agent)  # [N, in, out]
+            bias = self.bias.index_select(0, plan.copy_of_agent)  # [N, out]
         return th.baddbmm(bias.unsqueeze(1), x, weight)  # [N, B, out]
 
     def extra_repr(self) -> str:
