@@ -104,7 +104,6 @@ def test_shared_copy_receives_the_gradients_of_both_agents():
     assert grads[(0,)].norm() > 0 and grads[(1,)].norm() > 0
 
 
-
 def test_gathered_copies_give_the_gradients_of_indexing_bit_for_bit():
     """The gathered path (a few shared copies) must sum the agents' gradients into their copy in indexing's order: the
     comparison runs rely on its results being bit for bit those of ``weight[assignment]``."""
@@ -122,6 +121,7 @@ def test_gathered_copies_give_the_gradients_of_indexing_bit_for_bit():
     layer.zero_grad()
     th.baddbmm(layer.bias[assignment].unsqueeze(1), x, layer.weight[assignment]).backward(grad)
     assert th.equal(gathered[0], layer.weight.grad) and th.equal(gathered[1], layer.bias.grad)
+
 
 def test_fps_id_appends_a_one_hot_id_so_agents_differ_on_the_same_observation():
     policy = make_policy("fps_id")
