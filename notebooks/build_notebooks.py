@@ -660,8 +660,7 @@ def mixed_copies(assignment: list[int], types: list[int]) -> int:
 committed = {}
 for seed in table["madps"]["seeds"]:
     run = json.loads((benchmark / "runs" / f"madps_s{seed}.json").read_text())
-    types = run.get("agent_types", run.get("groups"))  # the agents' colors ("groups" in records before the rename)
-    rounds = run["madps"]["rounds"]
+    types, rounds = run["agent_types"], run["madps"]["rounds"]  # the agents' colors, MADPS's rounds
     committed[seed] = {
         "rounds": len(rounds),
         "color_wise_after": next(

@@ -23,6 +23,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.utils import get_linear_fn
 from torch import nn
 
+from sb3_mapd.envs.scenarios import HETERO_SUFFIX
 from sb3_mapd.validation import checked_int
 
 ALGOS = ("madps", "nps", "fps", "fps_id", "seps")
@@ -101,10 +102,6 @@ def config_path(algo: str, conf: str | Path | None = None) -> Path:
     if not path.is_file():
         raise ConfigError(f"config file {str(path)!r} does not exist")
     return path
-
-
-#: suffix of the scenarios whose colors observe different spaces; without an entry of their own they take their base's
-HETERO_SUFFIX = "_hetero"
 
 
 def read_hyperparams(path: Path, env: str) -> dict[str, Any]:

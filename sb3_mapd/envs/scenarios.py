@@ -42,6 +42,9 @@ SCENARIOS: tuple[str, ...] = ("15a_3c", "30a_3c", "30a_5c", "30a_5c_super", "15a
 SCENARIO_PATTERN = "{N}a_{C}c[_super][_shuffle|_hetero]"
 """Human-readable form of the accepted scenario names."""
 
+HETERO_SUFFIX = "_hetero"
+"""Suffix of the scenarios whose colors observe spaces of different layouts and sizes."""
+
 _SCENARIO_REGEX = re.compile(
     r"^(?P<n_agents>\d+)a_(?P<n_colors>\d+)c(?P<super>_super)?(?P<layout>_shuffle|_hetero|_shuffle_hetero|_hetero_shuffle)?$"
 )
