@@ -6,6 +6,8 @@ Every run builds a fresh vec env (:func:`sb3_mapd.make_vec_env`, ``--n-envs`` co
 
 * ``nps`` / ``fps`` / ``madps``: :class:`sb3_mapd.MultiAgentPPO` with ``sharing="nps"`` (``N`` independent copies),
   ``"fps"`` or ``"madps"`` (MADPS's start: shallow shared, deep independent; no MAPD measurement is timed here);
+* ``colors``: :class:`sb3_mapd.MultiAgentPPO` in the state MADPS reaches on these scenarios, every layer group
+  shared within each color (one copy per color, the assignments fixed);
 * ``sb3``: stock ``stable_baselines3.PPO("MlpPolicy")`` with the same widths and activation
   (``net_arch=dict(pi=[64, 64, 64], vf=[64, 64])``, ReLU): one network for every slot;
 * ``nps_exact`` / ``fps_exact`` / ``madps_exact`` (``--copy-step both``): the same models with
@@ -38,6 +40,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch as th
 from stable_baselines3 import PPO
 from stable_baselines3.common.base_class import BaseAlgorithm
@@ -45,9 +48,10 @@ from stable_baselines3.common.callbacks import BaseCallback
 from torch import nn
 
 from sb3_mapd import MultiAgentPPO, make_vec_env
+from sb3_mapd.envs.scenarios import parse_scenario
 from sb3_mapd.zoo import ConfigError, build_run_config
 
-VARIANTS = ("nps", "fps", "madps", "sb3")
+VARIANTS = ("nps", "fps", "madps", "colors", "sb3")
 #: suffix of a MultiAgentPPO variant stepped over every copy (``copy_aware_step=False``)
 EXACT = "_exact"
 
@@ -84,7 +88,8 @@ class PhaseTimer(BaseCallback):
 def build_model(variant: str, scenario: str, n_envs: int, seed: int, overrides: dict[str, Any] | None = None) -> BaseAlgorithm:
     """A fresh vec env and model for one timed run.
 
-    :param variant: ``"nps"``, ``"fps"``, ``"madps"`` or ``"sb3"``; ``"nps_exact"`` etc. with ``copy_aware_step=False``.
+    :param variant: ``"nps"``, ``"fps"``, ``"madps"``, ``"colors"`` or ``"sb3"``; ``"nps_exact"`` etc. with
+        ``copy_aware_step=False``.
     :param scenario: colored spread scenario name.
     :param n_envs: env copies.
     :param seed: seed of the env copies and of the model.
@@ -103,10 +108,15 @@ def build_model(variant: str, scenario: str, n_envs: int, seed: int, overrides: 
     policy_kwargs = dict(config.model_kwargs.get("policy_kwargs") or {})
     if variant.endswith(EXACT):
         policy_kwargs["copy_aware_step"] = False
+    sharing: Any = variant.removesuffix(EXACT)
+    if sharing == "colors":  # one copy per color in every group, copy index = the color's first agent
+        colors = np.repeat(np.arange(len(parse_scenario(scenario).groups)), parse_scenario(scenario).groups)
+        first = np.searchsorted(colors, colors)  # [N]
+        sharing = {"shallow": first, "deep": first, "critic": first}
     return MultiAgentPPO(
         config.policy,
         env,
-        sharing=variant.removesuffix(EXACT),
+        sharing=sharing,
         init=config.model_kwargs.get("init", "same"),
         policy_kwargs=policy_kwargs or None,
         seed=seed,
@@ -216,9 +226,10 @@ def markdown_table(summary: dict[str, Any], timesteps: int) -> str:
         "nps": "MultiAgentPPO nps",
         "fps": "MultiAgentPPO fps",
         "madps": "MultiAgentPPO madps (start)",
+        "colors": "MultiAgentPPO, one copy per color",
         "sb3": 'SB3 PPO("MlpPolicy")',
     }
-    names.update({variant + EXACT: f"{names[variant]}, every copy stepped" for variant in ("nps", "fps", "madps")})
+    names.update({variant + EXACT: f"{names[variant]}, every copy stepped" for variant in ("nps", "fps", "madps", "colors")})
     lines = [
         f"| model ({timesteps:,} agent-steps per run) | agent-steps/s | vs SB3 PPO | vs SB3 (quartiles) "
         "| rollout s | update s "
