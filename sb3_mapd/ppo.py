@@ -438,7 +438,7 @@ class MultiAgentPPO(PPO):
                         print(f"Early stopping at step {epoch} due to reaching max kl: {approx_kl_div:.2f}")
                     break
 
-                self.policy.clear_gradients()
+                self.policy.optimizer.zero_grad()
                 loss.backward()
                 grad_norm = self.policy.clip_gradients(self.max_grad_norm)  # over the used copies (bit-identical)
                 self._check_finite(epoch, policy_loss, value_loss, entropy_loss, grad_norm)

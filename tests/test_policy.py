@@ -157,40 +157,6 @@ def test_blocks_of_agents_on_one_copy_match_the_per_agent_gather(assignment, blo
     assert th.all(blocked[0][unused] == 0)
 
 
-def test_cleared_gradients_keep_only_the_copies_in_use_and_match_set_to_none():
-    """The layers add gathered copies' gradients straight into ``.grad`` and ``clear_gradients`` zeroes just the copies
-    written; across an assignment change no stale gradient may survive in a copy that is no longer used."""
-    from sb3_mapd.policies.layers import CopyPlan, StackedLinear
-
-    th.manual_seed(0)
-    layer = StackedLinear(4, 8, 3)
-    x = th.randn(4, 6, 8)  # [N, B, in]
-    layer(x, CopyPlan.of(th.tensor([0, 2, 0, 2]), 4)).sum().backward()
-    first = layer.weight.grad
-    assert first[[0, 2]].abs().sum() > 0 and th.all(first[[1, 3]] == 0)
-    layer.clear_gradients()
-    assert layer.weight.grad is first and th.all(first == 0)  # kept, zeroed
-    layer(x, CopyPlan.of(th.tensor([1, 1, 1, 1]), 4)).sum().backward()  # one copy for all: only copy 1 written
-    kept = layer.weight.grad.clone()
-    layer.weight.grad = None
-    layer(x, CopyPlan.of(th.tensor([1, 1, 1, 1]), 4)).sum().backward()
-    assert th.equal(kept, layer.weight.grad)  # the same gradient as from a fresh (set_to_none) start, bit for bit
-    layer.clear_gradients()
-    layer(x, CopyPlan.of(th.arange(4), 4)).sum().backward()  # identity: autograd writes the whole gradient
-    layer.clear_gradients()
-    assert layer.weight.grad is None and layer.bias.grad is None
-
-
-def test_gathered_gradients_support_a_graph_of_the_gradient():
-    from sb3_mapd.policies.layers import CopyPlan, StackedLinear
-
-    th.manual_seed(0)
-    layer = StackedLinear(3, 4, 2)
-    x = th.randn(3, 5, 4)
-    (grad,) = th.autograd.grad(layer(x, CopyPlan.of(th.tensor([0, 0, 2]), 3)).pow(2).sum(), layer.weight, create_graph=True)
-    assert grad.shape == layer.weight.shape and grad.requires_grad and th.all(grad[1] == 0)
-
-
 def test_fps_id_appends_a_one_hot_id_so_agents_differ_on_the_same_observation():
     policy = make_policy("fps_id")
     assert policy.one_hot_id

@@ -168,42 +168,6 @@ def test_fused_adam_default_matches_the_per_tensor_update(sharing):
     assert moved, "the two optimizers gave bit-identical parameters: the fused kernel was not used"
 
 
-@pytest.mark.parametrize(
-    "sharing, fuse",
-    [
-        ("fps", []),
-        ({"shallow": [0, 1, 2, 0, 1, 2], "deep": [0, 1, 2, 0, 1, 2]}, [2, 5]),  # gathered copies; copy 2 falls out of use
-        ("madps", [5]),  # an identity deep group becomes a gather
-        ({"shallow": [0, 0, 0, 3, 3, 3], "deep": [0, 0, 0, 3, 3, 3]}, [3, 4, 5]),  # blocks, then one copy for all
-    ],
-)
-def test_kept_gradients_train_bit_for_bit_as_set_to_none(sharing, fuse):
-    """``train()`` clears gradients by zeroing the copies written (the tensors kept); the parameters and Adam state after
-    a seeded ``learn()`` must be those of ``optimizer.zero_grad()`` (set to ``None``) bit for bit, also when a fuse
-    between two updates leaves a copy that held gradients out of use."""
-
-    def run(set_to_none: bool):
-        model = MultiAgentPPO(env=small_env(seed=3), sharing=sharing, seed=3, **SMALL)
-        if set_to_none:
-            model.policy.clear_gradients = model.policy.optimizer.zero_grad
-        model.learn(160)
-        for agent in fuse:  # onto agent 0's deep copy, in place
-            model.policy.sharing.fuse("deep", agent, int(model.policy.sharing.deep[0]))
-        model.learn(160, reset_num_timesteps=False)
-        return model
-
-    kept, none = run(False), run(True)
-    reference = none.policy.state_dict()
-    for name, value in kept.policy.state_dict().items():
-        assert th.equal(value, reference[name]), name
-    for a, b in zip(kept.policy.optimizer.state.values(), none.policy.optimizer.state.values()):
-        assert all(th.equal(a[key], b[key]) for key in ("exp_avg", "exp_avg_sq"))
-    deep = kept.policy.groups["deep"]
-    unused = sorted(set(range(6)) - set(deep.assignment.tolist()))
-    for parameter in deep.parameters():
-        assert parameter.grad is None or th.all(parameter.grad[unused] == 0)
-
-
 def test_cached_layout_and_copy_plan_follow_in_place_changes():
     """The policy keeps the agent-major layout of the last agent-id tensor and each group's copy plan: an in-place
     change of either must be seen by the next call."""

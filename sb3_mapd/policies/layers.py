@@ -11,10 +11,6 @@ Three cheaper paths than the gather: an identity assignment (agent ``n`` on copy
 they are; one copy for every agent runs one plain matmul over all rows; and an assignment made of runs of agents on one
 copy whose lengths share a divisor ``g > 1`` (colors in index blocks, ``[0, 0, 0, 3, 3, 3]``) regroups the rows of
 each ``g`` consecutive agents into one matrix, ``[N, B, in] -> [N / g, g B, in]``, and gathers only ``N / g`` copies.
-
-The gradients of gathered copies are added straight into the stacked parameter's ``.grad`` (:class:`_GatherCopies`),
-so a backward pass never writes (or zero-fills) a full ``[C, ...]`` gradient for the few copies in use;
-:meth:`StackedLinear.clear_gradients` then zeroes only the copies written since its last call.
 """
 
 from __future__ import annotations
@@ -22,7 +18,6 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import torch as th
@@ -44,10 +39,6 @@ class StackedLinear(nn.Module):
         self.out_features = out_features
         self.weight = nn.Parameter(th.empty(n_copies, in_features, out_features))  # [C, in, out]
         self.bias = nn.Parameter(th.zeros(n_copies, out_features))  # [C, out]
-        #: index tensors of the copies whose gradients the backward passes since the last :meth:`clear_gradients` wrote
-        #: (by ``id``; the plans are cached, so this holds a few), and whether one wrote whole gradients
-        self._written: dict[int, th.Tensor] = {}
-        self._written_whole = False
         self.reset_parameters(gain=math.sqrt(2))
 
     def reset_parameters(self, gain: float, same: bool = False) -> None:
@@ -75,50 +66,20 @@ class StackedLinear(nn.Module):
         plan = copy_of_agent if isinstance(copy_of_agent, CopyPlan) else CopyPlan.of(copy_of_agent, self.n_copies)
         n, rows = x.shape[0], x.shape[1]
         if plan.identity:  # every agent on its own copy, copy n for agent n: no gather
-            weight, bias = self.weight, self.bias  # [N, in, out], [N, out]
-            if th.is_grad_enabled() and weight.requires_grad:  # autograd writes the whole gradients: noted for clearing
-                weight, bias = _WholeCopies.apply(weight, self), _WholeCopies.apply(bias, self)
-            return th.baddbmm(bias.unsqueeze(1), x, weight)  # [N, B, out]
+            return th.baddbmm(self.bias.unsqueeze(1), x, self.weight)  # [N, B, out]
         if plan.single is not None:  # one copy for all: one plain matmul over every row
-            weight, bias = self._gathered(plan.block_copies)  # [1, in, out], [1, out]
-            flat = th.addmm(bias[0], x.reshape(n * rows, self.in_features), weight[0])  # [N B, out]
+            flat = th.addmm(self.bias[plan.single], x.reshape(n * rows, self.in_features), self.weight[plan.single])
             return flat.view(n, rows, self.out_features)  # [N, B, out]
-        if plan.block > 1:  # runs of g agents on one copy: g agents' rows in one matrix
+        if plan.block > 1:  # runs of g agents on one copy: g agents' rows in one matrix, N / g copies gathered
             g = plan.block
-            weight, bias = self._gathered(plan.block_copies)  # [N / g, in, out], [N / g, out]
-            grouped = x.reshape(n // g, g * rows, self.in_features)  # [N / g, g B, in]
-            return th.baddbmm(bias.unsqueeze(1), grouped, weight).view(n, rows, self.out_features)  # [N, B, out]
-        weight, bias = self._gathered(plan.copy_of_agent)  # [N, in, out], [N, out]
-        return th.baddbmm(bias.unsqueeze(1), x, weight)  # [N, B, out]
-
-    def _gathered(self, index: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        """The weights and biases of copies ``index [M]``: ``[M, in, out]``, ``[M, out]``."""
-        if not (th.is_grad_enabled() and self.weight.requires_grad):
-            return self.weight.index_select(0, index), self.bias.index_select(0, index)
-        return _GatherCopies.apply(self.weight, index, self), _GatherCopies.apply(self.bias, index, self)
-
-    def clear_gradients(self) -> None:
-        """Zero the gradients for the next backward pass, as ``zero_grad(set_to_none=True)`` would, but keep the
-        gradient tensors when only gathered copies were written since the last call and zero just those copies.
-
-        Relies on the layers being the only writers of these gradients (as the copy-aware step does: a loss that reaches
-        the stacked parameters directly needs ``copy_aware_step=False``, which clears with ``set_to_none``).
-        """
-        written, whole = list(self._written.values()), self._written_whole
-        self._written, self._written_whole = {}, False
-        copies = None if whole or not written else th.cat(written).unique()  # [K]
-        for parameter in (self.weight, self.bias):
-            if parameter.grad is None:
-                continue
-            if copies is None:
-                parameter.grad = None
-            else:
-                parameter.grad.index_fill_(0, copies, 0.0)
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        state.setdefault("_written", {})
-        state.setdefault("_written_whole", False)
-        super().__setstate__(state)
+            x, index = x.reshape(n // g, g * rows, self.in_features), plan.block_copies  # [N / g, g B, in], [N / g]
+        else:
+            index = plan.copy_of_agent  # [N]
+        # index_select rather than advanced indexing: its backward (index_add_) sums the agents' gradients into their
+        # copy in the same order as indexing's (index_put_ with accumulate), bit for bit, in about half the time
+        weight = self.weight.index_select(0, index)  # [M, in, out]
+        bias = self.bias.index_select(0, index)  # [M, out]
+        return th.baddbmm(bias.unsqueeze(1), x, weight).view(n, rows, self.out_features)  # [N, B, out]
 
     def extra_repr(self) -> str:
         return f"n_copies={self.n_copies}, in_features={self.in_features}, out_features={self.out_features}"
@@ -165,47 +126,6 @@ class StackedMLP(nn.Module):
         return x
 
 
-class _GatherCopies(th.autograd.Function):
-    """``source.index_select(0, index)`` whose backward adds the gradient of the selected rows straight into
-    ``source.grad`` (allocated once, zeros) instead of returning a zero-filled gradient as large as ``source``.
-
-    The sums are those of ``index_select``'s own backward (``index_add_`` into zeros), so the gradients are the same bit
-    for bit; only the full-size zero fill per backward pass is gone. With ``create_graph=True`` it returns the ordinary
-    gradient.
-    """
-
-    @staticmethod
-    def forward(ctx: Any, source: th.Tensor, index: th.Tensor, layer: StackedLinear) -> th.Tensor:
-        ctx.source, ctx.index, ctx.layer = source, index, layer
-        return source.index_select(0, index)  # [M, ...]
-
-    @staticmethod
-    def backward(ctx: Any, grad: th.Tensor) -> tuple[th.Tensor | None, None, None]:
-        source, index, layer = ctx.source, ctx.index, ctx.layer
-        if th.is_grad_enabled():  # a graph of the gradient is wanted: the plain autograd result
-            layer._written_whole = True
-            return th.zeros_like(source).index_add_(0, index, grad), None, None
-        layer._written[id(index)] = index
-        if source.grad is None:
-            source.grad = th.zeros_like(source)
-        source.grad.index_add_(0, index, grad)
-        return None, None, None
-
-
-class _WholeCopies(th.autograd.Function):
-    """The identity, whose backward notes on the layer that autograd is about to write the whole gradient."""
-
-    @staticmethod
-    def forward(ctx: Any, source: th.Tensor, layer: StackedLinear) -> th.Tensor:
-        ctx.layer = layer
-        return source.view_as(source)
-
-    @staticmethod
-    def backward(ctx: Any, grad: th.Tensor) -> tuple[th.Tensor, None]:
-        ctx.layer._written_whole = True
-        return grad, None
-
-
 @dataclass(frozen=True)
 class CopyPlan:
     """How a layer reaches each agent's copy: directly (identity assignment), by broadcasting one copy, by gathering
@@ -216,7 +136,7 @@ class CopyPlan:
     :param identity: agent ``n`` uses copy ``n`` and there are exactly ``N`` copies.
     :param single: the one copy every agent uses, or ``None``.
     :param block: ``g``, the largest number that divides the length of every run of consecutive agents on one copy
-        (1 when some agent's neighbours both use other copies; ``N`` for a single copy).
+        (1 when some agent's neighbours both use other copies, and for the identity and single-copy plans).
     :param block_copies: the copy of each block of ``g`` agents ``[N / g]`` (``None`` when ``block`` is 1).
     """
 
@@ -232,13 +152,11 @@ class CopyPlan:
         n = copy_of_agent.shape[0]
         first = int(copy_of_agent[0])
         if bool((copy_of_agent == first).all()):
-            return cls(
-                copy_of_agent, identity=n == 1 and n_copies == 1, single=first, block=n, block_copies=copy_of_agent[:1].clone()
-            )
+            return cls(copy_of_agent, identity=n == 1 and n_copies == 1, single=first)
         identity = n == n_copies and bool((copy_of_agent == th.arange(n, device=copy_of_agent.device)).all())
         if identity:
             return cls(copy_of_agent, identity=True, single=None)
-        copies = copy_of_agent.detach().cpu().numpy()  # [N]
+        copies = copy_of_agent.cpu().numpy()  # [N]
         run_starts = np.flatnonzero(np.r_[True, copies[1:] != copies[:-1]])  # [R]
         block = int(np.gcd.reduce(np.diff(np.r_[run_starts, n])))
         if block == 1:

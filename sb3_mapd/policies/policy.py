@@ -272,24 +272,6 @@ class MultiAgentPolicy(ActorCriticPolicy):
             return th.nn.utils.clip_grad_norm_(self.parameters(), max_norm)
         return self.copy_step.clip_grad_norm_(self.parameters(), max_norm, self.optimizer)
 
-    def clear_gradients(self) -> None:
-        """``self.optimizer.zero_grad()`` before a backward pass. With the copy-aware step the stacked layers keep their
-        gradient tensors and zero only the copies written since the last call (the same zero gradients, without filling
-        ``C`` copies for the few in use); every other gradient is set to ``None``."""
-        if self.copy_step is None:
-            self.optimizer.zero_grad()
-            return
-        layers = self.__dict__.get("_stacked_layers")
-        if layers is None:  # the modules are fixed once built
-            layers = [module for module in self.modules() if isinstance(module, StackedLinear)]
-            stacked = {id(p) for layer in layers for p in (layer.weight, layer.bias)}
-            others = [p for p in self.parameters() if id(p) not in stacked]
-            self.__dict__["_stacked_layers"] = layers = (layers, others)
-        for layer in layers[0]:
-            layer.clear_gradients()
-        for parameter in layers[1]:
-            parameter.grad = None
-
     def step_optimizer(self) -> None:
         """``self.optimizer.step()``; with the copy-aware step over the used copies only (bit-identical)."""
         if self.copy_step is None:
