@@ -110,7 +110,7 @@ def build_model(variant: str, scenario: str, n_envs: int, seed: int, overrides: 
         policy_kwargs["copy_aware_step"] = False
     sharing: Any = variant.removesuffix(EXACT)
     if sharing == "colors":  # one copy per color in every group, copy index = the color's first agent
-        colors = np.repeat(np.arange(len(parse_scenario(scenario).groups)), parse_scenario(scenario).groups)
+        colors = parse_scenario(scenario).agent_colors  # [N]
         first = np.searchsorted(colors, colors)  # [N]
         sharing = {"shallow": first, "deep": first, "critic": first}
     return MultiAgentPPO(

@@ -21,10 +21,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch as th
 
 #: (scenario, agent-steps) of the short runs.
 SCENARIOS = (("15a_3c", 60_000), ("30a_5c_super", 120_000))
+#: FPS started from one copy per color (the state MADPS and SePS reach): the short runs of the methods above do not
+#: reach it, and its layers take their own path (one matrix per block of agents on one copy).
+COLORS = "fps started from the colors"
 #: The methods of the comparison; MADPS rounds every 1000 env steps from the start so that it fuses within the budget.
 METHODS = (
     "nps",
@@ -34,6 +38,7 @@ METHODS = (
     "madps[warmup=1000,every=1000]",
     "madps[rule=paper,warmup=1000,every=1000]",
     "madps[sharing=seps,warmup=1000,every=1000]",
+    COLORS,
 )
 
 
@@ -43,12 +48,18 @@ def fingerprint(scenario: str, spec: str, timesteps: int, seed: int = 3) -> dict
     :return: the hash of parameters and optimizer state, and the copies in use per layer group
     """
     from sb3_mapd import MultiAgentPPO, make_vec_env
+    from sb3_mapd.envs.scenarios import parse_scenario
     from sb3_mapd.experiments.specs import build_config, parse_method
 
-    algo, overrides = parse_method(spec)
+    algo, overrides = parse_method("fps" if spec == COLORS else spec)
     config = build_config(algo, overrides, scenario, timesteps)
     env = make_vec_env(scenario, n_envs=config.n_envs, seed=seed, **config.env_kwargs)
-    model = MultiAgentPPO(config.policy, env, seed=seed, verbose=0, **config.model_kwargs)
+    model_kwargs = dict(config.model_kwargs)
+    if spec == COLORS:
+        colors = parse_scenario(scenario).agent_colors  # [N]
+        first_of_color = np.searchsorted(colors, colors)  # [N] copy = the color's first agent
+        model_kwargs["sharing"] = {"shallow": first_of_color, "deep": first_of_color}
+    model = MultiAgentPPO(config.policy, env, seed=seed, verbose=0, **model_kwargs)
     model.learn(config.n_timesteps, callback=config.callbacks)
     digest = hashlib.sha256()
     for name, value in sorted(model.policy.state_dict().items()):

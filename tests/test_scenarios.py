@@ -178,3 +178,11 @@ def test_observation_permutations_are_fixed_distinct_permutations() -> None:
 def test_observation_permutations_distinct_even_when_few_layouts_exist() -> None:
     permutations = observation_permutations(6, 3)  # 3! = 6 layouts for 6 groups: all of them
     assert len({tuple(row) for row in permutations}) == 6
+
+
+@pytest.mark.parametrize("name", ["15a_3c", "30a_5c_super", "30a_3c_shuffle"])
+def test_agent_colors_follow_the_groups_in_agent_index_order(name):
+    scenario = parse_scenario(name)
+    colors = scenario.agent_colors
+    assert colors.shape == (scenario.n_agents,) and np.all(np.diff(colors) >= 0)
+    assert np.bincount(colors).tolist() == list(scenario.groups)

@@ -81,6 +81,11 @@ class Scenario:
         """:return: the number of colors, which is also the number of landmarks"""
         return len(self.groups)
 
+    @property
+    def agent_colors(self) -> np.ndarray:
+        """:return: the color of every agent ``[N]`` (int64; the groups are in agent-index order)"""
+        return np.repeat(np.arange(self.n_colors), self.groups)
+
 
 def equal_groups(n_agents: int, n_colors: int) -> tuple[int, ...]:
     """Split ``n_agents`` into ``n_colors`` blocks as equal as possible, the larger blocks first.
