@@ -40,7 +40,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch as th
 from stable_baselines3 import PPO
 from stable_baselines3.common.base_class import BaseAlgorithm
@@ -110,8 +109,7 @@ def build_model(variant: str, scenario: str, n_envs: int, seed: int, overrides: 
         policy_kwargs["copy_aware_step"] = False
     sharing: Any = variant.removesuffix(EXACT)
     if sharing == "colors":  # one copy per color in every group, copy index = the color's first agent
-        colors = parse_scenario(scenario).agent_colors  # [N]
-        first = np.searchsorted(colors, colors)  # [N]
+        first = parse_scenario(scenario).color_assignment  # [N]
         sharing = {"shallow": first, "deep": first, "critic": first}
     return MultiAgentPPO(
         config.policy,

@@ -21,7 +21,6 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch as th
 
 #: (scenario, agent-steps) of the short runs.
@@ -56,8 +55,7 @@ def fingerprint(scenario: str, spec: str, timesteps: int, seed: int = 3) -> dict
     env = make_vec_env(scenario, n_envs=config.n_envs, seed=seed, **config.env_kwargs)
     model_kwargs = dict(config.model_kwargs)
     if spec == COLORS:
-        colors = parse_scenario(scenario).agent_colors  # [N]
-        first_of_color = np.searchsorted(colors, colors)  # [N] copy = the color's first agent
+        first_of_color = parse_scenario(scenario).color_assignment  # [N]
         model_kwargs["sharing"] = {"shallow": first_of_color, "deep": first_of_color}
     model = MultiAgentPPO(config.policy, env, seed=seed, verbose=0, **model_kwargs)
     model.learn(config.n_timesteps, callback=config.callbacks)

@@ -623,12 +623,14 @@ positive values mean the gathering bonus is being earned):
 entirely below theirs).
 * **FPS-id** (the shared network plus a one-hot agent index) does not get close to 0 here: it ends near NPS, far \
 above FPS and below SePS and MADPS.
-* **MADPS has the highest final IQM** of the five, and beats NPS, FPS and FPS-id in every bootstrap sample \
-(P(MADPS > method) = 1). Over SePS it is a lead, not a demonstrated improvement: the interval of P(MADPS > SePS) \
-contains 0.5. The table also lists the MADPS variants of the benchmark. The paper's rule and MADPS started from \
-SePS's clusters are close to MADPS (the interval of P(MADPS > variant) contains 0.5 for both): the three are not told \
-apart by these five seeds. From the paper's start (shallow group shared, deep groups independent; 3 seeds) MADPS also \
-finds the colors but ends lower, and from full sharing it never divides: one shared network has no distance to \
+* **MADPS and SePS share the top**: both end far above the other three, and MADPS beats NPS, FPS and FPS-id in every \
+bootstrap sample (P(MADPS > method) = 1). Between the two, their IQMs are within a few points of each other and the \
+interval of P(MADPS > SePS) contains 0.5: these five seeds do not tell them apart (which of the two has the higher IQM \
+has changed with the floating-point rounding of the training code alone). The table also lists the MADPS variants of \
+the benchmark. The paper's rule and MADPS started from SePS's clusters are close to MADPS (the interval of P(MADPS > \
+variant) contains 0.5 for both): the three are not told apart by these five seeds. From the paper's start (shallow \
+group shared, deep groups independent; 3 seeds) MADPS also finds the colors but ends lower, and from full sharing it \
+never divides: one shared network has no distance to \
 measure, so it stays FPS.
 
 ## How MADPS found the groups in the committed runs

@@ -88,9 +88,11 @@ def claims_03(summary: dict) -> None:
     assert abs(bench["fps_id"]["iqm"] - bench["nps"]["iqm"]) < 10, bench
     assert bench["fps_id"]["iqm"] > bench["fps"]["iqm"] + 100, bench
     assert bench["fps_id"]["iqm"] < min(bench["seps"]["iqm"], bench["madps"]["iqm"]), bench
-    # "MADPS has the highest final IQM of the five, and beats NPS, FPS and FPS-id in every bootstrap sample"
+    # "MADPS and SePS share the top: both end far above the other three ... their IQMs are within a few points"
     five = ("nps", "fps", "fps_id", "seps", "madps")
-    assert max(five, key=lambda method: bench[method]["iqm"]) == "madps", bench
+    assert sorted(five, key=lambda method: bench[method]["iqm"])[-2:] in (["seps", "madps"], ["madps", "seps"]), bench
+    assert min(bench["seps"]["iqm"], bench["madps"]["iqm"]) > max(bench[m]["iqm"] for m in ("nps", "fps", "fps_id")) + 20
+    assert abs(bench["seps"]["iqm"] - bench["madps"]["iqm"]) < 5, bench
     # "their IQMs are close to MADPS's, and the interval of P(MADPS > variant) contains 0.5 for both"
     # (the variants are in the table the notebook prints from the committed benchmark, not in its summary)
     rows = json.loads((NOTEBOOK_DIR.parent / "benchmarks/results/sharing/15a_3c/results.json").read_text())["rows"]
@@ -107,9 +109,9 @@ def claims_03(summary: dict) -> None:
     assert all(copies == [1, 1] for copies in shared_start["copies_per_seed"]), shared_start
     for method in ("nps", "fps", "fps_id"):
         assert bench[method]["focus_improvement"] == [1.0, 1.0, 1.0], (method, bench[method])
-    # "Over SePS it is a lead, not a demonstrated improvement: the interval of P(MADPS > SePS) contains 0.5"
+    # "the interval of P(MADPS > SePS) contains 0.5: these five seeds do not tell them apart"
     probability, low, high = bench["seps"]["focus_improvement"]
-    assert probability > 0.5 and low < 0.5 < high, bench["seps"]
+    assert low < 0.5 < high, bench["seps"]
     # "In all five seeds MADPS ends with the shallow and the deep group split exactly by color ... and no copy ever
     # held agents of two colors"
     seeds = summary["benchmark_madps_seeds"]

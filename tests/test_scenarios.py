@@ -186,3 +186,5 @@ def test_agent_colors_follow_the_groups_in_agent_index_order(name):
     colors = scenario.agent_colors
     assert colors.shape == (scenario.n_agents,) and np.all(np.diff(colors) >= 0)
     assert np.bincount(colors).tolist() == list(scenario.groups)
+    copies = scenario.color_assignment  # [N]
+    assert np.all(colors[copies] == colors) and len(set(copies.tolist())) == scenario.n_colors

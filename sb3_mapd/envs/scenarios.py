@@ -86,6 +86,13 @@ class Scenario:
         """:return: the color of every agent ``[N]`` (int64; the groups are in agent-index order)"""
         return np.repeat(np.arange(self.n_colors), self.groups)
 
+    @property
+    def color_assignment(self) -> np.ndarray:
+        """:return: one parameter copy per color, as a layer group's assignment ``[N]``: every agent points at the copy
+        of its color's first agent (the sharing MADPS and SePS reach on these scenarios)"""
+        colors = self.agent_colors
+        return np.searchsorted(colors, colors)
+
 
 def equal_groups(n_agents: int, n_colors: int) -> tuple[int, ...]:
     """Split ``n_agents`` into ``n_colors`` blocks as equal as possible, the larger blocks first.
