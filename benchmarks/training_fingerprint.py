@@ -28,7 +28,8 @@ SCENARIOS = (("15a_3c", 60_000), ("30a_5c_super", 120_000))
 #: FPS started from one copy per color (the state MADPS and SePS reach): the short runs of the methods above do not
 #: reach it, and its layers take their own path (one matrix per block of agents on one copy).
 COLORS = "fps started from the colors"
-#: The methods of the comparison; MADPS rounds every 1000 env steps from the start so that it fuses within the budget.
+#: The methods of the comparison; MADPS rounds every 1000 env steps from the start so that it fuses within the budget,
+#: from its config's start (SePS's clusters) and from independent copies.
 METHODS = (
     "nps",
     "fps",
@@ -36,7 +37,8 @@ METHODS = (
     "seps",
     "madps[warmup=1000,every=1000]",
     "madps[rule=paper,warmup=1000,every=1000]",
-    "madps[sharing=seps,warmup=1000,every=1000]",
+    "madps[sharing=nps,warmup=1000,every=1000]",
+    "madps[sharing=nps,rule=paper,warmup=1000,every=1000]",
     COLORS,
 )
 

@@ -624,22 +624,24 @@ entirely below theirs).
 * **FPS-id** (the shared network plus a one-hot agent index) does not get close to 0 here: it ends near NPS, far \
 above FPS and below SePS and MADPS.
 * **MADPS and SePS share the top**: both end far above the other three, and MADPS beats NPS, FPS and FPS-id in every \
-bootstrap sample (P(MADPS > method) = 1). Between the two, their IQMs are within a few points of each other and the \
-interval of P(MADPS > SePS) contains 0.5: these five seeds do not tell them apart (which of the two has the higher IQM \
-has changed with the floating-point rounding of the training code alone). The table also lists the MADPS variants of \
-the benchmark. The paper's rule and MADPS started from SePS's clusters are close to MADPS (the interval of P(MADPS > \
-variant) contains 0.5 for both): the three are not told apart by these five seeds. From the paper's start (shallow \
-group shared, deep groups independent; 3 seeds) MADPS also finds the colors but ends lower, and from full sharing it \
-never divides: one shared network has no distance to \
+bootstrap sample (P(MADPS > method) = 1). MADPS starts from SePS's clusters (the zoo config's `sharing: seps`): where \
+those are the colors its rounds change nothing and it trains as SePS bit for bit; in the one seed where SePS gave an \
+agent a cluster of its own, MADPS fused it back onto its color and ended higher. The interval of P(MADPS > SePS) \
+contains 0.5: five seeds, four of them identical, do not tell the two apart. The table also lists the MADPS variants \
+of the benchmark. From independent copies (`madps[sharing=nps]`, the start of the earlier config) MADPS finds the \
+colors by itself and ends close to MADPS, and the paper's rule is close to both (the interval of P(MADPS > variant) \
+contains 0.5 for each). From the paper's start (shallow group shared, deep groups independent; 3 seeds) MADPS also \
+finds the colors but ends lower, and from full sharing it never divides: one shared network has no distance to \
 measure, so it stays FPS.
 
 ## How MADPS found the groups in the committed runs
 
-Every run starts from independent copies (`sharing="nps"`). The zoo config waits 25,000 env steps (375,000 \
-agent-steps with 15 agents) before its first round, then holds a round every 12,500 env steps, backing off when a \
-round changes nothing. In the timeline below (seed 0) each column is a round; in the top two panels rows are agents \
-and each color is one network copy: agents drawn in the same color share that copy after the round. White lines \
-separate the agent colors of the task. The bottom panel is the mean MAPD distance the round saw."""
+To watch MADPS find the groups by itself, the timeline below is of the comparison's MADPS from independent copies \
+(`madps[sharing=nps]`, seed 0; the zoo config's own runs start from SePS's clusters, summarised after it). The zoo \
+config waits 25,000 env steps (375,000 agent-steps with 15 agents) before its first round, then holds a round every \
+12,500 env steps, backing off when a round changes nothing. Each column is a round; in the top two panels rows are \
+agents and each color is one network copy: agents drawn in the same color share that copy after the round. White \
+lines separate the agent colors of the task. The bottom panel is the mean MAPD distance the round saw."""
         ),
         new_code_cell(
             """\
@@ -659,11 +661,10 @@ def mixed_copies(assignment: list[int], types: list[int]) -> int:
     return sum(len({t for a, t in zip(assignment, types) if a == copy}) > 1 for copy in set(assignment))
 
 
-committed = {}
-for seed in table["madps"]["seeds"]:
-    run = json.loads((benchmark / "runs" / f"madps_s{seed}.json").read_text())
+def summarise(run: dict) -> dict:
+    \"\"\"When a committed MADPS run's copies became the colors, whether they ended so, and what MAPD cost.\"\"\"
     types, rounds = run["agent_types"], run["madps"]["rounds"]  # the agents' colors, MADPS's rounds
-    committed[seed] = {
+    return {
         "rounds": len(rounds),
         "color_wise_after": next(
             (r["timestep"] for r in rounds if color_wise(r["shallow"], types) and color_wise(r["deep"], types)), None
@@ -671,34 +672,50 @@ for seed in table["madps"]["seeds"]:
         "final_color_wise": color_wise(run["assignment"]["shallow"], types) and color_wise(run["assignment"]["deep"], types),
         "max_mixed_copies": max(mixed_copies(r[group], types) for r in rounds for group in ("shallow", "deep")),
         "mapd_share": run["madps"]["mapd_seconds"] / run["train_seconds"],  # the rounds' MAPD time / training time
+        "changes": [len(r["operations"]) for r in rounds],
     }
-    if seed == table["madps"]["seeds"][0]:
-        display(
-            plot_sharing_timeline(
-                [r["timestep"] for r in rounds],
-                np.array([r["shallow"] for r in rounds]),
-                np.array([r["deep"] for r in rounds]),
-                [r["mean_distance"] for r in rounds],
-                types=types,
-                title=f"MADPS on {SCENARIO}, seed {seed} (committed benchmark)",
-            )
-        )
-for seed, result in committed.items():
+
+
+independent = json.loads((benchmark / "runs" / "madps_sharingnps_s0.json").read_text())  # madps[sharing=nps], seed 0
+rounds = independent["madps"]["rounds"]
+display(
+    plot_sharing_timeline(
+        [r["timestep"] for r in rounds],
+        np.array([r["shallow"] for r in rounds]),
+        np.array([r["deep"] for r in rounds]),
+        [r["mean_distance"] for r in rounds],
+        types=independent["agent_types"],
+        title=f"MADPS from independent copies on {SCENARIO}, seed 0 (committed benchmark)",
+    )
+)
+result = summarise(independent)
+print(
+    f"from independent copies, seed 0: {result['rounds']} rounds, shallow and deep copies exactly the colors from the "
+    f"round at {result['color_wise_after']:,} agent-steps on; changes per round {result['changes']}"
+)
+committed = {
+    seed: summarise(json.loads((benchmark / "runs" / f"madps_s{seed}.json").read_text())) for seed in table["madps"]["seeds"]
+}
+for seed, result in committed.items():  # the zoo config's runs, from SePS's clusters
     print(
-        f"seed {seed}: {result['rounds']} rounds, shallow and deep copies exactly the colors from the round at "
-        f"{result['color_wise_after']:,} agent-steps on; most copies holding two colors in any round: "
-        f"{result['max_mixed_copies']}; MAPD took {100 * result['mapd_share']:.1f}% of the training time"
+        f"seed {seed}: {result['rounds']} rounds, changes per round {result['changes']}, shallow and deep copies exactly "
+        f"the colors from the round at {result['color_wise_after']:,} agent-steps on; most copies holding two colors in "
+        f"any round: {result['max_mixed_copies']}; MAPD took {100 * result['mapd_share']:.1f}% of the training time"
     )"""
         ),
         new_markdown_cell(
             """\
-In all five seeds MADPS ends with the shallow and the deep group split exactly by color (three copies each), \
-without being told the colors, and no copy ever held agents of two colors.
+From independent copies MADPS fuses the agents of each color onto one copy within a few rounds, without being told \
+the colors. The zoo config's runs start from SePS's clusters: in all five seeds MADPS ends with the shallow and the \
+deep group split exactly by color (three copies each), and no copy ever held agents of two colors; in four seeds SePS's \
+clusters were the colors already and no round changed anything, in one its first round fused back the agent SePS had \
+put on a cluster of its own.
 
 ## One MADPS run, live
 
-The same `MADPSCallback` with the zoo config's thresholds and MAPD settings, but a schedule **shortened for this \
-demo**: the first round at 16,000 env steps instead of 25,000 and one every 1,600 instead of 12,500, in a run of \
+The same `MADPSCallback` with the zoo config's thresholds and MAPD settings, started from independent copies (so \
+that there is something to find), and a schedule **shortened for this demo**: the first round at 16,000 env steps \
+instead of 25,000 and one every 1,600 instead of 12,500, in a run of \
 324,000 agent-steps (21,600 env steps) instead of 2M. On `15a_3c` the colors are visible in MAPD from about \
 15,000 env steps on (BENCHMARKS.md, "MAPD distance scale over training"); the zoo config waits longer because the \
 five-color scenarios separate later, and a round that comes before the colors have separated fuses across colors, \
@@ -712,8 +729,9 @@ import time
 from sb3_mapd import MADPSCallback, MultiAgentPPO, make_vec_env
 from sb3_mapd.zoo import build_run_config
 
-config = build_run_config("madps", SCENARIO, overrides={"n_timesteps": 324_000})  # zoo_configs/madps.yml, shorter
-zoo = config.callbacks[0]  # the MADPSCallback of zoo_configs/madps.yml
+# zoo_configs/madps.yml, shorter and from independent copies (sharing "nps" instead of the config's SePS start)
+config = build_run_config("madps", SCENARIO, overrides={"n_timesteps": 324_000, "sharing": "nps"})
+(zoo,) = config.callbacks  # the MADPSCallback of zoo_configs/madps.yml
 madps = MADPSCallback(
     epsilon1=zoo.thresholds.epsilon1,  # epsilon2 = 2 epsilon1; under the layerwise rule epsilon0 (deep) = epsilon1
     rule=zoo.rule,
@@ -779,6 +797,7 @@ summary = {
         method: {key: table[method].get(key) for key in ("iqm", "iqm_ci95", "focus_improvement")} for method in METHODS
     },
     "benchmark_madps_seeds": committed,
+    "benchmark_independent_s0": summarise(independent),
     "live": {
         "steps": int(model.num_timesteps),
         "rounds": len(madps.history),
@@ -993,6 +1012,7 @@ INPUTS: dict[str, tuple[str, ...]] = {
         f"{BENCHMARK}/results.json",
         *(f"{BENCHMARK}/curves/{method}_s{seed}.csv" for method in BENCHMARK_METHODS for seed in range(5)),
         *(f"{BENCHMARK}/runs/madps_s{seed}.json" for seed in range(5)),
+        f"{BENCHMARK}/runs/madps_sharingnps_s0.json",
     ),
     "04_your_own_models.ipynb": (),
 }

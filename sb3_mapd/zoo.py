@@ -313,7 +313,8 @@ def build_run_config(
     :param env: scenario name (the YAML key).
     :param conf: a YAML file to use instead of ``zoo_configs/<algo>.yml``.
     :param overrides: values that replace the file's (``--params``).
-    :return: the run configuration, callbacks instantiated.
+    :return: the run configuration, callbacks instantiated. ``sharing: seps`` is the SePS start: the model starts with
+        one copy and a SePS callback runs first (:func:`_seps_start`); every other ``sharing`` goes to the model.
     """
     params = read_hyperparams(config_path(algo, conf), env)
     params.update(overrides or {})
@@ -334,4 +335,31 @@ def build_run_config(
     if "policy_kwargs" in params:
         model_kwargs["policy_kwargs"] = _policy_kwargs(params["policy_kwargs"])
     model_kwargs["sharing"] = params.get("sharing", algo)
+    if model_kwargs["sharing"] == SEPS_START:
+        model_kwargs["sharing"], callbacks = _seps_start(env, callbacks)
     return RunConfig(n_envs, n_timesteps, dict(env_kwargs), model_kwargs, callbacks, policy)
+
+
+#: The ``sharing`` of a zoo config (or ``--params sharing:seps``) that starts training from SePS's clusters.
+SEPS_START = "seps"
+
+
+def _seps_start(env: str, callbacks: list[BaseCallback]) -> tuple[str, list[BaseCallback]]:
+    """The model's start and the callbacks of ``sharing: seps``: one copy (``fps``), which a
+    :class:`sb3_mapd.seps.SePSCallback` placed first replaces by SePS's clusters before the first update.
+
+    The SePS callback is the one the config lists, else that of the shipped ``seps.yml`` for ``env`` (its defaults for a
+    scenario the file lacks), so that ``madps`` from SePS's clusters clusters exactly as the ``seps`` baseline does.
+    """
+    from sb3_mapd.seps.callback import SePSCallback  # the seps package imports the model, which imports this module
+
+    listed = [callback for callback in callbacks if isinstance(callback, SePSCallback)]
+    others = [callback for callback in callbacks if not isinstance(callback, SePSCallback)]
+    if listed:
+        return "fps", listed + others
+    try:
+        entries = read_hyperparams(config_path("seps"), env).get("callback") or []
+    except ConfigError:
+        entries = []
+    shipped = [callback for callback in _callbacks(entries) if isinstance(callback, SePSCallback)] if entries else []
+    return "fps", (shipped or [SePSCallback()]) + others

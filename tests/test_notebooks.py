@@ -93,13 +93,14 @@ def claims_03(summary: dict) -> None:
     assert sorted(five, key=lambda method: bench[method]["iqm"])[-2:] in (["seps", "madps"], ["madps", "seps"]), bench
     assert min(bench["seps"]["iqm"], bench["madps"]["iqm"]) > max(bench[m]["iqm"] for m in ("nps", "fps", "fps_id")) + 20
     assert abs(bench["seps"]["iqm"] - bench["madps"]["iqm"]) < 5, bench
-    # "their IQMs are close to MADPS's, and the interval of P(MADPS > variant) contains 0.5 for both"
+    # "From independent copies ... ends close to MADPS, and the paper's rule is close to both (the interval of
+    # P(MADPS > variant) contains 0.5 for each)"
     # (the variants are in the table the notebook prints from the committed benchmark, not in its summary)
     rows = json.loads((NOTEBOOK_DIR.parent / "benchmarks/results/sharing/15a_3c/results.json").read_text())["rows"]
     variants = {row["method"]: row for row in rows if row["method"] not in five}
-    starts = ["madps[sharing=fps]", "madps[sharing=madps]"]
-    assert sorted(variants) == ["madps[rule=paper]", *starts, "madps[sharing=seps]"], sorted(variants)
-    for method in ("madps[rule=paper]", "madps[sharing=seps]"):
+    starts = ["madps[sharing=fps]", "madps[sharing=madps]", "madps[sharing=nps]", "madps[sharing=nps,rule=paper]"]
+    assert sorted(variants) == ["madps[rule=paper]", *starts], sorted(variants)
+    for method in ("madps[rule=paper]", "madps[sharing=nps]", "madps[sharing=nps,rule=paper]"):
         probability, low, high = variants[method]["focus_improvement"]
         assert low < 0.5 < high and abs(variants[method]["iqm"] - bench["madps"]["iqm"]) < 10, (method, variants[method])
     # "From the paper's start ... also finds the colors but ends lower, and from full sharing it never divides"
@@ -112,10 +113,20 @@ def claims_03(summary: dict) -> None:
     # "the interval of P(MADPS > SePS) contains 0.5: these five seeds do not tell them apart"
     probability, low, high = bench["seps"]["focus_improvement"]
     assert low < 0.5 < high, bench["seps"]
-    # "In all five seeds MADPS ends with the shallow and the deep group split exactly by color ... and no copy ever
-    # held agents of two colors"
+    # "in all five seeds MADPS ends with the shallow and the deep group split exactly by color ... and no copy ever
+    # held agents of two colors; in four seeds SePS's clusters were the colors already and no round changed anything,
+    # in one its first round fused back the agent SePS had put on a cluster of its own"
+    # "From independent copies MADPS fuses the agents of each color onto one copy within a few rounds"
+    independent = summary["benchmark_independent_s0"]
+    assert independent["final_color_wise"] and independent["max_mixed_copies"] == 0, independent
+    assert independent["color_wise_after"] is not None and independent["changes"][0] > 0, independent
+    assert independent["changes"].index(0) <= 4, independent  # the copies settle within the first rounds
     seeds = summary["benchmark_madps_seeds"]
     assert len(seeds) == 5, seeds
+    unchanged = [seed for seed, result in seeds.items() if not any(result["changes"])]
+    assert len(unchanged) == 4, seeds
+    (fixed,) = set(seeds) - set(unchanged)
+    assert seeds[fixed]["changes"][0] > 0 and not any(seeds[fixed]["changes"][1:]), seeds[fixed]
     for seed, result in seeds.items():
         assert result["final_color_wise"] and result["max_mixed_copies"] == 0, (seed, result)
         # "in the committed runs their MAPD measurements took less than a tenth of each run's training time"

@@ -17,7 +17,6 @@ from sb3_mapd.envs.vec import make_vec_env
 from sb3_mapd.experiments import SearchSpace, TrialEvalCallback, run_one
 from sb3_mapd.experiments.references import ReturnScale
 from sb3_mapd.experiments.tune import tune
-from sb3_mapd.madps.callback import MADPSCallback
 from sb3_mapd.zoo import CONFIG_DIR, ConfigError, build_run_config
 
 #: One env copy of 15 agents: a rollout is 750 agent-steps, so 2250 agent-steps are three rollouts.
@@ -71,8 +70,9 @@ def test_the_best_setting_is_a_zoo_config_callback_entry_that_trains_with_it(stu
     shipped = config["callback"][0]["sb3_mapd.MADPSCallback"]
     assert set(shipped) <= set(result.best_kwargs)  # the shipped config's keys, and the tuned ones
     (tmp_path / "madps.yml").write_text(yaml.safe_dump({"15a_3c": {**config, **snippet}}))
-    callback = next(cb for cb in build_run_config("madps", "15a_3c", tmp_path / "madps.yml").callbacks)
-    assert isinstance(callback, MADPSCallback)
+    callbacks = build_run_config("madps", "15a_3c", tmp_path / "madps.yml").callbacks
+    assert [type(cb).__name__ for cb in callbacks] == ["SePSCallback", "MADPSCallback"]  # the SePS start, then MADPS
+    callback = callbacks[1]
     used = result.study.trials[result.best_number].user_attrs["madps/15a_3c"]
     built = {key: getattr(callback.thresholds, key) for key in ("epsilon1", "epsilon2", "epsilon0")}
     built.update({key: getattr(callback, key) for key in ("every", "warmup", "backoff", "max_every", "unit", "rule")})

@@ -166,3 +166,37 @@ def test_config_callbacks_are_checked_before_anything_is_called(tmp_path, monkey
 def test_linear_schedules_are_sb3s():
     schedule = zoo._number("learning_rate", "lin_0.5")
     assert schedule(1.0) == 0.5 and schedule(0.25) == pytest.approx(0.125) and schedule(0.0) == 0.0
+
+
+def test_the_seps_start_is_one_copy_and_the_shipped_seps_callback_first(tmp_path):
+    from sb3_mapd import MADPSCallback
+    from sb3_mapd.seps.callback import SePSCallback
+
+    seps = build_run_config("seps", "30a_5c")
+    (shipped,) = seps.callbacks
+    for scenario in ["15a_3c", "30a_5c", "smax:3m"]:
+        config = build_run_config("madps", scenario)  # the shipped MADPS config starts from SePS's clusters
+        assert config.model_kwargs["sharing"] == "fps"
+        assert [type(cb) for cb in config.callbacks] == [SePSCallback, MADPSCallback]
+        assert config.callbacks[0].describe() == shipped.describe()
+        assert {key: value for key, value in config.model_kwargs.items() if key != "sharing"} == {
+            key: value for key, value in build_run_config("seps", scenario).model_kwargs.items() if key != "sharing"
+        }
+    # any other start goes to the model, and no SePS callback runs
+    for start in ["nps", "madps", "fps"]:
+        config = build_run_config("madps", "15a_3c", overrides={"sharing": start})
+        assert config.model_kwargs["sharing"] == start
+        assert [type(cb) for cb in config.callbacks] == [MADPSCallback]
+    # a config that lists its own SePS callback keeps it, placed first
+    own = write_config(
+        tmp_path,
+        "15a_3c: {n_envs: 1, n_timesteps: 100, sharing: seps, callback: "
+        "[sb3_mapd.MADPSCallback, {sb3_mapd.SePSCallback: {pretrain_steps: 7}}]}\n",
+    )
+    config = build_run_config("madps", "15a_3c", conf=own)
+    assert [type(cb) for cb in config.callbacks] == [SePSCallback, MADPSCallback]
+    assert config.callbacks[0].pretrain_steps == 7 and config.model_kwargs["sharing"] == "fps"
+    # a scenario the shipped seps.yml lacks: SePS's defaults
+    other = write_config(tmp_path, "6a_2c: {n_envs: 1, n_timesteps: 100, sharing: seps}\n")
+    (callback,) = build_run_config("madps", "6a_2c", conf=other).callbacks
+    assert isinstance(callback, SePSCallback) and callback.describe() == SePSCallback().describe()

@@ -1,10 +1,14 @@
-# MADPS: one setting for every scenario. Training starts from independent copies (start sharing `nps`, init `identical`);
-# after a warmup of 25,000 env steps and then every 12,500 env steps (agent-steps per agent: the same experience per
-# agent whatever the number of agents; 375k / 187.5k agent-steps with 15 agents, 750k / 375k with 30), a round
-# measures MAPD on the last 100 env steps of every slot (1000 pooled observations, the paper's CVAE trained for a
-# fixed 1500 Adam steps) and fuses / divides copies with epsilon1 = 1.5 (epsilon2 = 3.0, epsilon0 = 1.5) under the
-# layerwise rule. The interval doubles after each round that changes nothing (up to 50,000 env steps) and returns to
-# 12,500 after a change. BENCHMARKS.md, "MAPD distance scale over training", has the measurements behind these values.
+# MADPS: one setting for every scenario. Training starts from SePS's clusters (`sharing: seps`: one copy, which the SePS
+# callback of seps.yml replaces by its clusters before the first update, 200 random-action env steps per slot not
+# counted in the budget); `sharing: nps` starts from independent copies instead, `sharing: madps` from the paper's
+# start (shallow shared, deep independent). After a warmup of 25,000 env steps and then every 12,500 env steps
+# (agent-steps per agent: the same experience per agent whatever the number of agents; 375k / 187.5k agent-steps with
+# 15 agents, 750k / 375k with 30), a round measures MAPD on the last 100 env steps of every slot (1000 pooled
+# observations, the paper's CVAE trained for a fixed 1500 Adam steps) and fuses / divides copies with epsilon1 = 1.5
+# (epsilon2 = 3.0, epsilon0 = 1.5) under the layerwise rule. The interval doubles after each round that changes
+# nothing (up to 50,000 env steps) and returns to 12,500 after a change. BENCHMARKS.md, "MAPD distance scale over
+# training", has the measurements behind these values, and "The next config, decided before its runs" why the start
+# is SePS's clusters.
 # Budgets are agent-steps (SB3 timesteps: one per agent slot per env step).
 default: &default
   n_envs: 8
@@ -19,7 +23,7 @@ default: &default
   ent_coef: 0.01
   clip_range: 0.2
   init: identical
-  sharing: nps  # the start of MADPS: independent copies
+  sharing: seps  # the start of MADPS: SePS's clusters
   callback: &madps_callback
     - sb3_mapd.MADPSCallback:
         epsilon1: 1.5
@@ -52,7 +56,7 @@ thirty_agents: &thirty_agents
 # Budget: SMAC papers train 10M env steps (80M agent-steps on 3s5z_vs_3s6z). For a CPU these configs train 2M env
 # steps (n_timesteps = 2M x the number of agents); 3m is usually solved well within that in the SMAC literature, the
 # hard maps 3s5z_vs_3s6z and 6h_vs_8z are not expected to reach the literature's win rates. Pass --n-timesteps for more.
-# MADPS: the callback of `default` above, unchanged (one setting for every scenario and map).
+# MADPS: the start and the callback of `default` above, unchanged (one setting for every scenario and map).
 smax_default: &smax_default
   n_envs: 32
   policy: MultiAgentPolicy
@@ -66,7 +70,7 @@ smax_default: &smax_default
   max_grad_norm: 10.0
   clip_range: 0.2
   init: identical
-  sharing: nps  # the start of MADPS: independent copies
+  sharing: seps  # the start of MADPS: SePS's clusters, as on the spread scenarios
   callback: *madps_callback
   policy_kwargs: "dict(shallow_arch=[64, 64], deep_arch=[64], critic_arch=[64, 64])"
 

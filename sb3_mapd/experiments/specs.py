@@ -19,7 +19,6 @@ import yaml
 from sb3_mapd.madps.callback import MADPSCallback
 from sb3_mapd.mapd.cvae import CVAEConfig
 from sb3_mapd.mapd.measure import MAPDConfig
-from sb3_mapd.seps.callback import SePSCallback
 from sb3_mapd.zoo import MODEL_KEYS, ConfigError, RunConfig, build_run_config, config_path, read_hyperparams
 
 #: Keys of a spec that go to :class:`sb3_mapd.MADPSCallback`.
@@ -123,10 +122,9 @@ def madps_config_kwargs(algo: str, scenario: str) -> dict[str, Any]:
 def build_config(algo: str, overrides: dict[str, Any], scenario: str, timesteps: int | None) -> RunConfig:
     """The run configuration of a method: zoo config, MADPS callback and model overrides merged.
 
-    The start of MADPS is the model's ``sharing``: ``madps[sharing=madps]`` runs MADPS from the paper's start
-    (shallow shared, deep independent). ``sharing=seps`` stands for the SePS start: the model starts with one copy and
-    the SePS callback of ``zoo_configs/seps.yml`` runs before the others, so ``madps[sharing=seps]`` is MADPS from
-    SePS clusters.
+    The start of MADPS is the model's ``sharing``: ``madps`` starts from SePS's clusters (``sharing: seps`` in
+    ``zoo_configs/madps.yml``, see :func:`sb3_mapd.zoo.build_run_config`), ``madps[sharing=nps]`` from independent
+    copies, ``madps[sharing=madps]`` from the paper's start (shallow shared, deep independent).
 
     :param algo: algo name.
     :param overrides: the spec's overrides.
@@ -142,13 +140,7 @@ def build_config(algo: str, overrides: dict[str, Any], scenario: str, timesteps:
         raise ConfigError(f"unknown override key(s) {unknown} for {algo}")
     if timesteps is not None:
         model_overrides["n_timesteps"] = timesteps
-    seps_start = model_overrides.get("sharing") == "seps" and algo != "seps"
-    if seps_start:
-        model_overrides["sharing"] = "fps"
     config = build_run_config(algo, scenario, overrides=model_overrides)
-    if seps_start:
-        seps = [cb for cb in build_run_config("seps", scenario).callbacks if isinstance(cb, SePSCallback)]
-        config.callbacks = seps + [cb for cb in config.callbacks if not isinstance(cb, SePSCallback)]
     madps_overrides = {key: value for key, value in overrides.items() if key in madps_keys}
     if madps_overrides:
         base = madps_config_kwargs(algo, scenario)
