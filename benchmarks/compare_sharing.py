@@ -12,6 +12,11 @@ Usage::
     python benchmarks/compare_sharing.py --scenarios 15a_3c 15a_3c_shuffle --seeds 5 --jobs 2 \\
         --out benchmarks/results/sharing
     python benchmarks/compare_sharing.py --summary --scenarios 15a_3c 30a_3c ... --out benchmarks/results/sharing
+    python benchmarks/compare_sharing.py --report --scenarios 15a_3c --methods nps fps fps_id seps madps \\
+        --out benchmarks/results/sharing
+
+``--report`` writes each scenario's report again from its cached runs, every seed of every method (the methods given
+first, then the others), and trains nothing: for records added by runs with other ``--seeds`` / ``--first-seed``.
 """
 
 from __future__ import annotations
@@ -20,7 +25,7 @@ import argparse
 from pathlib import Path
 
 from sb3_mapd.envs.vec import env_folder_name
-from sb3_mapd.experiments import DEFAULT_METHODS, load_records, run_comparison, write_summary
+from sb3_mapd.experiments import DEFAULT_METHODS, load_records, run_comparison, write_scenario_report, write_summary
 from sb3_mapd.zoo import parse_overrides
 
 
@@ -46,9 +51,14 @@ def main(argv: list[str] | None = None) -> int:
         help="env options of every run, e.g. landmark_distance_obs:own (give such a comparison its own --out)",
     )
     parser.add_argument("--summary", action="store_true", help="only write the cross-scenario summary from cached runs")
+    parser.add_argument("--report", action="store_true", help="only write each scenario's report from all its cached runs")
     args = parser.parse_args(argv)
     out = Path(args.out)
     env_kwargs = parse_overrides(args.env_kwargs, option="--env-kwargs")
+    if args.report:
+        for scenario in args.scenarios:
+            print(report_from_cache(scenario, args.methods, out / env_folder_name(scenario)))
+        return 0
     if not args.summary:
         for scenario in args.scenarios:
             run_comparison(
@@ -69,6 +79,21 @@ def main(argv: list[str] | None = None) -> int:
     records = {s: [r for r in load_records(out / env_folder_name(s)) if r["method"] in args.methods] for s in args.scenarios}
     print(write_summary(records, args.methods, out))
     return 0
+
+
+def report_from_cache(scenario: str, methods: list[str], folder: Path) -> str:
+    """Write the report of ``scenario`` from every run cached in ``folder``: ``methods`` first, then the others.
+
+    :return: the markdown table.
+    :raises SystemExit: when the folder holds no runs.
+    """
+    records = load_records(folder)
+    if not records:
+        raise SystemExit(f"no cached runs in {folder / 'runs'}")
+    present = {record["method"] for record in records}
+    order = [method for method in methods if method in present] + sorted(present - set(methods))
+    records.sort(key=lambda record: (order.index(record["method"]), record["seed"]))
+    return write_scenario_report(records, order, scenario, folder)
 
 
 if __name__ == "__main__":

@@ -605,14 +605,14 @@ ax.grid(alpha=0.3)
 ax.legend(loc="lower right")
 plt.show()
 
-print(f"{'method':20s} {'final IQM':>9s}  95% interval      P(MADPS > method)  shallow/deep copies per seed")
+print(f"{'method':30s} {'final IQM':>9s}  95% interval      P(MADPS > method)  shallow/deep copies per seed")
 for method in table:
     row = table[method]
     low, high = row["iqm_ci95"]
     better = row.get("focus_improvement")
     improvement = "" if better is None else f"{better[0]:.2f} [{better[1]:.2f}, {better[2]:.2f}]"
     copies = ", ".join(f"{shallow}/{deep}" for shallow, deep in row["copies_per_seed"])
-    print(f"{method:20s} {row['iqm']:9.1f}  [{low:6.1f}, {high:6.1f}]  {improvement:17s}  {copies}")"""
+    print(f"{method:30s} {row['iqm']:9.1f}  [{low:6.1f}, {high:6.1f}]  {improvement:17s}  {copies}")"""
         ),
         new_markdown_cell(
             """\

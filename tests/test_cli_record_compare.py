@@ -202,3 +202,9 @@ def test_the_summary_aggregates_scenarios_with_different_numbers_of_seeds(tmp_pa
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["aggregate_runs_per_scenario"] == 3 and set(summary["aggregate_iqm"]) == {"nps", "fps", "seps", "madps"}
     assert (tmp_path / "performance_profiles.png").is_file() and (tmp_path / "marl_eval.json").is_file()
+    # a method with more seeds than the others in a scenario: the scenario still enters, with the first 3 seeds of each
+    extra = [{**r, "seed": r["seed"] + 10, "eval_mean_return": -1e3} for r in records["15a_3c"] if r["method"] == "seps"]
+    write_summary({**records, "15a_3c": records["15a_3c"] + extra}, ["nps", "fps", "seps", "madps"], tmp_path / "more")
+    more = json.loads((tmp_path / "more" / "summary.json").read_text())
+    assert more["aggregate_scenarios"] == ["15a_3c", "30a_5c_super"] and more["aggregate_runs_per_scenario"] == 3
+    assert more["aggregate_iqm"] == summary["aggregate_iqm"]  # seeds 10-14 (scored -1000) are not among the first 3

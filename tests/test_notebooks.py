@@ -99,7 +99,7 @@ def claims_03(summary: dict) -> None:
     rows = json.loads((NOTEBOOK_DIR.parent / "benchmarks/results/sharing/15a_3c/results.json").read_text())["rows"]
     variants = {row["method"]: row for row in rows if row["method"] not in five}
     starts = ["madps[sharing=fps]", "madps[sharing=madps]", "madps[sharing=nps]", "madps[sharing=nps,rule=paper]"]
-    assert sorted(variants) == ["madps[rule=paper]", *starts], sorted(variants)
+    assert sorted(variants) == sorted(["madps[rule=paper]", *starts]), sorted(variants)
     for method in ("madps[rule=paper]", "madps[sharing=nps]", "madps[sharing=nps,rule=paper]"):
         probability, low, high = variants[method]["focus_improvement"]
         assert low < 0.5 < high and abs(variants[method]["iqm"] - bench["madps"]["iqm"]) < 10, (method, variants[method])

@@ -224,7 +224,8 @@ def write_summary(
     """Across scenarios: IQM per method and scenario, normalised aggregate IQM, probability of improvement, and
     performance profiles (``summary.md``, ``summary.json``, ``performance_profiles.png``).
 
-    Only scenarios where every method has the same number of runs enter the aggregate.
+    Scenarios where every method has runs enter the aggregate, each method with its first ``R`` seeds, ``R`` the
+    smallest number of runs of a method there (rliable's stratified bootstrap needs ``R`` runs per task and method).
 
     :return: the markdown.
     """
@@ -250,17 +251,12 @@ def write_summary(
         lines.append(f"| {method} | " + " | ".join(cells) + " |")
     markdown = "IQM of the final evaluation return [95% CI] per scenario:\n\n" + "\n".join(lines) + "\n"
 
-    complete = [
-        s
-        for s, records in records_by_scenario.items()
-        if len({sum(r["method"] == m for r in records) for m in methods}) == 1
-        and any(r["method"] == methods[0] for r in records)
-    ]
+    complete = [s for s, rs in records_by_scenario.items() if all(any(r["method"] == m for r in rs) for m in methods)]
     payload: dict[str, Any] = {"iqm": {s: {m: list(v) for m, v in d.items()} for s, d in per_scenario.items()}}
     if complete:
-        # rliable's stratified bootstrap takes [runs, tasks]: every scenario contributes its first R seeds, R the
-        # smallest number of runs of a scenario
-        runs = min(len(_scores(records_by_scenario[s], methods[0])) for s in complete)
+        # rliable's stratified bootstrap takes [runs, tasks]: every method contributes its first R seeds of every
+        # scenario, R the smallest number of runs of a method in a scenario
+        runs = min(len(_scores(records_by_scenario[s], m)) for s in complete for m in methods)
         raw = {
             m: np.concatenate([_seed_sorted_scores(records_by_scenario[s], m)[:runs] for s in complete], axis=1)
             for m in methods
