@@ -526,7 +526,7 @@ A comparison of five sharing methods needs several seeds at the full budget of 2
 2–4 minutes each, half an hour on two cores, far more than a tutorial should take. So this notebook does two things:
 
 1. it **loads the comparison committed in the repository** (`benchmarks/results/sharing/15a_3c/`: 5 methods × 5 \
-seeds × 2M agent-steps, the learning curves and every MADPS round) and plots it;
+seeds × 2M agent-steps, 10 seeds for SePS and MADPS, the learning curves and every MADPS round) and plots it;
 2. it **trains one short MADPS run live** (324,000 agent-steps, well under a minute) with a schedule shortened for \
 the demo, and shows how its sharing structure forms."""
         ),
@@ -569,11 +569,11 @@ print(f"read {BENCHMARK}/: methods {list(table)}")"""
         ),
         new_markdown_cell(
             """\
-## Learning curves: five methods, five seeds each
+## Learning curves: five methods, 5 or 10 seeds each
 
 Made by `bash benchmarks/full_comparison.sh` (which calls `benchmarks/compare_sharing.py`, the script behind \
 `sb3-mapd compare`), each method with the hyperparameters of its `zoo_configs/<algo>.yml`; BENCHMARKS.md gives the \
-dates, commits and machine. Below, the mean training return per agent over the 5 seeds (a moving average over \
+dates, commits and machine. Below, the mean training return per agent over the seeds (a moving average over \
 60,000 agent-steps; the band spans the seeds), and the final deterministic evaluation: the interquartile mean over \
 seeds (IQM) with its 95% bootstrap interval."""
         ),
@@ -600,7 +600,7 @@ for method in METHODS:
     ax.fill_between(timesteps, returns.min(axis=0), returns.max(axis=0), color=line.get_color(), alpha=0.15)
 ax.set_xlabel("agent-steps")
 ax.set_ylabel("mean episode return per agent")
-ax.set_title(f"{SCENARIO}: 5 seeds per method (committed benchmark)")
+ax.set_title(f"{SCENARIO}: 5 seeds per method, 10 for SePS and MADPS (committed benchmark)")
 ax.grid(alpha=0.3)
 ax.legend(loc="lower right")
 plt.show()
@@ -625,9 +625,9 @@ entirely below theirs).
 above FPS and below SePS and MADPS.
 * **MADPS and SePS share the top**: both end far above the other three, and MADPS beats NPS, FPS and FPS-id in every \
 bootstrap sample (P(MADPS > method) = 1). MADPS starts from SePS's clusters (the zoo config's `sharing: seps`): where \
-those are the colors its rounds change nothing and it trains as SePS bit for bit; in the one seed where SePS gave an \
-agent a cluster of its own, MADPS fused it back onto its color and ended higher. The interval of P(MADPS > SePS) \
-contains 0.5: five seeds, four of them identical, do not tell the two apart. The table also lists the MADPS variants \
+those are the colors its rounds change nothing and it trains as SePS bit for bit; in the seeds where SePS split a \
+color into more clusters, MADPS fused them back and ended higher. The interval of P(MADPS > SePS) contains 0.5: ten \
+seeds, most of them identical, do not tell the two apart. The table also lists the MADPS variants \
 of the benchmark. From independent copies (`madps[sharing=nps]`, the start of the earlier config) MADPS finds the \
 colors by itself and ends close to MADPS, and the paper's rule is close to both (the interval of P(MADPS > variant) \
 contains 0.5 for each). From the paper's start (shallow group shared, deep groups independent; 3 seeds) MADPS also \
@@ -706,10 +706,12 @@ for seed, result in committed.items():  # the zoo config's runs, from SePS's clu
         new_markdown_cell(
             """\
 From independent copies MADPS fuses the agents of each color onto one copy within a few rounds, without being told \
-the colors. The zoo config's runs start from SePS's clusters: in all five seeds MADPS ends with the shallow and the \
-deep group split exactly by color (three copies each), and no copy ever held agents of two colors; in four seeds SePS's \
-clusters were the colors already and no round changed anything, in one its first round fused back the agent SePS had \
-put on a cluster of its own.
+the colors. The zoo config's runs start from SePS's clusters: in all ten seeds MADPS ends with the shallow and the \
+deep group split exactly by color (three copies each), and no copy ever held agents of two colors; in most seeds \
+SePS's clusters were the colors already and no round changed anything, in the others (SePS's 4 or 5 clusters) the \
+first round fused the extra clusters back onto their colors. From SePS's clusters MADPS can only fuse: agents of one \
+cluster share every parameter, so MAPD measures 0 between them, and a cluster of two colors would stay mixed (it did \
+not happen here; it does with the authors' observation, BENCHMARKS.md).
 
 ## One MADPS run, live
 
@@ -1010,8 +1012,12 @@ INPUTS: dict[str, tuple[str, ...]] = {
     "03_dynamic_parameter_sharing.ipynb": (
         "zoo_configs/madps.yml",
         f"{BENCHMARK}/results.json",
-        *(f"{BENCHMARK}/curves/{method}_s{seed}.csv" for method in BENCHMARK_METHODS for seed in range(5)),
-        *(f"{BENCHMARK}/runs/madps_s{seed}.json" for seed in range(5)),
+        *(
+            f"{BENCHMARK}/curves/{method}_s{seed}.csv"
+            for method in BENCHMARK_METHODS
+            for seed in range(10 if method in ("seps", "madps") else 5)
+        ),
+        *(f"{BENCHMARK}/runs/madps_s{seed}.json" for seed in range(10)),
         f"{BENCHMARK}/runs/madps_sharingnps_s0.json",
     ),
     "04_your_own_models.ipynb": (),

@@ -110,23 +110,23 @@ def claims_03(summary: dict) -> None:
     assert all(copies == [1, 1] for copies in shared_start["copies_per_seed"]), shared_start
     for method in ("nps", "fps", "fps_id"):
         assert bench[method]["focus_improvement"] == [1.0, 1.0, 1.0], (method, bench[method])
-    # "the interval of P(MADPS > SePS) contains 0.5: these five seeds do not tell them apart"
+    # "The interval of P(MADPS > SePS) contains 0.5: ten seeds, most of them identical, do not tell the two apart"
     probability, low, high = bench["seps"]["focus_improvement"]
     assert low < 0.5 < high, bench["seps"]
-    # "in all five seeds MADPS ends with the shallow and the deep group split exactly by color ... and no copy ever
-    # held agents of two colors; in four seeds SePS's clusters were the colors already and no round changed anything,
-    # in one its first round fused back the agent SePS had put on a cluster of its own"
+    # "in all ten seeds MADPS ends with the shallow and the deep group split exactly by color ... and no copy ever
+    # held agents of two colors; in most seeds SePS's clusters were the colors already and no round changed anything,
+    # in the others ... the first round fused the extra clusters back onto their colors"
     # "From independent copies MADPS fuses the agents of each color onto one copy within a few rounds"
     independent = summary["benchmark_independent_s0"]
     assert independent["final_color_wise"] and independent["max_mixed_copies"] == 0, independent
     assert independent["color_wise_after"] is not None and independent["changes"][0] > 0, independent
     assert independent["changes"].index(0) <= 4, independent  # the copies settle within the first rounds
     seeds = summary["benchmark_madps_seeds"]
-    assert len(seeds) == 5, seeds
+    assert len(seeds) == 10, seeds
     unchanged = [seed for seed, result in seeds.items() if not any(result["changes"])]
-    assert len(unchanged) == 4, seeds
-    (fixed,) = set(seeds) - set(unchanged)
-    assert seeds[fixed]["changes"][0] > 0 and not any(seeds[fixed]["changes"][1:]), seeds[fixed]
+    assert len(unchanged) > len(seeds) / 2, seeds
+    for fixed in set(seeds) - set(unchanged):
+        assert seeds[fixed]["changes"][0] > 0 and not any(seeds[fixed]["changes"][1:]), seeds[fixed]
     for seed, result in seeds.items():
         assert result["final_color_wise"] and result["max_mixed_copies"] == 0, (seed, result)
         # "in the committed runs their MAPD measurements took less than a tenth of each run's training time"

@@ -8,7 +8,9 @@
 # (epsilon2 = 3.0, epsilon0 = 1.5) under the layerwise rule. The interval doubles after each round that changes
 # nothing (up to 50,000 env steps) and returns to 12,500 after a change. BENCHMARKS.md, "MAPD distance scale over
 # training", has the measurements behind these values, and "The next config, decided before its runs" why the start
-# is SePS's clusters.
+# is SePS's clusters. From them MADPS can only fuse: agents of one SePS cluster share every parameter, so MAPD measures
+# 0 between them and a cluster of two kinds of agents is never divided. Where SePS's clusters mix agent types (the
+# authors' observation, `landmark_distance_obs: own`, BENCHMARKS.md), start from independent copies (`sharing: nps`).
 # Budgets are agent-steps (SB3 timesteps: one per agent slot per env step).
 default: &default
   n_envs: 8
