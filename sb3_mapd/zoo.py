@@ -24,6 +24,7 @@ from stable_baselines3.common.utils import get_linear_fn
 from torch import nn
 
 from sb3_mapd.envs.scenarios import HETERO_SUFFIX
+from sb3_mapd.seps.callback import SePSCallback
 from sb3_mapd.validation import checked_int
 
 ALGOS = ("madps", "nps", "fps", "fps_id", "seps")
@@ -351,8 +352,6 @@ def _seps_start(env: str, callbacks: list[BaseCallback]) -> tuple[str, list[Base
     The SePS callback is the one the config lists, else that of the shipped ``seps.yml`` for ``env`` (its defaults for a
     scenario the file lacks), so that ``madps`` from SePS's clusters clusters exactly as the ``seps`` baseline does.
     """
-    from sb3_mapd.seps.callback import SePSCallback  # the seps package imports the model, which imports this module
-
     listed = [callback for callback in callbacks if isinstance(callback, SePSCallback)]
     others = [callback for callback in callbacks if not isinstance(callback, SePSCallback)]
     if listed:

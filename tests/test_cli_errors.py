@@ -76,7 +76,6 @@ CASES: list[tuple[str, list[str], str]] = [
     ("n_envs float", train("--params", "n_envs:1.5"), "n_envs=1.5"),
     ("n_envs 0", train("--params", "n_envs:0"), "n_envs=0"),
     ("init", train("--params", "init:weird"), "init"),
-    ("sharing seps", train("--params", "sharing:seps"), "SePS is a callback"),
     ("sharing unknown", train("--params", "sharing:bogus"), "bogus"),
     ("n-timesteps 0", ["train", "--n-timesteps", "0"], "--n-timesteps=0: expected a positive integer"),
     ("n-timesteps negative", ["train", "--n-timesteps", "-5"], "--n-timesteps=-5"),

@@ -187,6 +187,9 @@ def test_the_seps_start_is_one_copy_and_the_shipped_seps_callback_first(tmp_path
         config = build_run_config("madps", "15a_3c", overrides={"sharing": start})
         assert config.model_kwargs["sharing"] == start
         assert [type(cb) for cb in config.callbacks] == [MADPSCallback]
+    # --params sharing:seps on another algo's config: the SePS start there too
+    config = build_run_config("nps", "15a_3c", overrides={"sharing": "seps"})
+    assert config.model_kwargs["sharing"] == "fps" and [type(cb) for cb in config.callbacks] == [SePSCallback]
     # a config that lists its own SePS callback keeps it, placed first
     own = write_config(
         tmp_path,
