@@ -208,3 +208,28 @@ def test_the_summary_aggregates_scenarios_with_different_numbers_of_seeds(tmp_pa
     more = json.loads((tmp_path / "more" / "summary.json").read_text())
     assert more["aggregate_scenarios"] == ["15a_3c", "30a_5c_super"] and more["aggregate_runs_per_scenario"] == 3
     assert more["aggregate_iqm"] == summary["aggregate_iqm"]  # seeds 10-14 (scored -1000) are not among the first 3
+
+
+def test_the_report_of_a_scenario_is_rewritten_from_every_cached_seed(tmp_path: Path):
+    import importlib.util
+    import json
+    import shutil
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location("compare_sharing", root / "benchmarks" / "compare_sharing.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    runs = tmp_path / "30a_5c" / "runs"
+    runs.mkdir(parents=True)
+    committed = root / "benchmarks" / "results" / "sharing" / "30a_5c" / "runs"
+    for name in ["nps_s0", "nps_s1", "madps_s0", "madps_s1", "madps_s4"]:  # seeds a --seeds/--first-seed call would not span
+        shutil.copy(committed / f"{name}.json", runs)
+    assert script.main(["--report", "--scenarios", "30a_5c", "--methods", "madps", "nps", "--out", str(tmp_path)]) == 0
+    rows = json.loads((tmp_path / "30a_5c" / "results.json").read_text())["rows"]
+    assert [(row["method"], row["seeds"]) for row in rows] == [("madps", [0, 1, 4]), ("nps", [0, 1])]
+    assert sorted(path.name for path in (tmp_path / "30a_5c" / "curves").iterdir()) == sorted(
+        f"{name}.csv" for name in ["nps_s0", "nps_s1", "madps_s0", "madps_s1", "madps_s4"]
+    )
+    empty = tmp_path / "none"
+    with pytest.raises(SystemExit, match="no cached runs"):
+        script.main(["--report", "--scenarios", "30a_5c", "--out", str(empty)])
