@@ -26,6 +26,8 @@ import platform
 import statistics
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 import torch as th
@@ -51,16 +53,23 @@ class OneCopyLinear(SHIPPED_LINEAR):
         super().__init__(1, *args, **kwargs)
 
 
+@contextmanager
+def one_copy_layers() -> Iterator[None]:
+    """Within the block, policies are built with one copy per layer group (the policy module's stacked layers
+    replaced by the one-copy subclasses); the shipped layers are back afterwards."""
+    policy_module.StackedMLP, policy_module.StackedLinear = OneCopyMLP, OneCopyLinear
+    try:
+        yield
+    finally:
+        policy_module.StackedMLP, policy_module.StackedLinear = SHIPPED_MLP, SHIPPED_LINEAR
+
+
 def fps_model(scenario: str, seed: int, one_copy: bool) -> MultiAgentPPO:
     """A fresh FPS model of the zoo config, with ``N`` copies allocated per layer group or one."""
     config = build_run_config("fps", scenario)
     env = make_vec_env(scenario, n_envs=config.n_envs, seed=seed, **config.env_kwargs)
-    policy_module.StackedMLP = OneCopyMLP if one_copy else SHIPPED_MLP
-    policy_module.StackedLinear = OneCopyLinear if one_copy else SHIPPED_LINEAR
-    try:
+    with one_copy_layers() if one_copy else nullcontext():
         model = MultiAgentPPO(config.policy, env, seed=seed, verbose=0, **config.model_kwargs)
-    finally:
-        policy_module.StackedMLP, policy_module.StackedLinear = SHIPPED_MLP, SHIPPED_LINEAR
     expected = 1 if one_copy else model.n_agents
     copies = {name: group.n_copies for name, group in model.policy.groups.items()}
     if set(copies.values()) != {expected}:

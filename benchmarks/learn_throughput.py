@@ -8,6 +8,8 @@ Every run builds a fresh vec env (:func:`sb3_mapd.make_vec_env`, ``--n-envs`` co
   ``"fps"`` or ``"madps"`` (MADPS's start: shallow shared, deep independent; no MAPD measurement is timed here);
 * ``colors``: :class:`sb3_mapd.MultiAgentPPO` in the state MADPS reaches on these scenarios, every layer group
   shared within each color (one copy per color, the assignments fixed);
+* ``fps_one_copy``: ``fps`` built with one copy allocated per layer group (:mod:`fps_one_copy`'s layers), a layout
+  the package does not have: what storing only the copies in use would give FPS;
 * ``sb3``: stock ``stable_baselines3.PPO("MlpPolicy")`` with the same widths and activation
   (``net_arch=dict(pi=[64, 64, 64], vf=[64, 64])``, ReLU): one network for every slot;
 * ``nps_exact`` / ``fps_exact`` / ``madps_exact`` (``--copy-step both``): the same models with
@@ -31,6 +33,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
 import platform
@@ -50,7 +53,7 @@ from sb3_mapd import MultiAgentPPO, make_vec_env
 from sb3_mapd.envs.scenarios import parse_scenario
 from sb3_mapd.zoo import ConfigError, build_run_config
 
-VARIANTS = ("nps", "fps", "madps", "colors", "sb3")
+VARIANTS = ("nps", "fps", "madps", "colors", "sb3", "fps_one_copy")
 #: suffix of a MultiAgentPPO variant stepped over every copy (``copy_aware_step=False``)
 EXACT = "_exact"
 
@@ -108,6 +111,9 @@ def build_model(variant: str, scenario: str, n_envs: int, seed: int, overrides: 
     if variant.endswith(EXACT):
         policy_kwargs["copy_aware_step"] = False
     sharing: Any = variant.removesuffix(EXACT)
+    if sharing == "fps_one_copy":  # FPS with one copy allocated per layer group, a layout the package does not have
+        with _one_copy_layers():
+            return build_model("fps" + variant.removeprefix("fps_one_copy"), scenario, n_envs, seed, overrides)
     if sharing == "colors":  # one copy per color in every group, copy index = the color's first agent
         first = parse_scenario(scenario).color_assignment  # [N]
         sharing = {"shallow": first, "deep": first, "critic": first}
@@ -120,6 +126,14 @@ def build_model(variant: str, scenario: str, n_envs: int, seed: int, overrides: 
         seed=seed,
         **kwargs,
     )
+
+
+def _one_copy_layers() -> Any:
+    """:func:`fps_one_copy.one_copy_layers` of the script beside this one (loaded by path: benchmarks are scripts)."""
+    spec = importlib.util.spec_from_file_location("fps_one_copy", Path(__file__).with_name("fps_one_copy.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.one_copy_layers()
 
 
 def time_interleaved(
@@ -226,8 +240,14 @@ def markdown_table(summary: dict[str, Any], timesteps: int) -> str:
         "madps": "MultiAgentPPO madps (start)",
         "colors": "MultiAgentPPO, one copy per color",
         "sb3": 'SB3 PPO("MlpPolicy")',
+        "fps_one_copy": "MultiAgentPPO fps, one copy allocated (benchmarks/fps_one_copy.py)",
     }
-    names.update({variant + EXACT: f"{names[variant]}, every copy stepped" for variant in ("nps", "fps", "madps", "colors")})
+    names.update(
+        {
+            variant + EXACT: f"{names[variant]}, every copy stepped"
+            for variant in ("nps", "fps", "madps", "colors", "fps_one_copy")
+        }
+    )
     lines = [
         f"| model ({timesteps:,} agent-steps per run) | agent-steps/s | vs SB3 PPO | vs SB3 (quartiles) "
         "| rollout s | update s "
