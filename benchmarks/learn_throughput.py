@@ -8,8 +8,9 @@ Every run builds a fresh vec env (:func:`sb3_mapd.make_vec_env`, ``--n-envs`` co
   ``"fps"`` or ``"madps"`` (MADPS's start: shallow shared, deep independent; no MAPD measurement is timed here);
 * ``colors``: :class:`sb3_mapd.MultiAgentPPO` in the state MADPS reaches on these scenarios, every layer group
   shared within each color (one copy per color, the assignments fixed);
-* ``fps_one_copy``: ``fps`` built with one copy allocated per layer group (:mod:`fps_one_copy`'s layers), a layout
-  the package does not have: what storing only the copies in use would give FPS;
+* ``fps_one_copy``: ``fps`` built with one copy allocated per layer group instead of ``N`` (the policy module's
+  stacked layers replaced for that construction), a layout the package does not have: what storing only the copies
+  in use would give FPS;
 * ``sb3``: stock ``stable_baselines3.PPO("MlpPolicy")`` with the same widths and activation
   (``net_arch=dict(pi=[64, 64, 64], vf=[64, 64])``, ReLU): one network for every slot;
 * ``nps_exact`` / ``fps_exact`` / ``madps_exact`` (``--copy-step both``): the same models with
@@ -33,13 +34,14 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import os
 import platform
 import statistics
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +51,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from torch import nn
 
+import sb3_mapd.policies.policy as policy_module
 from sb3_mapd import MultiAgentPPO, make_vec_env
 from sb3_mapd.envs.scenarios import parse_scenario
 from sb3_mapd.zoo import ConfigError, build_run_config
@@ -113,7 +116,11 @@ def build_model(variant: str, scenario: str, n_envs: int, seed: int, overrides: 
     sharing: Any = variant.removesuffix(EXACT)
     if sharing == "fps_one_copy":  # FPS with one copy allocated per layer group, a layout the package does not have
         with _one_copy_layers():
-            return build_model("fps" + variant.removeprefix("fps_one_copy"), scenario, n_envs, seed, overrides)
+            model = build_model("fps" + variant.removeprefix("fps_one_copy"), scenario, n_envs, seed, overrides)
+        copies = {name: group.n_copies for name, group in model.policy.groups.items()}
+        if set(copies.values()) != {1}:
+            raise RuntimeError(f"{variant}: copies allocated per layer group {copies}, expected 1 in each")
+        return model
     if sharing == "colors":  # one copy per color in every group, copy index = the color's first agent
         first = parse_scenario(scenario).color_assignment  # [N]
         sharing = {"shallow": first, "deep": first, "critic": first}
@@ -128,12 +135,30 @@ def build_model(variant: str, scenario: str, n_envs: int, seed: int, overrides: 
     )
 
 
-def _one_copy_layers() -> Any:
-    """:func:`fps_one_copy.one_copy_layers` of the script beside this one (loaded by path: benchmarks are scripts)."""
-    spec = importlib.util.spec_from_file_location("fps_one_copy", Path(__file__).with_name("fps_one_copy.py"))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module.one_copy_layers()
+class _OneCopyMLP(policy_module.StackedMLP):
+    """A ``StackedMLP`` that allocates one copy whatever it is asked for."""
+
+    def __init__(self, n_copies: int, *args: Any, **kwargs: Any):
+        super().__init__(1, *args, **kwargs)
+
+
+class _OneCopyLinear(policy_module.StackedLinear):
+    """A ``StackedLinear`` that allocates one copy whatever it is asked for."""
+
+    def __init__(self, n_copies: int, *args: Any, **kwargs: Any):
+        super().__init__(1, *args, **kwargs)
+
+
+@contextmanager
+def _one_copy_layers() -> Iterator[None]:
+    """Within the block, policies are built with one copy per layer group (the policy module's stacked layers replaced
+    by the one-copy subclasses): FPS as it would be if only the copies in use were stored."""
+    shipped = policy_module.StackedMLP, policy_module.StackedLinear
+    policy_module.StackedMLP, policy_module.StackedLinear = _OneCopyMLP, _OneCopyLinear
+    try:
+        yield
+    finally:
+        policy_module.StackedMLP, policy_module.StackedLinear = shipped
 
 
 def time_interleaved(
@@ -240,7 +265,7 @@ def markdown_table(summary: dict[str, Any], timesteps: int) -> str:
         "madps": "MultiAgentPPO madps (start)",
         "colors": "MultiAgentPPO, one copy per color",
         "sb3": 'SB3 PPO("MlpPolicy")',
-        "fps_one_copy": "MultiAgentPPO fps, one copy allocated (benchmarks/fps_one_copy.py)",
+        "fps_one_copy": "MultiAgentPPO fps, one copy allocated",
     }
     names.update(
         {
