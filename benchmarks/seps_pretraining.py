@@ -6,7 +6,8 @@ clusters it found are recorded.
 
 Usage::
 
-    python benchmarks/seps_pretraining.py --scenarios 15a_3c 30a_3c --seeds 0 1 2 --out benchmarks/results/seps_pretraining.json
+    python benchmarks/seps_pretraining.py --scenarios 15a_3c 30a_3c --seeds 0 1 2 \\
+        --out benchmarks/results/seps_pretraining.json
 """
 
 from __future__ import annotations
