@@ -360,5 +360,5 @@ def _seps_start(env: str, callbacks: list[BaseCallback]) -> tuple[str, list[Base
         entries = read_hyperparams(config_path("seps"), env).get("callback") or []
     except ConfigError:
         entries = []
-    shipped = [callback for callback in _callbacks(entries) if isinstance(callback, SePSCallback)] if entries else []
+    shipped = [callback for callback in _callbacks(entries) if isinstance(callback, SePSCallback)]
     return "fps", (shipped or [SePSCallback()]) + others
