@@ -65,7 +65,14 @@ def fingerprint(scenario: str, spec: str, timesteps: int, seed: int = 3) -> dict
     for name, value in sorted(model.policy.state_dict().items()):
         digest.update(name.encode())
         digest.update(value.detach().contiguous().numpy().tobytes())
-    for _, state in sorted(model.policy.optimizer.state_dict()["state"].items()):
+    optimizer_state = model.policy.optimizer.state_dict()
+    try:  # stored copies: the moments laid out over every copy, as the code before them kept them
+        from sb3_mapd.policies.storage import every_copy_optimizer_state
+
+        optimizer_state = every_copy_optimizer_state(model.policy.optimizer, [g.storage for g in model.policy.groups.values()])
+    except ImportError:
+        pass
+    for _, state in sorted(optimizer_state["state"].items()):
         for _, value in sorted(state.items()):
             digest.update(value.detach().contiguous().numpy().tobytes())
     sharing = model.policy.sharing

@@ -1,4 +1,5 @@
-"""The copy-aware optimizer step (clipping and Adam over the used copies only) is bit-identical to the full step."""
+"""The copy-aware optimizer step (clipping and Adam over the used copies only) and the stored copies (aligned layers
+holding only the copies in use) are bit-identical to the full step over every copy."""
 
 import numpy as np
 import pytest
@@ -9,11 +10,15 @@ from sb3_mapd import MADPSCallback, MultiAgentPPO, SePSCallback, make_vec_env
 from sb3_mapd.mapd import CVAEConfig, MAPDConfig
 from sb3_mapd.policies import copy_step
 from sb3_mapd.policies.copy_step import ALIGNMENT, used_intervals, zero_copy_fixed_point
+from sb3_mapd.policies.storage import every_copy_optimizer_state
 
 SMALL = {"n_steps": 8, "batch_size": 96, "n_epochs": 2}
 ROLLOUT_STEPS = 8  # env steps of one rollout, the callbacks' unit
 #: widths that are no multiples of the kernels' vector width, so copies end inside vectors and views must align
 ODD_ARCH = {"shallow_arch": [37, 29], "deep_arch": [23], "critic_arch": [31, 19]}
+#: widths whose layers have rows of whole multiples of ALIGNMENT: they hold only the copies in use (not the heads)
+ALIGNED_ARCH = {"shallow_arch": [128, 64], "deep_arch": [64], "critic_arch": [64, 128]}
+ARCHS = {"odd": ODD_ARCH, "aligned": ALIGNED_ARCH}
 FAST_MAPD = {"window": 8, "n_samples": 64, "config": MAPDConfig(cvae=CVAEConfig(epochs=2))}
 
 
@@ -41,8 +46,8 @@ class ScriptedSharing(BaseCallback):
             sharing.fuse("shallow", 4, 0)
 
 
-def run_scheme(scheme: str, copy_aware: bool) -> tuple[MultiAgentPPO, BaseCallback | None]:
-    """A seeded ``learn()`` of one sharing scheme with or without the copy-aware step."""
+def run_scheme(scheme: str, copy_aware: bool, arch: str = "odd") -> tuple[MultiAgentPPO, BaseCallback | None]:
+    """A seeded ``learn()`` of one sharing scheme with or without the copy-aware step (and the stored copies)."""
     sharing, callback, kwargs = scheme, None, {}
     if scheme == "seps":
         sharing, callback = "fps", SePSCallback(pretrain_steps=50, config={"n_clusters": 2})
@@ -61,14 +66,14 @@ def run_scheme(scheme: str, copy_aware: bool) -> tuple[MultiAgentPPO, BaseCallba
         sharing=sharing,
         seed=5,
         learning_rate=3e-4,
-        policy_kwargs={**ODD_ARCH, "copy_aware_step": copy_aware},
+        policy_kwargs={**ARCHS[arch], "copy_aware_step": copy_aware},
         **kwargs,
         **SMALL,
     )
     if scheme == "madps_fuse_divide":
         deep = model.policy.groups["deep"]
         with th.no_grad():  # deep copies 0-2 and 3-5 identical within a type (the rule fuses them), far across types
-            for parameter in deep.parameters():
+            for parameter in deep.parameters():  # every deep copy is in use: rows are copies
                 parameter[1:3] = parameter[0]
                 parameter[4:6] = parameter[3]
                 parameter[3:6] += 0.5 * th.randn_like(parameter[3])  # the two types act apart: shallow divides
@@ -81,7 +86,8 @@ def assert_bit_identical(fast: MultiAgentPPO, exact: MultiAgentPPO) -> None:
     assert fast_params.keys() == exact_params.keys()
     for name, value in exact_params.items():
         assert th.equal(fast_params[name], value), f"parameter {name} differs"
-    fast_state, exact_state = fast.policy.optimizer.state_dict(), exact.policy.optimizer.state_dict()
+    fast_state = every_copy_optimizer_state(fast.policy.optimizer, [g.storage for g in fast.policy.groups.values()])
+    exact_state = exact.policy.optimizer.state_dict()
     assert fast_state["param_groups"] == exact_state["param_groups"]
     assert fast_state["state"].keys() == exact_state["state"].keys()
     for index, entries in exact_state["state"].items():
@@ -96,13 +102,24 @@ def every_tensor_on_views(monkeypatch):
     monkeypatch.setattr(copy_step, "VIEW_COST", 0)
 
 
+@pytest.mark.parametrize("arch", ["odd", "aligned"])
 @pytest.mark.parametrize(
     "scheme", ["nps", "fps", "fps_id", "fps_continuous", "seps", "madps", "madps_fuse_divide", "scripted"]
 )
-def test_learn_is_bit_identical_to_the_step_over_every_copy(scheme, every_tensor_on_views):
-    fast, fast_callback = run_scheme(scheme, copy_aware=True)
-    exact, exact_callback = run_scheme(scheme, copy_aware=False)
+def test_learn_is_bit_identical_to_the_step_over_every_copy(scheme, arch, every_tensor_on_views):
+    fast, fast_callback = run_scheme(scheme, copy_aware=True, arch=arch)
+    exact, exact_callback = run_scheme(scheme, copy_aware=False, arch=arch)
     assert exact.policy.copy_step is None and fast.policy.copy_aware_step_note is None
+    assert all(group.storage is None for group in exact.policy.groups.values())
+    stored = {name: group.storage for name, group in fast.policy.groups.items()}
+    if arch == "odd":
+        assert all(storage is None for storage in stored.values())
+    else:  # the hidden layers hold only the copies in use, the heads (5 actions, 1 value) every copy
+        assert {name: len(storage.layers) for name, storage in stored.items()} == {"shallow": 2, "deep": 1, "critic": 2}
+        for name, storage in stored.items():
+            in_use = np.unique(fast.policy.sharing.assignment(name))
+            assert storage.stored.tolist() == in_use.tolist()
+            assert all(p.shape[0] == in_use.size for p in storage.parameters)
     counts = fast.policy.copy_step.counts
     assert sum(counts.values()) == fast._n_updates * (2 * 8 * 6 // SMALL["batch_size"])  # one count per minibatch step
     if scheme == "nps":

@@ -183,5 +183,5 @@ def test_cached_layout_and_copy_plan_follow_in_place_changes():
         assert th.equal(as_zero, fresh) and not th.equal(as_zero, first)
         policy.sharing.fuse("shallow", 1, 0)  # agent 1 onto agent 0's shallow copy
         after_fuse = policy.get_distribution(obs, agent_ids=th.arange(12) % 6).distribution.probs
-    assert policy.groups["shallow"].plan.copy_of_agent.tolist()[:2] == [0, 0]
+    assert policy.groups["shallow"].plan.copies.copy_of_agent.tolist()[:2] == [0, 0]
     assert not th.equal(after_fuse[1], first[1]) and th.equal(after_fuse[0], first[0])

@@ -1,12 +1,14 @@
 """Gradient clipping and the optimizer step over the parameter copies in use only, bit-identical to the full step.
 
-Every layer group allocates ``C = N`` copies of its parameters (``[C, ...]``), but FPS uses one of them and MADPS a
-few once it has fused. A copy no agent points at has a zero gradient (the layers gather the agents' copies) and zero
-optimizer moments (:mod:`sb3_mapd.policies.sharing` clears them when the copy is left). For an optimizer to which a
-zero gradient on a zero state is a fixed point (Adam, SGD with momentum, RMSprop, ...; not with weight decay, and not
-Adamax, whose state becomes ``eps``) the full step leaves such a copy unchanged bit for bit, so it can be skipped.
-:class:`UsedCopyStep` steps the optimizer over flat views of the used copies' elements instead, and scales only their
-gradients when clipping. What keeps the result bit-identical to the step over every copy:
+A layer group has ``C = N`` copies of its parameters (``[C, ...]``), but FPS uses one of them and MADPS a few once it
+has fused. Its layers with aligned rows hold only the copies in use (:mod:`sb3_mapd.policies.storage`) and are stepped
+whole; this module handles the others (narrow heads, and every layer of widths that are no multiples of
+:data:`ALIGNMENT`), which hold all ``C`` copies. A copy no agent points at has a zero gradient (the layers gather the
+agents' copies) and zero optimizer moments (:mod:`sb3_mapd.policies.sharing` clears them when the copy is left). For
+an optimizer to which a zero gradient on a zero state is a fixed point (Adam, SGD with momentum, RMSprop, ...; not with
+weight decay, and not Adamax, whose state becomes ``eps``) the full step leaves such a copy unchanged bit for bit, so
+it can be skipped. :class:`UsedCopyStep` steps the optimizer over flat views of the used copies' elements instead,
+and scales only their gradients when clipping. What keeps the result bit-identical to the step over every copy:
 
 - **Vectorised body and scalar tail.** Elementwise CPU kernels run a vectorised loop and a scalar loop for the last
   elements, and the two round differently (the fused Adam kernel computes the first moment with one fused
@@ -42,10 +44,8 @@ import torch as th
 from torch import nn
 
 from sb3_mapd.policies.sharing import LayerGroup
+from sb3_mapd.policies.storage import ALIGNMENT
 
-#: Views start and end on multiples of this many elements (a multiple of every CPU vector width, up to 64 bytes of
-#: 8-bit values, and of the fused Adam kernel's cache-line work unit).
-ALIGNMENT = 64
 #: torch's ``at::internal::GRAIN_SIZE``: elementwise kernels on fewer elements run on one thread.
 PARALLEL_GRAIN = 32768
 #: Elements of unused copies worth covering to save one more view (about the Python cost of a view in Adam steps).
@@ -150,24 +150,28 @@ class UsedCopyStep:
 
     def __init__(self, groups: Mapping[str, LayerGroup]):
         self._groups = list(groups.values())
-        self._group_of = {id(parameter): group for group in self._groups for parameter in group.parameters()}
-        self._intervals: dict[int, tuple[tuple[int, int], dict[int, Intervals | None]]] = {}
+        self._intervals: dict[int, tuple[tuple[int, int, int], dict[int, Intervals | None]]] = {}
         self._probes: dict[tuple[type, str], str | None] = {}
         self._plan: tuple[tuple[Any, ...], dict[int, _Planned]] | None = None
-        self._whole: tuple[tuple[int, int], ...] | None = None  # the assignments under which every copy is in use
-        self._pending: tuple[int, tuple[tuple[int, int], ...], list[_Planned]] | None = None
+        self._whole: tuple[tuple[int, int, int], ...] | None = None  # the assignments under which every copy is in use
+        self._pending: tuple[int, tuple[tuple[int, int, int], ...], list[_Planned]] | None = None
         #: optimizer steps taken over the used copies only, and over every copy
         self.counts = {"used_copies": 0, "all_copies": 0}
 
     # -- planning
     def _group_intervals(self, group: LayerGroup) -> dict[int, Intervals | None]:
         """Element ranges of each parameter of ``group`` (by ``id``), rebuilt when its assignment changes."""
-        key = (group.assignment.data_ptr(), group.assignment._version)
+        key = (group.assignment.data_ptr(), group.assignment._version, -1 if group.storage is None else group.storage.version)
         cached = self._intervals.get(id(group))
         if cached is not None and cached[0] == key:
             return cached[1]
         assignment = group.assignment.detach().cpu().numpy()  # [N]
-        intervals = {id(p): used_intervals(assignment, group.n_copies, p.numel()) for p in group.parameters()}
+        stored = group.storage
+        intervals = {
+            # a stored-only parameter holds the used copies alone: stepped whole
+            id(p): None if stored is not None and stored.holds(p) else used_intervals(assignment, group.n_copies, p.numel())
+            for p in group.parameters()
+        }
         self._intervals[id(group)] = (key, intervals)
         return intervals
 
@@ -178,7 +182,7 @@ class UsedCopyStep:
             self._probes[key] = zero_copy_fixed_point(type(optimizer), hyperparameters)
         return self._probes[key]
 
-    def _token(self, optimizer: th.optim.Optimizer, group_keys: tuple[tuple[int, int], ...]) -> tuple[Any, ...]:
+    def _token(self, optimizer: th.optim.Optimizer, group_keys: tuple[tuple[int, int, int], ...]) -> tuple[Any, ...]:
         """What the plan depends on: assignments, thread count, hyper-parameters but the learning rate, and each
         parameter's storage and state (the dict and its size: state built, replaced by ``load_state_dict``, or grown)."""
         token: list[Any] = [id(optimizer), th.get_num_threads(), group_keys]
@@ -189,10 +193,14 @@ class UsedCopyStep:
                 token.append((parameter.data_ptr(), id(state), 0 if state is None else len(state)))
         return tuple(token)
 
-    def _group_keys(self) -> tuple[tuple[int, int], ...]:
-        """The storage and version of every assignment (``_buffers`` read directly: this runs at every step)."""
-        assignments = [group._buffers["assignment"] for group in self._groups]
-        return tuple((assignment.data_ptr(), assignment._version) for assignment in assignments)
+    def _group_keys(self) -> tuple[tuple[int, int, int], ...]:
+        """The storage and version of every assignment, and the version of the stored copies (``_buffers`` read
+        directly: this runs at every step)."""
+        keys = []
+        for group in self._groups:
+            assignment = group._buffers["assignment"]
+            keys.append((assignment.data_ptr(), assignment._version, -1 if group.storage is None else group.storage.version))
+        return tuple(keys)
 
     def plan(self, optimizer: th.optim.Optimizer) -> list[_Planned] | None:
         """The parameters to step over views of their used copies; ``None`` to step everything whole.
@@ -220,13 +228,14 @@ class UsedCopyStep:
         if all(interval is None for intervals in groups.values() for interval in intervals.values()):
             return {}
         threads = th.get_num_threads()
+        group_of = {id(parameter): group for group in self._groups for parameter in group.parameters()}
         plan: dict[int, _Planned] = {}
         for param_group in optimizer.param_groups:
             if self._probe(optimizer, param_group) is not None:
                 continue
             fused_adam = type(optimizer) in (th.optim.Adam, th.optim.AdamW) and bool(param_group.get("fused"))
             for parameter in param_group["params"]:
-                group = self._group_of.get(id(parameter))
+                group = group_of.get(id(parameter))
                 intervals = None if group is None else groups[id(group)][id(parameter)]
                 if intervals is None or not parameter.is_contiguous():
                     continue

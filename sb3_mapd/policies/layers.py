@@ -11,6 +11,10 @@ Three cheaper paths than the gather: an identity assignment (agent ``n`` on copy
 they are; one copy for every agent runs one plain matmul over all rows; and an assignment made of runs of agents on one
 copy whose lengths share a divisor ``g > 1`` (colors in index blocks, ``[0, 0, 0, 3, 3, 3]``) regroups the rows of
 each ``g`` consecutive agents into one matrix, ``[N, B, in] -> [N / g, g B, in]``, and gathers only ``N / g`` copies.
+
+Inside a layer group a layer may hold only the copies in use (``stored_only``, see :mod:`sb3_mapd.policies.storage`):
+its tensors then have one row per stored copy, and the group's :class:`GroupPlan` gives it the agents' rows instead of
+their copy indices.
 """
 
 from __future__ import annotations
@@ -39,6 +43,8 @@ class StackedLinear(nn.Module):
         self.out_features = out_features
         self.weight = nn.Parameter(th.empty(n_copies, in_features, out_features))  # [C, in, out]
         self.bias = nn.Parameter(th.zeros(n_copies, out_features))  # [C, out]
+        #: the tensors hold only the rows of the copies in use (set by the layer group), not all ``C`` copies
+        self.stored_only = False
         self.reset_parameters(gain=math.sqrt(2))
 
     def reset_parameters(self, gain: float, same: bool = False) -> None:
@@ -57,13 +63,19 @@ class StackedLinear(nn.Module):
                 self.weight.copy_(self.weight[:1].expand_as(self.weight))
             self.bias.zero_()
 
-    def forward(self, x: th.Tensor, copy_of_agent: th.Tensor | CopyPlan) -> th.Tensor:
+    def forward(self, x: th.Tensor, copy_of_agent: th.Tensor | CopyPlan | GroupPlan) -> th.Tensor:
         """
         :param x: agent-major inputs ``[N, B, in]``.
-        :param copy_of_agent: copy index of each agent ``[N]`` (long), or its :class:`CopyPlan`.
+        :param copy_of_agent: copy index of each agent ``[N]`` (long), its :class:`CopyPlan`, or the layer group's
+            :class:`GroupPlan`.
         :return: ``[N, B, out]``.
         """
-        plan = copy_of_agent if isinstance(copy_of_agent, CopyPlan) else CopyPlan.of(copy_of_agent, self.n_copies)
+        if isinstance(copy_of_agent, GroupPlan):
+            plan = copy_of_agent.rows if self.stored_only else copy_of_agent.copies
+        elif isinstance(copy_of_agent, CopyPlan):
+            plan = copy_of_agent
+        else:
+            plan = CopyPlan.of(copy_of_agent, self.n_copies)
         n, rows = x.shape[0], x.shape[1]
         if plan.identity:  # every agent on its own copy, copy n for agent n: no gather
             return th.baddbmm(self.bias.unsqueeze(1), x, self.weight)  # [N, B, out]
@@ -109,15 +121,14 @@ class StackedMLP(nn.Module):
         self.activate_last = activate_last
         self.out_features = int(sizes[-1])
 
-    def forward(self, x: th.Tensor, copy_of_agent: th.Tensor | CopyPlan) -> th.Tensor:
+    def forward(self, x: th.Tensor, copy_of_agent: th.Tensor | CopyPlan | GroupPlan) -> th.Tensor:
         """
         :param x: ``[N, B, in]``.
-        :param copy_of_agent: ``[N]``, or its :class:`CopyPlan`.
+        :param copy_of_agent: ``[N]``, its :class:`CopyPlan`, or the layer group's :class:`GroupPlan`.
         :return: ``[N, B, out]``.
         """
-        n_copies = self.layers[0].n_copies
-        plan = copy_of_agent if isinstance(copy_of_agent, CopyPlan) else CopyPlan.of(copy_of_agent, n_copies)
-        copy_of_agent = plan
+        if not isinstance(copy_of_agent, CopyPlan | GroupPlan):
+            copy_of_agent = CopyPlan.of(copy_of_agent, self.layers[0].n_copies)
         last = len(self.layers) - 1
         for index, layer in enumerate(self.layers):
             x = layer(x, copy_of_agent)
@@ -162,6 +173,19 @@ class CopyPlan:
         if block == 1:
             return cls(copy_of_agent, identity=False, single=None)
         return cls(copy_of_agent, identity=False, single=None, block=block, block_copies=copy_of_agent[::block].contiguous())
+
+
+@dataclass(frozen=True)
+class GroupPlan:
+    """How the layers of one layer group reach each agent's copy: by copy index for layers that hold every copy, by
+    row for layers that hold only the stored copies (``StackedLinear.stored_only``).
+
+    :param copies: the plan over copy indices ``[0, C)``.
+    :param rows: the plan over stored rows ``[0, S)`` (the same object as ``copies`` while every copy is stored).
+    """
+
+    copies: CopyPlan
+    rows: CopyPlan
 
 
 @dataclass(frozen=True)

@@ -132,6 +132,11 @@ class MultiAgentPolicy(ActorCriticPolicy):
     :param activation_fn: activation between layers (ReLU, as the paper).
     :param ortho_init: orthogonal initialisation with SB3's gains (sqrt(2) hidden, 0.01 policy head, 1 value).
     :param log_std_init: initial log standard deviation for continuous actions (one per copy and action).
+    :param copy_aware_step: clip gradients and step the optimizer over the copies in use only, and let the layers
+        whose rows are multiples of 64 elements hold only those copies (:mod:`sb3_mapd.policies.copy_step`,
+        :mod:`sb3_mapd.policies.storage`); bit-identical to the full step with one torch thread. Not taken for an
+        optimizer that moves an unused copy (``copy_aware_step_note`` says why); ``False`` for a loss that reaches
+        every copy.
     :param observation_shapes: every agent's true observation shape when ``observation_space`` is the padded common
         space ``O_P`` of agents whose spaces differ (``N`` shapes of the rank of ``observation_space``, none larger
         than it, their largest sizes making it up); ``None`` when every agent observes ``observation_space`` itself.
@@ -243,13 +248,19 @@ class MultiAgentPolicy(ActorCriticPolicy):
         if self.optimizer_class is th.optim.Adam and not {"fused", "foreach"} & set(self.optimizer_kwargs):
             # one fused kernel over all stacked copies: half the time of the per-tensor loop torch picks on CPU
             self.optimizer_kwargs = {**self.optimizer_kwargs, "fused": True}
-        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
         #: why the copy-aware step is not taken although asked for (``None`` when it is, or was not asked for)
         self.copy_aware_step_note: str | None = None
-        self.copy_step: UsedCopyStep | None = None
         if self.copy_aware_step:
             self.copy_aware_step_note = zero_copy_fixed_point(self.optimizer_class, self.optimizer_kwargs)
-            self.copy_step = UsedCopyStep(self.groups) if self.copy_aware_step_note is None else None
+        stored_copies = self.copy_aware_step and self.copy_aware_step_note is None
+        if stored_copies:  # the aligned layers hold only the copies in use (an unused copy would not move anyway)
+            for group in self.groups.values():
+                group.store_copies_in_use()
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+        self.copy_step: UsedCopyStep | None = UsedCopyStep(self.groups) if stored_copies else None
+        for group in self.groups.values():
+            if group.storage is not None:
+                group.storage.optimizer = self.optimizer
 
     def _initialise_weights(self) -> None:
         same = self.init == "identical"

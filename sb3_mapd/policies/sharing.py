@@ -1,8 +1,10 @@
 """Agent -> copy assignments of the layer groups of a policy, and the fuse / divide operations on them.
 
-Every layer group (``"shallow"``, ``"deep"``, ``"critic"``) holds ``N`` parameter copies (enough for fully
+Every layer group (``"shallow"``, ``"deep"``, ``"critic"``) has ``N`` parameter copies (enough for fully
 independent agents) and an assignment ``[N]``: agents with the same entry share that copy. The assignment
-is a registered buffer of the group module, so it is saved and loaded with the policy's ``state_dict``.
+is a registered buffer of the group module, so it is saved and loaded with the policy's ``state_dict``. Layers whose
+rows are aligned may hold only the copies in use (:mod:`sb3_mapd.policies.storage`); the operations here see every
+copy, as they run with every copy stored and the group stores the copies in use again afterwards.
 
 Optimizer rule (Adam and any optimizer whose per-parameter state holds tensors shaped like the parameter):
 
@@ -17,13 +19,16 @@ Optimizer rule (Adam and any optimizer whose per-parameter state holds tensors s
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import ExitStack, contextmanager, nullcontext
+from typing import Any
 
 import numpy as np
 import torch as th
 from torch import nn
 
-from sb3_mapd.policies.layers import CopyPlan
+from sb3_mapd.policies.layers import CopyPlan, GroupPlan, StackedLinear
+from sb3_mapd.policies.storage import CopyStorage, rows_are_aligned
 from sb3_mapd.validation import checked_int
 
 GROUP_NAMES = ("shallow", "deep", "critic")
@@ -31,6 +36,9 @@ GROUP_NAMES = ("shallow", "deep", "critic")
 
 class LayerGroup(nn.Module):
     """Modules whose parameters all carry a leading copy axis ``C``, plus the agent -> copy assignment.
+
+    After :meth:`store_copies_in_use` its aligned layers hold only the copies in use (:mod:`sb3_mapd.policies.storage`);
+    its ``state_dict`` still has every copy, so saved policies do not depend on it.
 
     :param modules: the group's stacked modules (every parameter shaped ``[C, ...]``).
     :param assignment: initial copy index of each agent ``[N]``.
@@ -51,22 +59,71 @@ class LayerGroup(nn.Module):
         if len(n_copies) != 1:
             raise ValueError(f"parameters of a layer group must share one leading copy axis, got sizes {sorted(n_copies)}")
         self.n_copies = n_copies.pop()
-        self._plan: CopyPlan | None = None
-        self._plan_key: tuple[int, int] | None = None
+        #: the stored copies of the aligned layers (``None``: every layer holds every copy)
+        self.storage: CopyStorage | None = None
+        self._plan: GroupPlan | None = None
+        self._plan_key: tuple[int, int, int] | None = None
+        self.register_load_state_dict_post_hook(_store_after_load)
 
     @property
     def n_agents(self) -> int:
         return int(self.assignment.shape[0])
 
+    def store_copies_in_use(self, optimizer: th.optim.Optimizer | None = None) -> None:
+        """From now on the layers whose rows are aligned hold only the copies the assignment points at.
+
+        :param optimizer: the optimizer whose moments move with the rows (``None`` before it exists; the policy sets
+            ``storage.optimizer`` once it does).
+        """
+        layers = [module for module in self.nets.modules() if isinstance(module, StackedLinear) and rows_are_aligned(module)]
+        if self.storage is not None or not layers:
+            return
+        self.storage = CopyStorage(layers, self.n_copies)
+        self.storage.optimizer = optimizer
+        self.storage.store(self.assignment)
+
+    def every_copy_stored(self) -> Any:
+        """A context in which every layer holds every copy (rows are copy indices); afterwards only the copies in use."""
+        return nullcontext() if self.storage is None else self.storage.every_copy_stored(self.assignment)
+
     @property
-    def plan(self) -> CopyPlan:
+    def plan(self) -> GroupPlan:
         """How the layers reach each agent's copy, rebuilt only when the assignment changes (an in-place write
-        bumps the tensor's version counter; a device move changes its storage)."""
-        key = (self.assignment.data_ptr(), self.assignment._version)
+        bumps the tensor's version counter; a device move changes its storage) or the stored copies do."""
+        storage = self.storage
+        key = (self.assignment.data_ptr(), self.assignment._version, -1 if storage is None else storage.version)
         if self._plan is None or key != self._plan_key:
-            self._plan = CopyPlan.of(self.assignment, self.n_copies)
-            self._plan_key = key
+            copies = CopyPlan.of(self.assignment, self.n_copies)
+            rows = copies
+            if storage is not None:
+                if not bool(th.isin(self.assignment, storage.stored.to(self.assignment.device)).all()):  # written in place
+                    storage.store(self.assignment)
+                if storage.stored.numel() < self.n_copies:
+                    rows = CopyPlan.of(storage.rows_of(self.assignment), storage.stored.numel())
+            self._plan = GroupPlan(copies=copies, rows=rows)
+            self._plan_key = (self.assignment.data_ptr(), self.assignment._version, -1 if storage is None else storage.version)
         return self._plan
+
+    def state_dict(self, *args: Any, destination: Any = None, prefix: str = "", keep_vars: bool = False) -> Any:
+        """``nn.Module.state_dict`` with every copy of the stored-only layers (the layout without stored copies)."""
+        state = super().state_dict(*args, destination=destination, prefix=prefix, keep_vars=keep_vars)
+        if self.storage is not None:
+            for name, parameter in self.named_parameters():
+                if self.storage.holds(parameter):
+                    state[prefix + name] = self.storage.every_copy(parameter)
+        return state
+
+    def _load_from_state_dict(self, state_dict: Mapping[str, Any], prefix: str, *args: Any) -> None:
+        # every copy held while the layers below load (a state dict has every copy); the post-load hook stores again
+        if self.storage is not None:
+            self.storage.store(th.arange(self.n_copies))
+        super()._load_from_state_dict(state_dict, prefix, *args)
+
+
+def _store_after_load(group: LayerGroup, incompatible_keys: Any) -> None:
+    """After a ``load_state_dict``: hold only the copies of the loaded assignment again."""
+    if group.storage is not None:
+        group.storage.store(group.assignment)
 
 
 class ParameterSharing:
@@ -145,8 +202,9 @@ class ParameterSharing:
                 f"copy={copy} of group {group!r} is used by no other agent; fuse onto a copy in use: "
                 f"{sorted(set(self.assignment(group).tolist()) - {int(self.assignment(group)[agent])})}"
             )
-        for name in (group, *self._followers.get(group, ())):
-            self._reassign(self._group(name), agent, int(copy))
+        with self._every_copy_stored(group):
+            for name in (group, *self._followers.get(group, ())):
+                self._reassign(self._group(name), agent, int(copy))
 
     def divide(self, group: str, agent: int) -> int:
         """Give ``agent`` a fresh copy in ``group`` (and its followers), copying the parameters and optimizer
@@ -170,11 +228,12 @@ class ParameterSharing:
                     f"group {name!r} follows {group!r} but no longer mirrors it ({self.assignment(name).tolist()} vs "
                     f"{assignment.tolist()}): copy {target} is in use there"
                 )
-        for name in (group, *self._followers.get(group, ())):
-            follower = self._group(name)
-            follower_source = int(follower.assignment[agent])
-            self._copy_slot(follower, follower_source, target)
-            self._reassign(follower, agent, target)
+        with self._every_copy_stored(group):
+            for name in (group, *self._followers.get(group, ())):
+                follower = self._group(name)
+                follower_source = int(follower.assignment[agent])
+                self._copy_slot(follower, follower_source, target)
+                self._reassign(follower, agent, target)
         return target
 
     def set_assignment(self, group: str, assignment: Sequence[int] | np.ndarray) -> None:
@@ -184,13 +243,26 @@ class ParameterSharing:
         their optimizer moments cleared.
         """
         self._leader_group(group)
-        for name in (group, *self._followers.get(group, ())):
-            layer_group = self._group(name)
-            new = validate_assignment(assignment, layer_group.n_agents, layer_group.n_copies, name)
-            layer_group.assignment.copy_(th.as_tensor(new))
-            self._clear_unused(layer_group)
+        names = (group, *self._followers.get(group, ()))
+        new = {
+            name: validate_assignment(assignment, self._group(name).n_agents, self._group(name).n_copies, name)
+            for name in names
+        }
+        with self._every_copy_stored(group):
+            for name in names:
+                layer_group = self._group(name)
+                layer_group.assignment.copy_(th.as_tensor(new[name]))
+                self._clear_unused(layer_group)
 
     # -- internals
+    @contextmanager
+    def _every_copy_stored(self, group: str) -> Iterator[None]:
+        """Every copy held in ``group`` and its followers while their assignments change (rows are copy indices)."""
+        with ExitStack() as stack:
+            for name in (group, *self._followers.get(group, ())):
+                stack.enter_context(self._group(name).every_copy_stored())
+            yield
+
     def _group(self, name: str) -> LayerGroup:
         if name not in self._groups:
             raise ValueError(f"unknown layer group {name!r}; expected one of {list(self._groups)}")

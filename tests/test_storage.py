@@ -1,0 +1,122 @@
+"""Layers that hold only the copies in use: shapes, moves, kept values, saving and loading."""
+
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_mapd import MultiAgentPPO, make_vec_env
+from sb3_mapd.policies.storage import ALIGNMENT, every_copy_optimizer_state
+
+SMALL = {"n_steps": 8, "batch_size": 96, "n_epochs": 2}
+
+
+def small_model(sharing="fps", **policy_kwargs) -> MultiAgentPPO:
+    return MultiAgentPPO(
+        env=make_vec_env("6a_2c", n_envs=2, seed=0),
+        sharing=sharing,
+        init="different",
+        seed=0,
+        policy_kwargs=policy_kwargs,
+        **SMALL,
+    )
+
+
+def stored_rows(model: MultiAgentPPO) -> dict[str, list[int]]:
+    return {name: [p.shape[0] for p in group.storage.parameters] for name, group in model.policy.groups.items()}
+
+
+def test_aligned_layers_hold_the_copies_in_use_and_narrow_heads_every_copy():
+    model = small_model("fps")
+    assert stored_rows(model) == {"shallow": [1, 1, 1, 1], "deep": [1, 1], "critic": [1, 1, 1, 1]}
+    deep = model.policy.groups["deep"]
+    head = deep.nets["head"]  # 64 -> 5 actions: the bias has 5 values per copy
+    assert not head.stored_only and head.weight.shape[0] == 6 and head.bias[0].numel() % ALIGNMENT != 0
+    nps = small_model("nps")
+    assert stored_rows(nps) == {"shallow": [6, 6, 6, 6], "deep": [6, 6], "critic": [6, 6, 6, 6]}
+    # the state dict has every copy, whatever is stored
+    assert model.policy.state_dict().keys() == nps.policy.state_dict().keys()
+    for name, value in nps.policy.state_dict().items():
+        assert model.policy.state_dict()[name].shape == value.shape, name
+
+
+def test_without_the_copy_aware_step_every_layer_holds_every_copy():
+    model = small_model("fps", copy_aware_step=False)
+    assert all(group.storage is None for group in model.policy.groups.values())
+    weight_decay = small_model("fps", optimizer_class=th.optim.AdamW)  # moves unused copies: every copy held
+    assert all(group.storage is None for group in weight_decay.policy.groups.values())
+
+
+def test_a_copy_let_go_keeps_its_values_and_comes_back_with_them():
+    model = small_model("nps")
+    model.learn(96)
+    policy, sharing = model.policy, model.policy.sharing
+    layer = policy.groups["shallow"].nets["body"].layers[0]
+    before = policy.state_dict()["groups.shallow.nets.body.layers.0.weight"]  # [6, in, out]
+    sharing.set_assignment("shallow", [0, 0, 0, 3, 3, 3])
+    assert layer.weight.shape[0] == 2 and policy.groups["shallow"].storage.stored.tolist() == [0, 3]
+    assert th.equal(layer.weight[1], before[3])  # row 1 holds copy 3
+    model.learn(96, reset_num_timesteps=False)
+    after = policy.state_dict()["groups.shallow.nets.body.layers.0.weight"]
+    assert not th.equal(after[0], before[0])  # trained
+    for copy in (1, 2, 4, 5):  # let go: kept as they were
+        assert th.equal(after[copy], before[copy])
+    sharing.set_assignment("shallow", [0, 1, 2, 3, 4, 5])  # taken back, with the values they had
+    assert th.equal(layer.weight[1], before[1]) and th.equal(layer.weight[3], after[3])
+    state = policy.optimizer.state[layer.weight]
+    assert state["exp_avg"].shape == layer.weight.shape
+    assert th.all(state["exp_avg"][[1, 2, 4, 5]] == 0) and th.any(state["exp_avg"][3] != 0)
+
+
+def test_a_division_copies_the_values_and_moments_into_a_new_row():
+    model = small_model("fps")
+    model.learn(96)
+    policy = model.policy
+    layer = policy.groups["shallow"].nets["body"].layers[1]
+    moment = policy.optimizer.state[layer.weight]["exp_avg"].clone()  # [1, ...]
+    target = policy.sharing.divide("shallow", 4)
+    assert target == 1 and layer.weight.shape[0] == 2
+    assert th.equal(layer.weight[0], layer.weight[1])
+    state = policy.optimizer.state[layer.weight]
+    assert th.equal(state["exp_avg"][0], moment[0]) and th.equal(state["exp_avg"][1], moment[0])
+    params = [p for group in policy.optimizer.param_groups for p in group["params"]]
+    assert any(p is layer.weight for p in params) and len(params) == len(list(policy.parameters()))
+    model.learn(96, reset_num_timesteps=False)  # trains on the new rows
+
+
+def test_saved_and_loaded_models_restore_the_stored_copies(tmp_path):
+    model = small_model("fps")
+    model.learn(96)
+    model.policy.sharing.set_assignment("shallow", [0, 0, 2, 2, 2, 0])
+    model.learn(96, reset_num_timesteps=False)
+    model.save(tmp_path / "model.zip")
+    loaded = MultiAgentPPO.load(tmp_path / "model.zip", env=make_vec_env("6a_2c", n_envs=2, seed=0))
+    assert stored_rows(loaded) == stored_rows(model)
+    for name, value in model.policy.state_dict().items():
+        assert th.equal(loaded.policy.state_dict()[name], value), name
+    groups = [[g.storage for g in m.policy.groups.values()] for m in (model, loaded)]
+    mine, theirs = (every_copy_optimizer_state(m.policy.optimizer, s) for m, s in zip((model, loaded), groups))
+    for index, entries in mine["state"].items():
+        for key, value in entries.items():
+            assert th.equal(theirs["state"][index][key], value), (index, key)
+    loaded.learn(96, reset_num_timesteps=False)
+
+
+def test_an_assignment_written_in_place_is_stored_before_the_next_forward():
+    model = small_model("fps")
+    group = model.policy.groups["deep"]
+    group.assignment[3:] = 4  # not through policy.sharing
+    obs = th.as_tensor(model.env.reset(), dtype=th.float32)  # [12, D]
+    with th.no_grad():
+        model.policy.get_distribution(obs, agent_ids=th.arange(12) % 6)
+    assert group.storage.stored.tolist() == [0, 4]
+    with pytest.raises(KeyError, match=r"copies \[2\] are not stored"):
+        group.storage.rows_of(th.tensor([2]))
+
+
+def test_a_load_with_another_assignment_moves_the_rows():
+    source = small_model("nps")
+    source.learn(96)
+    target = small_model("fps")
+    target.policy.load_state_dict(source.policy.state_dict())
+    assert stored_rows(target) == stored_rows(source)
+    assert np.array_equal(target.policy.sharing.shallow, np.arange(6))
