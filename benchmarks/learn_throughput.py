@@ -9,8 +9,8 @@ Every run builds a fresh vec env (:func:`sb3_mapd.make_vec_env`, ``--n-envs`` co
 * ``colors``: :class:`sb3_mapd.MultiAgentPPO` in the state MADPS reaches on these scenarios, every layer group
   shared within each color (one copy per color, the assignments fixed);
 * ``fps_one_copy``: ``fps`` built with one copy allocated per layer group instead of ``N`` (the policy module's
-  stacked layers replaced for that construction), a layout the package does not have: what storing only the copies
-  in use would give FPS;
+  stacked layers replaced for that construction): every layer with one copy, heads too, where the package's ``fps``
+  stores one copy in its aligned layers only (:mod:`sb3_mapd.policies.storage`) and keeps ``N`` in the narrow heads;
 * ``sb3``: stock ``stable_baselines3.PPO("MlpPolicy")`` with the same widths and activation
   (``net_arch=dict(pi=[64, 64, 64], vf=[64, 64])``, ReLU): one network for every slot;
 * ``nps_exact`` / ``fps_exact`` / ``madps_exact`` (``--copy-step both``): the same models with
@@ -114,7 +114,7 @@ def build_model(variant: str, scenario: str, n_envs: int, seed: int, overrides: 
     if variant.endswith(EXACT):
         policy_kwargs["copy_aware_step"] = False
     sharing: Any = variant.removesuffix(EXACT)
-    if sharing == "fps_one_copy":  # FPS with one copy allocated per layer group, a layout the package does not have
+    if sharing == "fps_one_copy":  # FPS with one copy allocated in every layer, the heads too
         with _one_copy_layers():
             model = build_model("fps" + variant.removeprefix("fps_one_copy"), scenario, n_envs, seed, overrides)
         copies = {name: group.n_copies for name, group in model.policy.groups.items()}

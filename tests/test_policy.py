@@ -157,6 +157,30 @@ def test_blocks_of_agents_on_one_copy_match_the_per_agent_gather(assignment, blo
     assert th.all(blocked[0][unused] == 0)
 
 
+def test_blocks_on_their_own_rows_skip_the_gather_bit_for_bit():
+    """Stored rows of colors in index blocks (block k on row k): the layer uses its tensors as they are, with the
+    outputs and gradients of the gathered block path bit for bit."""
+    from sb3_mapd.policies.layers import CopyPlan, StackedLinear
+
+    th.manual_seed(0)
+    layer = StackedLinear(3, 64, 64)
+    rows = th.tensor([0] * 5 + [1] * 5 + [2] * 5)  # [N] 15 agents, 3 blocks on rows 0, 1, 2
+    plan = CopyPlan.of(rows, 3)
+    assert plan.block == 5 and plan.block_identity
+    assert not CopyPlan.of(th.tensor([0] * 5 + [2] * 5 + [1] * 5), 3).block_identity  # block 1 on row 2
+    assert not CopyPlan.of(rows, 4).block_identity  # a fourth row no block uses
+    x = th.randn(15, 40, 64)  # [N, B, in]
+    grad = th.randn(15, 40, 64)  # [N, B, out]
+    out = layer(x, plan)
+    out.backward(grad)
+    direct = (out.detach().clone(), layer.weight.grad.clone(), layer.bias.grad.clone())
+    layer.zero_grad()
+    gathered = CopyPlan(plan.copy_of_agent, identity=False, single=None, block=5, block_copies=plan.block_copies)
+    out = layer(x, gathered)
+    out.backward(grad)
+    assert th.equal(direct[0], out) and th.equal(direct[1], layer.weight.grad) and th.equal(direct[2], layer.bias.grad)
+
+
 def test_fps_id_appends_a_one_hot_id_so_agents_differ_on_the_same_observation():
     policy = make_policy("fps_id")
     assert policy.one_hot_id

@@ -120,3 +120,27 @@ def test_a_load_with_another_assignment_moves_the_rows():
     target.policy.load_state_dict(source.policy.state_dict())
     assert stored_rows(target) == stored_rows(source)
     assert np.array_equal(target.policy.sharing.shallow, np.arange(6))
+
+
+def test_the_norm_of_the_stored_rows_is_the_norm_over_every_copy_bit_for_bit():
+    """What makes clipping over stored rows bit-identical: with rows of a multiple of ALIGNMENT elements the norm of the
+    stored rows equals the norm over every copy (zeros at the others); with narrow rows it need not (why narrow layers
+    hold every copy)."""
+    previous = th.get_num_threads()
+    th.set_num_threads(1)
+    try:
+        generator = th.Generator().manual_seed(0)
+        differs = 0
+        for n_copies in (15, 30, 600):
+            for row in (ALIGNMENT, 5 * ALIGNMENT, 18 * ALIGNMENT, 64 * ALIGNMENT, 1, 5, 100):
+                for used in ([0], [0, 5, 9], list(range(0, n_copies, 2)), [n_copies - 1], [1, 2, 3]):
+                    every = th.zeros(n_copies, row)  # [C, row]
+                    stored = th.randn(len(used), row, generator=generator) * 1e-2  # [S, row]
+                    every[used] = stored
+                    same = th.equal(th._foreach_norm([every])[0], th._foreach_norm([stored])[0])
+                    if row % ALIGNMENT == 0:
+                        assert same, (n_copies, row, used[:3])
+                    differs += not same
+        assert differs > 0  # narrow rows: some norms differ in their last bits
+    finally:
+        th.set_num_threads(previous)

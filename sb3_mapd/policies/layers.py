@@ -7,10 +7,11 @@ every agent's own copy. Cost is O(N) in agents, never every agent's network on e
 Gathering makes a copy shared by agents i and j receive both their gradients; a copy no agent points at
 receives a zero gradient.
 
-Three cheaper paths than the gather: an identity assignment (agent ``n`` on copy ``n``) uses the stacked weights as
+Cheaper paths than the gather: an identity assignment (agent ``n`` on copy ``n``) uses the stacked weights as
 they are; one copy for every agent runs one plain matmul over all rows; and an assignment made of runs of agents on one
 copy whose lengths share a divisor ``g > 1`` (colors in index blocks, ``[0, 0, 0, 3, 3, 3]``) regroups the rows of
-each ``g`` consecutive agents into one matrix, ``[N, B, in] -> [N / g, g B, in]``, and gathers only ``N / g`` copies.
+each ``g`` consecutive agents into one matrix, ``[N, B, in] -> [N / g, g B, in]``, and gathers only ``N / g`` copies,
+or none when block ``k`` is on copy ``k`` of exactly ``N / g`` (stored rows of colors in index blocks).
 
 Inside a layer group a layer may hold only the copies in use (``stored_only``, see :mod:`sb3_mapd.policies.storage`):
 its tensors then have one row per stored copy, and the group's :class:`GroupPlan` gives it the agents' rows instead of
@@ -85,6 +86,8 @@ class StackedLinear(nn.Module):
         if plan.block > 1:  # runs of g agents on one copy: g agents' rows in one matrix, N / g copies gathered
             g = plan.block
             x, index = x.reshape(n // g, g * rows, self.in_features), plan.block_copies  # [N / g, g B, in], [N / g]
+            if plan.block_identity:  # block k on copy (row) k, as many blocks as copies: the copies as they are
+                return th.baddbmm(self.bias.unsqueeze(1), x, self.weight).view(n, rows, self.out_features)  # [N, B, out]
         else:
             index = plan.copy_of_agent  # [N]
         # index_select rather than advanced indexing: its backward (index_add_) sums the agents' gradients into their
@@ -149,6 +152,8 @@ class CopyPlan:
     :param block: ``g``, the largest number that divides the length of every run of consecutive agents on one copy
         (1 when some agent's neighbours both use other copies, and for the identity and single-copy plans).
     :param block_copies: the copy of each block of ``g`` agents ``[N / g]`` (``None`` when ``block`` is 1).
+    :param block_identity: block ``k`` uses copy ``k`` and there are exactly ``N / g`` copies (the stored rows of
+        colors in index blocks): the layer uses its tensors without a gather, bit for bit what the gather gives.
     """
 
     copy_of_agent: th.Tensor
@@ -156,6 +161,7 @@ class CopyPlan:
     single: int | None
     block: int = 1
     block_copies: th.Tensor | None = None
+    block_identity: bool = False
 
     @classmethod
     def of(cls, copy_of_agent: th.Tensor, n_copies: int) -> CopyPlan:
@@ -172,7 +178,12 @@ class CopyPlan:
         block = int(np.gcd.reduce(np.diff(np.r_[run_starts, n])))
         if block == 1:
             return cls(copy_of_agent, identity=False, single=None)
-        return cls(copy_of_agent, identity=False, single=None, block=block, block_copies=copy_of_agent[::block].contiguous())
+        block_copies = copy_of_agent[::block].contiguous()  # [N / g]
+        in_order = th.arange(n_copies, device=block_copies.device)  # [C]
+        block_identity = n // block == n_copies and bool((block_copies == in_order).all())
+        return cls(
+            copy_of_agent, identity=False, single=None, block=block, block_copies=block_copies, block_identity=block_identity
+        )
 
 
 @dataclass(frozen=True)
