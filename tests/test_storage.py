@@ -1,5 +1,7 @@
 """Layers that hold only the copies in use: shapes, moves, kept values, saving and loading."""
 
+import contextlib
+
 import numpy as np
 import pytest
 import torch as th
@@ -144,3 +146,26 @@ def test_the_norm_of_the_stored_rows_is_the_norm_over_every_copy_bit_for_bit():
         assert differs > 0  # narrow rows: some norms differ in their last bits
     finally:
         th.set_num_threads(previous)
+
+
+def test_a_block_of_changes_moves_the_rows_once_with_the_same_result():
+    def changed(block: bool) -> MultiAgentPPO:
+        model = small_model("nps")
+        model.learn(96)
+        sharing = model.policy.sharing
+        versions = {name: group.storage.version for name, group in model.policy.groups.items()}
+        with sharing.changing() if block else contextlib.nullcontext():
+            sharing.fuse("shallow", 1, 0)
+            sharing.fuse("shallow", 2, 0)
+            sharing.fuse("deep", 4, 3)
+            sharing.divide("shallow", 2)
+        moves = {name: group.storage.version - versions[name] for name, group in model.policy.groups.items()}
+        return model, moves
+
+    (one, moves_one), (each, moves_each) = changed(True), changed(False)
+    assert moves_one == {"shallow": 1, "deep": 1, "critic": 1}  # every copy was stored (nps): one move out, at the end
+    assert moves_each["shallow"] == 5 and moves_each["deep"] == moves_each["critic"] == 1  # out; in, out; in, out
+    for name, value in each.policy.state_dict().items():
+        assert th.equal(one.policy.state_dict()[name], value), name
+    assert stored_rows(one) == stored_rows(each) == {"shallow": [5] * 4, "deep": [5] * 2, "critic": [5] * 4}
+    one.learn(96, reset_num_timesteps=False)

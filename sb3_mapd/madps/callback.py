@@ -177,13 +177,14 @@ class MADPSCallback(BaseCallback):
         matrix = self.mapd.latest if fresh else self.mapd.measure().matrix  # [N, N]
         sharing = self.model.policy.sharing
         decision = apply_sharing_rule(matrix, sharing.shallow, sharing.deep, self.thresholds, rule=self.rule)
-        for operation in decision.operations:
-            if operation.kind == "divide":
-                new_copy = sharing.divide(operation.group, operation.agent)
-                if new_copy != operation.copy:
-                    raise RuntimeError(f"division gave copy {new_copy}, the rule planned {operation.copy}")
-            else:
-                sharing.fuse(operation.group, operation.agent, operation.copy)
+        with sharing.changing():  # the stored copies move once for the whole round
+            for operation in decision.operations:
+                if operation.kind == "divide":
+                    new_copy = sharing.divide(operation.group, operation.agent)
+                    if new_copy != operation.copy:
+                        raise RuntimeError(f"division gave copy {new_copy}, the rule planned {operation.copy}")
+                else:
+                    sharing.fuse(operation.group, operation.agent, operation.copy)
         if not (np.array_equal(sharing.shallow, decision.shallow) and np.array_equal(sharing.deep, decision.deep)):
             raise RuntimeError("the policy's sharing does not match the rule's decision after applying it")
         record = MADPSRecord(int(self.num_timesteps), matrix, sharing.shallow, sharing.deep, decision.operations)

@@ -254,6 +254,15 @@ class ParameterSharing:
                 layer_group.assignment.copy_(th.as_tensor(new[name]))
                 self._clear_unused(layer_group)
 
+    @contextmanager
+    def changing(self) -> Iterator[None]:
+        """A block of several changes (a MADPS round): the layer groups hold every copy until it ends, so the stored
+        rows move once for the block instead of once per change. The result is the same either way."""
+        with ExitStack() as stack:
+            for layer_group in self._groups.values():
+                stack.enter_context(layer_group.every_copy_stored())
+            yield
+
     # -- internals
     @contextmanager
     def _every_copy_stored(self, group: str) -> Iterator[None]:

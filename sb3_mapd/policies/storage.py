@@ -74,6 +74,7 @@ class CopyStorage:
         self.version = 0
         #: the optimizer whose parameters and moments move with the rows (set by the policy once it exists)
         self.optimizer: th.optim.Optimizer | None = None
+        self._depth = 0  # nesting of every_copy_stored blocks
 
     def _slots(self) -> Iterator[tuple[int, str, nn.Parameter]]:
         for index, layer in enumerate(self.layers):
@@ -145,12 +146,16 @@ class CopyStorage:
     @contextmanager
     def every_copy_stored(self, assignment: th.Tensor) -> Iterator[None]:
         """Within the block every copy is held (rows are copy indices, as without stored copies); afterwards only
-        the copies ``assignment`` points at then."""
-        self.store(th.arange(self.n_copies))
+        the copies ``assignment`` points at then. Blocks nest: only the outermost one moves rows."""
+        if self._depth == 0:
+            self.store(th.arange(self.n_copies))
+        self._depth += 1
         try:
             yield
         finally:
-            self.store(assignment)
+            self._depth -= 1
+            if self._depth == 0:
+                self.store(assignment)
 
 
 def every_copy_optimizer_state(optimizer: th.optim.Optimizer, storages: Sequence[CopyStorage | None]) -> dict[str, Any]:
