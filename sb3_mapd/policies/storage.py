@@ -2,9 +2,9 @@
 
 A layer group has ``C = N`` copies of its parameters, enough for independent agents, but FPS uses one of them and
 MADPS a few once it has fused. :class:`CopyStorage` keeps, for the layers of a group whose every tensor has rows of
-a whole number of :data:`ALIGNMENT` elements, only the rows of the copies some agent
-points at (the *stored* copies, in increasing copy order); the values of the other copies are kept aside, unchanged,
-and come back when a copy is taken into use again. Gradients, gradient clipping and the optimizer's step and
+a whole number of :data:`ALIGNMENT` elements, only the rows of the copies some agent points at (the *stored* copies,
+in increasing copy order); the values of the other copies are kept aside, unchanged, and come back when a copy is
+taken into use again. Gradients, gradient clipping and the optimizer's step and
 moments then cover ``S`` rows instead of ``C``.
 
 Why training stays bit for bit what it is with every copy held (one torch thread; checked by the tests that train
@@ -14,8 +14,8 @@ both layouts):
   agents' gradients in the same order (``index_select``'s backward); a copy no agent points at has a zero gradient
   with every copy held, and no row here.
 - **The gradient norm**: the vectorised reduction puts an element in the lane of its offset modulo the vector width,
-  so with rows of a multiple of :data:`ALIGNMENT` elements each element of a stored row
-  meets the same partial sums in the same order; the zero rows of unused copies only add zeros. With several torch
+  so with rows of a multiple of :data:`ALIGNMENT` elements each element of a stored row meets the same partial sums
+  in the same order; the zero rows of unused copies only add zeros. With several torch
   threads a long tensor is split at other offsets and the norm may differ in its last bits.
 - **The optimizer step**: every element falls in the kernels' vectorised body, as in the full step, and the moments
   of a copy no agent points at are zero with every copy held (:mod:`sb3_mapd.policies.sharing` clears them), so
