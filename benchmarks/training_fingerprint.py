@@ -4,8 +4,8 @@ The sharing comparison (``benchmarks/full_comparison.sh``) takes hours, and its 
 submitted. This script trains every method of the comparison briefly with the zoo configs (MADPS with a shortened
 schedule, so that its rounds fuse within the budget) and hashes the policy's parameters, the optimizer state (the
 moments of layers that hold only the copies in use laid out over every copy, as the code before stored copies kept
-them) and the final assignments. Run it on the commit of the runs and on the new code (``PYTHONPATH`` pointing at each checkout)
-and compare: equal hashes mean the change trains bit for bit as the runs did.
+them) and the final assignments. Run it on the commit of the runs and on the new code (``PYTHONPATH`` pointing at each
+checkout) and compare: equal hashes mean the change trains bit for bit as the runs did.
 
 Usage::
 

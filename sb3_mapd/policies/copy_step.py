@@ -161,7 +161,7 @@ class UsedCopyStep:
     # -- planning
     def _group_intervals(self, group: LayerGroup) -> dict[int, Intervals | None]:
         """Element ranges of each parameter of ``group`` (by ``id``), rebuilt when its assignment changes."""
-        key = (group.assignment.data_ptr(), group.assignment._version, -1 if group.storage is None else group.storage.version)
+        key = group.layout_key()
         cached = self._intervals.get(id(group))
         if cached is not None and cached[0] == key:
             return cached[1]
@@ -194,13 +194,8 @@ class UsedCopyStep:
         return tuple(token)
 
     def _group_keys(self) -> tuple[tuple[int, int, int], ...]:
-        """The storage and version of every assignment, and the version of the stored copies (``_buffers`` read
-        directly: this runs at every step)."""
-        keys = []
-        for group in self._groups:
-            assignment = group._buffers["assignment"]
-            keys.append((assignment.data_ptr(), assignment._version, -1 if group.storage is None else group.storage.version))
-        return tuple(keys)
+        """Every group's :meth:`~sb3_mapd.policies.sharing.LayerGroup.layout_key` (this runs at every step)."""
+        return tuple(group.layout_key() for group in self._groups)
 
     def plan(self, optimizer: th.optim.Optimizer) -> list[_Planned] | None:
         """The parameters to step over views of their used copies; ``None`` to step everything whole.

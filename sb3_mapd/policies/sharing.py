@@ -69,17 +69,13 @@ class LayerGroup(nn.Module):
     def n_agents(self) -> int:
         return int(self.assignment.shape[0])
 
-    def store_copies_in_use(self, optimizer: th.optim.Optimizer | None = None) -> None:
-        """From now on the layers whose rows are aligned hold only the copies the assignment points at.
-
-        :param optimizer: the optimizer whose moments move with the rows (``None`` before it exists; the policy sets
-            ``storage.optimizer`` once it does).
-        """
+    def store_copies_in_use(self) -> None:
+        """From now on the layers whose rows are aligned hold only the copies the assignment points at (call it before
+        the optimizer exists; the policy then sets ``storage.optimizer``, whose moments move with the rows)."""
         layers = [module for module in self.nets.modules() if isinstance(module, StackedLinear) and rows_are_aligned(module)]
         if self.storage is not None or not layers:
             return
         self.storage = CopyStorage(layers, self.n_copies)
-        self.storage.optimizer = optimizer
         self.storage.store(self.assignment)
 
     def every_copy_stored(self) -> Any:
@@ -91,8 +87,7 @@ class LayerGroup(nn.Module):
         """How the layers reach each agent's copy, rebuilt only when the assignment changes (an in-place write
         bumps the tensor's version counter; a device move changes its storage) or the stored copies do."""
         storage = self.storage
-        key = (self.assignment.data_ptr(), self.assignment._version, -1 if storage is None else storage.version)
-        if self._plan is None or key != self._plan_key:
+        if self._plan is None or self.layout_key() != self._plan_key:
             copies = CopyPlan.of(self.assignment, self.n_copies)
             rows = copies
             if storage is not None:
@@ -101,8 +96,14 @@ class LayerGroup(nn.Module):
                 if storage.stored.numel() < self.n_copies:
                     rows = CopyPlan.of(storage.rows_of(self.assignment), storage.stored.numel())
             self._plan = GroupPlan(copies=copies, rows=rows)
-            self._plan_key = (self.assignment.data_ptr(), self.assignment._version, -1 if storage is None else storage.version)
+            self._plan_key = self.layout_key()  # after a store above, its new version
         return self._plan
+
+    def layout_key(self) -> tuple[int, int, int]:
+        """What the plan (and the copy-aware step's planning) depends on: the assignment's storage and version, and the
+        version of the stored copies (``_buffers`` read directly: this runs at every optimizer step)."""
+        assignment = self._buffers["assignment"]
+        return (assignment.data_ptr(), assignment._version, -1 if self.storage is None else self.storage.version)
 
     def state_dict(self, *args: Any, destination: Any = None, prefix: str = "", keep_vars: bool = False) -> Any:
         """``nn.Module.state_dict`` with every copy of the stored-only layers (the layout without stored copies)."""
