@@ -217,6 +217,44 @@ def test_layerwise_deep_guard_is_epsilon2() -> None:
     assert len(np.unique(layerwise)) == 1
 
 
+def stray_agent_problem(
+    stray_to_copy: float = 2.5, lone_to_copy: float = 3.5
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, SharingThresholds]:
+    """Agents 0-3 share a shallow copy with agent 4, which is ``stray_to_copy`` from each of them (between epsilon1
+    and epsilon2, so no division), and 1.4 from agent 5 (below epsilon1), alone on its copy and ``lone_to_copy`` from
+    agents 0-3: the shape of the one mixed SePS cluster of the six scenarios (a metric)."""
+    distances = np.full((6, 6), 0.5)  # agents 0-3 among themselves
+    distances[4, :4] = distances[:4, 4] = stray_to_copy
+    distances[5, :4] = distances[:4, 5] = lone_to_copy
+    distances[4, 5] = distances[5, 4] = 1.4
+    np.fill_diagonal(distances, 0.0)
+    thresholds = SharingThresholds(epsilon1=1.5, epsilon0=1.5)  # epsilon2 = 3.0, as madps.yml
+    return distances, np.array([0, 0, 0, 0, 0, 1]), np.arange(6), thresholds
+
+
+def test_layerwise_rule_rehomes_an_agent_without_a_close_copy_mate() -> None:
+    """Agent 5 cannot join agent 4's copy (3.5 > epsilon2 from its other members), so the layerwise rule moves agent
+    4, which has no copy mate closer than epsilon1, onto agent 5's copy, and fuses their deep copies in the same
+    round; the paper's rule leaves the mixed copy, and a second round changes nothing."""
+    distances, shallow, deep, thresholds = stray_agent_problem()
+    decision = apply_sharing_rule(distances, shallow, deep, thresholds, rule="layerwise")
+    assert ("fuse", "shallow", 4, 1) in [tuple(op) for op in decision.operations]
+    np.testing.assert_array_equal(decision.shallow, [0, 0, 0, 0, 1, 1])
+    assert decision.deep[4] == decision.deep[5] and len(np.unique(decision.deep[:4])) == 1
+    assert decision.deep[0] != decision.deep[4]
+    assert not apply_sharing_rule(distances, decision.shallow, decision.deep, thresholds, rule="layerwise").changed
+    paper = apply_sharing_rule(distances, shallow, deep, thresholds, rule="paper")
+    np.testing.assert_array_equal(paper.shallow, shallow)
+
+
+def test_an_agent_with_a_close_copy_mate_is_not_rehomed() -> None:
+    """The same agents with agent 4 at 1.2 from agents 0-3 (below epsilon1) and agent 5 at 2.6 from them: agent 4
+    belongs where it is, so it is not moved, and agent 5's move is refused by the mean distance (2.36 to the copy)."""
+    distances, shallow, deep, thresholds = stray_agent_problem(stray_to_copy=1.2, lone_to_copy=2.6)
+    decision = apply_sharing_rule(distances, shallow, deep, thresholds, rule="layerwise")
+    np.testing.assert_array_equal(decision.shallow, shallow)
+
+
 def test_unknown_rule_raises() -> None:
     with pytest.raises(ValueError, match=r"rule='greedy': expected one of \['paper', 'layerwise'\]"):
         apply_sharing_rule(np.zeros((2, 2)), np.array([0, 1]), np.array([0, 1]), rule="greedy")

@@ -87,8 +87,9 @@ class MADPSCallback(BaseCallback):
     :param max_every: largest interval reached by backing off (>= ``every``); ``None`` means ``8 * every``.
     :param unit: the unit of ``every``, ``warmup`` and ``max_every``: ``"env_steps"`` (agent-steps per agent, the same
         experience per agent whatever ``N``) or ``"agent_steps"`` (SB3 timesteps); see :mod:`sb3_mapd.schedule`.
-    :param rule: ``"layerwise"`` (one change per agent per round in each layer group, deep guard ``epsilon2``) or
-        ``"paper"`` (one change per agent per round over both groups); see :mod:`sb3_mapd.madps.rule`.
+    :param rule: ``"layerwise"`` (one change per agent per round in each layer group, deep guard ``epsilon2``, an
+        agent with no copy mate closer than the fusion threshold may be re-homed) or ``"paper"`` (one change per agent
+        per round over both groups); see :mod:`sb3_mapd.madps.rule`.
     :param mapd: a :class:`sb3_mapd.MAPDCallback` (also passed to ``learn``) whose window and latest matrix the
         rounds use; ``None`` builds an internal one from ``mapd_kwargs``.
     :param mapd_kwargs: arguments of the internal MAPD callback (``window``, ``n_samples``, ``config``, ...).

@@ -38,15 +38,22 @@ A round, in this order:
   only ever joins agents that share a shallow copy, so it never joins agents the shallow guard would keep apart.
   In both groups a fusion also needs the mover's **mean** distance to the members of the target copy below the
   fusion threshold (average linkage), so that one close pair of agents with different jobs cannot pull an agent
-  onto a copy whose other members are far from it.
+  onto a copy whose other members are far from it. And in both groups a pair whose moves onto the larger (or equal)
+  copy are all refused may **re-home** the agent of the larger copy instead: it moves onto the other's copy if no
+  other member of its own copy lies closer than the fusion threshold, under the same guards. Such an agent shares a
+  copy it could never have fused onto (a start from SePS's clusters can put it there), with every member between the
+  thresholds, so no division removes it either; the paper's rule would keep it there for good.
 
 Being the target of a fusion does not count as a change. Distances between the thresholds
 (``epsilon1 <= d <= epsilon2`` for the shallow group, ``d >= epsilon0`` for the deep one) change nothing.
 
-On a fixed matrix that satisfies the metric axioms, repeated rounds reach a fixed point and never oscillate:
-divisions remove at least one over-``epsilon2`` pair from a copy each time, fusions never create one, and each
-fusion moves an agent onto a copy at least as large as the one it leaves, which strictly increases the sum of
-squared copy sizes.
+On a fixed matrix that satisfies the metric axioms, repeated rounds of the paper's rule reach a fixed point and never
+oscillate: divisions remove at least one over-``epsilon2`` pair from a copy each time, fusions never create one, and
+each fusion moves an agent onto a copy at least as large as the one it leaves, which strictly increases the sum of
+squared copy sizes. A re-homing can lower that sum; what it keeps is that the agent it moves gains a copy mate closer
+than the threshold and no agent loses one (the mover was nobody's). For the layerwise rule with re-homing the fixed
+point is checked, not proved: the property test of ``tests/test_madps_rule.py`` asks for one within ``N`` rounds on
+random metrics and random starts.
 
 Compared with the authors' reference implementation, which scans pairs ``i < j`` in index order, always moves
 ``j`` and treats the agent whose index equals a copy's index as that copy's representative, this rule visits
@@ -170,7 +177,8 @@ def apply_sharing_rule(
     :param deep: deep copy index of each agent ``[N]``, integers in ``[0, N)``.
     :param thresholds: the thresholds; ``None`` means the paper's defaults.
     :param rule: ``"paper"`` (one change per agent per round over both groups) or ``"layerwise"`` (one per agent in
-        each layer group; the deep guard is ``epsilon2``).
+        each layer group; the deep guard is ``epsilon2``; an agent with no copy mate closer than the fusion threshold
+        may be re-homed).
     :return: the new assignments and the operations leading to them. The inputs are not modified.
     :raises ValueError: on a malformed distance matrix or assignment, naming the offending value.
     """
@@ -190,9 +198,13 @@ def apply_sharing_rule(
         operations += _fuse(dist, deep, changed, "deep", thresholds.epsilon0, thresholds.epsilon1, shallow)
     else:
         epsilon1, epsilon0 = thresholds.epsilon1, thresholds.epsilon0
-        operations += _fuse(dist, shallow, changed, "shallow", epsilon1, thresholds.epsilon2, None, mean_below=epsilon1)
+        operations += _fuse(
+            dist, shallow, changed, "shallow", epsilon1, thresholds.epsilon2, None, mean_below=epsilon1, rehome=True
+        )
         changed_deep = np.zeros(n_agents, dtype=bool)  # [N] the deep group counts its own changes
-        operations += _fuse(dist, deep, changed_deep, "deep", epsilon0, thresholds.epsilon2, shallow, mean_below=epsilon0)
+        operations += _fuse(
+            dist, deep, changed_deep, "deep", epsilon0, thresholds.epsilon2, shallow, mean_below=epsilon0, rehome=True
+        )
     return SharingDecision(shallow=shallow, deep=deep, operations=tuple(operations))
 
 
@@ -285,6 +297,7 @@ def _fuse(
     guard: float,
     same_copy_in: np.ndarray | None,
     mean_below: float | None = None,
+    rehome: bool = False,
 ) -> list[SharingOperation]:
     """Fuse agents of one group closer than ``threshold``, closest pairs first (in place).
 
@@ -296,6 +309,8 @@ def _fuse(
     :param guard: the mover must lie within this distance (inclusive) of every member of the target copy.
     :param same_copy_in: if given ``[N]``, only pairs with equal entries here are candidates.
     :param mean_below: if given, the mover's mean distance to the members of the target copy must be below it.
+    :param rehome: if true, a pair whose moves onto the larger-or-equal copy are all refused may move the agent of the
+        larger copy instead, provided no other member of its copy lies closer than ``threshold`` (a re-homing).
     :return: the fusion operations.
     """
     n_agents = dist.shape[0]
@@ -318,6 +333,12 @@ def _fuse(
         max_to_copy[:, copy], sum_to_copy[:, copy] = _distances_to_members(dist, assignment, copy)
     size = np.bincount(assignment, minlength=n_agents).astype(np.float64)  # [N]
     mean_limit = np.inf if mean_below is None else mean_below
+    # nearest_mate[x]: distance from agent x to the nearest other member of its own copy (inf when alone), kept only
+    # when re-homing is allowed
+    nearest_mate = np.full(n_agents, -np.inf)  # [N]
+    for copy in np.unique(assignment) if rehome else ():
+        members = np.flatnonzero(assignment == copy)  # [M]
+        nearest_mate[members] = _nearest_mates(dist[np.ix_(members, members)])
 
     operations: list[SharingOperation] = []
     start = 0
@@ -331,26 +352,32 @@ def _fuse(
         size_first, size_second = size[copy_first], size[copy_second]  # [W], [W]
         # the second (higher-indexed) agent moves onto the first's copy, or the other way round
         with np.errstate(invalid="ignore", divide="ignore"):
-            second_moves = (
+            # the second may join the first's copy, and the other way round, under the guards
+            second_joins = (
                 apart
-                & (size_second <= size_first)
                 & ~changed[cand_second]
                 & (max_to_copy[cand_second, copy_first] <= guard)
                 & (sum_to_copy[cand_second, copy_first] / size_first < mean_limit)
-            )
-            first_moves = (
+            )  # [W]
+            first_joins = (
                 apart
-                & (size_first <= size_second)
                 & ~changed[cand_first]
                 & (max_to_copy[cand_first, copy_second] <= guard)
                 & (sum_to_copy[cand_first, copy_second] / size_second < mean_limit)
-            )
-        applicable = np.flatnonzero(second_moves | first_moves)
+            )  # [W]
+        second_moves = second_joins & (size_second <= size_first)  # [W]
+        first_moves = first_joins & (size_first <= size_second)  # [W]
+        # re-homing: the agent of the larger copy moves, when the preferred moves are refused and it has no copy mate
+        # closer than the threshold
+        preferred = second_moves | first_moves  # [W]
+        second_rehomes = ~preferred & second_joins & (size_second > size_first) & (nearest_mate[cand_second] >= threshold)
+        first_rehomes = ~preferred & first_joins & (size_first > size_second) & (nearest_mate[cand_first] >= threshold)
+        applicable = np.flatnonzero(preferred | second_rehomes | first_rehomes)
         if applicable.size == 0:
             start = stop
             continue
         position = int(applicable[0])
-        if second_moves[position]:
+        if second_moves[position] or second_rehomes[position]:
             mover, target = int(cand_second[position]), int(copy_first[position])
         else:
             mover, target = int(cand_first[position]), int(copy_second[position])
@@ -363,8 +390,18 @@ def _fuse(
         size[target] += 1
         size[source] -= 1
         max_to_copy[:, source], sum_to_copy[:, source] = _distances_to_members(dist, assignment, source)
+        if rehome:
+            for copy in (source, target):
+                members = np.flatnonzero(assignment == copy)  # [M]
+                nearest_mate[members] = _nearest_mates(dist[np.ix_(members, members)])
         start += position + 1
     return operations
+
+
+def _nearest_mates(within: np.ndarray) -> np.ndarray:
+    """:return: for each member of one copy, given the distances among its members ``[M, M]``, the distance to the
+    nearest other member ``[M]`` (inf for a copy of one)."""
+    return np.where(np.eye(within.shape[0], dtype=bool), np.inf, within).min(axis=1, initial=np.inf)
 
 
 def _distances_to_members(dist: np.ndarray, assignment: np.ndarray, copy: int) -> tuple[np.ndarray, np.ndarray]:
