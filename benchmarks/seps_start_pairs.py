@@ -1,6 +1,8 @@
 """SePS against MADPS from SePS's clusters, seed by seed, from a comparison's committed records (trains nothing).
 
-Per scenario: the IQMs and P(MADPS > SePS) of ``results.json``, the seeds where the two runs are the same bit for bit
+MADPS from SePS's clusters in every group is ``madps[sharing=seps]`` (the config's start until the paper's start within
+SePS's clusters replaced it). Per scenario: the IQMs of ``results.json``, P(MADPS > SePS) with rliable's bootstrap over
+the final evaluation returns, the seeds where the two runs are the same bit for bit
 (equal final evaluation and no MADPS round that changed anything), and for every other seed SePS's number of clusters,
 MADPS's final copies, the number of colors and both returns. Prints a markdown table and, with ``--out``, writes it as
 JSON.
@@ -18,16 +20,26 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from sb3_mapd.experiments.specs import method_slug
+from sb3_mapd.experiments.stats import probability_of_improvement
+
 SCENARIOS = ("15a_3c", "15a_3c_shuffle", "30a_3c", "30a_5c", "30a_5c_super", "30a_3c_shuffle")
+#: MADPS from SePS's clusters in every layer group.
+METHOD = "madps[sharing=seps]"
 
 
 def pairs(folder: Path) -> dict[str, Any]:
-    """The seed-by-seed comparison of ``seps`` and ``madps`` in one scenario's folder."""
+    """The seed-by-seed comparison of ``seps`` and :data:`METHOD` in one scenario's folder."""
     rows = {row["method"]: row for row in json.loads((folder / "results.json").read_text())["rows"]}
     same, differ = [], []
-    for seed in rows["madps"]["seeds"]:
+    returns: dict[str, list[float]] = {"seps": [], METHOD: []}
+    for seed in rows[METHOD]["seeds"]:
         seps = json.loads((folder / "runs" / f"seps_s{seed}.json").read_text())
-        madps = json.loads((folder / "runs" / f"madps_s{seed}.json").read_text())
+        madps = json.loads((folder / "runs" / f"{method_slug(METHOD)}_s{seed}.json").read_text())
+        returns["seps"].append(seps["eval_mean_return"])
+        returns[METHOD].append(madps["eval_mean_return"])
         changes = [len(round_["operations"]) for round_ in madps["madps"]["rounds"]]
         if seps["eval_mean_return"] == madps["eval_mean_return"] and not any(changes):
             same.append(seed)
@@ -43,11 +55,13 @@ def pairs(folder: Path) -> dict[str, Any]:
                 "changes_per_round": changes,
             }
         )
-    keep = ("iqm", "iqm_ci95", "seeds", "focus_improvement")
+    keep = ("iqm", "iqm_ci95", "seeds")
     return {
         "rows": {
-            method: {key: rows[method].get(key) for key in keep} for method in ("seps", "madps", "madps[sharing=nps]", "nps")
+            method: {key: rows[method].get(key) for key in keep} for method in ("seps", METHOD, "madps[sharing=nps]", "nps")
         },
+        # [runs, 1 task] each
+        "improvement": probability_of_improvement(np.asarray(returns[METHOD])[:, None], np.asarray(returns["seps"])[:, None]),
         "same": same,
         "differ": differ,
     }
@@ -65,15 +79,15 @@ def markdown(results: dict[str, dict[str, Any]]) -> str:
     ]
     for scenario, result in results.items():
         rows = result["rows"]
-        p, low, high = rows["seps"]["focus_improvement"]
-        seeds = len(rows["madps"]["seeds"])
+        p, low, high = result["improvement"]
+        seeds = len(rows[METHOD]["seeds"])
         differ = "; ".join(
             f"s{d['seed']}: {d['seps_clusters']} → {d['madps_copies']} ({d['colors']}), {d['seps']:.1f} → {d['madps']:.1f}"
             for d in result["differ"]
         )
         independent = rows["madps[sharing=nps]"]
         lines.append(
-            f"| {scenario} | {iqm(rows['seps'])} | **{iqm(rows['madps'])}** | {p:.2f} [{low:.2f}, {high:.2f}] | {seeds} | "
+            f"| {scenario} | {iqm(rows['seps'])} | **{iqm(rows[METHOD])}** | {p:.2f} [{low:.2f}, {high:.2f}] | {seeds} | "
             f"{len(result['same'])} of {seeds} | {differ or '–'} | {iqm(independent)} (n={len(independent['seeds'])}) | "
             f"{rows['nps']['iqm']:.1f} |"
         )

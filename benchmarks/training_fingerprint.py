@@ -30,18 +30,26 @@ SCENARIOS = (("15a_3c", 60_000), ("30a_5c_super", 120_000))
 #: reach it, and its layers take their own path (one matrix per block of agents on one copy).
 COLORS = "fps started from the colors"
 #: The methods of the comparison; MADPS rounds every 1000 env steps from the start so that it fuses within the budget,
-#: from its config's start (SePS's clusters) and from independent copies.
+#: from its config's start (the paper's start within SePS's clusters), from SePS's clusters in every group and from
+#: independent copies.
 METHODS = (
     "nps",
     "fps",
     "fps_id",
     "seps",
     "madps[warmup=1000,every=1000]",
-    "madps[rule=paper,warmup=1000,every=1000]",
+    "madps[sharing=seps,warmup=1000,every=1000]",
+    "madps[sharing=seps,rule=paper,warmup=1000,every=1000]",
     "madps[sharing=nps,warmup=1000,every=1000]",
     "madps[sharing=nps,rule=paper,warmup=1000,every=1000]",
     COLORS,
 )
+#: The names two of them had in fingerprint files written while the config started from SePS's clusters in every
+#: group (``sharing: seps``); there the config's own entry, from ``sharing: seps_shallow``, has no counterpart.
+FORMER_NAMES = {
+    "madps[sharing=seps,warmup=1000,every=1000]": "madps[warmup=1000,every=1000]",
+    "madps[sharing=seps,rule=paper,warmup=1000,every=1000]": "madps[rule=paper,warmup=1000,every=1000]",
+}
 
 
 def fingerprint(scenario: str, spec: str, timesteps: int, seed: int = 3) -> dict[str, Any]:
@@ -95,9 +103,19 @@ def main() -> int:
     if args.against is None:
         return 0
     other = json.loads(Path(args.against).read_text())
-    differ = sorted(key for key in prints if other.get(key, {}).get("hash") != prints[key]["hash"])
+    former = not any(spec in key for key in other for spec in FORMER_NAMES)  # written before the config's start changed
+    counterpart = {}
+    for key in prints:
+        scenario, spec = key.split(" ", 1)
+        if former and spec in FORMER_NAMES:
+            counterpart[key] = f"{scenario} {FORMER_NAMES[spec]}"
+        elif not (former and spec in FORMER_NAMES.values()):
+            counterpart[key] = key
+    differ = sorted(key for key, old in counterpart.items() if other.get(old, {}).get("hash") != prints[key]["hash"])
+    new = sorted(set(prints) - set(counterpart))
     suffix = f"; differ: {', '.join(differ)}" if differ else ""
-    print(f"{len(prints) - len(differ)} of {len(prints)} fingerprints equal{suffix}")
+    suffix += f"; without a counterpart there: {', '.join(new)}" if new else ""
+    print(f"{len(counterpart) - len(differ)} of {len(counterpart)} fingerprints equal{suffix}")
     return 1 if differ else 0
 
 

@@ -623,24 +623,21 @@ positive values mean the gathering bonus is being earned):
 entirely below theirs).
 * **FPS-id** (the shared network plus a one-hot agent index) does not get close to 0 here: it ends near NPS, far \
 above FPS and below SePS and MADPS.
-* **MADPS and SePS share the top**: both end far above the other three, and MADPS beats NPS, FPS and FPS-id in every \
-bootstrap sample (P(MADPS > method) = 1). MADPS starts from SePS's clusters (the zoo config's `sharing: seps`): where \
-those are the colors its rounds change nothing and it trains as SePS bit for bit; in the seeds where SePS split a \
-color into more clusters, MADPS fused them back and ended higher. The interval of P(MADPS > SePS) contains 0.5: ten \
-seeds, most of them identical, do not tell the two apart. The table also lists the MADPS variants \
-of the benchmark. From independent copies (`madps[sharing=nps]`, the start of the earlier config) MADPS finds the \
-colors by itself and ends close to MADPS, and the paper's rule is close to both (the interval of P(MADPS > variant) \
-contains 0.5 for each). From the paper's start (shallow group shared, deep groups independent; 3 seeds) MADPS also \
-finds the colors but ends lower, and from full sharing it never divides: one shared network has no distance to \
-measure, so it stays FPS. From the paper's start within SePS's clusters \
-(`madps[sharing=madps,seps_groups=shallow]`: the shallow group on SePS's clusters, the deep groups one copy per \
-agent; 10 seeds) MADPS finds exactly the colors in every seed and ends above the config here, though the interval of \
-P(MADPS > variant) still contains 0.5 (on the 30-agent scenarios it is not ahead, BENCHMARKS.md).
+* **MADPS ends on top**: above SePS and far above the other three, and it beats NPS, FPS and FPS-id in every \
+bootstrap sample (P(MADPS > method) = 1). MADPS starts from the paper's start within SePS's clusters (the zoo \
+config's `sharing: seps_shallow`: the shallow group on SePS's clusters, the deep and critic groups one copy per \
+agent) and its first rounds fuse the deep copies of each color. The interval of P(MADPS > SePS) still reaches down to \
+0.5: ten seeds do not settle the order of the two. The table also lists the MADPS variants of the benchmark. From \
+SePS's clusters in every group (`madps[sharing=seps]`, the start of the earlier config), with the paper's rule \
+(`madps[sharing=seps,rule=paper]`), from independent copies (`madps[sharing=nps]`) and from them with the paper's \
+rule, MADPS also ends with the colors, each time below the config (P(MADPS > variant) above 0.5 for each). From the \
+paper's start (shallow group shared, deep groups independent; 3 seeds) MADPS also finds the colors but ends lower \
+still, and from full sharing it never divides: one shared network has no distance to measure, so it stays FPS.
 
 ## How MADPS found the groups in the committed runs
 
 To watch MADPS find the groups by itself, the timeline below is of the comparison's MADPS from independent copies \
-(`madps[sharing=nps]`, seed 0; the zoo config's own runs start from SePS's clusters, summarised after it). The zoo \
+(`madps[sharing=nps]`, seed 0; the zoo config's own runs start within SePS's clusters, summarised after it). The zoo \
 config waits 25,000 env steps (375,000 agent-steps with 15 agents) before its first round, then holds a round every \
 12,500 env steps, backing off when a round changes nothing. Each column is a round; in the top two panels rows are \
 agents and each color is one network copy: agents drawn in the same color share that copy after the round. White \
@@ -699,7 +696,7 @@ print(
 committed = {
     seed: summarise(json.loads((benchmark / "runs" / f"madps_s{seed}.json").read_text())) for seed in table["madps"]["seeds"]
 }
-for seed, result in committed.items():  # the zoo config's runs, from SePS's clusters
+for seed, result in committed.items():  # the zoo config's runs, from the paper's start within SePS's clusters
     print(
         f"seed {seed}: {result['rounds']} rounds, changes per round {result['changes']}, shallow and deep copies exactly "
         f"the colors from the round at {result['color_wise_after']:,} agent-steps on; most copies holding two colors in "
@@ -709,12 +706,13 @@ for seed, result in committed.items():  # the zoo config's runs, from SePS's clu
         new_markdown_cell(
             """\
 From independent copies MADPS fuses the agents of each color onto one copy within a few rounds, without being told \
-the colors. The zoo config's runs start from SePS's clusters: in all ten seeds MADPS ends with the shallow and the \
-deep group split exactly by color (three copies each), and no copy ever held agents of two colors; in most seeds \
-SePS's clusters were the colors already and no round changed anything, in the others (SePS's 4 or 5 clusters) the \
-first round fused the extra clusters back onto their colors. From SePS's clusters MADPS can only fuse: agents of one \
-cluster share every parameter, so MAPD measures 0 between them, and a cluster of two colors would stay mixed (it did \
-not happen here; it does with the authors' observation, BENCHMARKS.md).
+the colors. The zoo config's runs start within SePS's clusters: in all ten seeds the first round fuses the deep copies \
+of most agents onto their color's copy (and, in the seeds where SePS split a color into more clusters, the extra \
+shallow clusters back onto it), the second completes the colors, and no later round changes anything; the shallow \
+and the deep group end split exactly by color (three copies each), and no copy ever held agents of two colors. Since \
+the agents of one SePS cluster keep their own deep copies until those rounds, MAPD between them is not 0, so a \
+cluster holding two colors can still be taken apart: on one 30-agent seed of the benchmark SePS put an agent with \
+another color, and the first round moved it onto the copy of its own color (BENCHMARKS.md).
 
 ## One MADPS run, live
 
@@ -734,7 +732,7 @@ import time
 from sb3_mapd import MADPSCallback, MultiAgentPPO, make_vec_env
 from sb3_mapd.zoo import build_run_config
 
-# zoo_configs/madps.yml, shorter and from independent copies (sharing "nps" instead of the config's SePS start)
+# zoo_configs/madps.yml, shorter and from independent copies (sharing "nps" instead of the config's seps_shallow)
 config = build_run_config("madps", SCENARIO, overrides={"n_timesteps": 324_000, "sharing": "nps"})
 (zoo,) = config.callbacks  # the MADPSCallback of zoo_configs/madps.yml
 madps = MADPSCallback(

@@ -178,6 +178,11 @@ class MultiAgentPPO(PPO):
                 "sharing='seps': SePS is a callback, not a start: use sharing='fps' and pass "
                 "sb3_mapd.seps.SePSCallback(pretrain_steps=..., config=...) to learn()"
             )
+        if sharing == "seps_shallow":
+            raise ValueError(
+                "sharing='seps_shallow': SePS is a callback, not a start: use sharing='madps' and pass "
+                "sb3_mapd.seps.SePSCallback(pretrain_steps=..., config=..., groups=['shallow']) to learn()"
+            )
         self.n_agents, self.slot_agent_ids = resolve_slot_agents(env, n_agents, agent_ids)
         self.observation_shapes = resolve_observation_shapes(env, observation_shapes)
         if self.n_agents is not None:

@@ -24,6 +24,7 @@ from stable_baselines3.common.utils import get_linear_fn
 from torch import nn
 
 from sb3_mapd.envs.scenarios import HETERO_SUFFIX
+from sb3_mapd.policies.sharing import GROUP_NAMES
 from sb3_mapd.seps.callback import SePSCallback, checked_groups
 from sb3_mapd.validation import checked_int
 
@@ -315,7 +316,8 @@ def build_run_config(
     :param conf: a YAML file to use instead of ``zoo_configs/<algo>.yml``.
     :param overrides: values that replace the file's (``--params``).
     :return: the run configuration, callbacks instantiated. ``sharing: seps`` is the SePS start: the model starts with
-        one copy and a SePS callback runs first (:func:`_seps_start`); every other ``sharing`` goes to the model.
+        one copy and a SePS callback runs first (:func:`_seps_start`), ``sharing: seps_shallow`` the paper's start with
+        SePS's clusters in the shallow group (:data:`SEPS_STARTS`); every other ``sharing`` goes to the model.
     """
     params = read_hyperparams(config_path(algo, conf), env)
     params.update(overrides or {})
@@ -336,27 +338,42 @@ def build_run_config(
     if "policy_kwargs" in params:
         model_kwargs["policy_kwargs"] = _policy_kwargs(params["policy_kwargs"])
     model_kwargs["sharing"] = params.get("sharing", algo)
-    if model_kwargs["sharing"] == SEPS_START:
-        model_kwargs["sharing"], callbacks = _seps_start(env, callbacks)
+    if model_kwargs["sharing"] in SEPS_STARTS:
+        model_kwargs["sharing"], callbacks = _seps_start(env, callbacks, model_kwargs["sharing"])
     return RunConfig(n_envs, n_timesteps, dict(env_kwargs), model_kwargs, callbacks, policy)
 
 
-#: The ``sharing`` of a zoo config (or ``--params sharing:seps``) that starts training from SePS's clusters.
-SEPS_START = "seps"
+#: The ``sharing`` values of a zoo config (or ``--params sharing:...``) that start training from SePS's clusters: the
+#: model's start and the layer groups the clusters replace (``None``: every group). ``seps``: one copy, replaced in
+#: every group. ``seps_shallow``: the paper's start (shallow shared, deep and critic one copy per agent) with the shallow
+#: group replaced, so one shallow copy per cluster and one deep and critic copy per agent.
+SEPS_STARTS: dict[str, tuple[str, tuple[str, ...] | None]] = {"seps": ("fps", None), "seps_shallow": ("madps", ("shallow",))}
 
 
-def _seps_start(env: str, callbacks: list[BaseCallback]) -> tuple[str, list[BaseCallback]]:
-    """The model's start and the callbacks of ``sharing: seps``: one copy (``fps``), which a
-    :class:`sb3_mapd.seps.SePSCallback` placed first replaces by SePS's clusters before the first update.
+def _seps_start(env: str, callbacks: list[BaseCallback], start: str) -> tuple[str, list[BaseCallback]]:
+    """The model's start and the callbacks of a SePS start (:data:`SEPS_STARTS`): the model's start, and a
+    :class:`sb3_mapd.seps.SePSCallback` placed first that replaces it by SePS's clusters in the start's groups before
+    the first update.
 
     The SePS callback is the one the config lists, else that of the shipped ``seps.yml`` for ``env`` (its defaults for a
     scenario the file lacks), so that ``madps`` from SePS's clusters clusters exactly as the ``seps`` baseline does.
+
+    :raises ConfigError: if ``sharing: seps_shallow`` meets a listed SePS callback that names other groups.
     """
+    model_start, groups = SEPS_STARTS[start]
     listed = [callback for callback in callbacks if isinstance(callback, SePSCallback)]
     others = [callback for callback in callbacks if not isinstance(callback, SePSCallback)]
-    if listed:
-        return "fps", listed + others
-    return "fps", [shipped_seps_callback(env)] + others
+    if not listed:
+        return model_start, [shipped_seps_callback(env, groups)] + others
+    if groups is not None:
+        for callback in listed:
+            if callback.groups not in (GROUP_NAMES, groups):
+                raise ConfigError(
+                    f"sharing: {start} sets SePS's clusters on the groups {list(groups)}, but the listed SePSCallback "
+                    f"names groups={list(callback.groups)}; use sharing: madps (or fps) with that callback instead"
+                )
+            callback.groups = groups
+    return model_start, listed + others
 
 
 def shipped_seps_callback(env: str, groups: Sequence[str] | None = None) -> SePSCallback:

@@ -88,54 +88,43 @@ def claims_03(summary: dict) -> None:
     assert abs(bench["fps_id"]["iqm"] - bench["nps"]["iqm"]) < 10, bench
     assert bench["fps_id"]["iqm"] > bench["fps"]["iqm"] + 100, bench
     assert bench["fps_id"]["iqm"] < min(bench["seps"]["iqm"], bench["madps"]["iqm"]), bench
-    # "MADPS and SePS share the top: both end far above the other three ... their IQMs are within a few points"
+    # "MADPS ends on top: above SePS and far above the other three"
     five = ("nps", "fps", "fps_id", "seps", "madps")
-    assert sorted(five, key=lambda method: bench[method]["iqm"])[-2:] in (["seps", "madps"], ["madps", "seps"]), bench
+    assert sorted(five, key=lambda method: bench[method]["iqm"])[-2:] == ["seps", "madps"], bench
     assert min(bench["seps"]["iqm"], bench["madps"]["iqm"]) > max(bench[m]["iqm"] for m in ("nps", "fps", "fps_id")) + 20
-    assert abs(bench["seps"]["iqm"] - bench["madps"]["iqm"]) < 5, bench
-    # "From independent copies ... ends close to MADPS, and the paper's rule is close to both (the interval of
-    # P(MADPS > variant) contains 0.5 for each)"
+    # "From SePS's clusters in every group, with the paper's rule, from independent copies and from them with the
+    # paper's rule, MADPS also ends with the colors, each time below the config (P(MADPS > variant) above 0.5 for each)"
     # (the variants are in the table the notebook prints from the committed benchmark, not in its summary)
     rows = json.loads((NOTEBOOK_DIR.parent / "benchmarks/results/sharing/15a_3c/results.json").read_text())["rows"]
     variants = {row["method"]: row for row in rows if row["method"] not in five}
-    starts = ["madps[sharing=fps]", "madps[sharing=madps]", "madps[sharing=nps]", "madps[sharing=nps,rule=paper]"]
-    starts.append("madps[sharing=madps,seps_groups=shallow]")
-    assert sorted(variants) == sorted(["madps[rule=paper]", *starts]), sorted(variants)
-    for method in ("madps[rule=paper]", "madps[sharing=nps]", "madps[sharing=nps,rule=paper]"):
+    below = ["madps[sharing=seps]", "madps[sharing=seps,rule=paper]", "madps[sharing=nps]", "madps[sharing=nps,rule=paper]"]
+    assert sorted(variants) == sorted([*below, "madps[sharing=fps]", "madps[sharing=madps]"]), sorted(variants)
+    for method in below:
         probability, low, high = variants[method]["focus_improvement"]
-        assert low < 0.5 < high and abs(variants[method]["iqm"] - bench["madps"]["iqm"]) < 10, (method, variants[method])
-    # "From the paper's start ... also finds the colors but ends lower, and from full sharing it never divides"
+        assert probability > 0.5 and variants[method]["iqm"] < bench["madps"]["iqm"], (method, variants[method])
+        assert all(copies == [3, 3] for copies in variants[method]["copies_per_seed"]), (method, variants[method])
+    # "From the paper's start ... also finds the colors but ends lower still, and from full sharing it never divides"
     paper_start, shared_start = variants["madps[sharing=madps]"], variants["madps[sharing=fps]"]
-    assert paper_start["iqm"] < bench["madps"]["iqm"] and paper_start["mixed_copies"] == 0, paper_start
+    assert paper_start["iqm"] < min(variants[method]["iqm"] for method in below) and paper_start["mixed_copies"] == 0
     assert all(copies == [3, 3] for copies in paper_start["copies_per_seed"]), paper_start
     assert all(copies == [1, 1] for copies in shared_start["copies_per_seed"]), shared_start
-    # "From the paper's start within SePS's clusters ... exactly the colors in every seed and ends above the config
-    # here, though the interval of P(MADPS > variant) still contains 0.5"
-    in_clusters = variants["madps[sharing=madps,seps_groups=shallow]"]
-    assert in_clusters["iqm"] > bench["madps"]["iqm"] and in_clusters["mixed_copies"] == 0, in_clusters
-    assert all(copies == [3, 3] for copies in in_clusters["copies_per_seed"]), in_clusters
-    probability, low, high = in_clusters["focus_improvement"]
-    assert low < 0.5 < high, in_clusters
     for method in ("nps", "fps", "fps_id"):
         assert bench[method]["focus_improvement"] == [1.0, 1.0, 1.0], (method, bench[method])
-    # "The interval of P(MADPS > SePS) contains 0.5: ten seeds, most of them identical, do not tell the two apart"
+    # "The interval of P(MADPS > SePS) still reaches down to 0.5: ten seeds do not settle the order of the two"
     probability, low, high = bench["seps"]["focus_improvement"]
-    assert low < 0.5 < high, bench["seps"]
-    # "in all ten seeds MADPS ends with the shallow and the deep group split exactly by color ... and no copy ever
-    # held agents of two colors; in most seeds SePS's clusters were the colors already and no round changed anything,
-    # in the others ... the first round fused the extra clusters back onto their colors"
+    assert low <= 0.5 < high, bench["seps"]
     # "From independent copies MADPS fuses the agents of each color onto one copy within a few rounds"
     independent = summary["benchmark_independent_s0"]
     assert independent["final_color_wise"] and independent["max_mixed_copies"] == 0, independent
     assert independent["color_wise_after"] is not None and independent["changes"][0] > 0, independent
     assert independent["changes"].index(0) <= 4, independent  # the copies settle within the first rounds
+    # "in all ten seeds the first round fuses the deep copies of most agents onto their color's copy ..., the second
+    # completes the colors, and no later round changes anything; the shallow and the deep group end split exactly by
+    # color (three copies each), and no copy ever held agents of two colors"
     seeds = summary["benchmark_madps_seeds"]
     assert len(seeds) == 10, seeds
-    unchanged = [seed for seed, result in seeds.items() if not any(result["changes"])]
-    assert len(unchanged) > len(seeds) / 2, seeds
-    for fixed in set(seeds) - set(unchanged):
-        assert seeds[fixed]["changes"][0] > 0 and not any(seeds[fixed]["changes"][1:]), seeds[fixed]
     for seed, result in seeds.items():
+        assert result["changes"][0] >= 10 and result["changes"][1] > 0 and not any(result["changes"][2:]), (seed, result)
         assert result["final_color_wise"] and result["max_mixed_copies"] == 0, (seed, result)
         # "in the committed runs their MAPD measurements took less than a tenth of each run's training time"
         assert result["mapd_share"] < 0.1, (seed, result)

@@ -144,6 +144,8 @@ def test_bad_input_raises_clear_errors():
 def test_sharing_seps_points_to_the_callback():
     with pytest.raises(ValueError, match="SePS is a callback"):
         MultiAgentPPO(env=small_env(), sharing="seps")
+    with pytest.raises(ValueError, match=r"sharing='seps_shallow'.*sharing='madps'.*groups=\['shallow'\]"):
+        MultiAgentPPO(env=small_env(), sharing="seps_shallow")
 
 
 @pytest.mark.parametrize("sharing", ["nps", "fps", "madps"])

@@ -168,37 +168,62 @@ def test_linear_schedules_are_sb3s():
     assert schedule(1.0) == 0.5 and schedule(0.25) == pytest.approx(0.125) and schedule(0.0) == 0.0
 
 
-def test_the_seps_start_is_one_copy_and_the_shipped_seps_callback_first(tmp_path):
+def test_the_seps_starts_put_the_shipped_seps_callback_first(tmp_path):
     from sb3_mapd import MADPSCallback
+    from sb3_mapd.experiments.specs import build_config, parse_method
     from sb3_mapd.seps.callback import SePSCallback
 
     seps = build_run_config("seps", "30a_5c")
     (shipped,) = seps.callbacks
     for scenario in ["15a_3c", "30a_5c", "smax:3m"]:
-        config = build_run_config("madps", scenario)  # the shipped MADPS config starts from SePS's clusters
-        assert config.model_kwargs["sharing"] == "fps"
+        # the shipped MADPS config starts from the paper's start within SePS's clusters
+        config = build_run_config("madps", scenario)
+        assert config.model_kwargs["sharing"] == "madps"  # deep and critic: one copy per agent
         assert [type(cb) for cb in config.callbacks] == [SePSCallback, MADPSCallback]
-        assert config.callbacks[0].describe() == shipped.describe()
+        assert config.callbacks[0].groups == ("shallow",)
+        assert {**config.callbacks[0].describe(), "groups": None} == {**shipped.describe(), "groups": None}
         assert {key: value for key, value in config.model_kwargs.items() if key != "sharing"} == {
             key: value for key, value in build_run_config("seps", scenario).model_kwargs.items() if key != "sharing"
         }
+        # the same run as the spec it replaced (the records of that spec are the config's)
+        spec = build_config(*parse_method("madps[sharing=madps,seps_groups=shallow]"), scenario, None)
+        assert spec.model_kwargs == config.model_kwargs
+        assert [cb.describe() for cb in spec.callbacks[:1]] == [cb.describe() for cb in config.callbacks[:1]]
+        # sharing: seps, SePS's clusters in every group on one copy
+        config = build_run_config("madps", scenario, overrides={"sharing": "seps"})
+        assert config.model_kwargs["sharing"] == "fps"
+        assert [type(cb) for cb in config.callbacks] == [SePSCallback, MADPSCallback]
+        assert config.callbacks[0].describe() == shipped.describe()
     # any other start goes to the model, and no SePS callback runs
     for start in ["nps", "madps", "fps"]:
         config = build_run_config("madps", "15a_3c", overrides={"sharing": start})
         assert config.model_kwargs["sharing"] == start
         assert [type(cb) for cb in config.callbacks] == [MADPSCallback]
-    # --params sharing:seps on another algo's config: the SePS start there too
+    # --params sharing:seps / seps_shallow on another algo's config: the SePS starts there too
     config = build_run_config("nps", "15a_3c", overrides={"sharing": "seps"})
     assert config.model_kwargs["sharing"] == "fps" and [type(cb) for cb in config.callbacks] == [SePSCallback]
-    # a config that lists its own SePS callback keeps it, placed first
+    config = build_run_config("nps", "15a_3c", overrides={"sharing": "seps_shallow"})
+    assert config.model_kwargs["sharing"] == "madps" and config.callbacks[0].groups == ("shallow",)
+    # a config that lists its own SePS callback keeps it, placed first; seps_shallow sets its groups
+    starts = (("seps", "fps", ("shallow", "deep", "critic")), ("seps_shallow", "madps", ("shallow",)))
+    for start, model_start, groups in starts:
+        own = write_config(
+            tmp_path,
+            f"15a_3c: {{n_envs: 1, n_timesteps: 100, sharing: {start}, callback: "
+            "[sb3_mapd.MADPSCallback, {sb3_mapd.SePSCallback: {pretrain_steps: 7}}]}\n",
+        )
+        config = build_run_config("madps", "15a_3c", conf=own)
+        assert [type(cb) for cb in config.callbacks] == [SePSCallback, MADPSCallback]
+        assert config.callbacks[0].pretrain_steps == 7 and config.model_kwargs["sharing"] == model_start
+        assert config.callbacks[0].groups == groups
+    # ... but refuses one that names other groups than seps_shallow's
     own = write_config(
         tmp_path,
-        "15a_3c: {n_envs: 1, n_timesteps: 100, sharing: seps, callback: "
-        "[sb3_mapd.MADPSCallback, {sb3_mapd.SePSCallback: {pretrain_steps: 7}}]}\n",
+        "15a_3c: {n_envs: 1, n_timesteps: 100, sharing: seps_shallow, callback: "
+        "[{sb3_mapd.SePSCallback: {groups: [deep]}}]}\n",
     )
-    config = build_run_config("madps", "15a_3c", conf=own)
-    assert [type(cb) for cb in config.callbacks] == [SePSCallback, MADPSCallback]
-    assert config.callbacks[0].pretrain_steps == 7 and config.model_kwargs["sharing"] == "fps"
+    with pytest.raises(ConfigError, match=r"sharing: seps_shallow sets SePS's clusters on the groups \['shallow'\]"):
+        build_run_config("madps", "15a_3c", conf=own)
     # a scenario the shipped seps.yml lacks: SePS's defaults
     other = write_config(tmp_path, "6a_2c: {n_envs: 1, n_timesteps: 100, sharing: seps}\n")
     (callback,) = build_run_config("madps", "6a_2c", conf=other).callbacks
@@ -215,7 +240,7 @@ def test_a_spec_puts_the_shipped_seps_callback_first_on_the_groups_it_names():
     assert config.model_kwargs["sharing"] == "madps"  # deep and critic start with one copy per agent
     (shipped,) = build_run_config("seps", "30a_5c").callbacks
     assert {**seps.describe(), "groups": None} == {**shipped.describe(), "groups": None}  # clustered as SePS does
-    # on the SePS start the spec's callback replaces the one of the start, in first place
+    # on a SePS start the spec's callback replaces the one of the start, in first place
     config = build_config(*parse_method("madps[seps_groups=shallow+critic]"), "15a_3c", None)
     assert [type(cb).__name__ for cb in config.callbacks] == ["SePSCallback", "MADPSCallback"]
     assert config.callbacks[0].groups == ("shallow", "critic")

@@ -1,16 +1,19 @@
-# MADPS: one setting for every scenario. Training starts from SePS's clusters (`sharing: seps`: one copy, which the SePS
-# callback of seps.yml replaces by its clusters before the first update, 200 random-action env steps per slot not
-# counted in the budget); `sharing: nps` starts from independent copies instead, `sharing: madps` from the paper's
-# start (shallow shared, deep independent). After a warmup of 25,000 env steps and then every 12,500 env steps
-# (agent-steps per agent: the same experience per agent whatever the number of agents; 375k / 187.5k agent-steps with
-# 15 agents, 750k / 375k with 30), a round measures MAPD on the last 100 env steps of every slot (1000 pooled
-# observations, the paper's CVAE trained for a fixed 1500 Adam steps) and fuses / divides copies with epsilon1 = 1.5
-# (epsilon2 = 3.0, epsilon0 = 1.5) under the layerwise rule. The interval doubles after each round that changes
-# nothing (up to 50,000 env steps) and returns to 12,500 after a change. BENCHMARKS.md, "MAPD distance scale over
-# training", has the measurements behind these values, and "The next config, decided before its runs" why the start
-# is SePS's clusters. From them MADPS can only fuse: agents of one SePS cluster share every parameter, so MAPD measures
-# 0 between them and a cluster of two kinds of agents is never divided. Where SePS's clusters mix agent types (the
-# authors' observation, `landmark_distance_obs: own`, BENCHMARKS.md), start from independent copies (`sharing: nps`).
+# MADPS: one setting for every scenario. Training starts from the paper's start within SePS's clusters
+# (`sharing: seps_shallow`: one shallow copy per cluster of the SePS callback of seps.yml, set before the first update
+# after 200 random-action env steps per slot not counted in the budget; one deep and one critic copy per agent).
+# `sharing: seps` starts from SePS's clusters in every group instead, `sharing: nps` from independent copies,
+# `sharing: madps` from the paper's start (shallow shared, deep independent). After a warmup of 25,000 env steps and
+# then every 12,500 env steps (agent-steps per agent: the same experience per agent whatever the number of agents;
+# 375k / 187.5k agent-steps with 15 agents, 750k / 375k with 30), a round measures MAPD on the last 100 env steps of
+# every slot (1000 pooled observations, the paper's CVAE trained for a fixed 1500 Adam steps) and fuses / divides copies
+# with epsilon1 = 1.5 (epsilon2 = 3.0, epsilon0 = 1.5) under the layerwise rule (which re-homes an agent that has no
+# copy mate closer than the fusion threshold). The interval doubles after each round that changes nothing (up to
+# 50,000 env steps) and returns to 12,500 after a change. BENCHMARKS.md, "MAPD distance scale over training", has the
+# measurements behind these values, and "The paper's start within SePS's clusters" and "Re-homing an agent without a
+# close copy mate" why the start is this one: agents of one SePS cluster differ through their deep copies, so MAPD
+# between them is not 0 and a cluster holding two kinds of agents can be taken apart. Where SePS's clusters mix agent
+# types badly (the authors' observation, `landmark_distance_obs: own`, BENCHMARKS.md), independent copies
+# (`sharing: nps`) are the start measured to work.
 # Budgets are agent-steps (SB3 timesteps: one per agent slot per env step).
 default: &default
   n_envs: 8
@@ -25,7 +28,7 @@ default: &default
   ent_coef: 0.01
   clip_range: 0.2
   init: identical
-  sharing: seps  # the start of MADPS: SePS's clusters
+  sharing: seps_shallow  # the start of MADPS: the paper's start within SePS's clusters
   callback: &madps_callback
     - sb3_mapd.MADPSCallback:
         epsilon1: 1.5
@@ -72,7 +75,7 @@ smax_default: &smax_default
   max_grad_norm: 10.0
   clip_range: 0.2
   init: identical
-  sharing: seps  # the start of MADPS: SePS's clusters, as on the spread scenarios
+  sharing: seps_shallow  # the start of MADPS, as on the spread scenarios
   callback: *madps_callback
   policy_kwargs: "dict(shallow_arch=[64, 64], deep_arch=[64], critic_arch=[64, 64])"
 

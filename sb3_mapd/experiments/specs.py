@@ -135,11 +135,11 @@ def madps_config_kwargs(algo: str, scenario: str) -> dict[str, Any]:
 def build_config(algo: str, overrides: dict[str, Any], scenario: str, timesteps: int | None) -> RunConfig:
     """The run configuration of a method: zoo config, MADPS callback and model overrides merged.
 
-    The start of MADPS is the model's ``sharing``: ``madps`` starts from SePS's clusters (``sharing: seps`` in
-    ``zoo_configs/madps.yml``, see :func:`sb3_mapd.zoo.build_run_config`), ``madps[sharing=nps]`` from independent
-    copies, ``madps[sharing=madps]`` from the paper's start (shallow shared, deep independent), and
-    ``madps[sharing=madps,seps_groups=shallow]`` from the paper's start within SePS's clusters (one shallow copy per
-    cluster, one deep copy per agent).
+    The start of MADPS is the model's ``sharing``: ``madps`` starts from the paper's start within SePS's clusters (one
+    shallow copy per cluster, one deep copy per agent: ``sharing: seps_shallow`` in ``zoo_configs/madps.yml``, see
+    :func:`sb3_mapd.zoo.build_run_config`; the same run as ``madps[sharing=madps,seps_groups=shallow]``),
+    ``madps[sharing=seps]`` from SePS's clusters in every group, ``madps[sharing=nps]`` from independent copies and
+    ``madps[sharing=madps]`` from the paper's start (shallow shared, deep independent).
 
     :param algo: algo name.
     :param overrides: the spec's overrides.

@@ -20,8 +20,9 @@ trains on: the rollout after a round is collected and trained with the new struc
 measured right then on the MAPD window (the last ``window`` env steps of every slot), with the current policy.
 
 **Initial scheme.** MADPS restructures whatever sharing the model starts with: ``sharing="madps"`` (shallow
-shared, deep independent, the paper's choice), ``"fps"`` (fully shared), ``"nps"`` (independent) or ``"seps"``
-(the SePS grouping).
+shared, deep independent, the paper's choice), ``"fps"`` (fully shared), ``"nps"`` (independent), or SePS's
+clusters set by a :class:`sb3_mapd.seps.SePSCallback` listed before it (in every group, or with ``groups=["shallow"]``
+on ``"madps"`` in the shallow group only: the zoo starts ``seps`` and ``seps_shallow``).
 """
 
 from __future__ import annotations
