@@ -1,0 +1,142 @@
+"""Where a method's training CPU time goes: SePS's grouping, the MAPD window, MADPS's rounds, rollouts and updates.
+
+Trains one method of the comparison (a method spec, the zoo config's budget, one torch thread, as
+:func:`sb3_mapd.experiments.run_one` trains it) with process-time accounting around the parts that MADPS adds to
+FPS's training and around SB3's two phases:
+
+- ``seps grouping``: :class:`sb3_mapd.seps.SePSCallback`'s work before the first update (random-action
+  pretraining steps, its VAE and k-means);
+- ``mapd window``: :class:`sb3_mapd.MAPDCallback` recording the last ``window`` env steps of every slot, per step;
+- ``madps rounds``: :meth:`sb3_mapd.MADPSCallback.run_round` (the MAPD measurement, the rule and the changes);
+- ``rollouts``: SB3's ``collect_rollouts`` without the callback work above;
+- ``updates``: ``train()``.
+
+Each part's time is exclusive (a part inside another is not counted twice); ``other`` is ``learn()``'s total minus the
+parts. Two methods started together, one per core (``--jobs 2``), give a side-by-side pair.
+
+Usage::
+
+    python benchmarks/madps_cost.py --scenario 15a_3c --methods fps madps --seed 10 \\
+        --out benchmarks/results/madps_cost_15a_3c.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import platform
+import subprocess
+import time
+from collections import defaultdict
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+PARTS = ("seps grouping", "mapd window", "madps rounds", "rollouts", "updates")
+
+
+class PartClock:
+    """Exclusive process time per part: a part entered inside another is taken off the outer one."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = defaultdict(float)
+        self.calls: dict[str, int] = defaultdict(int)
+        self._stack: list[list[Any]] = []  # [part, start, time of nested parts]
+
+    def wrap(self, part: str, function: Callable[..., Any]) -> Callable[..., Any]:
+        """:return: ``function`` with its calls counted towards ``part``."""
+
+        @functools.wraps(function)
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            self._stack.append([part, time.process_time(), 0.0])
+            try:
+                return function(*args, **kwargs)
+            finally:
+                _, start, nested = self._stack.pop()
+                elapsed = time.process_time() - start
+                self.seconds[part] += elapsed - nested
+                self.calls[part] += 1
+                if self._stack:
+                    self._stack[-1][2] += elapsed
+
+        return timed
+
+
+def cost(spec: str, scenario: str, seed: int, timesteps: int | None = None) -> dict[str, Any]:
+    """Train ``spec`` once (``timesteps`` agent-steps, ``None``: the zoo config's) and account its CPU time by part."""
+    import numpy as np
+    import torch as th
+
+    from sb3_mapd import MADPSCallback, MAPDCallback, MultiAgentPPO, make_vec_env
+    from sb3_mapd.experiments.specs import build_config, parse_method
+    from sb3_mapd.seps.callback import SePSCallback
+
+    th.set_num_threads(1)
+    clock = PartClock()
+    patches = [
+        (SePSCallback, "_on_training_start", "seps grouping"),
+        (MAPDCallback, "_on_step", "mapd window"),
+        (MADPSCallback, "run_round", "madps rounds"),
+        (MultiAgentPPO, "collect_rollouts", "rollouts"),
+        (MultiAgentPPO, "train", "updates"),
+    ]
+    for owner, name, part in patches:
+        setattr(owner, name, clock.wrap(part, getattr(owner, name)))
+    config = build_config(*parse_method(spec), scenario, timesteps)
+    env = make_vec_env(scenario, n_envs=config.n_envs, seed=seed, **config.env_kwargs)
+    model = MultiAgentPPO(config.policy, env, seed=seed, verbose=0, **config.model_kwargs)
+    start = time.process_time()
+    model.learn(config.n_timesteps, callback=list(config.callbacks), progress_bar=False)
+    total = time.process_time() - start
+    parts = {part: round(clock.seconds.get(part, 0.0), 3) for part in PARTS}
+    madps = next((cb for cb in config.callbacks if isinstance(cb, MADPSCallback)), None)
+    return {
+        "method": spec,
+        "scenario": scenario,
+        "seed": seed,
+        "agent_steps": int(model.num_timesteps),
+        "cpu_seconds": round(total, 3),
+        "parts": parts,
+        "other": round(total - sum(parts.values()), 3),
+        "calls": dict(clock.calls),
+        "rounds": None if madps is None else len(madps.history),
+        "copies": {name: int(model.policy.sharing.n_copies(name)) for name in model.policy.sharing.group_names},
+        "numpy": np.__version__,
+        "torch": th.__version__,
+    }
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--scenario", default="15a_3c")
+    parser.add_argument("--methods", nargs="+", default=["fps", "madps"])
+    parser.add_argument("--seed", type=int, default=10)
+    parser.add_argument("--timesteps", type=int, default=None, help="agent-steps (default: the zoo config's)")
+    parser.add_argument("--jobs", type=int, default=2, help="methods trained at once, one per core")
+    parser.add_argument("--out", default=None, help="JSON file for the results")
+    args = parser.parse_args()
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        futures = [pool.submit(cost, spec, args.scenario, args.seed, args.timesteps) for spec in args.methods]
+        results = [future.result() for future in futures]
+    reference = results[0]
+    header = "| part (CPU-s) | " + " | ".join(r["method"] for r in results) + " |"
+    lines = [header, "|---|" + "---:|" * len(results)]
+    for part in (*PARTS, "other"):
+        values = [r["parts"][part] if part in r["parts"] else r["other"] for r in results]
+        lines.append(f"| {part} | " + " | ".join(f"{v:.1f}" for v in values) + " |")
+    lines.append("| **total** | " + " | ".join(f"**{r['cpu_seconds']:.1f}**" for r in results) + " |")
+    speed = [reference["cpu_seconds"] / r["cpu_seconds"] for r in results]
+    lines.append(f"| agent-steps per CPU-s vs {reference['method']} | " + " | ".join(f"{s:.2f}×" for s in speed) + " |")
+    table = "\n".join(lines)
+    print(table)
+    if args.out:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+        meta = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "commit": commit, "machine": platform.processor()}
+        Path(args.out).write_text(json.dumps({**meta, "results": results, "table": table}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
