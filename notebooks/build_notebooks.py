@@ -627,7 +627,9 @@ above FPS and below SePS and MADPS.
 bootstrap sample (P(MADPS > method) = 1). MADPS starts from the paper's start within SePS's clusters (the zoo \
 config's `sharing: seps_shallow`: the shallow group on SePS's clusters, the deep and critic groups one copy per \
 agent) and its first rounds fuse the deep copies of each color. The interval of P(MADPS > SePS) still reaches down to \
-0.5: ten seeds do not settle the order of the two. The table also lists the MADPS variants of the benchmark. From \
+0.5: ten seeds do not settle the order of the two. The table also lists the MADPS variants of the benchmark. With the \
+paper's rule from the same start (`madps[rule=paper]`, 5 seeds) MADPS ends level with the config (the interval of \
+P(MADPS > variant) contains 0.5). From \
 SePS's clusters in every group (`madps[sharing=seps]`, the start of the earlier config), with the paper's rule \
 (`madps[sharing=seps,rule=paper]`), from independent copies (`madps[sharing=nps]`) and from them with the paper's \
 rule, MADPS also ends with the colors, each time below the config (P(MADPS > variant) above 0.5 for each). From the \

@@ -98,7 +98,10 @@ def claims_03(summary: dict) -> None:
     rows = json.loads((NOTEBOOK_DIR.parent / "benchmarks/results/sharing/15a_3c/results.json").read_text())["rows"]
     variants = {row["method"]: row for row in rows if row["method"] not in five}
     below = ["madps[sharing=seps]", "madps[sharing=seps,rule=paper]", "madps[sharing=nps]", "madps[sharing=nps,rule=paper]"]
-    assert sorted(variants) == sorted([*below, "madps[sharing=fps]", "madps[sharing=madps]"]), sorted(variants)
+    assert sorted(variants) == sorted([*below, "madps[rule=paper]", "madps[sharing=fps]", "madps[sharing=madps]"]), variants
+    # "With the paper's rule from the same start MADPS ends level with the config (the interval ... contains 0.5)"
+    probability, low, high = variants["madps[rule=paper]"]["focus_improvement"]
+    assert low < 0.5 < high, variants["madps[rule=paper]"]
     for method in below:
         probability, low, high = variants[method]["focus_improvement"]
         assert probability > 0.5 and variants[method]["iqm"] < bench["madps"]["iqm"], (method, variants[method])

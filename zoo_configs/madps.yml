@@ -11,9 +11,9 @@
 # 50,000 env steps) and returns to 12,500 after a change. BENCHMARKS.md, "MAPD distance scale over training", has the
 # measurements behind these values, and "The paper's start within SePS's clusters" and "Re-homing an agent without a
 # close copy mate" why the start is this one: agents of one SePS cluster differ through their deep copies, so MAPD
-# between them is not 0 and a cluster holding two kinds of agents can be taken apart. Where SePS's clusters mix agent
-# types badly (the authors' observation, `landmark_distance_obs: own`, BENCHMARKS.md), independent copies
-# (`sharing: nps`) are the start measured to work.
+# between them is not 0 and a cluster holding two kinds of agents can be taken apart (with the authors' observation,
+# `landmark_distance_obs: own`, SePS mixes the colors in most clusters and this start still ends with exactly the
+# colors, BENCHMARKS.md).
 # Budgets are agent-steps (SB3 timesteps: one per agent slot per env step).
 default: &default
   n_envs: 8
