@@ -2,9 +2,10 @@
 
 The MADPS rule (:mod:`sb3_mapd.madps.rule`) fuses a pair of agents closer than the fusion threshold by moving the
 agent of the smaller copy onto the other's copy, if the guards allow it (the mover within the guard distance of every
-member of the target copy and, for ``rule="layerwise"``, its mean distance to them below the threshold). It never
-moves the agent of the larger copy instead: each fusion then grows the sum of squared copy sizes, which is what keeps
-repeated rounds from oscillating. This script looks at the state every recorded round left (its matrix and the
+member of the target copy and, for ``rule="layerwise"``, its mean distance to them below the threshold). The paper's
+rule never moves the agent of the larger copy instead; the layerwise rule does since it re-homes (an agent without a
+copy mate closer than the threshold; ``benchmarks/rehoming_replay.py`` shows which records that changes). This script
+counts such pairs whatever the mover's copy mates are. It looks at the state every recorded round left (its matrix and the
 assignments after its operations) for pairs the rule left on different copies although they are closer than the
 threshold, the preferred move is refused, and the reverse move would pass every guard: the fusions that only the
 direction refuses. Per method: the runs with such a pair at some round and at their last round, and the pairs.
