@@ -24,6 +24,7 @@ from stable_baselines3.common.utils import get_linear_fn
 from torch import nn
 
 from sb3_mapd.envs.scenarios import HETERO_SUFFIX
+from sb3_mapd.policies.policy import SHARING_MODES
 from sb3_mapd.policies.sharing import GROUP_NAMES
 from sb3_mapd.seps.callback import SePSCallback, checked_groups
 from sb3_mapd.validation import checked_int
@@ -338,6 +339,11 @@ def build_run_config(
     if "policy_kwargs" in params:
         model_kwargs["policy_kwargs"] = _policy_kwargs(params["policy_kwargs"])
     model_kwargs["sharing"] = params.get("sharing", algo)
+    if isinstance(model_kwargs["sharing"], str) and model_kwargs["sharing"] not in (*SHARING_MODES, *SEPS_STARTS):
+        raise ConfigError(
+            f"sharing={model_kwargs['sharing']!r}: expected one of {[*SHARING_MODES, *SEPS_STARTS]} "
+            f"({' and '.join(SEPS_STARTS)} start from SePS's clusters) or a mapping of assignment arrays"
+        )
     if model_kwargs["sharing"] in SEPS_STARTS:
         model_kwargs["sharing"], callbacks = _seps_start(env, callbacks, model_kwargs["sharing"])
     return RunConfig(n_envs, n_timesteps, dict(env_kwargs), model_kwargs, callbacks, policy)

@@ -224,6 +224,9 @@ def test_the_seps_starts_put_the_shipped_seps_callback_first(tmp_path):
     )
     with pytest.raises(ConfigError, match=r"sharing: seps_shallow sets SePS's clusters on the groups \['shallow'\]"):
         build_run_config("madps", "15a_3c", conf=own)
+    # an unknown start is refused before any model is built, naming the starts a config may use
+    with pytest.raises(ConfigError, match=r"sharing='seps_deep': expected one of \['nps', 'fps', 'fps_id', 'madps', 'seps', "):
+        build_run_config("madps", "15a_3c", overrides={"sharing": "seps_deep"})
     # a scenario the shipped seps.yml lacks: SePS's defaults
     other = write_config(tmp_path, "6a_2c: {n_envs: 1, n_timesteps: 100, sharing: seps}\n")
     (callback,) = build_run_config("madps", "6a_2c", conf=other).callbacks

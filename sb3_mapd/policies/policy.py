@@ -52,7 +52,8 @@ def initial_assignments(sharing: SharingSpec, n_agents: int) -> dict[str, np.nda
 
     :param sharing: ``"nps"`` (all independent), ``"fps"`` / ``"fps_id"`` (one copy for all), ``"madps"``
         (shallow shared, deep independent), or ``{"shallow": [...], "deep": [...], "critic": [...]}`` (critic
-        optional). SePS clusters are set by :class:`sb3_mapd.seps.SePSCallback` on a model started with ``"fps"``.
+        optional). SePS clusters are set by :class:`sb3_mapd.seps.SePSCallback` on a model started with ``"fps"``
+        (every group), or with ``"madps"`` and ``groups=["shallow"]`` (the zoo starts ``seps`` and ``seps_shallow``).
     :param n_agents: ``N``.
     :return: ``{"shallow": [N], "deep": [N]}`` and ``"critic"`` if given explicitly.
     """
