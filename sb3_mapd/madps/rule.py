@@ -333,12 +333,10 @@ def _fuse(
         max_to_copy[:, copy], sum_to_copy[:, copy] = _distances_to_members(dist, assignment, copy)
     size = np.bincount(assignment, minlength=n_agents).astype(np.float64)  # [N]
     mean_limit = np.inf if mean_below is None else mean_below
-    # nearest_mate[x]: distance from agent x to the nearest other member of its own copy (inf when alone), kept only
-    # when re-homing is allowed
-    nearest_mate = np.full(n_agents, -np.inf)  # [N]
-    for copy in np.unique(assignment) if rehome else ():
-        members = np.flatnonzero(assignment == copy)  # [M]
-        nearest_mate[members] = _nearest_mates(dist[np.ix_(members, members)])
+    # nearest_mate[x]: distance from agent x to the nearest other member of its own copy (inf when alone); -inf (never
+    # re-homed) when re-homing is not allowed
+    mates = (assignment[:, None] == assignment[None, :]) & ~np.eye(n_agents, dtype=bool)  # [N, N]
+    nearest_mate = np.where(mates, dist, np.inf).min(axis=1) if rehome else np.full(n_agents, -np.inf)  # [N]
 
     operations: list[SharingOperation] = []
     start = 0
@@ -352,7 +350,6 @@ def _fuse(
         size_first, size_second = size[copy_first], size[copy_second]  # [W], [W]
         # the second (higher-indexed) agent moves onto the first's copy, or the other way round
         with np.errstate(invalid="ignore", divide="ignore"):
-            # the second may join the first's copy, and the other way round, under the guards
             second_joins = (
                 apart
                 & ~changed[cand_second]
@@ -391,17 +388,17 @@ def _fuse(
         size[source] -= 1
         max_to_copy[:, source], sum_to_copy[:, source] = _distances_to_members(dist, assignment, source)
         if rehome:
-            for copy in (source, target):
-                members = np.flatnonzero(assignment == copy)  # [M]
-                nearest_mate[members] = _nearest_mates(dist[np.ix_(members, members)])
+            joined = np.flatnonzero(assignment == target)  # [M] the target copy's members, the mover among them
+            others = joined[joined != mover]  # [M - 1]
+            nearest_mate[others] = np.minimum(nearest_mate[others], dist[others, mover])
+            nearest_mate[mover] = dist[mover, others].min()
+            left = np.flatnonzero(assignment == source)  # [K] the members the mover left
+            stale = left[nearest_mate[left] >= dist[left, mover]]  # [S] those whose nearest mate may have been the mover
+            within = dist[np.ix_(stale, left)]  # [S, K]
+            within[stale[:, None] == left[None, :]] = np.inf  # not an agent's distance to itself
+            nearest_mate[stale] = within.min(axis=1, initial=np.inf)
         start += position + 1
     return operations
-
-
-def _nearest_mates(within: np.ndarray) -> np.ndarray:
-    """:return: for each member of one copy, given the distances among its members ``[M, M]``, the distance to the
-    nearest other member ``[M]`` (inf for a copy of one)."""
-    return np.where(np.eye(within.shape[0], dtype=bool), np.inf, within).min(axis=1, initial=np.inf)
 
 
 def _distances_to_members(dist: np.ndarray, assignment: np.ndarray, copy: int) -> tuple[np.ndarray, np.ndarray]:
