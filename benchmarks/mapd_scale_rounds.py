@@ -34,8 +34,11 @@ from sb3_mapd.mapd.callback import type_pair_statistics
 SCENARIOS = ("15a_3c", "15a_3c_shuffle", "30a_3c", "30a_5c", "30a_5c_super", "30a_3c_shuffle", "60a_4c")
 
 
-def run_scenario(scenario: str, every: int, until: int, window: int, n_samples: int, seed: int) -> dict[str, Any]:
-    """Train NPS on ``scenario`` for ``until`` env steps, measuring every ``every`` env steps under both CVAE budgets."""
+def run_scenario(
+    scenario: str, every: int, until: int, window: int, n_samples: int, seed: int, cvae_steps: tuple[int, ...] = ()
+) -> dict[str, Any]:
+    """Train NPS on ``scenario`` for ``until`` env steps, measuring every ``every`` env steps under both CVAE budgets
+    (the default step budget and the reference's 10 epochs), or under the step budgets ``cvae_steps`` if given."""
     import torch as th
 
     from sb3_mapd import MAPDCallback, MultiAgentPPO, make_vec_env
@@ -55,6 +58,11 @@ def run_scenario(scenario: str, every: int, until: int, window: int, n_samples: 
         "steps": MAPDCallback(**common, config=MAPDConfig(cvae=CVAEConfig()), prefix="mapd_steps"),
         "epochs": MAPDCallback(**common, config=MAPDConfig(cvae=CVAEConfig(epochs=10)), prefix="mapd_epochs"),
     }
+    if cvae_steps:
+        budgets = {
+            f"{steps} steps": MAPDCallback(**common, config=MAPDConfig(cvae=CVAEConfig(steps=steps)), prefix=f"mapd_{steps}")
+            for steps in cvae_steps
+        }
     start = time.perf_counter()
     model.learn(until * n_agents, callback=list(budgets.values()))
     types = np.asarray(env.get_attr("agent_types", indices=[0])[0])
@@ -106,6 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--n-samples", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--cvae-steps", type=int, nargs="+", default=[], help="CVAE step budgets to compare instead")
     parser.add_argument("--out", default="benchmarks/results/mapd_scale_rounds")
     args = parser.parse_args(argv)
     out = Path(args.out)
@@ -113,7 +122,10 @@ def main(argv: list[str] | None = None) -> int:
     todo = [s for s in args.scenarios if not (out / f"{s}_s{args.seed}.json").is_file()]
     with ProcessPoolExecutor(max_workers=args.jobs, mp_context=get_context("spawn")) as pool:
         futures = {
-            pool.submit(run_scenario, s, args.every, args.until, args.window, args.n_samples, args.seed): s for s in todo
+            pool.submit(
+                run_scenario, s, args.every, args.until, args.window, args.n_samples, args.seed, tuple(args.cvae_steps)
+            ): s
+            for s in todo
         }
         for future in as_completed(futures):
             result = future.result()
