@@ -12,7 +12,9 @@ FPS's training and around SB3's two phases:
 - ``updates``: ``train()``.
 
 Each part's time is exclusive (a part inside another is not counted twice); ``other`` is ``learn()``'s total minus the
-parts. Two methods started together, one per core (``--jobs 2``), give a side-by-side pair.
+parts. Each update's time is also kept by the copies the layer groups held (shallow/deep/critic), so the cost of one
+update with one copy, with one per agent and with one per color can be read apart. Two methods started together, one
+per core (``--jobs 2``), give a side-by-side pair.
 
 Usage::
 
@@ -43,13 +45,16 @@ class PartClock:
     def __init__(self) -> None:
         self.seconds: dict[str, float] = defaultdict(float)
         self.calls: dict[str, int] = defaultdict(int)
+        self.by_key: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
         self._stack: list[list[Any]] = []  # [part, start, time of nested parts]
 
-    def wrap(self, part: str, function: Callable[..., Any]) -> Callable[..., Any]:
-        """:return: ``function`` with its calls counted towards ``part``."""
+    def wrap(self, part: str, function: Callable[..., Any], key: Callable[..., str] | None = None) -> Callable[..., Any]:
+        """:return: ``function`` with its calls counted towards ``part`` (and, with ``key``, each call's time kept under
+        ``key(*args)``, read before the call)."""
 
         @functools.wraps(function)
         def timed(*args: Any, **kwargs: Any) -> Any:
+            label = None if key is None else key(*args)
             self._stack.append([part, time.process_time(), 0.0])
             try:
                 return function(*args, **kwargs)
@@ -58,6 +63,8 @@ class PartClock:
                 elapsed = time.process_time() - start
                 self.seconds[part] += elapsed - nested
                 self.calls[part] += 1
+                if label is not None:
+                    self.by_key[part][label].append(elapsed - nested)
                 if self._stack:
                     self._stack[-1][2] += elapsed
 
@@ -75,15 +82,20 @@ def cost(spec: str, scenario: str, seed: int, timesteps: int | None = None) -> d
 
     th.set_num_threads(1)
     clock = PartClock()
+
+    def copies(model: MultiAgentPPO) -> str:
+        sharing = model.policy.sharing
+        return "/".join(str(sharing.n_copies(name)) for name in sharing.group_names)
+
     patches = [
-        (SePSCallback, "_on_training_start", "seps grouping"),
-        (MAPDCallback, "_on_step", "mapd window"),
-        (MADPSCallback, "run_round", "madps rounds"),
-        (MultiAgentPPO, "collect_rollouts", "rollouts"),
-        (MultiAgentPPO, "train", "updates"),
+        (SePSCallback, "_on_training_start", "seps grouping", None),
+        (MAPDCallback, "_on_step", "mapd window", None),
+        (MADPSCallback, "run_round", "madps rounds", None),
+        (MultiAgentPPO, "collect_rollouts", "rollouts", None),
+        (MultiAgentPPO, "train", "updates", copies),
     ]
-    for owner, name, part in patches:
-        setattr(owner, name, clock.wrap(part, getattr(owner, name)))
+    for owner, name, part, key in patches:
+        setattr(owner, name, clock.wrap(part, getattr(owner, name), key))
     config = build_config(*parse_method(spec), scenario, timesteps)
     env = make_vec_env(scenario, n_envs=config.n_envs, seed=seed, **config.env_kwargs)
     model = MultiAgentPPO(config.policy, env, seed=seed, verbose=0, **config.model_kwargs)
@@ -101,6 +113,10 @@ def cost(spec: str, scenario: str, seed: int, timesteps: int | None = None) -> d
         "parts": parts,
         "other": round(total - sum(parts.values()), 3),
         "calls": dict(clock.calls),
+        "update_ms_by_copies": {
+            label: {"updates": len(times), "median_ms": round(1000 * float(np.median(times)), 1)}
+            for label, times in clock.by_key["updates"].items()
+        },
         "rounds": None if madps is None else len(madps.history),
         "copies": {name: int(model.policy.sharing.n_copies(name)) for name in model.policy.sharing.group_names},
         "numpy": np.__version__,
@@ -129,6 +145,10 @@ def main() -> int:
     lines.append("| **total** | " + " | ".join(f"**{r['cpu_seconds']:.1f}**" for r in results) + " |")
     speed = [reference["cpu_seconds"] / r["cpu_seconds"] for r in results]
     lines.append(f"| agent-steps per CPU-s vs {reference['method']} | " + " | ".join(f"{s:.2f}×" for s in speed) + " |")
+    for r in results:
+        entries = r["update_ms_by_copies"].items()
+        by_copies = ", ".join(f"{label}: {v['median_ms']} ms × {v['updates']}" for label, v in entries)
+        lines.append(f"\n{r['method']}: one update (median) by copies in use (shallow/deep/critic): {by_copies}")
     table = "\n".join(lines)
     print(table)
     if args.out:

@@ -35,7 +35,10 @@ ALGOS = ("madps", "nps", "fps", "fps_id", "seps")
 CONFIG_DIR = Path(str(importlib.resources.files("sb3_mapd") / "zoo_configs"))
 
 # keys consumed by the runner, not by the model
-RUNNER_KEYS = ("n_envs", "n_timesteps", "env_kwargs", "callback", "policy")
+RUNNER_KEYS = ("n_envs", "n_timesteps", "env_kwargs", "callback", "policy", "seps_groups")
+#: The key of a zoo config, ``--params`` or a method spec that sets SePS's clusters on the named layer groups before
+#: the first update (``shallow``, ``[shallow, critic]`` or ``shallow+critic``); the other groups keep the model's start.
+SEPS_GROUPS_KEY = "seps_groups"
 MODEL_KEYS = (
     "learning_rate",
     "n_steps",
@@ -317,11 +320,14 @@ def build_run_config(
     :param conf: a YAML file to use instead of ``zoo_configs/<algo>.yml``.
     :param overrides: values that replace the file's (``--params``).
     :return: the run configuration, callbacks instantiated. ``sharing: seps`` is the SePS start: the model starts with
-        one copy and a SePS callback runs first (:func:`_seps_start`), ``sharing: seps_shallow`` the paper's start with
+        one copy and a SePS callback runs first (:func:`_seps_first`), ``sharing: seps_shallow`` the paper's start with
         SePS's clusters in the shallow group (:data:`SEPS_STARTS`); every other ``sharing`` goes to the model.
+        ``seps_groups`` (:data:`SEPS_GROUPS_KEY`) puts the SePS callback first on any start, on the groups it names
+        (on a SePS start, instead of the start's).
     """
     params = read_hyperparams(config_path(algo, conf), env)
     params.update(overrides or {})
+    seps_groups = _seps_groups(params.pop(SEPS_GROUPS_KEY, None))
     unknown = sorted(set(params) - set(RUNNER_KEYS) - set(MODEL_KEYS))
     if unknown:
         raise ConfigError(f"unknown hyperparameter key(s) {unknown}; expected keys among {sorted(RUNNER_KEYS + MODEL_KEYS)}")
@@ -345,7 +351,12 @@ def build_run_config(
             f"({' and '.join(SEPS_STARTS)} start from SePS's clusters) or a mapping of assignment arrays"
         )
     if model_kwargs["sharing"] in SEPS_STARTS:
-        model_kwargs["sharing"], callbacks = _seps_start(env, callbacks, model_kwargs["sharing"])
+        start = model_kwargs["sharing"]
+        model_kwargs["sharing"], groups = SEPS_STARTS[start]
+        if seps_groups is None:
+            callbacks = _seps_first(env, callbacks, groups, f"sharing: {start}")
+    if seps_groups is not None:
+        callbacks = _seps_first(env, callbacks, seps_groups, f"{SEPS_GROUPS_KEY}={list(seps_groups)}")
     return RunConfig(n_envs, n_timesteps, dict(env_kwargs), model_kwargs, callbacks, policy)
 
 
@@ -356,30 +367,43 @@ def build_run_config(
 SEPS_STARTS: dict[str, tuple[str, tuple[str, ...] | None]] = {"seps": ("fps", None), "seps_shallow": ("madps", ("shallow",))}
 
 
-def _seps_start(env: str, callbacks: list[BaseCallback], start: str) -> tuple[str, list[BaseCallback]]:
-    """The model's start and the callbacks of a SePS start (:data:`SEPS_STARTS`): the model's start, and a
-    :class:`sb3_mapd.seps.SePSCallback` placed first that replaces it by SePS's clusters in the start's groups before
-    the first update.
+def _seps_groups(value: Any) -> tuple[str, ...] | None:
+    """:return: the layer groups of a ``seps_groups`` value (``None`` if not given).
+
+    :raises ConfigError: naming the value, if it is neither names joined by ``+`` nor a list of names of layer groups.
+    """
+    if value is None:
+        return None
+    names = value.split("+") if isinstance(value, str) else value
+    if not isinstance(names, list | tuple) or not all(isinstance(name, str) for name in names):
+        raise ConfigError(f"{SEPS_GROUPS_KEY}={value!r}: expected layer group names joined by '+', e.g. shallow+critic")
+    try:
+        return checked_groups(names)
+    except ValueError as error:
+        raise ConfigError(f"{SEPS_GROUPS_KEY}={value!r}: {error}") from None
+
+
+def _seps_first(env: str, callbacks: list[BaseCallback], groups: tuple[str, ...] | None, source: str) -> list[BaseCallback]:
+    """The callbacks with a :class:`sb3_mapd.seps.SePSCallback` first, set to ``groups`` (``None``: its own).
 
     The SePS callback is the one the config lists, else that of the shipped ``seps.yml`` for ``env`` (its defaults for a
     scenario the file lacks), so that ``madps`` from SePS's clusters clusters exactly as the ``seps`` baseline does.
 
-    :raises ConfigError: if ``sharing: seps_shallow`` meets a listed SePS callback that names other groups.
+    :param source: what asks for ``groups`` (``sharing: seps_shallow``, ``seps_groups=[...]``), for the error.
+    :raises ConfigError: if a listed SePS callback names other groups than ``groups``.
     """
-    model_start, groups = SEPS_STARTS[start]
     listed = [callback for callback in callbacks if isinstance(callback, SePSCallback)]
     others = [callback for callback in callbacks if not isinstance(callback, SePSCallback)]
     if not listed:
-        return model_start, [shipped_seps_callback(env, groups)] + others
-    if groups is not None:
-        for callback in listed:
-            if callback.groups not in (GROUP_NAMES, groups):
-                raise ConfigError(
-                    f"sharing: {start} sets SePS's clusters on the groups {list(groups)}, but the listed SePSCallback "
-                    f"names groups={list(callback.groups)}; use sharing: madps (or fps) with that callback instead"
-                )
-            callback.groups = groups
-    return model_start, listed + others
+        return [shipped_seps_callback(env, groups)] + others
+    for callback in listed if groups is not None else ():
+        if callback.groups not in (GROUP_NAMES, groups):
+            raise ConfigError(
+                f"{source} sets SePS's clusters on the groups {list(groups)}, but the listed SePSCallback names "
+                f"groups={list(callback.groups)}; use sharing: madps (or fps) with that callback instead"
+            )
+        callback.groups = groups
+    return listed + others
 
 
 def shipped_seps_callback(env: str, groups: Sequence[str] | None = None) -> SePSCallback:

@@ -224,6 +224,14 @@ def test_the_seps_starts_put_the_shipped_seps_callback_first(tmp_path):
     )
     with pytest.raises(ConfigError, match=r"sharing: seps_shallow sets SePS's clusters on the groups \['shallow'\]"):
         build_run_config("madps", "15a_3c", conf=own)
+    # seps_groups puts the SePS callback first on any start, from --params or a config's list, on the groups it names
+    config = build_run_config("nps", "15a_3c", overrides={"seps_groups": "shallow+critic"})
+    assert config.model_kwargs["sharing"] == "nps" and config.callbacks[0].groups == ("shallow", "critic")
+    listed = write_config(tmp_path, "15a_3c: {n_envs: 1, n_timesteps: 100, sharing: madps, seps_groups: [shallow]}\n")
+    (callback,) = build_run_config("madps", "15a_3c", conf=listed).callbacks
+    assert isinstance(callback, SePSCallback) and callback.groups == ("shallow",)
+    with pytest.raises(ConfigError, match=r"seps_groups=\['actor'\]: groups="):
+        build_run_config("nps", "15a_3c", overrides={"seps_groups": ["actor"]})
     # an unknown start is refused before any model is built, naming the starts a config may use
     with pytest.raises(ConfigError, match=r"sharing='seps_deep': expected one of \['nps', 'fps', 'fps_id', 'madps', 'seps', "):
         build_run_config("madps", "15a_3c", overrides={"sharing": "seps_deep"})

@@ -21,15 +21,14 @@ import yaml
 from sb3_mapd.madps.callback import MADPSCallback
 from sb3_mapd.mapd.cvae import CVAEConfig
 from sb3_mapd.mapd.measure import MAPDConfig
-from sb3_mapd.seps.callback import SePSCallback
 from sb3_mapd.zoo import (
     MODEL_KEYS,
+    SEPS_GROUPS_KEY,
     ConfigError,
     RunConfig,
     build_run_config,
     config_path,
     read_hyperparams,
-    shipped_seps_callback,
 )
 
 #: Keys of a spec that go to :class:`sb3_mapd.MADPSCallback`.
@@ -38,8 +37,6 @@ CALLBACK_KEYS = ("epsilon1", "epsilon2", "epsilon0", "every", "warmup", "backoff
 MAPD_KEYS = ("window", "n_samples")
 #: Keys of a spec that go to the callback's CVAE: ``cvae_<CVAEConfig field>``.
 CVAE_KEYS = tuple(f"cvae_{f.name}" for f in fields(CVAEConfig))
-#: The key of a spec that puts a SePS callback first, on the layer groups it names (``shallow+critic``).
-SEPS_GROUPS_KEY = "seps_groups"
 
 
 def parse_method(spec: str) -> tuple[str, dict[str, Any]]:
@@ -149,10 +146,8 @@ def build_config(algo: str, overrides: dict[str, Any], scenario: str, timesteps:
     :raises ConfigError: on an unknown key or a value a constructor refuses.
     """
     madps_keys = set(CALLBACK_KEYS) | set(MAPD_KEYS) | set(CVAE_KEYS)
-    overrides = dict(overrides)
-    seps_groups = overrides.pop(SEPS_GROUPS_KEY, None)
     model_overrides = {key: value for key, value in overrides.items() if key not in madps_keys}
-    unknown = sorted(set(model_overrides) - set(MODEL_KEYS) - {"n_envs"})
+    unknown = sorted(set(model_overrides) - set(MODEL_KEYS) - {"n_envs", SEPS_GROUPS_KEY})
     if unknown:
         raise ConfigError(f"unknown override key(s) {unknown} for {algo}")
     if timesteps is not None:
@@ -166,13 +161,4 @@ def build_config(algo: str, overrides: dict[str, Any], scenario: str, timesteps:
         except (TypeError, ValueError) as error:
             raise ConfigError(f"{algo}{madps_overrides}: {error}") from None
         config.callbacks = [cb for cb in config.callbacks if not isinstance(cb, MADPSCallback)] + [callback]
-    if seps_groups is not None:
-        if not isinstance(seps_groups, str):
-            expected = "expected layer group names joined by '+', e.g. shallow+critic"
-            raise ConfigError(f"{SEPS_GROUPS_KEY}={seps_groups!r}: {expected}")
-        try:
-            seps = shipped_seps_callback(scenario, seps_groups.split("+"))
-        except ValueError as error:
-            raise ConfigError(f"{SEPS_GROUPS_KEY}={seps_groups!r}: {error}") from None
-        config.callbacks = [seps] + [cb for cb in config.callbacks if not isinstance(cb, SePSCallback)]
     return config
