@@ -39,7 +39,7 @@ from sklearn.preprocessing import StandardScaler
 from torch import nn
 from torch.nn import functional as F
 
-from sb3_mapd.mapd.cvae import kl_to_standard_normal
+from sb3_mapd.dense_grad import AdamStep, DenseLayers, gaussian_kl_backward
 from sb3_mapd.relabel import relabel_by_first_appearance
 from sb3_mapd.validation import checked_int
 
@@ -210,6 +210,8 @@ def _train(
         model = SePSEncoder(n_agents, obs.shape[1], actions.shape[1], config.latent_dim, config.hidden)
         # foreach: the per-tensor step's arithmetic in one call per operation (bit for bit the same, a fifth faster)
         optimizer = th.optim.Adam(model.parameters(), lr=config.lr, foreach=True)
+        adam = AdamStep(optimizer)
+        layers = (DenseLayers.of(model.encoder), DenseLayers.of(model.decoder))
         model.train()
         for _ in range(config.epochs):
             permutation = th.randperm(n_transitions)  # [T]
@@ -218,14 +220,44 @@ def _train(
             for start in range(0, n_transitions, config.batch_size):
                 end = start + config.batch_size
                 ids_b, obs_b, actions_b, targets_b = (tensor[start:end] for tensor in epoch)  # [B], [B, D], [B, A], [B, D + 1]
-                prediction, mean, log_var = model(ids_b, obs_b, actions_b)  # [B, D + 1], [B, Z] x2
-                reconstruction = (prediction - targets_b).pow(2).sum(dim=-1)  # [B]
-                kl = kl_to_standard_normal(mean, log_var)  # [B]
-                loss = (reconstruction + config.kl_weight * kl).mean()
-                optimizer.zero_grad()
-                loss.backward()
-                optimizer.step()
+                adam.step(_step(model, layers, ids_b, obs_b, actions_b, targets_b, config.kl_weight))
     return model
+
+
+def _step(
+    model: SePSEncoder,
+    layers: tuple[DenseLayers, DenseLayers],
+    agent_ids: th.Tensor,
+    obs: th.Tensor,
+    actions: th.Tensor,
+    targets: th.Tensor,
+    kl_weight: float,
+) -> list[th.Tensor]:
+    """The gradients of ``model.parameters()`` for one minibatch, by hand: bit for bit those of ``loss.backward()``
+    with ``loss = (‖model(agent_ids, obs, actions)[0] - targets‖² + kl_weight KL).mean()`` (``tests/test_dense_grad.py``),
+    and the latent noise drawn from the global generator at the same point.
+
+    :param layers: the model's encoder and decoder layers.
+    :param agent_ids: ``[B]`` (long); ``obs`` ``[B, D]``; ``actions`` ``[B, A]``; ``targets`` ``[B, D + 1]``.
+    """
+    encoder, decoder = layers
+    with th.no_grad():
+        one_hot = F.one_hot(agent_ids, model.n_agents).float()  # [B, N]
+        encoded = encoder.forward(one_hot)  # [..., [B, 2Z]]
+        mean, log_var = encoded[-1].chunk(2, dim=-1)  # [B, Z], [B, Z]
+        std = th.exp(0.5 * log_var)  # [B, Z]
+        noise = th.randn_like(mean)  # [B, Z]
+        decoded = decoder.forward(th.cat([obs, actions, mean + std * noise], dim=-1))  # [..., [B, D + 1]]
+        n_rows = agent_ids.shape[0]
+        grad_sample = th.ones(()).expand(n_rows) / n_rows  # [B]: the mean's backward
+        grad_prediction = grad_sample.unsqueeze(-1).expand_as(targets) * (2.0 * (decoded[-1] - targets))  # [B, D + 1]
+        grad_decoder_in, decoder_grads = decoder.backward(grad_prediction, decoded, input_grad=True)  # [B, D + A + Z]
+        grad_z = grad_decoder_in[:, obs.shape[1] + actions.shape[1] :]  # [B, Z]
+        grad_mean, grad_log_var = gaussian_kl_backward(
+            grad_z, grad_sample * kl_weight, mean, log_var, std, log_var.exp(), noise
+        )  # [B, Z] each
+        _, encoder_grads = encoder.backward(th.cat([grad_mean, grad_log_var], dim=-1), encoded, input_grad=False)
+    return encoder_grads + decoder_grads
 
 
 def kmeans_clusters(
