@@ -2,7 +2,7 @@
 
 :mod:`sb3_mapd.dense_grad` computes the two VAEs' gradients by hand and steps Adam's kernel directly. This script
 times, in one process and alternating, the shipped training (``fit_cvae`` with the ``"mse"`` reconstruction,
-``fit_seps_encoder``) and the same loops with autograd's gradients and ``optimizer.step()`` (the code before), on
+``fit_seps_encoder``) and the same loops with autograd's gradients and ``optimizer.step()`` instead, on
 data of a MADPS round's shape (``N`` agents' policies on 1000 pooled observations, 1500 Adam steps) and of SePS's
 pretraining (200 random-action env steps of 8 envs, 20 epochs). It checks that both give the same parameters bit for
 bit and reports the median milliseconds per Adam step of each and their ratio.
@@ -47,11 +47,13 @@ def autograd_steps() -> Iterator[None]:
             parameter.grad = grad
         self.optimizer.step()
 
-    def cvae_step(model, layers, features, obs, targets, noise, kl_weight):  # noqa: ANN001, ANN202
+    def cvae_step(model, layers, encoder_in, obs, targets, noise, kl_weight, constants):  # noqa: ANN001, ANN202
+        features = encoder_in[:, : model.feature_dim]
         return cvae._autograd_step(model, features, obs, targets, noise, CVAEConfig(kl_weight=kl_weight))
 
-    def seps_step(model, layers, ids, obs, actions, targets, kl_weight):  # noqa: ANN001, ANN202
-        prediction, mean, log_var = model(ids, obs, actions)
+    def seps_step(model, layers, one_hot, obs, actions, targets, constants):  # noqa: ANN001, ANN202
+        prediction, mean, log_var = model(one_hot.argmax(dim=-1), obs, actions)
+        kl_weight = SePSConfig().kl_weight
         loss = (prediction - targets).pow(2).sum(dim=-1) + kl_weight * cvae.kl_to_standard_normal(mean, log_var)
         return list(torch.autograd.grad(loss.mean(), list(model.parameters())))
 

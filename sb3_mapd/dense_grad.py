@@ -97,11 +97,36 @@ class DenseLayers:
         return grad, grads[::-1]
 
 
+@dataclass(frozen=True)
+class MeanLossGrads:
+    """The constant gradients of ``loss = mean(‖out - target‖² + kl_weight · kl)`` over ``B`` rows, as 0-dim tensors.
+
+    Autograd's values are ``g = 1 / B`` at each row (the mean's backward), then ``g · (2 (out - target))`` at ``out``
+    and ``(g · kl_weight) · -0.5`` at the KL term's inner sum. Both products with 2 are exact, so ``(2 g) · (out -
+    target)`` and ``-(2 s) · μ`` round exactly as autograd's ``g · (2 (out - target))`` and ``(-s) · (2 μ)`` do.
+
+    :param recon: ``2 g``, the factor of ``out - target``.
+    :param kl_sum: ``s = (g · kl_weight) · -0.5``, the gradient at each entry of the KL's inner sum.
+    :param neg_kl_sum: ``-s``.
+    :param kl_mu: ``-2 s``, the factor of ``μ`` in the gradient of ``-μ²``.
+    """
+
+    recon: torch.Tensor
+    kl_sum: torch.Tensor
+    neg_kl_sum: torch.Tensor
+    kl_mu: torch.Tensor
+
+    @classmethod
+    def of(cls, rows: int, kl_weight: float) -> MeanLossGrads:
+        mean = torch.ones(()).expand(rows) / rows  # [B]: the mean's backward, as autograd computes it
+        kl_sum = (mean * kl_weight) * -0.5  # [B]
+        return cls(recon=mean[0] * 2.0, kl_sum=kl_sum[0], neg_kl_sum=-kl_sum[0], kl_mu=-kl_sum[0] * 2.0)
+
+
 def gaussian_kl_backward(
     grad_z: torch.Tensor,
-    grad_kl: torch.Tensor,
+    constants: MeanLossGrads,
     mu: torch.Tensor,
-    log_var: torch.Tensor,
     std: torch.Tensor,
     var: torch.Tensor,
     noise: torch.Tensor,
@@ -110,19 +135,17 @@ def gaussian_kl_backward(
     ``kl = -0.5 Σ (1 + log σ² - μ² - exp(log σ²))``, as :func:`sb3_mapd.mapd.cvae.kl_to_standard_normal` computes it.
 
     :param grad_z: gradient at ``z`` ``[B, Z]``.
-    :param grad_kl: gradient at the per-sample ``kl`` ``[B]``.
+    :param constants: the loss's constant gradients (the KL term's weight and the mean over ``B`` rows).
     :param mu: ``μ`` ``[B, Z]``.
-    :param log_var: ``log σ²`` ``[B, Z]`` (after any clamp).
     :param std: ``exp(0.5 log σ²)`` ``[B, Z]``.
     :param var: ``exp(log σ²)`` ``[B, Z]`` (the KL term's own ``exp``).
     :param noise: ``ε`` ``[B, Z]``.
     :return: gradients at ``μ`` and at ``log σ²`` ``[B, Z]`` each.
     """
     # the KL term's nodes were created last, so autograd runs them first: exp, then μ², then 1 + log σ²
-    grad_sum = (grad_kl * -0.5).unsqueeze(-1).expand_as(mu)  # [B, Z]
-    grad_log_var = (-grad_sum) * var  # [B, Z]
-    grad_mu = (-grad_sum) * (2.0 * mu)  # [B, Z]
-    grad_log_var = grad_log_var + grad_sum
+    grad_log_var = constants.neg_kl_sum * var  # [B, Z]
+    grad_mu = constants.kl_mu * mu  # [B, Z]
+    grad_log_var = grad_log_var + constants.kl_sum
     # then the sample's: μ directly, log σ² through std
     grad_mu = grad_mu + grad_z
     grad_log_var = grad_log_var + ((grad_z * noise) * std) * 0.5

@@ -570,3 +570,34 @@ def test_vectorised_through_supersuit() -> None:
     assert rewards.shape == (60,)
     assert infos[31]["agent_type"] == 0 and infos[59]["agent_type"] == 4
     assert parse_scenario("30a_5c_super").n_agents == venv.n_agents
+
+
+def _rewards_over_every_pair(env: ColoredSpreadEnv, landmark_dist: np.ndarray) -> np.ndarray:
+    """The reward with the gathering bonus summed over the whole ``[N, N]`` matrix of pairs (the earlier code)."""
+    own_dist = landmark_dist.take(env._own_landmark_index)  # [N]
+    reward = -own_dist
+    agent_dist = np.abs(env._agent_pos[:, None] - env._agent_pos[None, :])  # [N, N]
+    reward -= env.collision_penalty * ((agent_dist < 2.0 * env.agent_size) & env._other_group).sum(axis=1)
+    arrived = own_dist < env.gather_radius
+    gathered = np.bincount(env.agent_types, weights=arrived, minlength=env.n_colors) == env._group_sizes  # [C]
+    pair_bonus = np.where(env._same_group_pairs, env.gather_bonus_scale / (agent_dist + env.gather_bonus_offset), 0.0)
+    group_bonus = np.bincount(env.agent_types, weights=pair_bonus.sum(axis=1), minlength=env.n_colors)  # [C]
+    return reward + np.where(gathered, group_bonus / env._group_sizes, 0.0)[env.agent_types]
+
+
+def test_gathering_bonus_of_some_colors_equals_the_sum_over_every_pair_bit_for_bit() -> None:
+    env = colored_spread_v0.parallel_env(scenario="30a_5c_super")
+    rng = np.random.default_rng(3)
+    landmarks = rng.uniform(-1.0, 1.0, size=(5, 2))
+    seen_gathered = set()
+    for trial in range(40):
+        # colors 0..4 near their landmarks or scattered, so that some colors have gathered and others not
+        near = rng.random(5) < 0.5
+        spread = np.where(near, 0.5 * env.gather_radius, 1.0)[env.agent_types, None]  # [N, 1]
+        positions = landmarks[env.agent_types] + spread * rng.uniform(-1.0, 1.0, size=(30, 2)) / np.sqrt(2)
+        env.reset(seed=trial, options={"agent_pos": positions, "landmark_pos": landmarks})
+        landmark_dist = np.abs(env._agent_pos[:, None] - env._landmark_pos[None, :])  # [N, L]
+        reward = env._rewards(landmark_dist)
+        assert np.array_equal(reward, _rewards_over_every_pair(env, landmark_dist))
+        seen_gathered.add(int(near.sum()))
+    assert {1, 2, 3} <= seen_gathered

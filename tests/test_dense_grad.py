@@ -8,7 +8,7 @@ import pytest
 import torch
 from torch import nn
 
-from sb3_mapd.dense_grad import AdamStep, DenseLayers
+from sb3_mapd.dense_grad import AdamStep, DenseLayers, MeanLossGrads
 from sb3_mapd.mapd import cvae
 from sb3_mapd.mapd.cvae import LOG_VAR_RANGE, ConditionalVAE, CVAEConfig, fit_cvae
 from sb3_mapd.seps import grouping
@@ -38,7 +38,9 @@ def test_cvae_gradients_equal_autograd(rows: int) -> None:
     config = CVAEConfig(latent_dim=4, hidden_dim=16, kl_weight=0.01)
     loss, expected = cvae._autograd_step(model, features, obs, targets, noise, config)
     layers = (DenseLayers.of(model.encoder), DenseLayers.of(model.decoder))
-    hand_loss, grads = cvae._mse_step(model, layers, features, obs, targets, noise, config.kl_weight)
+    constants = MeanLossGrads.of(rows, config.kl_weight)
+    encoder_in = torch.cat([features, obs], dim=-1)
+    hand_loss, grads = cvae._mse_step(model, layers, encoder_in, obs, targets, noise, config.kl_weight, constants)
     assert torch.equal(hand_loss, loss.detach())
     mu, log_var = model.encode(features, obs)
     assert bool((log_var == LOG_VAR_RANGE[1]).any()) and bool((log_var == LOG_VAR_RANGE[0]).any())
@@ -108,7 +110,8 @@ def test_seps_gradients_equal_autograd(rows: int) -> None:
     layers = (DenseLayers.of(model.encoder), DenseLayers.of(model.decoder))
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(9)
-        grads = grouping._step(model, layers, ids, obs, actions, targets, kl_weight)
+        one_hot = nn.functional.one_hot(ids, n_agents).float()
+        grads = grouping._step(model, layers, one_hot, obs, actions, targets, MeanLossGrads.of(rows, kl_weight))
         after_hand = torch.rand(2)
     assert torch.equal(after_hand, after_autograd)  # the latent noise took the same draws of the global generator
     for got, want in zip(grads, expected, strict=True):
@@ -133,9 +136,9 @@ def test_fit_seps_encoder_equals_the_autograd_loop() -> None:
             parameter.grad = grad
         self.optimizer.step()
 
-    def by_autograd(model_, layers, ids_b, obs_b, actions_b, targets_b, kl_weight):  # noqa: ANN001, ANN202
-        prediction, mean, log_var = model_(ids_b, obs_b, actions_b)
-        loss = (prediction - targets_b).pow(2).sum(dim=-1) + kl_weight * cvae.kl_to_standard_normal(mean, log_var)
+    def by_autograd(model_, layers, one_hot_b, obs_b, actions_b, targets_b, constants):  # noqa: ANN001, ANN202
+        prediction, mean, log_var = model_(one_hot_b.argmax(dim=-1), obs_b, actions_b)
+        loss = (prediction - targets_b).pow(2).sum(dim=-1) + config.kl_weight * cvae.kl_to_standard_normal(mean, log_var)
         grads = torch.autograd.grad(loss.mean(), list(model_.parameters()))
         return list(grads)
 

@@ -456,9 +456,12 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
             n_arrived = np.bincount(self.agent_types, weights=arrived, minlength=self.n_colors)  # [C]
             gathered = n_arrived == self._group_sizes  # [C]
             if gathered.any():
-                pair_term = self.gather_bonus_scale / (agent_dist + self.gather_bonus_offset)  # [N, N]
-                pair_bonus = np.where(self._same_group_pairs, pair_term, 0.0)  # [N, N]
-                group_bonus = np.bincount(self.agent_types, weights=pair_bonus.sum(axis=1), minlength=self.n_colors)  # [C]
+                # the rows of the gathered colors only: each row's sum and each color's sum of rows are the same floats
+                rows = np.flatnonzero(gathered[self.agent_types])  # [R] the agents of gathered colors
+                pair_term = self.gather_bonus_scale / (agent_dist[rows] + self.gather_bonus_offset)  # [R, N]
+                pair_bonus = np.where(self._same_group_pairs[rows], pair_term, 0.0)  # [R, N]
+                weights = pair_bonus.sum(axis=1)  # [R]
+                group_bonus = np.bincount(self.agent_types[rows], weights=weights, minlength=self.n_colors)  # [C]
                 reward += np.where(gathered, group_bonus / self._group_sizes, 0.0)[self.agent_types]
         return reward
 

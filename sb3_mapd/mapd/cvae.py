@@ -26,7 +26,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from sb3_mapd.dense_grad import AdamStep, DenseLayers, gaussian_kl_backward
+from sb3_mapd.dense_grad import AdamStep, DenseLayers, MeanLossGrads, gaussian_kl_backward
 from sb3_mapd.mapd.tensors import as_tensor, check_finite, validate_probabilities
 from sb3_mapd.validation import checked_int
 
@@ -249,25 +249,27 @@ def _autograd_step(
 def _mse_step(
     model: ConditionalVAE,
     layers: tuple[DenseLayers, DenseLayers],
-    features: torch.Tensor,
+    encoder_in: torch.Tensor,
     obs: torch.Tensor,
     targets: torch.Tensor,
     noise: torch.Tensor,
     kl_weight: float,
+    constants: MeanLossGrads,
 ) -> tuple[torch.Tensor, list[torch.Tensor]]:
     """One minibatch's loss with the ``"mse"`` reconstruction and the gradients of ``model.parameters()``, computed
     by hand: bit for bit what :func:`_autograd_step` gives (``tests/test_dense_grad.py``).
 
     :param layers: the model's encoder and decoder layers
-    :param features: policy features ``[B, P]``
+    :param encoder_in: the encoder's input, policy features and observations ``[B, P + D]``
     :param obs: observations ``[B, D]``
     :param targets: targets ``[B, C]``
     :param noise: standard normal ``ε [B, Z]``
+    :param constants: the loss's constant gradients for ``B`` rows and ``kl_weight``
     :return: the loss (a scalar) and the gradients, ordered as ``model.parameters()``
     """
     encoder, decoder = layers
     with torch.no_grad():
-        encoded = encoder.forward(torch.cat([features, obs], dim=-1))  # [..., [B, 2Z]]
+        encoded = encoder.forward(encoder_in)  # [..., [B, 2Z]]
         mu, raw_log_var = encoded[-1].split(model.latent_dim, dim=-1)  # [B, Z] each
         log_var = raw_log_var.clamp(*LOG_VAR_RANGE)  # [B, Z]
         std = torch.exp(0.5 * log_var)  # [B, Z]
@@ -276,12 +278,10 @@ def _mse_step(
         per_sample = per_sample + kl_weight * kl_to_standard_normal(mu, log_var)  # [B]
         loss = per_sample.mean()
 
-        grad_sample = torch.ones((), dtype=loss.dtype).expand(per_sample.shape[0]) / per_sample.shape[0]  # [B]: mean
-        grad_recon = grad_sample.unsqueeze(-1).expand_as(targets) * (2.0 * (decoded[-1] - targets))  # [B, C]
+        grad_recon = constants.recon * (decoded[-1] - targets)  # [B, C]
         grad_decoder_in, decoder_grads = decoder.backward(grad_recon, decoded, input_grad=True)  # [B, Z + D]
-        grad_mu, grad_log_var = gaussian_kl_backward(
-            grad_decoder_in[:, : model.latent_dim], grad_sample * kl_weight, mu, log_var, std, log_var.exp(), noise
-        )  # [B, Z] each
+        grad_z = grad_decoder_in[:, : model.latent_dim]  # [B, Z]
+        grad_mu, grad_log_var = gaussian_kl_backward(grad_z, constants, mu, std, log_var.exp(), noise)  # [B, Z] each
         in_range = (raw_log_var >= LOG_VAR_RANGE[0]).logical_and_(raw_log_var <= LOG_VAR_RANGE[1])  # [B, Z]: clamp's
         grad_encoded = torch.cat([grad_mu, torch.where(in_range, grad_log_var, 0.0)], dim=-1)  # [B, 2Z]: split's
         _, encoder_grads = encoder.backward(grad_encoded, encoded, input_grad=False)
@@ -328,6 +328,7 @@ def fit_cvae(
     # the MSE loss's gradients by hand on the CPU (bit for bit autograd's, sb3_mapd.dense_grad); autograd otherwise
     by_hand = config.reconstruction == "mse" and device.type == "cpu"
     layers = (DenseLayers.of(model.encoder), DenseLayers.of(model.decoder))
+    constants: dict[int, MeanLossGrads] = {}  # by minibatch size
 
     batches_per_pass = -(-n_samples // config.batch_size)
     total_steps = config.steps if config.steps is not None else config.epochs * batches_per_pass
@@ -338,6 +339,7 @@ def fit_cvae(
         order = torch.randperm(n_samples, generator=generator).to(device)  # [T]
         # the pass's order gathered once; each minibatch is a slice of it (the same rows as gathering per batch)
         x_pass, o_pass, y_pass = x[order], o[order], y[order]  # [T, P], [T, D], [T, C]
+        encoder_in_pass = torch.cat([x_pass, o_pass], dim=-1) if by_hand else None  # [T, P + D]
         epoch_loss, seen = torch.zeros((), device=device), 0
         for start in range(0, n_samples, config.batch_size):
             if step == total_steps:
@@ -347,7 +349,11 @@ def fit_cvae(
             x_b, o_b, y_b = x_pass[start:end], o_pass[start:end], y_pass[start:end]  # [B, P], [B, D], [B, C]
             noise = torch.randn(x_b.shape[0], config.latent_dim, generator=generator).to(device)  # [B, Z]
             if by_hand:
-                loss, grads = _mse_step(model, layers, x_b, o_b, y_b, noise, config.kl_weight)
+                rows = x_b.shape[0]
+                if rows not in constants:
+                    constants[rows] = MeanLossGrads.of(rows, config.kl_weight)
+                encoder_in = encoder_in_pass[start:end]  # [B, P + D]
+                loss, grads = _mse_step(model, layers, encoder_in, o_b, y_b, noise, config.kl_weight, constants[rows])
             else:
                 loss, grads = _autograd_step(model, x_b, o_b, y_b, noise, config)
             adam.step(grads)

@@ -39,7 +39,7 @@ from sklearn.preprocessing import StandardScaler
 from torch import nn
 from torch.nn import functional as F
 
-from sb3_mapd.dense_grad import AdamStep, DenseLayers, gaussian_kl_backward
+from sb3_mapd.dense_grad import AdamStep, DenseLayers, MeanLossGrads, gaussian_kl_backward
 from sb3_mapd.relabel import relabel_by_first_appearance
 from sb3_mapd.validation import checked_int
 
@@ -212,50 +212,52 @@ def _train(
         optimizer = th.optim.Adam(model.parameters(), lr=config.lr, foreach=True)
         adam = AdamStep(optimizer)
         layers = (DenseLayers.of(model.encoder), DenseLayers.of(model.decoder))
+        constants: dict[int, MeanLossGrads] = {}  # by minibatch size
+        one_hot = F.one_hot(agent_ids, n_agents).float()  # [T, N]: the encoder's input
         model.train()
         for _ in range(config.epochs):
             permutation = th.randperm(n_transitions)  # [T]
             # the epoch's order gathered once; each minibatch is a slice of it (the same rows as gathering per batch)
-            epoch = [tensor[permutation] for tensor in (agent_ids, obs, actions, targets)]  # [T], [T, D], [T, A], [T, D + 1]
+            epoch = [tensor[permutation] for tensor in (one_hot, obs, actions, targets)]  # [T, N], [T, D], [T, A], [T, D + 1]
             for start in range(0, n_transitions, config.batch_size):
                 end = start + config.batch_size
-                ids_b, obs_b, actions_b, targets_b = (tensor[start:end] for tensor in epoch)  # [B], [B, D], [B, A], [B, D + 1]
-                adam.step(_step(model, layers, ids_b, obs_b, actions_b, targets_b, config.kl_weight))
+                one_hot_b, obs_b, actions_b, targets_b = (tensor[start:end] for tensor in epoch)  # [B, N], ..., [B, D + 1]
+                rows = one_hot_b.shape[0]
+                if rows not in constants:
+                    constants[rows] = MeanLossGrads.of(rows, config.kl_weight)
+                adam.step(_step(model, layers, one_hot_b, obs_b, actions_b, targets_b, constants[rows]))
     return model
 
 
 def _step(
     model: SePSEncoder,
     layers: tuple[DenseLayers, DenseLayers],
-    agent_ids: th.Tensor,
+    one_hot: th.Tensor,
     obs: th.Tensor,
     actions: th.Tensor,
     targets: th.Tensor,
-    kl_weight: float,
+    constants: MeanLossGrads,
 ) -> list[th.Tensor]:
     """The gradients of ``model.parameters()`` for one minibatch, by hand: bit for bit those of ``loss.backward()``
     with ``loss = (‖model(agent_ids, obs, actions)[0] - targets‖² + kl_weight KL).mean()`` (``tests/test_dense_grad.py``),
     and the latent noise drawn from the global generator at the same point.
 
     :param layers: the model's encoder and decoder layers.
-    :param agent_ids: ``[B]`` (long); ``obs`` ``[B, D]``; ``actions`` ``[B, A]``; ``targets`` ``[B, D + 1]``.
+    :param one_hot: the one-hot agent ids ``[B, N]`` (float); ``obs`` ``[B, D]``; ``actions`` ``[B, A]``; ``targets``
+        ``[B, D + 1]``.
+    :param constants: the loss's constant gradients for ``B`` rows and the KL weight.
     """
     encoder, decoder = layers
     with th.no_grad():
-        one_hot = F.one_hot(agent_ids, model.n_agents).float()  # [B, N]
         encoded = encoder.forward(one_hot)  # [..., [B, 2Z]]
         mean, log_var = encoded[-1].chunk(2, dim=-1)  # [B, Z], [B, Z]
         std = th.exp(0.5 * log_var)  # [B, Z]
         noise = th.randn_like(mean)  # [B, Z]
         decoded = decoder.forward(th.cat([obs, actions, mean + std * noise], dim=-1))  # [..., [B, D + 1]]
-        n_rows = agent_ids.shape[0]
-        grad_sample = th.ones(()).expand(n_rows) / n_rows  # [B]: the mean's backward
-        grad_prediction = grad_sample.unsqueeze(-1).expand_as(targets) * (2.0 * (decoded[-1] - targets))  # [B, D + 1]
+        grad_prediction = constants.recon * (decoded[-1] - targets)  # [B, D + 1]
         grad_decoder_in, decoder_grads = decoder.backward(grad_prediction, decoded, input_grad=True)  # [B, D + A + Z]
         grad_z = grad_decoder_in[:, obs.shape[1] + actions.shape[1] :]  # [B, Z]
-        grad_mean, grad_log_var = gaussian_kl_backward(
-            grad_z, grad_sample * kl_weight, mean, log_var, std, log_var.exp(), noise
-        )  # [B, Z] each
+        grad_mean, grad_log_var = gaussian_kl_backward(grad_z, constants, mean, std, log_var.exp(), noise)  # [B, Z] each
         _, encoder_grads = encoder.backward(th.cat([grad_mean, grad_log_var], dim=-1), encoded, input_grad=False)
     return encoder_grads + decoder_grads
 
