@@ -29,6 +29,9 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+#: ReLU's backward, as autograd's ReLU node calls it (the overload itself: no overload resolution per call)
+_THRESHOLD_BACKWARD = torch.ops.aten.threshold_backward.default
+
 
 @dataclass(frozen=True)
 class DenseLayers:
@@ -93,7 +96,7 @@ class DenseLayers:
                 return None, grads[::-1]
             grad = grad.mm(layer.weight)  # [B, in_l]: mat1's backward, grad @ (Wᵀ)ᵀ
             if index > 0:
-                grad = torch.ops.aten.threshold_backward(grad, inputs, 0)  # ReLU's backward on its output
+                grad = _THRESHOLD_BACKWARD(grad, inputs, 0)  # ReLU's backward on its output
         return grad, grads[::-1]
 
 

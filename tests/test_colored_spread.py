@@ -592,7 +592,7 @@ def test_gathering_bonus_of_some_colors_equals_the_sum_over_every_pair_bit_for_b
     seen_gathered = set()
     for trial in range(40):
         # colors 0..4 near their landmarks or scattered, so that some colors have gathered and others not
-        near = rng.random(5) < 0.5
+        near = np.full(5, trial == 0) if trial < 2 else rng.random(5) < 0.5  # every color, none, then at random
         spread = np.where(near, 0.5 * env.gather_radius, 1.0)[env.agent_types, None]  # [N, 1]
         positions = landmarks[env.agent_types] + spread * rng.uniform(-1.0, 1.0, size=(30, 2)) / np.sqrt(2)
         env.reset(seed=trial, options={"agent_pos": positions, "landmark_pos": landmarks})
@@ -600,4 +600,4 @@ def test_gathering_bonus_of_some_colors_equals_the_sum_over_every_pair_bit_for_b
         reward = env._rewards(landmark_dist)
         assert np.array_equal(reward, _rewards_over_every_pair(env, landmark_dist))
         seen_gathered.add(int(near.sum()))
-    assert {1, 2, 3} <= seen_gathered
+    assert {0, 1, 2, 3, 5} <= seen_gathered

@@ -455,14 +455,18 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
         if check_gathering:
             n_arrived = np.bincount(self.agent_types, weights=arrived, minlength=self.n_colors)  # [C]
             gathered = n_arrived == self._group_sizes  # [C]
-            if gathered.any():
+            every = gathered.all()
+            if every or gathered.any():
                 # the rows of the gathered colors only: each row's sum and each color's sum of rows are the same floats
-                rows = np.flatnonzero(gathered[self.agent_types])  # [R] the agents of gathered colors
-                pair_term = self.gather_bonus_scale / (agent_dist[rows] + self.gather_bonus_offset)  # [R, N]
-                pair_bonus = np.where(self._same_group_pairs[rows], pair_term, 0.0)  # [R, N]
-                weights = pair_bonus.sum(axis=1)  # [R]
-                group_bonus = np.bincount(self.agent_types[rows], weights=weights, minlength=self.n_colors)  # [C]
-                reward += np.where(gathered, group_bonus / self._group_sizes, 0.0)[self.agent_types]
+                if every:
+                    dist, same, types = agent_dist, self._same_group_pairs, self.agent_types  # [N, N], [N, N], [N]
+                else:
+                    rows = np.flatnonzero(gathered[self.agent_types])  # [R] the agents of gathered colors
+                    dist, same, types = agent_dist[rows], self._same_group_pairs[rows], self.agent_types[rows]  # [R, N] ...
+                pair_bonus = np.where(same, self.gather_bonus_scale / (dist + self.gather_bonus_offset), 0.0)  # [R, N]
+                group_bonus = np.bincount(types, weights=pair_bonus.sum(axis=1), minlength=self.n_colors)  # [C]
+                bonus = group_bonus / self._group_sizes  # [C]
+                reward += (bonus if every else np.where(gathered, bonus, 0.0))[self.agent_types]
         return reward
 
     def _infos(self, landmark_dist: np.ndarray) -> dict[AgentID, dict[str, Any]]:
