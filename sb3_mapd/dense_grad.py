@@ -56,11 +56,6 @@ class DenseLayers:
             raise TypeError("expected Linear layers with biases")
         return cls(linears)
 
-    @property
-    def parameters(self) -> list[nn.Parameter]:
-        """Weight and bias of each layer, in the order of ``sequential.parameters()``."""
-        return [p for layer in self.linears for p in (layer.weight, layer.bias)]
-
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
         """
         :param x: inputs ``[B, in]``.
@@ -80,8 +75,8 @@ class DenseLayers:
 
         :param input_grad: also return the gradient at the input (``None`` otherwise, as autograd skips it when the
             input needs no gradient).
-        :return: gradient at the input ``[B, in]`` (or ``None``) and the parameters' gradients, ordered as
-            :attr:`parameters`.
+        :return: gradient at the input ``[B, in]`` (or ``None``) and the parameters' gradients, weight and bias of each
+            layer, input first: the order of ``sequential.parameters()``.
         """
         grads: list[torch.Tensor] = []
         grad = grad_out  # [B, out_l]
@@ -164,12 +159,13 @@ class AdamStep:
     tensor learning rate, a parameter off the CPU or a dtype other than float32) is always stepped by
     ``optimizer.step()``.
 
-    :param optimizer: the optimizer, over the parameters whose gradients :meth:`step` receives in its order.
+    :param optimizer: the optimizer, over the parameters whose gradients :meth:`step` receives, in the order of its
+        parameter groups.
     """
 
     def __init__(self, optimizer: torch.optim.Adam):
         self.optimizer = optimizer
-        self.params: list[torch.Tensor] = list(optimizer.param_groups[0]["params"]) if optimizer.param_groups else []
+        self.params: list[torch.Tensor] = [p for param_group in optimizer.param_groups for p in param_group["params"]]
         group = optimizer.param_groups[0] if len(optimizer.param_groups) == 1 else {}
         self.kind: str | None = None
         if (

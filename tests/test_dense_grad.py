@@ -192,3 +192,20 @@ def test_dense_layers_refuses_other_stacks() -> None:
         DenseLayers.of(nn.Sequential(nn.Linear(3, 4), nn.Tanh(), nn.Linear(4, 2)))
     with pytest.raises(TypeError, match="biases"):
         DenseLayers.of(nn.Sequential(nn.Linear(3, 4, bias=False)))
+
+
+def test_adam_step_with_two_parameter_groups_steps_by_the_optimizer() -> None:
+    params_a, _ = _probe_optimizer()
+    params_b, _ = _probe_optimizer()
+    optimizer_a = torch.optim.Adam([{"params": params_a[:2]}, {"params": params_a[2:], "lr": 0.1}], lr=1e-2, fused=True)
+    optimizer_b = torch.optim.Adam([{"params": params_b[:2]}, {"params": params_b[2:], "lr": 0.1}], lr=1e-2, fused=True)
+    adam = AdamStep(optimizer_b)
+    assert adam.kind is None and adam.params == params_b
+    generator = torch.Generator().manual_seed(2)
+    for _ in range(3):
+        grads = [torch.randn(p.shape, generator=generator) for p in params_a]
+        for p, g in zip(params_a, grads, strict=True):
+            p.grad = g.clone()
+        optimizer_a.step()
+        adam.step([g.clone() for g in grads])
+    assert all(torch.equal(a, b) for a, b in zip(params_a, params_b, strict=True))

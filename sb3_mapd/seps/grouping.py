@@ -242,6 +242,7 @@ def _step(
     with ``loss = (‖model(agent_ids, obs, actions)[0] - targets‖² + kl_weight KL).mean()`` (``tests/test_dense_grad.py``),
     and the latent noise drawn from the global generator at the same point.
 
+    :param model: the VAE (what the autograd reference differentiates; its layers are ``layers``).
     :param layers: the model's encoder and decoder layers.
     :param one_hot: the one-hot agent ids ``[B, N]`` (float); ``obs`` ``[B, D]``; ``actions`` ``[B, A]``; ``targets``
         ``[B, D + 1]``.
