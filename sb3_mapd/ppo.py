@@ -316,7 +316,18 @@ class MultiAgentPPO(PPO):
     ) -> bool:
         """SB3's rollout loop with the agent index of each slot passed to the policy, and truncated episodes
         bootstrapped in one batched value call; with action masks (see :attr:`action_masking`), every step samples
-        under the masks the env reports for the current observations and stores them."""
+        under the masks the env reports for the current observations and stores them. The policy's layers gather the
+        agents' copies once for the rollout (:meth:`MultiAgentPolicy.reusing_gathers`), not at every step."""
+        with self.policy.reusing_gathers():
+            return self._collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
+
+    def _collect_rollouts(
+        self,
+        env: VecEnv,
+        callback: BaseCallback,
+        rollout_buffer: RolloutBuffer,
+        n_rollout_steps: int,
+    ) -> bool:
         assert self._last_obs is not None, "No previous observation was provided"
         self._resolve_action_masking()
         masking = bool(self._action_masking)

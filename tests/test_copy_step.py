@@ -1,6 +1,8 @@
 """The copy-aware optimizer step (clipping and Adam over the used copies only) and the stored copies (aligned layers
 holding only the copies in use) are bit-identical to the full step over every copy."""
 
+import contextlib
+
 import numpy as np
 import pytest
 import torch as th
@@ -8,7 +10,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_mapd import MADPSCallback, MultiAgentPPO, SePSCallback, make_vec_env
 from sb3_mapd.mapd import CVAEConfig, MAPDConfig
-from sb3_mapd.policies import copy_step
+from sb3_mapd.policies import MultiAgentPolicy, copy_step
 from sb3_mapd.policies.copy_step import ALIGNMENT, used_intervals, zero_copy_fixed_point
 from sb3_mapd.policies.storage import every_copy_optimizer_state
 
@@ -46,6 +48,19 @@ class ScriptedSharing(BaseCallback):
             sharing.fuse("shallow", 4, 0)
 
 
+class ScriptedSharingMidRollout(ScriptedSharing):
+    """The same changes, made at the fourth env step of the rollouts instead of after them (between forward passes)."""
+
+    def _on_step(self) -> bool:
+        if self.n_calls % ROLLOUT_STEPS == 4:
+            self._on_rollout_end()
+        return True
+
+    def _on_rollout_end(self) -> None:
+        if self.n_calls % ROLLOUT_STEPS == 4:
+            super()._on_rollout_end()
+
+
 def run_scheme(scheme: str, copy_aware: bool, arch: str = "odd") -> tuple[MultiAgentPPO, BaseCallback | None]:
     """A seeded ``learn()`` of one sharing scheme with or without the copy-aware step (and the stored copies)."""
     sharing, callback, kwargs = scheme, None, {}
@@ -59,6 +74,8 @@ def run_scheme(scheme: str, copy_aware: bool, arch: str = "odd") -> tuple[MultiA
         callback = MADPSCallback(epsilon1=0.02, epsilon0=0.01, every=ROLLOUT_STEPS, mapd_kwargs=FAST_MAPD)
     elif scheme == "scripted":
         sharing, callback = "madps", ScriptedSharing()
+    elif scheme == "scripted_mid_rollout":
+        sharing, callback = "madps", ScriptedSharingMidRollout()
     continuous = scheme == "fps_continuous"
     sharing = "fps" if continuous else sharing
     model = MultiAgentPPO(
@@ -234,3 +251,54 @@ def test_default_view_cost_merges_unused_copies_into_views_bit_identically():
     exact, _ = run_scheme("scripted", copy_aware=False)
     assert fast.policy.copy_step.counts["used_copies"] > 0
     assert_bit_identical(fast, exact)
+
+
+@pytest.mark.parametrize("scheme", ["seps", "madps_fuse_divide", "scripted", "scripted_mid_rollout"])
+def test_rollouts_reusing_gathers_train_bit_identically(scheme, monkeypatch):
+    """A rollout gathers each layer's copies once (MultiAgentPolicy.reusing_gathers): the same training as gathering
+    at every step, through divisions, fusions and stored rows moving between rollouts and inside rounds."""
+    calls = {"n": 0}
+    index_select = th.Tensor.index_select
+
+    def counted(self, *args, **kwargs):  # noqa: ANN001, ANN202
+        calls["n"] += 1
+        return index_select(self, *args, **kwargs)
+
+    monkeypatch.setattr(th.Tensor, "index_select", counted)
+    reusing, reusing_callback = run_scheme(scheme, copy_aware=True, arch="aligned")
+    with_reuse = calls["n"]
+    monkeypatch.setattr(MultiAgentPolicy, "reusing_gathers", lambda self: contextlib.nullcontext())
+    calls["n"] = 0
+    plain, plain_callback = run_scheme(scheme, copy_aware=True, arch="aligned")
+    assert with_reuse < 0.8 * calls["n"]  # the rollouts' gathers were reused
+    if isinstance(plain_callback, MADPSCallback):
+        assert [r.operations for r in reusing_callback.history] == [r.operations for r in plain_callback.history]
+    params, plain_params = reusing.policy.state_dict(), plain.policy.state_dict()
+    assert all(th.equal(params[name], value) for name, value in plain_params.items())
+    states = [
+        every_copy_optimizer_state(m.policy.optimizer, [g.storage for g in m.policy.groups.values()])["state"]
+        for m in (reusing, plain)
+    ]
+    assert states[0].keys() == states[1].keys()
+    for index, entries in states[1].items():
+        assert all(th.equal(states[0][index][key], value) for key, value in entries.items())
+
+
+def test_a_kept_gather_follows_in_place_changes_and_is_dropped_after_the_block():
+    model = MultiAgentPPO(env=make_vec_env("6a_2c", n_envs=1, seed=0), sharing="madps", seed=0, **SMALL)
+    policy = model.policy
+    obs = th.as_tensor(np.stack([model.observation_space.sample() for _ in range(6)]))  # [6, D]
+    ids = th.arange(6)
+    policy.sharing.fuse("deep", 1, 0)  # agents 0 and 1 share a deep copy: the deep layers gather
+    head = policy.groups["deep"].nets["head"]
+    with th.no_grad(), policy.reusing_gathers():
+        before = policy._flat_heads(obs, ids)[0]
+        assert head._gather_cache is not None
+        again = policy._flat_heads(obs, ids)[0]
+        assert th.equal(before, again)
+        head.weight[0] += 1.0  # an ordinary in-place change bumps the version counter: gathered afresh
+        changed = policy._flat_heads(obs, ids)[0]
+    assert not th.equal(changed[:2], before[:2])
+    assert head._gather_cache is None
+    with th.no_grad():
+        assert th.equal(policy._flat_heads(obs, ids)[0], changed)

@@ -21,7 +21,8 @@ their copy indices.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -46,6 +47,9 @@ class StackedLinear(nn.Module):
         self.bias = nn.Parameter(th.zeros(n_copies, out_features))  # [C, out]
         #: the tensors hold only the rows of the copies in use (set by the layer group), not all ``C`` copies
         self.stored_only = False
+        #: (key, weight[index], bias[index]) of the last gather kept within :meth:`reusing_gathers`
+        self._gather_cache: tuple[tuple, th.Tensor, th.Tensor] | None = None
+        self._reuse_depth = 0
         self.reset_parameters(gain=math.sqrt(2))
 
     def reset_parameters(self, gain: float, same: bool = False) -> None:
@@ -90,14 +94,51 @@ class StackedLinear(nn.Module):
                 return th.baddbmm(self.bias.unsqueeze(1), x, self.weight).view(n, rows, self.out_features)  # [N, B, out]
         else:
             index = plan.copy_of_agent  # [N]
-        # index_select rather than advanced indexing: its backward (index_add_) sums the agents' gradients into their
-        # copy in the same order as indexing's (index_put_ with accumulate), bit for bit, in about half the time
-        weight = self.weight.index_select(0, index)  # [M, in, out]
-        bias = self.bias.index_select(0, index)  # [M, out]
+        weight, bias = self._gathered(index)  # [M, in, out], [M, out]
         return th.baddbmm(bias.unsqueeze(1), x, weight).view(n, rows, self.out_features)  # [N, B, out]
+
+    def _gathered(self, index: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """``weight[index]`` and ``bias[index]``.
+
+        Within :meth:`reusing_gathers` and without autograd, the gathered tensors are kept while the index tensor, the
+        parameter objects, their storages and their version counters (bumped by in-place changes such as a division's
+        copy) stay the same: in a rollout the same values are gathered once instead of at every env step.
+
+        :param index: copy (or stored row) of each agent or block ``[M]`` (long).
+        :return: ``[M, in, out]`` and ``[M, out]``.
+        """
+        if not self._reuse_depth or th.is_grad_enabled():
+            # index_select rather than advanced indexing: its backward (index_add_) sums the agents' gradients into
+            # their copy in the same order as indexing's (index_put_ with accumulate), bit for bit, in about half the time
+            return self.weight.index_select(0, index), self.bias.index_select(0, index)
+        weight, bias = self.weight, self.bias
+        key = (index, weight, weight._version, weight.data_ptr(), bias, bias._version, bias.data_ptr())
+        cached = self._gather_cache
+        if cached is None or not _same_key(cached[0], key):
+            cached = self._gather_cache = (key, weight.index_select(0, index), bias.index_select(0, index))
+        return cached[1], cached[2]
+
+    @contextmanager
+    def reusing_gathers(self) -> Iterator[None]:
+        """A block in which the parameters change only by ordinary in-place operations or replacement (a rollout), so
+        that a gather without autograd may be reused (:meth:`_gathered`). An optimizer step inside it is not allowed:
+        torch's fused Adam changes the parameters without bumping their version counters. Blocks nest; the kept
+        tensors are dropped when the outermost one ends."""
+        self._reuse_depth += 1
+        try:
+            yield
+        finally:
+            self._reuse_depth -= 1
+            if not self._reuse_depth:
+                self._gather_cache = None
 
     def extra_repr(self) -> str:
         return f"n_copies={self.n_copies}, in_features={self.in_features}, out_features={self.out_features}"
+
+
+def _same_key(a: tuple, b: tuple) -> bool:
+    """Whether two gather keys match: the same tensor objects, version counters and storages."""
+    return all(x is y if isinstance(x, th.Tensor) else x == y for x, y in zip(a, b, strict=True))
 
 
 class StackedMLP(nn.Module):

@@ -18,7 +18,8 @@ end, :mod:`sb3_mapd.envs.padding`); the policy then keeps every agent's true obs
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import ExitStack, contextmanager
 from typing import Any
 
 import numpy as np
@@ -290,6 +291,17 @@ class MultiAgentPolicy(ActorCriticPolicy):
             self.optimizer.step()
         else:
             self.copy_step.step(self.optimizer)
+
+    @contextmanager
+    def reusing_gathers(self) -> Iterator[None]:
+        """A block without optimizer steps (a rollout) in which every layer reuses the copies it gathers without
+        autograd while its parameters and its agents' copies stay the same (:meth:`StackedLinear.reusing_gathers`):
+        the same values as gathering at every forward pass."""
+        with ExitStack() as stack:
+            for module in self.groups.modules():
+                if isinstance(module, StackedLinear):
+                    stack.enter_context(module.reusing_gathers())
+            yield
 
     @property
     def sharing(self) -> ParameterSharing:
