@@ -319,75 +319,66 @@ class MultiAgentPPO(PPO):
         under the masks the env reports for the current observations and stores them. The policy's layers gather the
         agents' copies once for the rollout (:meth:`MultiAgentPolicy.reusing_gathers`), not at every step."""
         with self.policy.reusing_gathers():
-            return self._collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
+            assert self._last_obs is not None, "No previous observation was provided"
+            self._resolve_action_masking()
+            masking = bool(self._action_masking)
+            if masking and not getattr(rollout_buffer, "stores_action_masks", False):
+                raise ValueError("the env reports action masks but the rollout buffer stores none: use learn()")
+            n_actions = int(self.action_space.n) if masking else 0
+            self.policy.set_training_mode(False)
+            slot_agents = th.as_tensor(self.slot_agent_ids, device=self.device)  # [S]
+            action_masks = None
+            n_steps = 0
+            rollout_buffer.reset()
+            callback.on_rollout_start()
 
-    def _collect_rollouts(
-        self,
-        env: VecEnv,
-        callback: BaseCallback,
-        rollout_buffer: RolloutBuffer,
-        n_rollout_steps: int,
-    ) -> bool:
-        assert self._last_obs is not None, "No previous observation was provided"
-        self._resolve_action_masking()
-        masking = bool(self._action_masking)
-        if masking and not getattr(rollout_buffer, "stores_action_masks", False):
-            raise ValueError("the env reports action masks but the rollout buffer stores none: use learn()")
-        n_actions = int(self.action_space.n) if masking else 0
-        self.policy.set_training_mode(False)
-        slot_agents = th.as_tensor(self.slot_agent_ids, device=self.device)  # [S]
-        action_masks = None
-        n_steps = 0
-        rollout_buffer.reset()
-        callback.on_rollout_start()
-
-        while n_steps < n_rollout_steps:
-            if masking:
-                action_masks = check_action_masks(vec_env_action_masks(env), env.num_envs, n_actions)  # [S, A]
-            with th.no_grad():
-                obs_tensor = obs_as_tensor(self._last_obs, self.device)  # [S, D]
-                actions, values, log_probs = self.policy(obs_tensor, agent_ids=slot_agents, action_masks=action_masks)
-            actions = actions.cpu().numpy()
-            clipped_actions = actions
-            if isinstance(self.action_space, spaces.Box):
-                clipped_actions = np.clip(actions, self.action_space.low, self.action_space.high)
-
-            new_obs, rewards, dones, infos = env.step(clipped_actions)
-            self.num_timesteps += env.num_envs
-            callback.update_locals(locals())
-            if not callback.on_step():
-                return False
-            self._update_info_buffer(infos, dones)
-            n_steps += 1
-
-            if isinstance(self.action_space, spaces.Discrete):
-                actions = actions.reshape(-1, 1)
-
-            truncated = [
-                slot
-                for slot in np.flatnonzero(dones)
-                if infos[slot].get("terminal_observation") is not None and infos[slot].get("TimeLimit.truncated", False)
-            ]
-            if truncated:
-                terminal_obs = np.stack([infos[slot]["terminal_observation"] for slot in truncated])  # [T, D]
+            while n_steps < n_rollout_steps:
+                if masking:
+                    action_masks = check_action_masks(vec_env_action_masks(env), env.num_envs, n_actions)  # [S, A]
                 with th.no_grad():
-                    terminal_values = self.policy.predict_values(
-                        obs_as_tensor(terminal_obs, self.device), agent_ids=slot_agents[truncated]
-                    )  # [T, 1]
-                rewards[truncated] += self.gamma * terminal_values.flatten().cpu().numpy()
+                    obs_tensor = obs_as_tensor(self._last_obs, self.device)  # [S, D]
+                    actions, values, log_probs = self.policy(obs_tensor, agent_ids=slot_agents, action_masks=action_masks)
+                actions = actions.cpu().numpy()
+                clipped_actions = actions
+                if isinstance(self.action_space, spaces.Box):
+                    clipped_actions = np.clip(actions, self.action_space.low, self.action_space.high)
 
-            rollout_buffer.add(
-                self._last_obs, actions, rewards, self._last_episode_starts, values, log_probs, action_masks=action_masks
-            )
-            self._last_obs = new_obs
-            self._last_episode_starts = dones
+                new_obs, rewards, dones, infos = env.step(clipped_actions)
+                self.num_timesteps += env.num_envs
+                callback.update_locals(locals())
+                if not callback.on_step():
+                    return False
+                self._update_info_buffer(infos, dones)
+                n_steps += 1
 
-        with th.no_grad():
-            values = self.policy.predict_values(obs_as_tensor(new_obs, self.device), agent_ids=slot_agents)  # [S, 1]
-        rollout_buffer.compute_returns_and_advantage(last_values=values, dones=dones)
-        callback.update_locals(locals())
-        callback.on_rollout_end()
-        return True
+                if isinstance(self.action_space, spaces.Discrete):
+                    actions = actions.reshape(-1, 1)
+
+                truncated = [
+                    slot
+                    for slot in np.flatnonzero(dones)
+                    if infos[slot].get("terminal_observation") is not None and infos[slot].get("TimeLimit.truncated", False)
+                ]
+                if truncated:
+                    terminal_obs = np.stack([infos[slot]["terminal_observation"] for slot in truncated])  # [T, D]
+                    with th.no_grad():
+                        terminal_values = self.policy.predict_values(
+                            obs_as_tensor(terminal_obs, self.device), agent_ids=slot_agents[truncated]
+                        )  # [T, 1]
+                    rewards[truncated] += self.gamma * terminal_values.flatten().cpu().numpy()
+
+                rollout_buffer.add(
+                    self._last_obs, actions, rewards, self._last_episode_starts, values, log_probs, action_masks=action_masks
+                )
+                self._last_obs = new_obs
+                self._last_episode_starts = dones
+
+            with th.no_grad():
+                values = self.policy.predict_values(obs_as_tensor(new_obs, self.device), agent_ids=slot_agents)  # [S, 1]
+            rollout_buffer.compute_returns_and_advantage(last_values=values, dones=dones)
+            callback.update_locals(locals())
+            callback.on_rollout_end()
+            return True
 
     def _check_finite(self, epoch: int, *quantities: th.Tensor) -> None:
         """Stop before an optimizer step that would write NaN or inf into the parameters."""
