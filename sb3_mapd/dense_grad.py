@@ -1,10 +1,10 @@
 """Training steps of small dense networks with hand-written gradients, bit for bit what autograd and Adam give.
 
 MAPD's CVAE and SePS's VAE are MLPs of a few 32- or 64-unit layers trained on minibatches of 128 for thousands of Adam
-steps. At that size a step's time is mostly per-operation overhead: autograd's graph and engine take about half of it
-and ``torch.optim.Adam.step``'s Python bookkeeping much of the rest (measured in ``benchmarks/vae_step_cost.py``). This
-module computes the same gradients with the same kernels, without autograd, and steps the optimizer's own state with
-the kernels ``torch.optim.Adam`` would call:
+steps. At that size a step's time is mostly per-operation overhead: of a CVAE step's 0.77 ms the forward pass took
+0.18 and Adam's step 0.06, the rest autograd's backward (timed by hand; ``benchmarks/vae_step_cost.py`` times whole
+steps both ways). This module computes the same gradients with the same kernels, without autograd, and steps the
+optimizer's own state with the kernels ``torch.optim.Adam`` would call:
 
 - :class:`DenseLayers` runs an ``nn.Sequential`` of ``Linear`` layers with ReLUs between them forward, keeping each
   layer's input, and backward with the formulas of autograd's ``addmm`` and ReLU nodes (``grad @ W``,
