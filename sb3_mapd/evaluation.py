@@ -3,6 +3,7 @@ the win rate on envs that report ``infos[agent]["won"]`` at the end of an episod
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -75,21 +76,25 @@ def evaluate_multi_agent(
     running = np.zeros(env.num_envs)  # [S]
     finished: list[np.ndarray] = []
     wins: list[bool] | None = []  # None once an episode ended without infos["won"]
-    while len(finished) < rounds * n_copies:
-        if masked:
-            actions, _ = model.predict(obs, deterministic=deterministic, action_masks=vec_env_action_masks(env))
-        else:
-            actions, _ = model.predict(obs, deterministic=deterministic)
-        obs, rewards, dones, infos = env.step(actions)
-        running += rewards
-        if dones.any():
-            per_copy = running.reshape(n_copies, n_agents)  # [E, N]
-            done_copies = dones.reshape(n_copies, n_agents).all(axis=1)  # [E]
-            finished.extend(per_copy[done_copies].copy())
-            running.reshape(n_copies, n_agents)[done_copies] = 0.0
-            if wins is not None:
-                first_slots = [infos[copy * n_agents] for copy in np.flatnonzero(done_copies)]
-                wins = [*wins, *(bool(info["won"]) for info in first_slots)] if all("won" in i for i in first_slots) else None
+    # a MultiAgentPolicy gathers its agents' copies once for the whole evaluation (no parameter changes in it)
+    reusing = getattr(getattr(model, "policy", None), "reusing_gathers", contextlib.nullcontext)
+    with reusing():
+        while len(finished) < rounds * n_copies:
+            if masked:
+                actions, _ = model.predict(obs, deterministic=deterministic, action_masks=vec_env_action_masks(env))
+            else:
+                actions, _ = model.predict(obs, deterministic=deterministic)
+            obs, rewards, dones, infos = env.step(actions)
+            running += rewards
+            if dones.any():
+                per_copy = running.reshape(n_copies, n_agents)  # [E, N]
+                done_copies = dones.reshape(n_copies, n_agents).all(axis=1)  # [E]
+                finished.extend(per_copy[done_copies].copy())
+                running.reshape(n_copies, n_agents)[done_copies] = 0.0
+                if wins is not None:
+                    first_slots = [infos[copy * n_agents] for copy in np.flatnonzero(done_copies)]
+                    reported = all("won" in info for info in first_slots)
+                    wins = [*wins, *(bool(info["won"]) for info in first_slots)] if reported else None
     n_kept = rounds * n_copies
     episode_wins = None if wins is None else np.asarray(wins[:n_kept], dtype=bool)  # [E]
     return EvaluationResult(np.stack(finished[:n_kept]), episode_wins)

@@ -302,3 +302,18 @@ def test_a_kept_gather_follows_in_place_changes_and_is_dropped_after_the_block()
     assert head._gather_cache is None
     with th.no_grad():
         assert th.equal(policy._flat_heads(obs, ids)[0], changed)
+
+
+def test_evaluation_reusing_gathers_gives_the_same_returns(monkeypatch):
+    from sb3_mapd.evaluation import evaluate_multi_agent
+
+    model = MultiAgentPPO(env=make_vec_env("6a_2c", n_envs=2, seed=0), sharing="madps", seed=0, init="different", **SMALL)
+    model.policy.sharing.fuse("deep", 1, 0)  # the deep layers gather
+    results = []
+    for reuse in (True, False):
+        if not reuse:
+            monkeypatch.setattr(MultiAgentPolicy, "reusing_gathers", lambda self: contextlib.nullcontext())
+        model.set_random_seed(3)
+        env = make_vec_env("6a_2c", n_envs=2, seed=7)
+        results.append(evaluate_multi_agent(model, env, n_episodes=2, deterministic=False).episode_returns)
+    assert np.array_equal(results[0], results[1])
