@@ -28,7 +28,6 @@ import argparse
 import functools
 import json
 import platform
-import subprocess
 import time
 from collections import defaultdict
 from collections.abc import Callable
@@ -152,7 +151,9 @@ def main() -> int:
     table = "\n".join(lines)
     print(table)
     if args.out:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+        from sb3_mapd.experiments.runs import code_commit
+
+        commit = code_commit()  # of the checkout the package is imported from (PYTHONPATH), not of the working directory
         meta = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "commit": commit, "machine": platform.processor()}
         Path(args.out).write_text(json.dumps({**meta, "results": results, "table": table}, indent=1))
     return 0

@@ -18,7 +18,6 @@ import argparse
 import contextlib
 import json
 import platform
-import subprocess
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -28,6 +27,7 @@ import numpy as np
 import torch
 
 from sb3_mapd.dense_grad import AdamStep
+from sb3_mapd.experiments.runs import code_commit
 from sb3_mapd.mapd import cvae
 from sb3_mapd.mapd.cvae import CVAEConfig, fit_cvae
 from sb3_mapd.seps import grouping
@@ -42,23 +42,15 @@ N_ACTIONS = 5
 def autograd_steps() -> Iterator[None]:
     """Within the block both VAEs train with autograd's gradients and ``optimizer.step()``, as before."""
 
-    def optimizer_step(self: AdamStep, grads: list[torch.Tensor]) -> None:
-        for parameter, grad in zip(self.params, grads, strict=True):
-            parameter.grad = grad
-        self.optimizer.step()
-
     def cvae_step(model, layers, encoder_in, obs, targets, noise, kl_weight, constants):  # noqa: ANN001, ANN202
         features = encoder_in[:, : model.feature_dim]
         return cvae._autograd_step(model, features, obs, targets, noise, CVAEConfig(kl_weight=kl_weight))
 
     def seps_step(model, layers, one_hot, obs, actions, targets, constants):  # noqa: ANN001, ANN202
-        prediction, mean, log_var = model(one_hot.argmax(dim=-1), obs, actions)
-        kl_weight = SePSConfig().kl_weight
-        loss = (prediction - targets).pow(2).sum(dim=-1) + kl_weight * cvae.kl_to_standard_normal(mean, log_var)
-        return list(torch.autograd.grad(loss.mean(), list(model.parameters())))
+        return grouping._autograd_step(model, one_hot.argmax(dim=-1), obs, actions, targets, SePSConfig().kl_weight)
 
     saved = AdamStep.step, cvae._mse_step, grouping._step
-    AdamStep.step, cvae._mse_step, grouping._step = optimizer_step, cvae_step, seps_step
+    AdamStep.step, cvae._mse_step, grouping._step = AdamStep.step_by_optimizer, cvae_step, seps_step
     try:
         yield
     finally:
@@ -140,8 +132,7 @@ def main() -> int:
                 f"{ms['by hand']:.3f} by hand ({result['by_hand_vs_autograd']:.2f}x), bit-identical: {result['bit_identical']}"
             )
     if args.out:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-        meta = {"commit": commit, "machine": platform.processor() or platform.machine(), "torch": torch.__version__}
+        meta = {"commit": code_commit(), "machine": platform.processor() or platform.machine(), "torch": torch.__version__}
         meta["date"] = time.strftime("%Y-%m-%d")
         meta["sittings"] = args.sittings
         Path(args.out).write_text(json.dumps({**meta, "results": rows}, indent=2) + "\n")

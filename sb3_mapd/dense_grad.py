@@ -184,14 +184,18 @@ class AdamStep:
             self.kind = "fused" if group["fused"] else "foreach" if group["foreach"] else None
         self._state: tuple[list[torch.Tensor], list[torch.Tensor], list[torch.Tensor]] | None = None
 
+    def step_by_optimizer(self, grads: Sequence[torch.Tensor]) -> None:
+        """``optimizer.step()`` itself with ``grads`` as the parameters' ``.grad`` (released afterwards)."""
+        for parameter, grad in zip(self.params, grads, strict=True):
+            parameter.grad = grad
+        self.optimizer.step()
+        for parameter in self.params:
+            parameter.grad = None
+
     def step(self, grads: Sequence[torch.Tensor]) -> None:
         """Step the parameters with ``grads`` (one per parameter, in order)."""
         if self.kind is None or self._state is None:
-            for parameter, grad in zip(self.params, grads, strict=True):
-                parameter.grad = grad
-            self.optimizer.step()
-            for parameter in self.params:
-                parameter.grad = None
+            self.step_by_optimizer(grads)
             if self.kind is not None:
                 states = [self.optimizer.state[p] for p in self.params]
                 self._state = ([s["exp_avg"] for s in states], [s["exp_avg_sq"] for s in states], [s["step"] for s in states])

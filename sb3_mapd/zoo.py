@@ -34,11 +34,11 @@ ALGOS = ("madps", "nps", "fps", "fps_id", "seps")
 #: user reads and edits); building the sdist or wheel copies the files it points to into the package.
 CONFIG_DIR = Path(str(importlib.resources.files("sb3_mapd") / "zoo_configs"))
 
-# keys consumed by the runner, not by the model
-RUNNER_KEYS = ("n_envs", "n_timesteps", "env_kwargs", "callback", "policy", "seps_groups")
 #: The key of a zoo config, ``--params`` or a method spec that sets SePS's clusters on the named layer groups before
 #: the first update (``shallow``, ``[shallow, critic]`` or ``shallow+critic``); the other groups keep the model's start.
 SEPS_GROUPS_KEY = "seps_groups"
+# keys consumed by the runner, not by the model
+RUNNER_KEYS = ("n_envs", "n_timesteps", "env_kwargs", "callback", "policy", SEPS_GROUPS_KEY)
 MODEL_KEYS = (
     "learning_rate",
     "n_steps",

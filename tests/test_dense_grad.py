@@ -102,11 +102,8 @@ def test_seps_gradients_equal_autograd(rows: int) -> None:
     ids, obs, actions, targets = _seps_batch(rows, n_agents)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(9)
-        prediction, mean, log_var = model(ids, obs, actions)
-        loss = ((prediction - targets).pow(2).sum(dim=-1) + kl_weight * cvae.kl_to_standard_normal(mean, log_var)).mean()
-        loss.backward()
+        expected = grouping._autograd_step(model, ids, obs, actions, targets, kl_weight)
         after_autograd = torch.rand(2)
-    expected = [p.grad.clone() for p in model.parameters()]
     layers = (DenseLayers.of(model.encoder), DenseLayers.of(model.decoder))
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(9)
@@ -131,19 +128,11 @@ def test_fit_seps_encoder_equals_the_autograd_loop() -> None:
 
     original = AdamStep.step
 
-    def by_optimizer(self: AdamStep, grads: list[torch.Tensor]) -> None:  # the autograd gradients, optimizer.step()
-        for parameter, grad in zip(self.params, grads, strict=True):
-            parameter.grad = grad
-        self.optimizer.step()
-
     def by_autograd(model_, layers, one_hot_b, obs_b, actions_b, targets_b, constants):  # noqa: ANN001, ANN202
-        prediction, mean, log_var = model_(one_hot_b.argmax(dim=-1), obs_b, actions_b)
-        loss = (prediction - targets_b).pow(2).sum(dim=-1) + config.kl_weight * cvae.kl_to_standard_normal(mean, log_var)
-        grads = torch.autograd.grad(loss.mean(), list(model_.parameters()))
-        return list(grads)
+        return grouping._autograd_step(model_, one_hot_b.argmax(dim=-1), obs_b, actions_b, targets_b, config.kl_weight)
 
     patch = pytest.MonkeyPatch()
-    patch.setattr(AdamStep, "step", by_optimizer)
+    patch.setattr(AdamStep, "step", AdamStep.step_by_optimizer)  # the autograd gradients, optimizer.step()
     patch.setattr(grouping, "_step", by_autograd)
     try:
         reference = fit_seps_encoder(ids, obs, actions, next_obs, rewards, n_agents, config)

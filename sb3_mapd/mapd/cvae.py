@@ -327,7 +327,7 @@ def fit_cvae(
     adam = AdamStep(optimizer)
     # the MSE loss's gradients by hand on the CPU (bit for bit autograd's, sb3_mapd.dense_grad); autograd otherwise
     by_hand = config.reconstruction == "mse" and device.type == "cpu"
-    layers = (DenseLayers.of(model.encoder), DenseLayers.of(model.decoder))
+    layers = (DenseLayers.of(model.encoder), DenseLayers.of(model.decoder)) if by_hand else None
     constants: dict[int, MeanLossGrads] = {}  # by minibatch size
 
     batches_per_pass = -(-n_samples // config.batch_size)

@@ -40,6 +40,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from sb3_mapd.dense_grad import AdamStep, DenseLayers, MeanLossGrads, gaussian_kl_backward
+from sb3_mapd.mapd.cvae import kl_to_standard_normal
 from sb3_mapd.relabel import relabel_by_first_appearance
 from sb3_mapd.validation import checked_int
 
@@ -229,6 +230,16 @@ def _train(
     return model
 
 
+def _autograd_step(
+    model: SePSEncoder, agent_ids: th.Tensor, obs: th.Tensor, actions: th.Tensor, targets: th.Tensor, kl_weight: float
+) -> list[th.Tensor]:
+    """:return: the gradients of ``model.parameters()`` for one minibatch by autograd, the reference of :func:`_step`
+    (its latent noise from the global generator at the same point)."""
+    prediction, mean, log_var = model(agent_ids, obs, actions)  # [B, D + 1], [B, Z] x2
+    loss = ((prediction - targets).pow(2).sum(dim=-1) + kl_weight * kl_to_standard_normal(mean, log_var)).mean()
+    return list(th.autograd.grad(loss, list(model.parameters())))
+
+
 def _step(
     model: SePSEncoder,
     layers: tuple[DenseLayers, DenseLayers],
@@ -238,9 +249,8 @@ def _step(
     targets: th.Tensor,
     constants: MeanLossGrads,
 ) -> list[th.Tensor]:
-    """The gradients of ``model.parameters()`` for one minibatch, by hand: bit for bit those of ``loss.backward()``
-    with ``loss = (‖model(agent_ids, obs, actions)[0] - targets‖² + kl_weight KL).mean()`` (``tests/test_dense_grad.py``),
-    and the latent noise drawn from the global generator at the same point.
+    """The gradients of ``model.parameters()`` for one minibatch, by hand: bit for bit those of :func:`_autograd_step`
+    (``tests/test_dense_grad.py``), and the latent noise drawn from the global generator at the same point.
 
     :param model: the VAE (what the autograd reference differentiates; its layers are ``layers``).
     :param layers: the model's encoder and decoder layers.
