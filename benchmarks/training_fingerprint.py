@@ -11,6 +11,12 @@ Usage::
 
     PYTHONPATH=<checkout of the runs' commit> python benchmarks/training_fingerprint.py --out old.json
     PYTHONPATH=<new checkout> python benchmarks/training_fingerprint.py --out new.json --against old.json
+
+The floats of training depend on the machine as well as on the code: MKL picks its matrix kernels by CPU, so the same
+commit fingerprints differently on another CPU model (on an AMD EPYC none of the 20 fingerprints of an Intel Xeon's
+run of the same code were equal). Each file records the CPU and the library versions it was made with (``machine``);
+``--against`` a file of another machine says so and compares nothing (files without the record, all made on an Intel
+Xeon, are compared with a warning). Make both files on one machine.
 """
 
 from __future__ import annotations
@@ -88,21 +94,52 @@ def fingerprint(scenario: str, spec: str, timesteps: int, seed: int = 3) -> dict
     return {"hash": digest.hexdigest(), "assignment": {g: a.tolist() for g, a in sharing.as_dict().items()}}
 
 
+#: key of the file's record of the machine (files written before it have none)
+MACHINE = "machine"
+
+
+def machine() -> dict[str, str]:
+    """:return: what the floats of training depend on besides the code: the CPU model and the numeric libraries."""
+    import platform
+
+    import numpy as np
+
+    cpu = platform.processor()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    capability = th.backends.cpu.get_cpu_capability()
+    return {"cpu": cpu, "cpu_capability": capability, "torch": th.__version__, "numpy": np.__version__}
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", required=True, help="JSON file of the fingerprints")
     parser.add_argument("--against", default=None, help="fingerprints of another checkout to compare with")
     args = parser.parse_args()
     th.set_num_threads(1)
-    prints = {}
+    here = machine()
+    other = None if args.against is None else json.loads(Path(args.against).read_text())
+    if other is not None and MACHINE in other and other[MACHINE] != here:
+        print(f"{args.against} was made on {other[MACHINE]}, this machine is {here}:")
+        print("its fingerprints say nothing about the code; make both files on one machine")
+        return 2
+    if other is not None and MACHINE not in other:
+        print(f"{args.against} does not record its machine (the files written before the record were made on an Intel")
+        print(f"Xeon): if it was made on another CPU model than {here['cpu']!r}, a difference says nothing about the code")
+    prints: dict[str, Any] = {}
     for scenario, timesteps in SCENARIOS:
         for spec in METHODS:
             prints[f"{scenario} {spec}"] = fingerprint(scenario, spec, timesteps)
             print(f"{scenario} {spec}: {prints[f'{scenario} {spec}']['hash'][:16]}", flush=True)
-    Path(args.out).write_text(json.dumps(prints, indent=1))
-    if args.against is None:
+    Path(args.out).write_text(json.dumps({MACHINE: here, **prints}, indent=1))
+    if other is None:
         return 0
-    other = json.loads(Path(args.against).read_text())
+    other = {key: value for key, value in other.items() if key != MACHINE}
     former = not any(spec in key for key in other for spec in FORMER_NAMES)  # written before the config's start changed
     counterpart = {}
     for key in prints:

@@ -6,8 +6,15 @@ the same widths), fills each rollout buffer with one ``learn`` iteration, then o
 * times ``--timed`` calls of ``train()`` per model, alternating the models call by call (medians, and the median of
   the per-round time ratio to SB3's);
 * runs the torch profiler over ``--profiled`` further calls per model and reports each operator's self CPU time per
-  ``train()`` call, grouped as matmuls (``mm``, ``addmm``, ``bmm``, ``baddbmm``), the optimizer (``Adam`` step,
-  ``zero_grad``, the gradient norm) and the rest.
+  ``train()`` call, grouped as matmuls (``mm``, ``addmm``, ``bmm``, ``baddbmm``), the gathers of copies and their
+  backward (``index_select``, ``index_add_``, ``scatter_add_``), the optimizer (``Adam`` step, ``zero_grad``, the
+  gradient norm) and the rest.
+
+``colors`` (one copy per color in every group, the state MADPS reaches) against ``fps`` on 30a_5c_super shows what an
+update with several copies pays over one with one copy::
+
+    python benchmarks/update_profile.py --scenario 30a_5c_super --variants fps colors --top 30 \
+        --out benchmarks/results/update_profile_30a_5c_super.json
 
 Usage::
 
@@ -29,12 +36,17 @@ import torch as th
 from learn_throughput import build_model
 from torch.profiler import ProfilerActivity, profile
 
+from sb3_mapd.experiments.runs import code_commit
+
 #: operator name -> the part of the update it belongs to
 PARTS = {
     "aten::mm": "matmul",
     "aten::addmm": "matmul",
     "aten::bmm": "matmul",
     "aten::baddbmm": "matmul",
+    "aten::index_select": "gather",
+    "aten::index_add_": "gather",
+    "aten::scatter_add_": "gather",
     "Optimizer.step#Adam.step": "optimizer",
     "aten::_fused_adam_": "optimizer",
     "Optimizer.zero_grad#Adam.zero_grad": "optimizer",
@@ -82,12 +94,13 @@ def main() -> None:
             "profiled_ms": {part: round(ms, 3) for part, ms in parts.items()},
             "top_operators_ms": {name: round(ms, 3) for name, ms in operators[variant].most_common(args.top)},
         }
-        if "sb3" in models and variant != "sb3":
-            ratios = [a / b for a, b in zip(seconds[variant], seconds["sb3"])]
-            entry["train_time_ratio_to_sb3_median"] = statistics.median(ratios)
+        reference = "sb3" if "sb3" in models else "fps" if "fps" in models else None
+        if reference is not None and variant != reference:
+            ratios = [a / b for a, b in zip(seconds[variant], seconds[reference])]
+            entry[f"train_time_ratio_to_{reference}_median"] = statistics.median(ratios)
         result[variant] = entry
-        ratio = entry.get("train_time_ratio_to_sb3_median")
-        ratio = "" if ratio is None else f", {ratio:.2f}x SB3's time"
+        ratio = entry.get(f"train_time_ratio_to_{reference}_median")
+        ratio = "" if ratio is None else f", {ratio:.2f}x {reference}'s time"
         print(f"{variant}: train() {entry['train_ms_median']:.1f} ms{ratio}; profiled ms per train(): {entry['profiled_ms']}")
     if args.out:
         meta = {
@@ -98,6 +111,7 @@ def main() -> None:
             "torch": th.__version__,
             "timed": args.timed,
             "profiled": args.profiled,
+            "commit": code_commit(),
         }
         Path(args.out).write_text(json.dumps({**meta, "variants": result}, indent=1) + "\n")
 
