@@ -98,22 +98,16 @@ def fingerprint(scenario: str, spec: str, timesteps: int, seed: int = 3) -> dict
 MACHINE = "machine"
 
 
-def machine() -> dict[str, str]:
-    """:return: what the floats of training depend on besides the code: the CPU model and the numeric libraries."""
-    import platform
+def _machine_description() -> dict[str, str]:
+    """``sb3_mapd.experiments.machine.machine_description`` of this checkout, loaded by path: the package on the
+    path may be an older checkout without it."""
+    import importlib.util
 
-    import numpy as np
-
-    cpu = platform.processor()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    capability = th.backends.cpu.get_cpu_capability()
-    return {"cpu": cpu, "cpu_capability": capability, "torch": th.__version__, "numpy": np.__version__}
+    source = Path(__file__).resolve().parents[1] / "sb3_mapd" / "experiments" / "machine.py"
+    spec = importlib.util.spec_from_file_location("_machine", source)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.machine_description()
 
 
 def main() -> int:
@@ -122,7 +116,7 @@ def main() -> int:
     parser.add_argument("--against", default=None, help="fingerprints of another checkout to compare with")
     args = parser.parse_args()
     th.set_num_threads(1)
-    here = machine()
+    here = _machine_description()
     other = None if args.against is None else json.loads(Path(args.against).read_text())
     if other is not None and MACHINE in other and other[MACHINE] != here:
         print(f"{args.against} was made on {other[MACHINE]}, this machine is {here}:")

@@ -172,11 +172,18 @@ def plot_curves(
 
 
 def _env_and_code_line(records: Sequence[dict[str, Any]]) -> str:
-    """`` Env options: ... Code: commit(s) ...``: what the runs were made with, from their records."""
+    """`` Env options: ... Code: commit(s) ... Machine(s): ...``: what the runs were made with, from their records (the
+    machine once any record has one; records written before it was recorded count as "not recorded")."""
     options = sorted({json.dumps(r.get("env_kwargs") or {}, sort_keys=True) for r in records})
     commits = sorted({str(r.get("commit")) for r in records})
     env = "" if options == ["{}"] else f" Env options: {', '.join(options)}."
-    return f"{env} Code: commit{'s' if len(commits) > 1 else ''} {', '.join(commits)}." if records else env
+    if not records:
+        return env
+    line = f"{env} Code: commit{'s' if len(commits) > 1 else ''} {', '.join(commits)}."
+    if any("machine" in r for r in records):
+        cpus = sorted({r["machine"]["cpu"] if "machine" in r else "not recorded" for r in records})
+        line += f" Machine{'s' if len(cpus) > 1 else ''}: {', '.join(cpus)}."
+    return line
 
 
 def write_scenario_report(

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
+from sb3_mapd.experiments.machine import machine_description
 from sb3_mapd.experiments.specs import build_config, method_slug, parse_method
 from sb3_mapd.mapd.callback import type_pair_statistics
 from sb3_mapd.zoo import ConfigError
@@ -149,6 +150,7 @@ def run_one(
         "env_kwargs": dict(env_kwargs or {}),
         "eval_episodes_requested": eval_episodes,
         "commit": code_commit(),
+        "machine": machine_description(),
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
         "n_timesteps": int(model.num_timesteps),
         "n_agents": int(model.n_agents),

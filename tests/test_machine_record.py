@@ -1,0 +1,54 @@
+"""The machine a run was made on, in its record and in the comparison's report."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_mapd.experiments.machine import machine_description
+
+TINY = "nps[n_envs=1,batch_size=750]"  # one rollout of 15a_3c: 750 agent-steps
+
+
+@pytest.fixture(scope="module")
+def record(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    from sb3_mapd.experiments import run_comparison
+
+    folder = tmp_path_factory.mktemp("machine")
+    common = {"seeds": 1, "timesteps": 750, "jobs": 1, "eval_episodes": 1, "out": folder / "out", "verbose": 0}
+    (made,) = run_comparison("15a_3c", [TINY], runs_dir=folder / "runs", **common)
+    made["_report"] = (folder / "out" / "results.md").read_text()
+    return made
+
+
+def _header(path: Path) -> str:
+    return path.read_text().split("\n\n")[1]
+
+
+def test_the_description_names_the_cpu_and_the_numeric_libraries():
+    description = machine_description()
+    assert set(description) == {"cpu", "cpu_capability", "torch", "numpy"}
+    assert description["torch"] == th.__version__ and description["numpy"] == np.__version__
+    assert description["cpu_capability"] == th.backends.cpu.get_cpu_capability()
+    assert isinstance(description["cpu"], str)
+
+
+def test_a_run_records_its_machine_and_its_report_names_it(record: dict[str, Any]):
+    assert record["machine"] == machine_description()
+    assert f"Machine: {record['machine']['cpu']}." in record["_report"].split("\n\n")[1]
+
+
+def test_a_report_over_records_with_and_without_a_machine_says_which(record: dict[str, Any], tmp_path: Path):
+    from sb3_mapd.experiments.report import write_scenario_report
+
+    made = {key: value for key, value in record.items() if key != "_report"}
+    older = {key: value for key, value in made.items() if key != "machine"} | {"seed": 1}  # written before the record
+    write_scenario_report([made, older], [TINY], "15a_3c", tmp_path / "both")
+    cpus = ", ".join(sorted([made["machine"]["cpu"], "not recorded"]))
+    assert f"Machines: {cpus}." in _header(tmp_path / "both" / "results.md")
+    write_scenario_report([older], [TINY], "15a_3c", tmp_path / "older")
+    assert "Machine" not in _header(tmp_path / "older" / "results.md")  # reports of older records read as before
