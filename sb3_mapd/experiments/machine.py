@@ -1,8 +1,9 @@
 """The machine a run was made on, as far as its floats depend on it.
 
 A seeded run's floats depend on the machine as well as on the code and the seed: MKL picks its matrix kernels by CPU, so
-the same code and seed train other floats on another CPU model (on an AMD EPYC none of 20 training fingerprints of an
-Intel Xeon's runs of the same commit were equal). Records and fingerprint files keep this description beside the commit.
+the same code and seed train other floats on another CPU model (on an AMD EPYC none of the 20 training fingerprints
+that the same training code gives on an Intel Xeon were equal). Records and fingerprint files keep this description
+beside the commit.
 
 The module imports only the standard library, numpy and torch, so that a benchmark can load it by path while it runs
 against an older checkout of the package.
