@@ -47,6 +47,7 @@ from pathlib import Path
 
 import torch as th
 
+from sb3_mapd.experiments.machine import machine_description
 from sb3_mapd.policies.layers import CopyPlan, StackedLinear
 
 
@@ -194,7 +195,7 @@ def main() -> int:
             "commit": code_commit(),
             "args": vars(args),
             "torch": th.__version__,
-            "machine": {"cpu_count": os.cpu_count(), "processor": platform.processor(), "python": platform.python_version()},
+            "machine": {"cpu_count": os.cpu_count(), "python": platform.python_version(), **machine_description()},
             "load_average_1_5_15_min": {"before": load_before, "after": load_after},
             "times_us": times,
             "summary": summary,

@@ -13,8 +13,8 @@ the same widths), fills each rollout buffer with one ``learn`` iteration, then o
 ``colors`` (one copy per color in every group, the state MADPS reaches) against ``fps`` on 30a_5c_super shows what an
 update with several copies pays over one with one copy::
 
-    python benchmarks/update_profile.py --scenario 30a_5c_super --variants fps colors --top 30 \
-        --out benchmarks/results/update_profile_30a_5c_super.json
+    python benchmarks/update_profile.py --scenario 30a_5c_super --variants fps colors --timed 15 \
+        --top 40 --out benchmarks/results/update_profile_30a_5c_super.json
 
 Usage::
 
@@ -84,6 +84,7 @@ def main() -> None:
             for event in prof.key_averages():
                 operators[variant][event.key] += event.self_cpu_time_total / 1000 / args.profiled  # ms per train()
     result: dict[str, Any] = {}
+    reference = "sb3" if "sb3" in models else "fps" if "fps" in models else None  # the variant the ratios are to
     for variant in models:
         parts = collections.Counter()
         for name, ms in operators[variant].items():
@@ -94,7 +95,6 @@ def main() -> None:
             "profiled_ms": {part: round(ms, 3) for part, ms in parts.items()},
             "top_operators_ms": {name: round(ms, 3) for name, ms in operators[variant].most_common(args.top)},
         }
-        reference = "sb3" if "sb3" in models else "fps" if "fps" in models else None
         if reference is not None and variant != reference:
             ratios = [a / b for a, b in zip(seconds[variant], seconds[reference])]
             entry[f"train_time_ratio_to_{reference}_median"] = statistics.median(ratios)

@@ -15,14 +15,14 @@ TINY = "nps[n_envs=1,batch_size=750]"  # one rollout of 15a_3c: 750 agent-steps
 
 
 @pytest.fixture(scope="module")
-def record(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+def run(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], Path]:
+    """:return: one run's record and its report (``results.md``)."""
     from sb3_mapd.experiments import run_comparison
 
     folder = tmp_path_factory.mktemp("machine")
     common = {"seeds": 1, "timesteps": 750, "jobs": 1, "eval_episodes": 1, "out": folder / "out", "verbose": 0}
-    (made,) = run_comparison("15a_3c", [TINY], runs_dir=folder / "runs", **common)
-    made["_report"] = (folder / "out" / "results.md").read_text()
-    return made
+    (record,) = run_comparison("15a_3c", [TINY], runs_dir=folder / "runs", **common)
+    return record, folder / "out" / "results.md"
 
 
 def _header(path: Path) -> str:
@@ -37,15 +37,16 @@ def test_the_description_names_the_cpu_and_the_numeric_libraries():
     assert isinstance(description["cpu"], str)
 
 
-def test_a_run_records_its_machine_and_its_report_names_it(record: dict[str, Any]):
+def test_a_run_records_its_machine_and_its_report_names_it(run: tuple[dict[str, Any], Path]):
+    record, report = run
     assert record["machine"] == machine_description()
-    assert f"Machine: {record['machine']['cpu']}." in record["_report"].split("\n\n")[1]
+    assert f"Machine: {record['machine']['cpu']}." in _header(report)
 
 
-def test_a_report_over_records_with_and_without_a_machine_says_which(record: dict[str, Any], tmp_path: Path):
+def test_a_report_over_records_with_and_without_a_machine_says_which(run: tuple[dict[str, Any], Path], tmp_path: Path):
     from sb3_mapd.experiments.report import write_scenario_report
 
-    made = {key: value for key, value in record.items() if key != "_report"}
+    made = run[0]
     older = {key: value for key, value in made.items() if key != "machine"} | {"seed": 1}  # written before the record
     write_scenario_report([made, older], [TINY], "15a_3c", tmp_path / "both")
     cpus = ", ".join(sorted([made["machine"]["cpu"], "not recorded"]))
