@@ -68,7 +68,7 @@ def run_refusals(record: dict[str, Any]) -> list[dict[str, Any]]:
     madps = record["madps"]
     thresholds, rule = madps["thresholds"], madps["rule"]
     eps1, eps2, eps0 = thresholds["epsilon1"], thresholds["epsilon2"], thresholds["epsilon0"]
-    layerwise = rule == "layerwise"
+    layerwise = rule != "paper"  # the clusters rule fuses as the layerwise rule does
     rounds = []
     for index, round_ in enumerate(madps["rounds"]):
         dist = np.asarray(round_["matrix"])  # [N, N]

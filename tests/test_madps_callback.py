@@ -151,9 +151,11 @@ def test_a_reset_learn_restarts_the_schedule():
 
 
 def test_epsilon0_default_follows_the_rule():
+    assert MADPSCallback(epsilon1=0.8).rule == "clusters"
     assert MADPSCallback(epsilon1=0.8).thresholds.epsilon0 == 0.8
+    assert MADPSCallback(epsilon1=0.8, rule="layerwise").thresholds.epsilon0 == 0.8
     assert MADPSCallback(epsilon1=0.8, rule="paper").thresholds.epsilon0 == 0.4
-    with pytest.raises(ValueError, match=r"rule='fast': expected one of \['paper', 'layerwise'\]"):
+    with pytest.raises(ValueError, match=r"rule='fast': expected one of \['paper', 'layerwise', 'clusters'\]"):
         MADPSCallback(rule="fast")
     with pytest.raises(ValueError, match=r"unit='updates': expected one of \['env_steps', 'agent_steps'\]"):
         MADPSCallback(unit="updates")

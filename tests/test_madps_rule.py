@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from scipy.sparse.csgraph import shortest_path
+from scipy.sparse.csgraph import connected_components, shortest_path
 
 from sb3_mapd.madps import SharingOperation, SharingThresholds, apply_sharing_rule
 
@@ -256,7 +259,7 @@ def test_an_agent_with_a_close_copy_mate_is_not_rehomed() -> None:
 
 
 def test_unknown_rule_raises() -> None:
-    with pytest.raises(ValueError, match=r"rule='greedy': expected one of \['paper', 'layerwise'\]"):
+    with pytest.raises(ValueError, match=r"rule='greedy': expected one of \['paper', 'layerwise', 'clusters'\]"):
         apply_sharing_rule(np.zeros((2, 2)), np.array([0, 1]), np.array([0, 1]), rule="greedy")
 
 
@@ -354,7 +357,7 @@ def metric_problems(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, np.ndarray
 
 
 @settings(max_examples=300, deadline=None)
-@given(metric_problems(), st.sampled_from(["paper", "layerwise"]))
+@given(metric_problems(), st.sampled_from(["paper", "layerwise", "clusters"]))
 def test_repeated_rounds_converge_on_a_metric(
     problem: tuple[np.ndarray, np.ndarray, np.ndarray, SharingThresholds], rule: str
 ) -> None:
@@ -374,6 +377,9 @@ def test_repeated_rounds_converge_on_a_metric(
     for copy in np.unique(shallow):
         members = np.flatnonzero(shallow == copy)
         assert distances[np.ix_(members, members)].max() <= thresholds.epsilon2
+        if rule == "clusters":
+            _, labels = connected_components(distances[np.ix_(members, members)] < thresholds.epsilon1, directed=False)
+            assert (np.bincount(labels) >= 2).sum() <= 1, "a shallow copy still holds two clusters at the fixed point"
 
 
 def test_dividing_a_copy_shared_by_three_clear_groups_gives_one_copy_per_group():
@@ -400,3 +406,79 @@ def test_layerwise_fusion_needs_a_mean_distance_below_the_threshold():
     layerwise = apply_sharing_rule(distances, shallow, deep, thresholds, rule="layerwise")
     assert ("fuse", "shallow", 3, 0) in [tuple(op) for op in paper.operations]
     assert layerwise.shallow[3] == 3
+
+
+#: Two jobs on one shallow copy: agents 0-3 and agents 4-5, each job within 0.5, the jobs 2.5 apart (between epsilon1 =
+#: 1.5 and epsilon2 = 3.0).
+JOBS = np.array([0, 0, 0, 0, 1, 1])  # [N]
+TWO_JOBS = np.where(JOBS[:, None] == JOBS[None, :], 0.5, 2.5)  # [N, N]
+np.fill_diagonal(TWO_JOBS, 0.0)
+WIDE = SharingThresholds(epsilon1=1.5, epsilon2=3.0, epsilon0=1.5)
+
+
+def test_clusters_rule_divides_a_copy_holding_two_jobs_between_the_thresholds() -> None:
+    """The layerwise rule leaves the mixed copy as it is (every distance is below epsilon2, and every agent has a close
+    copy mate, so none is re-homed); the clusters rule moves the smaller job onto one fresh copy, then stops."""
+    shallow, deep = np.zeros(6, dtype=np.int64), np.arange(6)
+    layerwise = apply_sharing_rule(TWO_JOBS, shallow, deep, WIDE, rule="layerwise")
+    assert not [op for op in layerwise.operations if op.group == "shallow"]
+    decision = apply_sharing_rule(TWO_JOBS, shallow, deep, WIDE, rule="clusters")
+    shallow_ops = [tuple(op) for op in decision.operations if op.group == "shallow"]
+    assert shallow_ops == [("divide", "shallow", 4, 1), ("fuse", "shallow", 5, 1)]
+    np.testing.assert_array_equal(decision.shallow, [0, 0, 0, 0, 1, 1])
+    replayed = replay(shallow, deep, decision.operations)
+    np.testing.assert_array_equal(decision.shallow, replayed["shallow"])
+    # deep fusion runs on the divided shallow assignment: it joins agents of one job only
+    for job in ([0, 1, 2, 3], [4, 5]):
+        assert len(np.unique(decision.deep[job])) == 1
+    assert decision.deep[0] != decision.deep[4]
+    assert not apply_sharing_rule(TWO_JOBS, decision.shallow, decision.deep, WIDE, rule="clusters").changed
+
+
+def test_clusters_rule_leaves_a_single_far_agent_to_rehoming() -> None:
+    """An agent far from all its copy mates is not a cluster: the clusters rule decides as the layerwise rule does."""
+    distances = TWO_JOBS[:5, :5]  # agents 0-3 and one agent 2.5 from them
+    shallow, deep = np.zeros(5, dtype=np.int64), np.arange(5)
+    layerwise = apply_sharing_rule(distances, shallow, deep, WIDE, rule="layerwise")
+    clusters = apply_sharing_rule(distances, shallow, deep, WIDE, rule="clusters")
+    assert clusters.operations == layerwise.operations
+    assert clusters.shallow[4] == 0
+
+
+@pytest.mark.parametrize(
+    ("jobs", "expected"),
+    [
+        # two clusters of equal size: the one holding agent 0 keeps the copy
+        ([1, 0, 1, 0], [("divide", "shallow", 1, 1), ("fuse", "shallow", 3, 1)]),
+        # three clusters: the largest keeps the copy, the others leave in the order of their lowest agent
+        (
+            [2, 0, 0, 1, 0, 1, 2],
+            [("divide", "shallow", 0, 1), ("fuse", "shallow", 6, 1), ("divide", "shallow", 3, 2), ("fuse", "shallow", 5, 2)],
+        ),
+    ],
+)
+def test_clusters_rule_keeps_the_largest_cluster_on_the_copy(jobs: list[int], expected: list[tuple]) -> None:
+    labels = np.array(jobs)  # [N]
+    distances = np.where(labels[:, None] == labels[None, :], 0.5, 2.5)  # [N, N]
+    np.fill_diagonal(distances, 0.0)
+    shallow, deep = np.zeros(len(jobs), dtype=np.int64), np.zeros(len(jobs), dtype=np.int64)
+    decision = apply_sharing_rule(distances, shallow, deep, WIDE, rule="clusters")
+    assert [tuple(op) for op in decision.operations if op.group == "shallow"] == expected
+
+
+def test_clusters_rule_divides_the_recorded_mixed_copy_by_color() -> None:
+    """A recorded round of a 30-agent run (30a_5c_super, 5 colors) where a start from SePS's clusters had put both
+    agents of color 4 on color 3's shallow copy, at MAPD 2.3-2.95 from it: the layerwise rule changed no shallow copy
+    (the recorded operations, replayed here), the clusters rule leaves every shallow copy with one color."""
+    record = json.loads((Path(__file__).parent / "data" / "mixed_copy_round.json").read_text())
+    distances, colors = np.array(record["matrix"]), np.array(record["agent_types"])  # [N, N], [N]
+    shallow, deep = np.array(record["shallow"]), np.array(record["deep"])  # [N], [N]
+    thresholds = SharingThresholds(**record["thresholds"])
+    layerwise = apply_sharing_rule(distances, shallow, deep, thresholds, rule="layerwise")
+    assert [list(op) for op in layerwise.operations] == record["recorded_operations"]
+    mixed = [copy for copy in np.unique(shallow) if len(np.unique(colors[shallow == copy])) > 1]
+    assert len(mixed) == 1
+    decision = apply_sharing_rule(distances, shallow, deep, thresholds, rule="clusters")
+    for copy in np.unique(decision.shallow):
+        assert len(np.unique(colors[decision.shallow == copy])) == 1, f"copy {copy} holds two colors"
+    assert len(np.unique(decision.shallow)) == len(np.unique(colors))

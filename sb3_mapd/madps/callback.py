@@ -6,7 +6,8 @@ and applies the fusion / division rule of
 shared shallow copy is divided when two of its agents are farther apart than ``epsilon2`` (the leaver's new
 copy starts from the parameters and optimizer moments of the one it leaves), agents on different shallow
 copies are fused below ``epsilon1``, deep copies below ``epsilon0``; at most one change per agent per round and
-layer group (``rule="layerwise"``) or over both groups (``rule="paper"``). The critic follows the deep group (the
+layer group (``rule="layerwise"``; ``rule="clusters"`` also divides a shallow copy holding separate clusters of
+agents) or over both groups (``rule="paper"``). The critic follows the deep group (the
 policy's ``critic_follows``).
 
 **Schedule.** Rounds follow ``model.num_timesteps``: ``learn`` in chunks (``reset_num_timesteps=False``) gives the
@@ -79,8 +80,8 @@ class MADPSCallback(BaseCallback):
     :param epsilon1: the shallow fusion threshold ε1 (the paper's single hyperparameter).
     :param epsilon2: shallow division threshold; default ``2 * epsilon1``. Must be ``>= 2 * epsilon1``: see
         :class:`sb3_mapd.madps.SharingThresholds` for why the triangle inequality demands it.
-    :param epsilon0: deep fusion threshold; default ``epsilon1`` with ``rule="layerwise"``, ``epsilon1 / 2`` (the
-        paper's) with ``rule="paper"``.
+    :param epsilon0: deep fusion threshold; default ``epsilon1`` with ``rule="layerwise"`` or ``"clusters"``,
+        ``epsilon1 / 2`` (the paper's) with ``rule="paper"``.
     :param every: env steps between rounds (> 0).
     :param warmup: no round before this many env steps (>= 0): with ``init="identical"`` every independent copy
         starts identical (distance 0), so a round before the policies have diverged fuses them all.
@@ -89,8 +90,9 @@ class MADPSCallback(BaseCallback):
     :param unit: the unit of ``every``, ``warmup`` and ``max_every``: ``"env_steps"`` (agent-steps per agent, the same
         experience per agent whatever ``N``) or ``"agent_steps"`` (SB3 timesteps); see :mod:`sb3_mapd.schedule`.
     :param rule: ``"layerwise"`` (one change per agent per round in each layer group, deep guard ``epsilon2``, an
-        agent with no copy mate closer than the fusion threshold may be re-homed) or ``"paper"`` (one change per agent
-        per round over both groups); see :mod:`sb3_mapd.madps.rule`.
+        agent with no copy mate closer than the fusion threshold may be re-homed), ``"clusters"`` (the layerwise rule,
+        and a shallow copy whose members form two or more clusters at ``epsilon1`` is divided into one copy per cluster)
+        or ``"paper"`` (one change per agent per round over both groups); see :mod:`sb3_mapd.madps.rule`.
     :param mapd: a :class:`sb3_mapd.MAPDCallback` (also passed to ``learn``) whose window and latest matrix the
         rounds use; ``None`` builds an internal one from ``mapd_kwargs``.
     :param mapd_kwargs: arguments of the internal MAPD callback (``window``, ``n_samples``, ``config``, ...).
@@ -107,7 +109,7 @@ class MADPSCallback(BaseCallback):
         backoff: float = 1.0,
         max_every: int | None = None,
         unit: ScheduleUnit = "env_steps",
-        rule: RuleName = "layerwise",
+        rule: RuleName = "clusters",
         mapd: MAPDCallback | None = None,
         mapd_kwargs: dict[str, Any] | None = None,
         verbose: int = 0,
@@ -118,7 +120,7 @@ class MADPSCallback(BaseCallback):
             warnings.warn("MADPSCallback(epsilon=...) is now epsilon1=...", DeprecationWarning, stacklevel=2)
             epsilon1 = epsilon
         self.rule = checked_rule(rule)
-        if epsilon0 is None and rule == "layerwise":
+        if epsilon0 is None and rule != "paper":
             epsilon0 = epsilon1
         self.thresholds = SharingThresholds(epsilon1, epsilon2, epsilon0)
         self.every = checked_int("every", every)

@@ -16,14 +16,21 @@ A round, in this order:
    its own fresh copy, the lowest copy index in ``[0, N)`` that no agent uses at that moment (the same choice
    :meth:`sb3_mapd.policies.sharing.ParameterSharing.divide` makes). Dividing a copy shared by several clear
    clusters of agents thus yields one copy per cluster, not one singleton per leaver.
-2. **Shallow fusion.** Pairs of agents on different shallow copies closer than ``epsilon1`` are visited once,
+2. **Shallow division into clusters** (``rule="clusters"`` only). A shallow copy whose members fall into two or
+   more *clusters*, the connected components of its ``epsilon1``-graph (members joined when closer than
+   ``epsilon1``) that hold two or more agents each, is divided into one copy per cluster: the largest cluster
+   (ties: the one holding the lowest agent index) keeps the copy, and each other cluster leaves for one fresh copy
+   (its lowest-indexed agent is divided off, the others are fused onto its copy), in ascending agent order of the
+   clusters. Members in no cluster (a component of one agent) stay. Copies are visited in ascending copy index, after
+   step 1. Every distance across two clusters is at least ``epsilon1``, so no fusion of step 3 joins them again.
+3. **Shallow fusion.** Pairs of agents on different shallow copies closer than ``epsilon1`` are visited once,
    closest first (ties: lower first agent, then lower second agent). The agent on the smaller copy moves onto
    the other's copy; for copies of equal size the higher-indexed agent moves, or the lower-indexed one if the
    higher cannot. A move is made only if the mover is still unchanged this round and it would not create a
    pair further apart than ``epsilon2`` on the target copy (the mover must lie no further than ``epsilon2`` from
    every member), so a fusion can never be undone by a division on the same distances.
-3. **Deep fusion.** The same procedure on the deep assignment with threshold ``epsilon0``, for pairs that
-   share a shallow copy (after steps 1-2) and sit on different deep copies; the mover must lie no further than
+4. **Deep fusion.** The same procedure on the deep assignment with threshold ``epsilon0``, for pairs that
+   share a shallow copy (after steps 1-3) and sit on different deep copies; the mover must lie no further than
    ``epsilon1`` from every member of the target deep copy. Deep copies are never divided, and no fresh deep
    copies are created.
 
@@ -32,9 +39,9 @@ A round, in this order:
 * ``"paper"`` (the paper's rule): at most one change per agent per round, over both groups: an agent whose shallow
   or deep copy changed in this round (division or fusion) is not moved again until the next round, and a deep
   mover must lie within ``epsilon1`` of every member of its target copy.
-* ``"layerwise"`` (the default of :class:`sb3_mapd.MADPSCallback`): at most one change per agent per round *in
-  each layer group*, so agents fused onto one shallow copy may fuse their deep copies in the same round, and a deep
-  mover must lie within ``epsilon2`` of every member of its target copy, the shallow group's guard. Deep fusion
+* ``"layerwise"``: at most one change per agent per round *in each layer group*, so agents fused onto one shallow
+  copy may fuse their deep copies in the same round, and a deep mover must lie within ``epsilon2`` of every member of
+  its target copy, the shallow group's guard. Deep fusion
   only ever joins agents that share a shallow copy, so it never joins agents the shallow guard would keep apart.
   In both groups a fusion also needs the mover's **mean** distance to the members of the target copy below the
   fusion threshold (average linkage), so that one close pair of agents with different jobs cannot pull an agent
@@ -43,16 +50,25 @@ A round, in this order:
   other member of its own copy lies closer than the fusion threshold, under the same guards. Such an agent shares a
   copy it could never have fused onto (a start from SePS's clusters can put it there), with every member between the
   thresholds, so no division removes it either; the paper's rule would keep it there for good.
+* ``"clusters"`` (the default here and of :class:`sb3_mapd.MADPSCallback`, and the zoo's MADPS config): the layerwise
+  rule with step 2. Between the thresholds the layerwise rule changes nothing, so a shallow copy that holds two whole
+  jobs whose distance lies in ``[epsilon1, epsilon2]`` (a start from SePS's clusters can join them) stays mixed for
+  good: no division splits it, and re-homing needs an agent with no close copy mate, which a job of two or more agents
+  does not have. Step 2 divides such a copy. A single agent far from its copy mates is not divided off: at the first
+  rounds an agent of one job can be far from its mates before their policies converge, and re-homing moves it once it
+  has a close agent on another copy.
 
 Being the target of a fusion does not count as a change. Distances between the thresholds
-(``epsilon1 <= d <= epsilon2`` for the shallow group, ``d >= epsilon0`` for the deep one) change nothing.
+(``epsilon1 <= d <= epsilon2`` for the shallow group, ``d >= epsilon0`` for the deep one) change nothing, except
+through step 2, where distances of at least ``epsilon1`` tell two clusters of one copy apart.
 
 On a fixed matrix that satisfies the metric axioms, repeated rounds of the paper's rule reach a fixed point and never
 oscillate: divisions remove at least one over-``epsilon2`` pair from a copy each time, fusions never create one, and
 each fusion moves an agent onto a copy at least as large as the one it leaves, which strictly increases the sum of
 squared copy sizes. A re-homing can lower that sum; what it keeps is that the agent it moves gains a copy mate closer
-than the threshold and no agent loses one (the mover was nobody's). For the layerwise rule with re-homing the fixed
-point is checked, not proved: the property test of ``tests/test_madps_rule.py`` asks for one within ``N`` rounds on
+than the threshold and no agent loses one (the mover was nobody's). Step 2 lowers it too, and no agent loses a
+copy mate closer than ``epsilon1`` by it. For the layerwise and clusters rules the fixed point is checked, not
+proved: the property test of ``tests/test_madps_rule.py`` asks for one within ``N`` rounds on
 random metrics and random starts.
 
 Compared with the authors' reference implementation, which scans pairs ``i < j`` in index order, always moves
@@ -67,18 +83,22 @@ from dataclasses import dataclass, field
 from typing import Literal, NamedTuple
 
 import numpy as np
+from scipy.sparse.csgraph import connected_components
 
 from sb3_mapd.validation import checked_choice
 
 GroupName = Literal["shallow", "deep"]
 OperationKind = Literal["divide", "fuse"]
-RuleName = Literal["paper", "layerwise"]
+RuleName = Literal["paper", "layerwise", "clusters"]
 
 #: Candidate pairs examined at a time when the fusion step looks for the next applicable pair.
 FUSION_WINDOW = 4096
 
 #: The variants of the rule (see the module docstring).
-RULES: tuple[str, ...] = ("paper", "layerwise")
+RULES: tuple[str, ...] = ("paper", "layerwise", "clusters")
+
+#: Fewest agents in a component of a copy's ``epsilon1``-graph for the ``"clusters"`` rule to count it as a cluster.
+MIN_CLUSTER_SIZE = 2
 
 
 def checked_rule(rule: str) -> str:
@@ -167,7 +187,7 @@ def apply_sharing_rule(
     shallow: np.ndarray,
     deep: np.ndarray,
     thresholds: SharingThresholds | None = None,
-    rule: RuleName = "layerwise",
+    rule: RuleName = "clusters",
 ) -> SharingDecision:
     """Run one round of MADPS fusion / division (see the module docstring for the exact semantics).
 
@@ -176,9 +196,10 @@ def apply_sharing_rule(
     :param shallow: shallow copy index of each agent ``[N]``, integers in ``[0, N)``.
     :param deep: deep copy index of each agent ``[N]``, integers in ``[0, N)``.
     :param thresholds: the thresholds; ``None`` means the paper's defaults.
-    :param rule: ``"paper"`` (one change per agent per round over both groups) or ``"layerwise"`` (one per agent in
+    :param rule: ``"paper"`` (one change per agent per round over both groups), ``"layerwise"`` (one per agent in
         each layer group; the deep guard is ``epsilon2``; an agent with no copy mate closer than the fusion threshold
-        may be re-homed).
+        may be re-homed) or ``"clusters"`` (the layerwise rule, and a shallow copy holding two or more clusters of
+        agents is divided into one copy per cluster).
     :return: the new assignments and the operations leading to them. The inputs are not modified.
     :raises ValueError: on a malformed distance matrix or assignment, naming the offending value.
     """
@@ -193,6 +214,8 @@ def apply_sharing_rule(
     changed = np.zeros(n_agents, dtype=bool)  # [N] agents already changed this round
     operations: list[SharingOperation] = []
     operations += _divide(dist, shallow, changed, thresholds.epsilon2, thresholds.epsilon1)
+    if rule == "clusters":
+        operations += _divide_clusters(dist, shallow, changed, thresholds.epsilon1)
     if rule == "paper":
         operations += _fuse(dist, shallow, changed, "shallow", thresholds.epsilon1, thresholds.epsilon2, None)
         operations += _fuse(dist, deep, changed, "deep", thresholds.epsilon0, thresholds.epsilon1, shallow)
@@ -285,6 +308,38 @@ def _divide(
             shallow[leaver] = target
             changed[leaver] = True
             members = members[members != leaver]
+    return operations
+
+
+def _divide_clusters(dist: np.ndarray, shallow: np.ndarray, changed: np.ndarray, epsilon1: float) -> list[SharingOperation]:
+    """Divide every shallow copy whose ``epsilon1``-graph has two or more clusters into one copy per cluster (in place).
+
+    A cluster is a connected component of the graph on a copy's members with an edge between two members closer than
+    ``epsilon1``, holding at least :data:`MIN_CLUSTER_SIZE` agents. The largest cluster (ties: the one holding the
+    lowest agent index) keeps the copy; each other one, in the order of its lowest agent index, leaves for one fresh
+    copy: its lowest-indexed agent divides (taking the lowest copy index no agent uses), the others fuse onto it.
+
+    :return: the division operations and the fusions onto the fresh copies.
+    """
+    n_agents = dist.shape[0]
+    operations: list[SharingOperation] = []
+    for copy in np.unique(shallow):
+        members = np.flatnonzero(shallow == copy)  # [M] ascending
+        if members.size < 2 * MIN_CLUSTER_SIZE:
+            continue
+        _, labels = connected_components(dist[np.ix_(members, members)] < epsilon1, directed=False)  # [M]
+        sizes = np.bincount(labels)  # [K]
+        clusters = np.flatnonzero(sizes >= MIN_CLUSTER_SIZE)  # [C] labels are numbered by their lowest member
+        if clusters.size < 2:
+            continue
+        keeper = clusters[np.argmax(sizes[clusters])]  # the first of the largest: the lowest agent among them
+        for cluster in clusters[clusters != keeper]:
+            leavers = members[labels == cluster]  # [L] ascending
+            target = int(np.flatnonzero(np.bincount(shallow, minlength=n_agents) == 0)[0])
+            operations.append(SharingOperation("divide", "shallow", int(leavers[0]), target))
+            operations += [SharingOperation("fuse", "shallow", int(agent), target) for agent in leavers[1:]]
+            shallow[leavers] = target
+            changed[leavers] = True
     return operations
 
 
