@@ -208,6 +208,9 @@ def test_the_summary_aggregates_scenarios_with_different_numbers_of_seeds(tmp_pa
     more = json.loads((tmp_path / "more" / "summary.json").read_text())
     assert more["aggregate_scenarios"] == ["15a_3c", "30a_5c_super"] and more["aggregate_runs_per_scenario"] == 3
     assert more["aggregate_iqm"] == summary["aggregate_iqm"]  # seeds 10-14 (scored -1000) are not among the first 3
+    # without a MADPS method there is no method to compare the others with: no probability-of-improvement column
+    markdown = write_summary(records, ["nps", "seps"], tmp_path / "baselines")
+    assert "None" not in markdown and "P(" not in markdown and "| seps | " in markdown
 
 
 def test_the_report_of_a_scenario_is_rewritten_from_every_cached_seed(tmp_path: Path):

@@ -276,7 +276,11 @@ def write_summary(
         markdown += (
             f"\nAcross {', '.join(complete)} (scores normalised per scenario, 0 = worst method mean, 1 = best; the first "
             f"{runs} seeds of each scenario):\n\n"
-            f"| method | normalised IQM [95% CI] | P({focus} > method) [95% CI] |\n|---|---:|---:|\n"
+            + (
+                f"| method | normalised IQM [95% CI] | P({focus} > method) [95% CI] |\n|---|---:|---:|\n"
+                if focus is not None
+                else "| method | normalised IQM [95% CI] |\n|---|---:|\n"
+            )
         )
         payload["improvement"] = {}
         for method in methods:
@@ -286,7 +290,9 @@ def write_summary(
                 p = probability_of_improvement(scores[focus], scores[method])
                 payload["improvement"][method] = list(p)
                 improvement = f"{p[0]:.2f} [{p[1]:.2f}, {p[2]:.2f}]"
-            markdown += f"| {method} | {value[0]:.2f} [{value[1]:.2f}, {value[2]:.2f}] | {improvement} |\n"
+            markdown += f"| {method} | {value[0]:.2f} [{value[1]:.2f}, {value[2]:.2f}] |" + (
+                f" {improvement} |\n" if focus is not None else "\n"
+            )
         taus = np.linspace(-0.25, 1.25, 61)
         profiles, bands = performance_profiles(scores, taus)
         figure, axis = plt.subplots(figsize=(7, 4.5))
