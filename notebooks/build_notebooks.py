@@ -633,8 +633,10 @@ P(MADPS > variant) contains 0.5). From \
 SePS's clusters in every group (`madps[sharing=seps]`, the start of the earlier config), with the paper's rule \
 (`madps[sharing=seps,rule=paper]`), from independent copies (`madps[sharing=nps]`) and from them with the paper's \
 rule, MADPS also ends with the colors, each time below the config (P(MADPS > variant) above 0.5 for each). From the \
-paper's start (shallow group shared, deep groups independent; 3 seeds) MADPS also finds the colors but ends lower \
-still, and from full sharing it never divides: one shared network has no distance to measure, so it stays FPS.
+paper's start (shallow group shared, deep groups independent; 3 seeds, run with the layerwise rule, which the \
+config's clusters rule decides otherwise there: `madps[sharing=madps,rule=layerwise]`) MADPS also finds the colors \
+but ends lower still, and from full sharing it never divides: one shared network has no distance to measure, so it \
+stays FPS.
 
 ## How MADPS found the groups in the committed runs
 
@@ -738,7 +740,7 @@ from sb3_mapd.zoo import build_run_config
 config = build_run_config("madps", SCENARIO, overrides={"n_timesteps": 324_000, "sharing": "nps"})
 (zoo,) = config.callbacks  # the MADPSCallback of zoo_configs/madps.yml
 madps = MADPSCallback(
-    epsilon1=zoo.thresholds.epsilon1,  # epsilon2 = 2 epsilon1; under the layerwise rule epsilon0 (deep) = epsilon1
+    epsilon1=zoo.thresholds.epsilon1,  # epsilon2 = 2 epsilon1; under the clusters rule epsilon0 (deep) = epsilon1
     rule=zoo.rule,
     warmup=16_000,  # the demo's schedule (env steps); the zoo config: warmup 25,000, every 12,500
     every=1_600,

@@ -98,7 +98,8 @@ def claims_03(summary: dict) -> None:
     rows = json.loads((NOTEBOOK_DIR.parent / "benchmarks/results/sharing/15a_3c/results.json").read_text())["rows"]
     variants = {row["method"]: row for row in rows if row["method"] not in five}
     below = ["madps[sharing=seps]", "madps[sharing=seps,rule=paper]", "madps[sharing=nps]", "madps[sharing=nps,rule=paper]"]
-    assert sorted(variants) == sorted([*below, "madps[rule=paper]", "madps[sharing=fps]", "madps[sharing=madps]"]), variants
+    paper_start_name = "madps[sharing=madps,rule=layerwise]"
+    assert sorted(variants) == sorted([*below, "madps[rule=paper]", "madps[sharing=fps]", paper_start_name]), variants
     # "With the paper's rule from the same start MADPS ends level with the config (the interval ... contains 0.5)"
     probability, low, high = variants["madps[rule=paper]"]["focus_improvement"]
     assert low < 0.5 < high, variants["madps[rule=paper]"]
@@ -107,7 +108,7 @@ def claims_03(summary: dict) -> None:
         assert probability > 0.5 and variants[method]["iqm"] < bench["madps"]["iqm"], (method, variants[method])
         assert all(copies == [3, 3] for copies in variants[method]["copies_per_seed"]), (method, variants[method])
     # "From the paper's start ... also finds the colors but ends lower still, and from full sharing it never divides"
-    paper_start, shared_start = variants["madps[sharing=madps]"], variants["madps[sharing=fps]"]
+    paper_start, shared_start = variants[paper_start_name], variants["madps[sharing=fps]"]
     assert paper_start["iqm"] < min(variants[method]["iqm"] for method in below) and paper_start["mixed_copies"] == 0
     assert all(copies == [3, 3] for copies in paper_start["copies_per_seed"]), paper_start
     assert all(copies == [1, 1] for copies in shared_start["copies_per_seed"]), shared_start
