@@ -41,9 +41,8 @@ A round, in this order:
   mover must lie within ``epsilon1`` of every member of its target copy.
 * ``"layerwise"``: at most one change per agent per round *in each layer group*, so agents fused onto one shallow
   copy may fuse their deep copies in the same round, and a deep mover must lie within ``epsilon2`` of every member of
-  its target copy, the shallow group's guard. Deep fusion
-  only ever joins agents that share a shallow copy, so it never joins agents the shallow guard would keep apart.
-  In both groups a fusion also needs the mover's **mean** distance to the members of the target copy below the
+  its target copy, the shallow group's guard. Deep fusion only ever joins agents that share a shallow copy, so it
+  never joins agents the shallow guard would keep apart. In both groups a fusion also needs the mover's **mean** distance to the members of the target copy below the
   fusion threshold (average linkage), so that one close pair of agents with different jobs cannot pull an agent
   onto a copy whose other members are far from it. And in both groups a pair whose moves onto the larger (or equal)
   copy are all refused may **re-home** the agent of the larger copy instead: it moves onto the other's copy if no
@@ -68,8 +67,8 @@ each fusion moves an agent onto a copy at least as large as the one it leaves, w
 squared copy sizes. A re-homing can lower that sum; what it keeps is that the agent it moves gains a copy mate closer
 than the threshold and no agent loses one (the mover was nobody's). Step 2 lowers it too, and no agent loses a
 copy mate closer than ``epsilon1`` by it. For the layerwise and clusters rules the fixed point is checked, not
-proved: the property test of ``tests/test_madps_rule.py`` asks for one within ``N`` rounds on
-random metrics and random starts.
+proved: the property test of ``tests/test_madps_rule.py`` asks for one within ``N`` rounds on random metrics and
+random starts.
 
 Compared with the authors' reference implementation, which scans pairs ``i < j`` in index order, always moves
 ``j`` and treats the agent whose index equals a copy's index as that copy's representative, this rule visits
