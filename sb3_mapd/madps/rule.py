@@ -42,11 +42,12 @@ A round, in this order:
 * ``"layerwise"``: at most one change per agent per round *in each layer group*, so agents fused onto one shallow
   copy may fuse their deep copies in the same round, and a deep mover must lie within ``epsilon2`` of every member of
   its target copy, the shallow group's guard. Deep fusion only ever joins agents that share a shallow copy, so it
-  never joins agents the shallow guard would keep apart. In both groups a fusion also needs the mover's **mean** distance to the members of the target copy below the
-  fusion threshold (average linkage), so that one close pair of agents with different jobs cannot pull an agent
-  onto a copy whose other members are far from it. And in both groups a pair whose moves onto the larger (or equal)
-  copy are all refused may **re-home** the agent of the larger copy instead: it moves onto the other's copy if no
-  other member of its own copy lies closer than the fusion threshold, under the same guards. Such an agent shares a
+  never joins agents the shallow guard would keep apart. In both groups a fusion also needs the mover's **mean**
+  distance to the members of the target copy below the fusion threshold (average linkage), so that one close pair of
+  agents with different jobs cannot pull an agent onto a copy whose other members are far from it. And in both groups
+  a pair whose moves onto the larger (or equal) copy are all refused may **re-home** the agent of the larger copy
+  instead: it moves onto the other's copy if no other member of its own copy lies closer than the fusion threshold,
+  under the same guards. Such an agent shares a
   copy it could never have fused onto (a start from SePS's clusters can put it there), with every member between the
   thresholds, so no division removes it either; the paper's rule would keep it there for good.
 * ``"clusters"`` (the default here and of :class:`sb3_mapd.MADPSCallback`, and the zoo's MADPS config): the layerwise
