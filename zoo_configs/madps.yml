@@ -6,16 +6,16 @@
 # then every 12,500 env steps (agent-steps per agent: the same experience per agent whatever the number of agents;
 # 375k / 187.5k agent-steps with 15 agents, 750k / 375k with 30), a round measures MAPD on the last 100 env steps of
 # every slot (1000 pooled observations, the paper's CVAE trained for a fixed 1500 Adam steps) and fuses / divides copies
-# with epsilon1 = 1.5 (epsilon2 = 3.0, epsilon0 = 1.5) under the clusters rule (the layerwise rule, which re-homes an
-# agent that has no copy mate closer than the fusion threshold, and which also divides a shallow copy whose agents form
-# two or more clusters at epsilon1: `rule: layerwise` is the rule without that division). The interval doubles after
+# with epsilon1 = 1.5 (epsilon2 = 3.0, epsilon0 = 1.5) under the clusters rule: the layerwise rule (which re-homes an
+# agent that has no copy mate closer than the fusion threshold) plus the division of a shallow copy whose agents form
+# two or more clusters at epsilon1; `rule: layerwise` is the rule without that division. The interval doubles after
 # each round that changes nothing (up to 50,000 env steps) and returns to 12,500 after a change. BENCHMARKS.md, "MAPD
-# distance scale over training", has the measurements behind these values, "The paper's start within SePS's
-# clusters" and "Re-homing an agent without a close copy mate" why the start is this one, and "Dividing a copy that
-# holds two jobs" why the rule is this one: agents of one SePS cluster differ through their deep copies, so MAPD
-# between them is not 0 and a cluster holding two kinds of agents can be taken apart (with the authors' observation,
-# `landmark_distance_obs: own`, SePS mixes the colors in most clusters and this start still ends with exactly the
-# colors, BENCHMARKS.md).
+# distance scale over training", has the measurements behind these values, and "The paper's start within SePS's
+# clusters" and "Re-homing an agent without a close copy mate" why the start is this one: agents of one SePS cluster
+# differ through their deep copies, so MAPD between them is not 0 and a cluster holding two kinds of agents can be
+# taken apart (with the authors' observation, `landmark_distance_obs: own`, SePS mixes the colors in most clusters and
+# this start still ends with exactly the colors, BENCHMARKS.md). "Dividing a copy that holds two jobs" says why the
+# rule is the clusters rule: SePS can put two whole colors into one cluster at distances between the thresholds.
 # Budgets are agent-steps (SB3 timesteps: one per agent slot per env step).
 default: &default
   n_envs: 8

@@ -6,9 +6,9 @@ and applies the fusion / division rule of
 shared shallow copy is divided when two of its agents are farther apart than ``epsilon2`` (the leaver's new
 copy starts from the parameters and optimizer moments of the one it leaves), agents on different shallow
 copies are fused below ``epsilon1``, deep copies below ``epsilon0``; at most one change per agent per round and
-layer group (``rule="layerwise"``; ``rule="clusters"`` also divides a shallow copy holding separate clusters of
-agents) or over both groups (``rule="paper"``). The critic follows the deep group (the
-policy's ``critic_follows``).
+layer group (``rule="layerwise"``; ``rule="clusters"``, the default, also divides a shallow copy holding separate
+clusters of agents) or over both groups (``rule="paper"``). The critic follows the deep group (the policy's
+``critic_follows``).
 
 **Schedule.** Rounds follow ``model.num_timesteps``: ``learn`` in chunks (``reset_num_timesteps=False``) gives the
 same rounds at the same timesteps as one call, and the MAPD window carries over between the calls. With
