@@ -18,14 +18,18 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from rehoming_replay import start_of
 
-from sb3_mapd.madps import SharingThresholds, apply_sharing_rule
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from rehoming_replay import start_of  # noqa: E402
+
+from sb3_mapd.madps import SharingThresholds, apply_sharing_rule  # noqa: E402
 
 
 def replay_run(record: dict[str, Any]) -> dict[str, Any]:
