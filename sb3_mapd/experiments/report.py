@@ -273,26 +273,23 @@ def write_summary(
         aggregate = iqm_with_ci(scores)
         payload["aggregate_scenarios"] = complete
         payload["aggregate_iqm"] = {m: list(v) for m, v in aggregate.items()}
+        # without a MADPS method to compare the others with, the table has no probability-of-improvement column
+        columns = ["method", "normalised IQM [95% CI]"] + ([] if focus is None else [f"P({focus} > method) [95% CI]"])
         markdown += (
             f"\nAcross {', '.join(complete)} (scores normalised per scenario, 0 = worst method mean, 1 = best; the first "
-            f"{runs} seeds of each scenario):\n\n"
-            + (
-                f"| method | normalised IQM [95% CI] | P({focus} > method) [95% CI] |\n|---|---:|---:|\n"
-                if focus is not None
-                else "| method | normalised IQM [95% CI] |\n|---|---:|\n"
-            )
+            f"{runs} seeds of each scenario):\n\n| {' | '.join(columns)} |\n|---|{'---:|' * (len(columns) - 1)}\n"
         )
         payload["improvement"] = {}
         for method in methods:
             value = aggregate[method]
-            improvement = "–"
+            cells = [method, f"{value[0]:.2f} [{value[1]:.2f}, {value[2]:.2f}]"]
             if focus is not None and method != focus:
                 p = probability_of_improvement(scores[focus], scores[method])
                 payload["improvement"][method] = list(p)
-                improvement = f"{p[0]:.2f} [{p[1]:.2f}, {p[2]:.2f}]"
-            markdown += f"| {method} | {value[0]:.2f} [{value[1]:.2f}, {value[2]:.2f}] |" + (
-                f" {improvement} |\n" if focus is not None else "\n"
-            )
+                cells.append(f"{p[0]:.2f} [{p[1]:.2f}, {p[2]:.2f}]")
+            elif focus is not None:
+                cells.append("–")
+            markdown += f"| {' | '.join(cells)} |\n"
         taus = np.linspace(-0.25, 1.25, 61)
         profiles, bands = performance_profiles(scores, taus)
         figure, axis = plt.subplots(figsize=(7, 4.5))
