@@ -41,6 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from policy_cost import build_policies, make_step, random_batch  # noqa: E402
 
+from sb3_mapd.experiments.machine import machine_description  # noqa: E402
 from sb3_mapd.experiments.runs import code_commit  # noqa: E402
 from sb3_mapd.policies.policy import MultiAgentPolicy  # noqa: E402
 
@@ -198,7 +199,7 @@ def main() -> None:
         "args": vars(args),
         "torch": th.__version__,
         "torch_threads": th.get_num_threads(),
-        "machine": {"cpu_count": os.cpu_count(), "processor": platform.processor(), "python": platform.python_version()},
+        "machine": {"cpu_count": os.cpu_count(), "python": platform.python_version(), **machine_description()},
         "load_average_1_5_15_min": {"before": load_before, "after": os.getloadavg()},
         "results": results,
         "table": table,

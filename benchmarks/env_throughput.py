@@ -38,6 +38,7 @@ from pettingzoo import ParallelEnv
 
 from sb3_mapd.envs import colored_spread_v0
 from sb3_mapd.envs.vec import make_vec_env
+from sb3_mapd.experiments.machine import machine_description
 
 MAX_CYCLES = 50
 N_ACTIONS = 5
@@ -185,7 +186,7 @@ def main() -> None:
         "benchmark": "env_throughput",
         "args": vars(args),
         "max_cycles": MAX_CYCLES,
-        "machine": {"cpu_count": os.cpu_count(), "processor": platform.processor(), "python": platform.python_version()},
+        "machine": {"cpu_count": os.cpu_count(), "python": platform.python_version(), **machine_description()},
         "load_average_1_5_15_min": {"before": load_before, "after": load_after},
         "numpy": np.__version__,
         "results": results,

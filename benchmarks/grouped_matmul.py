@@ -19,13 +19,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import statistics
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import torch as th
+
+from sb3_mapd.experiments.machine import machine_description
 
 
 def time_call(fn: Callable[[], object], calls: int) -> float:
@@ -98,7 +99,7 @@ def main() -> None:
             "agents": args.agents,
             "rows": args.rows,
             "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-            "machine": platform.machine(),
+            "machine": machine_description(),
             "torch": th.__version__,
             "calls": args.calls,
             "repeats": args.repeats,

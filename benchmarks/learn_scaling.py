@@ -168,13 +168,14 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     mapd = json.loads(Path(args.mapd).read_text()) if args.mapd else None
     exponents = plot(rows, mapd, out / "scaling.png")
+    from sb3_mapd.experiments.machine import machine_description
     from sb3_mapd.experiments.runs import code_commit
 
     payload = {
         "command": "python benchmarks/learn_scaling.py " + " ".join(sys.argv[1:]),
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
         "commit": code_commit(),
-        "machine": {"cpu_count": os.cpu_count(), "python": platform.python_version()},
+        "machine": {"cpu_count": os.cpu_count(), "python": platform.python_version(), **machine_description()},
         "load_average_1_5_15_min": {"before": load_before, "after": os.getloadavg()},
         "hyperparameters": {"n_envs": 2, **OVERRIDES},
         "variants": variants,

@@ -54,6 +54,7 @@ from torch import nn
 import sb3_mapd.policies.policy as policy_module
 from sb3_mapd import MultiAgentPPO, make_vec_env
 from sb3_mapd.envs.scenarios import parse_scenario
+from sb3_mapd.experiments.machine import machine_description
 from sb3_mapd.zoo import ConfigError, build_run_config
 
 VARIANTS = ("nps", "fps", "madps", "colors", "sb3", "fps_one_copy")
@@ -361,7 +362,7 @@ def main() -> None:
         "args": vars(args),
         "torch_threads": th.get_num_threads(),
         "torch": th.__version__,
-        "machine": {"cpu_count": os.cpu_count(), "processor": platform.processor(), "python": platform.python_version()},
+        "machine": {"cpu_count": os.cpu_count(), "python": platform.python_version(), **machine_description()},
         "load_average_1_5_15_min": {"before": load_before, "after": load_after},
         "runs": runs,
         "iteration_seconds": iterations,

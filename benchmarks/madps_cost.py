@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import functools
 import json
-import platform
 import time
 from collections import defaultdict
 from collections.abc import Callable
@@ -151,10 +150,11 @@ def main() -> int:
     table = "\n".join(lines)
     print(table)
     if args.out:
+        from sb3_mapd.experiments.machine import machine_description
         from sb3_mapd.experiments.runs import code_commit
 
         commit = code_commit()  # of the checkout the package is imported from (PYTHONPATH), not of the working directory
-        meta = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "commit": commit, "machine": platform.processor()}
+        meta = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "commit": commit, "machine": machine_description()}
         Path(args.out).write_text(json.dumps({**meta, "results": results, "table": table}, indent=1))
     return 0
 

@@ -49,6 +49,7 @@ from sb3_mapd import MultiAgentPPO, make_vec_env
 from sb3_mapd.envs.scenarios import observation_permutations, parse_scenario
 from sb3_mapd.envs.vec import find_multi_agent_vec_env
 from sb3_mapd.evaluation import evaluate_multi_agent
+from sb3_mapd.experiments.machine import machine_description
 from sb3_mapd.mapd import CVAEConfig, MAPDConfig, cluster_agents, measure_customized_distance, plot_distance_heatmap
 from sb3_mapd.mapd.callback import DEFAULT_EVERY, DEFAULT_N_SAMPLES, DEFAULT_WINDOW, MAPDCallback
 from sb3_mapd.mapd.policy_features import own_agent_features
@@ -368,7 +369,7 @@ def markdown_tables(out: Path) -> str:
 def report_header(args: argparse.Namespace, env_kwargs: dict[str, Any]) -> dict[str, Any]:
     """The machine, the load and the settings of a study, the first entries of its ``results.json``."""
     return {
-        "machine": {"cpus": os.cpu_count(), "processor": platform.processor(), "python": platform.python_version()},
+        "machine": {"cpus": os.cpu_count(), "processor": machine_description()["cpu"], "python": platform.python_version()},
         "load_before": os.getloadavg(),
         "settings": {
             **vars(args),

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import subprocess
 import time
 from collections import Counter
@@ -178,11 +177,13 @@ def main() -> None:
     args = parser.parse_args()
     if not args.case_study and not args.models:
         raise SystemExit("give --case-study FILE or --models MODEL ...")
+    from sb3_mapd.experiments.machine import machine_description
+
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False).stdout
     report: dict[str, Any] = {
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
         "commit": commit.strip(),
-        "machine": platform.processor() or platform.machine(),
+        "machine": machine_description(),
         "bounds": {"same": SAME_BOUND, "cross": CROSS_BOUND},
         "settings": {**vars(args), "models": ["/".join(Path(m).parts[-4:-1]) for m in args.models]},
     }

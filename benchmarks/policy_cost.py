@@ -38,6 +38,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from sb3_mapd import make_vec_env
+from sb3_mapd.experiments.machine import machine_description
 from sb3_mapd.policies.policy import MultiAgentPolicy
 
 POLICIES = ("nps", "fps", "sb3")
@@ -224,7 +225,7 @@ def main() -> None:
         "args": vars(args),
         "torch_threads": th.get_num_threads(),
         "torch": th.__version__,
-        "machine": {"cpu_count": os.cpu_count(), "processor": platform.processor(), "python": platform.python_version()},
+        "machine": {"cpu_count": os.cpu_count(), "python": platform.python_version(), **machine_description()},
         "load_average_1_5_15_min": {"before": load_before, "after": load_after},
         "results": results,
         "table": table,

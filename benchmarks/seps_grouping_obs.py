@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import statistics
 import time
 from pathlib import Path
@@ -83,11 +82,14 @@ def main() -> None:
         print(f"{name}: clusters {[r['clusters'] for r in runs.values()]}, ARI {[round(r['ari'], 2) for r in runs.values()]}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    from sb3_mapd.experiments.machine import machine_description
+
     meta = {
         "scenario": args.scenario,
         "seeds": args.seeds,
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-        "machine": f"{platform.machine()}, {th.get_num_threads()} torch thread",
+        "machine": machine_description(),
+        "torch_threads": th.get_num_threads(),
         "torch": th.__version__,
     }
     (out / "results.json").write_text(json.dumps({**meta, "options": rows}, indent=1) + "\n")

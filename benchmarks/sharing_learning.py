@@ -192,12 +192,14 @@ def main() -> None:
     print(f"wall time {wall_seconds:.0f} s; load average (1, 5, 15 min) before: {load_before}, after: {load_after}")
     import torch as th
 
+    from sb3_mapd.experiments.machine import machine_description
+
     report = {
         "benchmark": "sharing_learning",
         "args": vars(args),
         "torch_threads_per_process": 1,
         "torch": th.__version__,
-        "machine": {"cpu_count": os.cpu_count(), "processor": platform.processor(), "python": platform.python_version()},
+        "machine": {"cpu_count": os.cpu_count(), "python": platform.python_version(), **machine_description()},
         "load_average_1_5_15_min": {"before": load_before, "after": load_after},
         "wall_seconds": wall_seconds,
         "runs": [{key: value for key, value in run.items() if key != "curve"} for run in runs],

@@ -37,6 +37,7 @@ import torch as th
 from sklearn.metrics import adjusted_rand_score
 
 from sb3_mapd import MultiAgentPPO, make_vec_env
+from sb3_mapd.experiments.machine import machine_description
 from sb3_mapd.experiments.runs import code_commit
 from sb3_mapd.mapd import MAPDConfig, cluster_agents, plot_distance_heatmap
 from sb3_mapd.mapd.standalone import collect_observations, measure_trained
@@ -191,7 +192,7 @@ def main() -> None:
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "machine": {
             "cpus": os.cpu_count(),
-            "processor": platform.processor() or platform.machine(),
+            "processor": machine_description()["cpu"],
             "platform": platform.platform(),
             "python": platform.python_version(),
             "torch": th.__version__,

@@ -33,6 +33,7 @@ import numpy as np
 
 from sb3_mapd.envs.jax_runtime import jax_thread_settings
 from sb3_mapd.envs.vec import make_vec_env
+from sb3_mapd.experiments.machine import machine_description
 from sb3_mapd.experiments.runs import code_commit
 
 BACKENDS = ("jax", "supersuit")
@@ -133,7 +134,7 @@ def main() -> None:
         "machine": {
             "cpu_count": os.cpu_count(),
             "platform": platform.platform(),
-            "processor": platform.processor(),
+            "processor": machine_description()["cpu"],
             "python": platform.python_version(),
         },
         "versions": {"jax": jax.__version__, "jaxmarl": jaxmarl.__version__, "numpy": np.__version__},

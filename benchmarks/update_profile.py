@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import collections
 import json
-import platform
 import statistics
 import time
 from pathlib import Path
@@ -36,6 +35,7 @@ import torch as th
 from learn_throughput import build_model
 from torch.profiler import ProfilerActivity, profile
 
+from sb3_mapd.experiments.machine import machine_description
 from sb3_mapd.experiments.runs import code_commit
 
 #: operator name -> the part of the update it belongs to
@@ -107,7 +107,7 @@ def main() -> None:
             "scenario": args.scenario,
             "n_envs": args.n_envs,
             "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-            "machine": platform.machine(),
+            "machine": machine_description(),
             "torch": th.__version__,
             "timed": args.timed,
             "profiled": args.profiled,

@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import platform
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -27,6 +26,7 @@ import numpy as np
 import torch
 
 from sb3_mapd.dense_grad import AdamStep
+from sb3_mapd.experiments.machine import machine_description
 from sb3_mapd.experiments.runs import code_commit
 from sb3_mapd.mapd import cvae
 from sb3_mapd.mapd.cvae import CVAEConfig, fit_cvae
@@ -132,7 +132,7 @@ def main() -> int:
                 f"{ms['by hand']:.3f} by hand ({result['by_hand_vs_autograd']:.2f}x), bit-identical: {result['bit_identical']}"
             )
     if args.out:
-        meta = {"commit": code_commit(), "machine": platform.processor() or platform.machine(), "torch": torch.__version__}
+        meta = {"commit": code_commit(), "machine": machine_description(), "torch": torch.__version__}
         meta["date"] = time.strftime("%Y-%m-%d")
         meta["sittings"] = args.sittings
         Path(args.out).write_text(json.dumps({**meta, "results": rows}, indent=2) + "\n")

@@ -53,3 +53,14 @@ def test_a_report_over_records_with_and_without_a_machine_says_which(run: tuple[
     assert f"Machines: {cpus}." in _header(tmp_path / "both" / "results.md")
     write_scenario_report([older], [TINY], "15a_3c", tmp_path / "older")
     assert "Machine" not in _header(tmp_path / "older" / "results.md")  # reports of older records read as before
+
+
+def test_every_benchmark_that_records_a_machine_records_its_description():
+    """``platform.processor()`` is empty on Linux: a benchmark that names its machine with it writes no CPU at all."""
+    scripts = sorted((Path(__file__).resolve().parents[1] / "benchmarks").glob("*.py"))
+    assert scripts, "no benchmark scripts found"
+    with_processor = [script.name for script in scripts if "platform.processor()" in script.read_text()]
+    assert with_processor == [], f"{with_processor} name the machine by platform.processor(): use machine_description()"
+    recording = [script.name for script in scripts if '"machine"' in script.read_text()]
+    without = [name for name in recording if "machine_description" not in (Path(scripts[0]).parent / name).read_text()]
+    assert without == [], f"{without} write a machine field without machine_description()"
