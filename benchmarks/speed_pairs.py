@@ -1,0 +1,107 @@
+"""The speed item from side-by-side pairs: MADPS's agent-steps per CPU-second against FPS's, per scenario.
+
+A pair is one seed's FPS and MADPS runs started together, one per core: a ``madps_cost.py`` file (``--methods fps
+madps --jobs 2``) or the two records of one seed in a ``compare_sharing.py`` folder (``--methods fps madps --jobs 2``).
+Both train the zoo configs' runs at their full budgets. The ratio of a pair is FPS's CPU-s over MADPS's (the same
+agent-steps); this script reads the pairs, checks that each pair's two runs have the same budget, and reports every
+pair's ratio and each scenario's median.
+
+Usage::
+
+    python benchmarks/speed_pairs.py --cost benchmarks/results/madps_cost_amd/*.json \\
+        --pairs benchmarks/results/sharing_speed_amd/sitting_1 benchmarks/results/sharing_speed_amd/sitting_2 \\
+        --out benchmarks/results/speed_pairs_amd.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+from pathlib import Path
+from typing import Any
+
+#: the bar of the speed item: MADPS's agent-steps per CPU-second at least this fraction of FPS's
+BAR = 0.9
+
+
+def cost_pairs(path: Path) -> list[dict[str, Any]]:
+    """:return: the pair of one ``madps_cost.py`` file (its FPS and MADPS results)."""
+    results = {r["method"]: r for r in json.loads(path.read_text())["results"]}
+    if set(results) != {"fps", "madps"}:
+        raise ValueError(f"{path}: methods {sorted(results)}, expected fps and madps")
+    fps, madps = results["fps"], results["madps"]
+    if fps["agent_steps"] != madps["agent_steps"] or fps["seed"] != madps["seed"]:
+        raise ValueError(f"{path}: the two runs differ in budget or seed")
+    return [_pair(madps["scenario"], madps["seed"], fps["cpu_seconds"], madps["cpu_seconds"], str(path))]
+
+
+def folder_pairs(folder: Path) -> list[dict[str, Any]]:
+    """:return: the pairs of a ``compare_sharing.py`` folder: per scenario and seed, its ``fps`` and ``madps`` records."""
+    pairs = []
+    for runs in sorted(folder.glob("*/runs")):
+        for madps_file in sorted(runs.glob("madps_s*.json")):
+            fps_file = runs / madps_file.name.replace("madps_", "fps_", 1)
+            if not fps_file.exists():
+                continue
+            fps, madps = json.loads(fps_file.read_text()), json.loads(madps_file.read_text())
+            if fps["n_timesteps"] != madps["n_timesteps"]:
+                raise ValueError(f"{madps_file}: FPS trained {fps['n_timesteps']} agent-steps, MADPS {madps['n_timesteps']}")
+            pairs.append(_pair(madps["scenario"], madps["seed"], fps["cpu_seconds"], madps["cpu_seconds"], str(madps_file)))
+    return pairs
+
+
+def _pair(scenario: str, seed: int, fps_cpu: float, madps_cpu: float, source: str) -> dict[str, Any]:
+    return {
+        "scenario": scenario,
+        "seed": int(seed),
+        "fps_cpu_seconds": float(fps_cpu),
+        "madps_cpu_seconds": float(madps_cpu),
+        "speed_vs_fps": float(fps_cpu) / float(madps_cpu),
+        "source": source,
+    }
+
+
+def per_scenario(pairs: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """:return: per scenario, the pairs' ratios, their median and whether the median reaches :data:`BAR`."""
+    table: dict[str, dict[str, Any]] = {}
+    for scenario in sorted({p["scenario"] for p in pairs}):
+        ratios = [p["speed_vs_fps"] for p in pairs if p["scenario"] == scenario]
+        median = statistics.median(ratios)
+        table[scenario] = {
+            "pairs": len(ratios),
+            "ratios": ratios,
+            "median": median,
+            "min": min(ratios),
+            "max": max(ratios),
+            "median_reaches_bar": median >= BAR,
+        }
+    return table
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--cost", nargs="*", default=[], type=Path, help="madps_cost.py files of fps and madps")
+    parser.add_argument("--pairs", nargs="*", default=[], type=Path, help="compare_sharing.py folders of fps and madps")
+    parser.add_argument("--out", type=Path, help="JSON file of the pairs and the table")
+    args = parser.parse_args()
+    pairs = [p for path in args.cost for p in cost_pairs(path)] + [p for folder in args.pairs for p in folder_pairs(folder)]
+    if not pairs:
+        raise SystemExit("no pairs: give --cost files and/or --pairs folders")
+    table = per_scenario(pairs)
+    lines = ["| scenario | pairs | speed vs FPS, each pair | median | median ≥ 0.9× |", "|---|---:|---|---:|---|"]
+    for scenario, row in table.items():
+        each = ", ".join(f"{r:.2f}" for r in row["ratios"])
+        reaches = "yes" if row["median_reaches_bar"] else "no"
+        lines.append(f"| {scenario} | {row['pairs']} | {each} | **{row['median']:.2f}×** | {reaches} |")
+    every = statistics.median(p["speed_vs_fps"] for p in pairs)
+    reached = sum(row["median_reaches_bar"] for row in table.values())
+    lines.append(f"\nAll {len(pairs)} pairs: median {every:.2f}×.")
+    lines.append(f"Scenarios whose median reaches {BAR}×: {reached} of {len(table)}.")
+    print("\n".join(lines))
+    if args.out:
+        args.out.write_text(json.dumps({"bar": BAR, "pairs": pairs, "scenarios": table, "median_of_all": every}, indent=1))
+
+
+if __name__ == "__main__":
+    main()

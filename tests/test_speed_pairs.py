@@ -1,0 +1,73 @@
+"""``benchmarks/speed_pairs.py``: the speed item's ratios read from side-by-side pairs."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+from types import ModuleType
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def speed_pairs() -> ModuleType:
+    spec = importlib.util.spec_from_file_location("speed_pairs", ROOT / "benchmarks" / "speed_pairs.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _cost_file(path: Path, fps_cpu: float, madps_cpu: float, madps_steps: int = 2_004_000) -> Path:
+    results = [
+        {"method": "fps", "scenario": "15a_3c", "seed": 10, "agent_steps": 2_004_000, "cpu_seconds": fps_cpu},
+        {"method": "madps", "scenario": "15a_3c", "seed": 10, "agent_steps": madps_steps, "cpu_seconds": madps_cpu},
+    ]
+    path.write_text(json.dumps({"results": results}))
+    return path
+
+
+def _record(folder: Path, method: str, seed: int, cpu: float, steps: int = 4_008_000) -> None:
+    runs = folder / "30a_5c_super" / "runs"
+    runs.mkdir(parents=True, exist_ok=True)
+    record = {"method": method, "scenario": "30a_5c_super", "seed": seed, "n_timesteps": steps, "cpu_seconds": cpu}
+    (runs / f"{method}_s{seed}.json").write_text(json.dumps(record))
+
+
+def test_a_pair_is_fps_cpu_over_madps_cpu_and_a_scenario_reports_its_median(speed_pairs: ModuleType, tmp_path: Path):
+    (pair,) = speed_pairs.cost_pairs(_cost_file(tmp_path / "cost.json", 60.0, 75.0))
+    assert pair["speed_vs_fps"] == pytest.approx(0.8)
+    for seed, (fps, madps) in enumerate([(90.0, 100.0), (90.0, 95.0), (100.0, 150.0)]):
+        _record(tmp_path / "pairs", "fps", seed, fps)
+        _record(tmp_path / "pairs", "madps", seed, madps)
+    _record(tmp_path / "pairs", "madps", 7, 80.0)  # no FPS run of that seed: not a pair
+    pairs = speed_pairs.folder_pairs(tmp_path / "pairs")
+    assert [p["seed"] for p in pairs] == [0, 1, 2]
+    table = speed_pairs.per_scenario([pair, *pairs])
+    assert table["15a_3c"]["median"] == pytest.approx(0.8) and not table["15a_3c"]["median_reaches_bar"]
+    assert table["30a_5c_super"]["median"] == pytest.approx(0.9) and table["30a_5c_super"]["median_reaches_bar"]
+    assert table["30a_5c_super"]["min"] == pytest.approx(100 / 150)
+
+
+def test_runs_of_two_budgets_are_no_pair(speed_pairs: ModuleType, tmp_path: Path):
+    with pytest.raises(ValueError, match="differ in budget or seed"):
+        speed_pairs.cost_pairs(_cost_file(tmp_path / "cost.json", 60.0, 75.0, madps_steps=1_002_000))
+    _record(tmp_path / "pairs", "fps", 0, 90.0)
+    _record(tmp_path / "pairs", "madps", 0, 100.0, steps=2_004_000)
+    with pytest.raises(ValueError, match="FPS trained 4008000 agent-steps, MADPS 2004000"):
+        speed_pairs.folder_pairs(tmp_path / "pairs")
+
+
+def test_the_committed_table_is_what_the_committed_pairs_give(speed_pairs: ModuleType):
+    results = ROOT / "benchmarks" / "results"
+    committed = json.loads((results / "speed_pairs_amd.json").read_text())
+    pairs = [p for path in sorted((results / "madps_cost_amd").glob("*.json")) for p in speed_pairs.cost_pairs(path)]
+    for sitting in ("sitting_1", "sitting_2"):
+        pairs += speed_pairs.folder_pairs(results / "sharing_speed_amd" / sitting)
+    table = speed_pairs.per_scenario(pairs)
+    assert {s: row["median"] for s, row in table.items()} == pytest.approx(
+        {s: row["median"] for s, row in committed["scenarios"].items()}
+    )
+    assert len(pairs) == len(committed["pairs"])
