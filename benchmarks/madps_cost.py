@@ -16,6 +16,11 @@ parts. Each update's time is also kept by the copies the layer groups held (shal
 update with one copy, with one per agent and with one per color can be read apart. Two methods started together, one
 per core (``--jobs 2``), give a side-by-side pair.
 
+On a machine whose two cores are not equally fast (a virtual machine's need not be), a side-by-side pair measures the
+cores as well. ``--cpus 0 1`` pins the methods to the cores in order; the pair
+run again with ``--cpus 1 0`` puts each method on the other core, and the two runs of one method (the same training,
+bit for bit) give the difference between the cores.
+
 Usage::
 
     python benchmarks/madps_cost.py --scenario 15a_3c --methods fps madps --seed 10 \\
@@ -27,6 +32,7 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import os
 import time
 from collections import defaultdict
 from collections.abc import Callable
@@ -69,8 +75,13 @@ class PartClock:
         return timed
 
 
-def cost(spec: str, scenario: str, seed: int, timesteps: int | None = None) -> dict[str, Any]:
-    """Train ``spec`` once (``timesteps`` agent-steps, ``None``: the zoo config's) and account its CPU time by part."""
+def cost(spec: str, scenario: str, seed: int, timesteps: int | None = None, cpu: int | None = None) -> dict[str, Any]:
+    """Train ``spec`` once (``timesteps`` agent-steps, ``None``: the zoo config's) and account its CPU time by part.
+
+    :param cpu: the CPU to run on (``os.sched_setaffinity``), or ``None`` to leave the placement to the OS.
+    """
+    if cpu is not None:
+        os.sched_setaffinity(0, {cpu})
     import numpy as np
     import torch as th
 
@@ -106,6 +117,7 @@ def cost(spec: str, scenario: str, seed: int, timesteps: int | None = None) -> d
         "method": spec,
         "scenario": scenario,
         "seed": seed,
+        "cpu": cpu,
         "agent_steps": int(model.num_timesteps),
         "cpu_seconds": round(total, 3),
         "parts": parts,
@@ -129,10 +141,24 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=10)
     parser.add_argument("--timesteps", type=int, default=None, help="agent-steps (default: the zoo config's)")
     parser.add_argument("--jobs", type=int, default=2, help="methods trained at once, one per core")
+    parser.add_argument(
+        "--cpus",
+        nargs="+",
+        type=int,
+        default=None,
+        help="the CPU of each method, in order (pinned). A pair run twice with the CPUs swapped tells the methods' costs "
+        "apart from a difference between the two CPUs",
+    )
     parser.add_argument("--out", default=None, help="JSON file for the results")
     args = parser.parse_args()
+    if args.cpus is not None:
+        available = sorted(os.sched_getaffinity(0))
+        if len(args.cpus) != len(args.methods) or not set(args.cpus) <= set(available):
+            parser.error(f"--cpus {args.cpus}: expected one CPU per method ({len(args.methods)}) among {available}")
+    cpus = args.cpus or [None] * len(args.methods)
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        futures = [pool.submit(cost, spec, args.scenario, args.seed, args.timesteps) for spec in args.methods]
+        runs = zip(args.methods, cpus, strict=True)
+        futures = [pool.submit(cost, spec, args.scenario, args.seed, args.timesteps, cpu) for spec, cpu in runs]
         results = [future.result() for future in futures]
     reference = results[0]
     header = "| part (CPU-s) | " + " | ".join(r["method"] for r in results) + " |"

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 from pathlib import Path
 from typing import Any
@@ -33,7 +34,8 @@ def cost_pairs(path: Path) -> list[dict[str, Any]]:
     fps, madps = results["fps"], results["madps"]
     if fps["agent_steps"] != madps["agent_steps"] or fps["seed"] != madps["seed"]:
         raise ValueError(f"{path}: the two runs differ in budget or seed")
-    return [_pair(madps["scenario"], madps["seed"], fps["cpu_seconds"], madps["cpu_seconds"], str(path))]
+    cores = (fps.get("cpu"), madps.get("cpu"))
+    return [_pair(madps["scenario"], madps["seed"], fps["cpu_seconds"], madps["cpu_seconds"], str(path), cores)]
 
 
 def folder_pairs(folder: Path) -> list[dict[str, Any]]:
@@ -51,15 +53,58 @@ def folder_pairs(folder: Path) -> list[dict[str, Any]]:
     return pairs
 
 
-def _pair(scenario: str, seed: int, fps_cpu: float, madps_cpu: float, source: str) -> dict[str, Any]:
+def _pair(
+    scenario: str,
+    seed: int,
+    fps_cpu: float,
+    madps_cpu: float,
+    source: str,
+    cores: tuple[int | None, int | None] = (None, None),
+) -> dict[str, Any]:
     return {
         "scenario": scenario,
         "seed": int(seed),
         "fps_cpu_seconds": float(fps_cpu),
         "madps_cpu_seconds": float(madps_cpu),
         "speed_vs_fps": float(fps_cpu) / float(madps_cpu),
+        "fps_core": cores[0],
+        "madps_core": cores[1],
         "source": source,
     }
+
+
+def swapped(pairs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Pinned pairs of one scenario and seed run twice with the two cores swapped.
+
+    With a core factor ``c`` (CPU-s on core 1 = ``c`` x CPU-s on core 0, the same for both methods), the two pairs'
+    ratios are ``r c`` and ``r / c`` for the methods' own ratio ``r``: their geometric mean is ``r`` and the square
+    root of their quotient ``c``. Each method's two runs are one training bit for bit, so ``fps_core_factor`` and
+    ``madps_core_factor`` (CPU-s on the second core over CPU-s on the first) measure ``c`` directly.
+
+    :return: per scenario and seed with both placements, the placement-free ratio and the core factors.
+    """
+    pinned = {
+        (p["scenario"], p["seed"], p["fps_core"], p["madps_core"]): p
+        for p in pairs
+        if None not in (p["fps_core"], p["madps_core"])
+    }
+    out = []
+    for (scenario, seed, fps_core, madps_core), first in sorted(pinned.items()):
+        second = pinned.get((scenario, seed, madps_core, fps_core))
+        if second is None or fps_core >= madps_core:  # each swapped couple once, FPS on the lower core first
+            continue
+        out.append(
+            {
+                "scenario": scenario,
+                "seed": seed,
+                "speed_vs_fps": math.sqrt(first["speed_vs_fps"] * second["speed_vs_fps"]),
+                "speed_vs_fps_per_placement": [first["speed_vs_fps"], second["speed_vs_fps"]],
+                "cores": [fps_core, madps_core],
+                "fps_core_factor": second["fps_cpu_seconds"] / first["fps_cpu_seconds"],
+                "madps_core_factor": first["madps_cpu_seconds"] / second["madps_cpu_seconds"],
+            }
+        )
+    return out
 
 
 def per_scenario(pairs: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
@@ -98,9 +143,24 @@ def main() -> None:
     reached = sum(row["median_reaches_bar"] for row in table.values())
     lines.append(f"\nAll {len(pairs)} pairs: median {every:.2f}×.")
     lines.append(f"Scenarios whose median reaches {BAR}×: {reached} of {len(table)}.")
+    balanced = swapped(pairs)
+    if balanced:
+        lines += [
+            "\nPinned pairs run with the cores swapped (geometric mean of the two placements; core factor = CPU-s on the "
+            "second core over the first, of the same training):\n",
+            "| scenario | seed | speed vs FPS, each placement | placement-free | FPS core factor | MADPS core factor |",
+            "|---|---:|---|---:|---:|---:|",
+        ]
+        for row in balanced:
+            each = ", ".join(f"{r:.2f}" for r in row["speed_vs_fps_per_placement"])
+            lines.append(
+                f"| {row['scenario']} | {row['seed']} | {each} | **{row['speed_vs_fps']:.2f}×** | "
+                f"{row['fps_core_factor']:.2f} | {row['madps_core_factor']:.2f} |"
+            )
     print("\n".join(lines))
     if args.out:
-        args.out.write_text(json.dumps({"bar": BAR, "pairs": pairs, "scenarios": table, "median_of_all": every}, indent=1))
+        report = {"bar": BAR, "pairs": pairs, "scenarios": table, "median_of_all": every, "swapped": balanced}
+        args.out.write_text(json.dumps(report, indent=1))
 
 
 if __name__ == "__main__":

@@ -20,10 +20,23 @@ def speed_pairs() -> ModuleType:
     return module
 
 
-def _cost_file(path: Path, fps_cpu: float, madps_cpu: float, madps_steps: int = 2_004_000) -> Path:
+def _cost_file(
+    path: Path,
+    fps_cpu: float,
+    madps_cpu: float,
+    madps_steps: int = 2_004_000,
+    cores: tuple[int | None, int | None] = (None, None),
+) -> Path:
     results = [
-        {"method": "fps", "scenario": "15a_3c", "seed": 10, "agent_steps": 2_004_000, "cpu_seconds": fps_cpu},
-        {"method": "madps", "scenario": "15a_3c", "seed": 10, "agent_steps": madps_steps, "cpu_seconds": madps_cpu},
+        {"method": "fps", "scenario": "15a_3c", "seed": 10, "agent_steps": 2_004_000, "cpu_seconds": fps_cpu, "cpu": cores[0]},
+        {
+            "method": "madps",
+            "scenario": "15a_3c",
+            "seed": 10,
+            "agent_steps": madps_steps,
+            "cpu_seconds": madps_cpu,
+            "cpu": cores[1],
+        },
     ]
     path.write_text(json.dumps({"results": results}))
     return path
@@ -49,6 +62,20 @@ def test_a_pair_is_fps_cpu_over_madps_cpu_and_a_scenario_reports_its_median(spee
     assert table["15a_3c"]["median"] == pytest.approx(0.8) and not table["15a_3c"]["median_reaches_bar"]
     assert table["30a_5c_super"]["median"] == pytest.approx(0.9) and table["30a_5c_super"]["median_reaches_bar"]
     assert table["30a_5c_super"]["min"] == pytest.approx(100 / 150)
+
+
+def test_swapped_cores_give_the_methods_ratio_and_the_cores_factor(speed_pairs: ModuleType, tmp_path: Path):
+    core_1 = 1.25  # CPU-s on core 1 over CPU-s on core 0; the methods' own ratio is 60 / 75 = 0.8
+    first = _cost_file(tmp_path / "a.json", 60.0, 75.0 * core_1, cores=(0, 1))
+    second = _cost_file(tmp_path / "b.json", 60.0 * core_1, 75.0, cores=(1, 0))
+    pairs = speed_pairs.cost_pairs(first) + speed_pairs.cost_pairs(second)
+    assert [p["speed_vs_fps"] for p in pairs] == pytest.approx([0.8 / core_1, 0.8 * core_1])
+    (row,) = speed_pairs.swapped(pairs)
+    assert row["speed_vs_fps"] == pytest.approx(0.8)
+    assert row["fps_core_factor"] == pytest.approx(core_1) and row["madps_core_factor"] == pytest.approx(core_1)
+    assert speed_pairs.swapped(pairs[:1]) == []  # one placement only: nothing to balance
+    unpinned = speed_pairs.cost_pairs(_cost_file(tmp_path / "c.json", 60.0, 75.0))
+    assert speed_pairs.swapped(unpinned) == []
 
 
 def test_runs_of_two_budgets_are_no_pair(speed_pairs: ModuleType, tmp_path: Path):
