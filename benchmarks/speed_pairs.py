@@ -138,7 +138,7 @@ def main() -> None:
     for scenario, row in table.items():
         each = ", ".join(f"{r:.2f}" for r in row["ratios"])
         reaches = "yes" if row["median_reaches_bar"] else "no"
-        lines.append(f"| {scenario} | {row['pairs']} | {each} | **{row['median']:.2f}×** | {reaches} |")
+        lines.append(f"| {scenario} | {row['pairs']} | {each} | **{row['median']:.3f}×** | {reaches} |")
     every = statistics.median(p["speed_vs_fps"] for p in pairs)
     reached = sum(row["median_reaches_bar"] for row in table.values())
     lines.append(f"\nAll {len(pairs)} pairs: median {every:.2f}×.")

@@ -90,11 +90,14 @@ def test_runs_of_two_budgets_are_no_pair(speed_pairs: ModuleType, tmp_path: Path
 def test_the_committed_table_is_what_the_committed_pairs_give(speed_pairs: ModuleType):
     results = ROOT / "benchmarks" / "results"
     committed = json.loads((results / "speed_pairs_amd.json").read_text())
-    pairs = [p for path in sorted((results / "madps_cost_amd").glob("*.json")) for p in speed_pairs.cost_pairs(path)]
-    for sitting in ("sitting_1", "sitting_2"):
+    costs = sorted((results / "madps_cost_amd").glob("*.json")) + sorted((results / "madps_cost_amd_pinned").glob("*.json"))
+    pairs = [p for path in costs for p in speed_pairs.cost_pairs(path)]
+    for sitting in ("sitting_1", "sitting_2", "sitting_3"):
         pairs += speed_pairs.folder_pairs(results / "sharing_speed_amd" / sitting)
     table = speed_pairs.per_scenario(pairs)
     assert {s: row["median"] for s, row in table.items()} == pytest.approx(
         {s: row["median"] for s, row in committed["scenarios"].items()}
     )
     assert len(pairs) == len(committed["pairs"])
+    swapped = {(row["scenario"], row["seed"]): row["speed_vs_fps"] for row in speed_pairs.swapped(pairs)}
+    assert swapped == pytest.approx({(row["scenario"], row["seed"]): row["speed_vs_fps"] for row in committed["swapped"]})
