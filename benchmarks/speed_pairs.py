@@ -4,12 +4,14 @@ A pair is one seed's FPS and MADPS runs started together, one per core: a ``madp
 madps --jobs 2``) or the two records of one seed in a ``compare_sharing.py`` folder (``--methods fps madps --jobs 2``).
 Both train the zoo configs' runs at their full budgets. The ratio of a pair is FPS's CPU-s over MADPS's (the same
 agent-steps); this script reads the pairs, checks that each pair's two runs have the same budget, and reports every
-pair's ratio and each scenario's median.
+pair's ratio and each scenario's median. Pinned ``madps_cost.py`` pairs (``--cpus``) of one seed run with the cores
+swapped are also reported as one placement-free ratio and the cores' factor (:func:`swapped`).
 
 Usage::
 
     python benchmarks/speed_pairs.py --cost benchmarks/results/madps_cost_amd/*.json \\
-        --pairs benchmarks/results/sharing_speed_amd/sitting_1 benchmarks/results/sharing_speed_amd/sitting_2 \\
+        benchmarks/results/madps_cost_amd_pinned/*.json --pairs benchmarks/results/sharing_speed_amd/sitting_1 \\
+        benchmarks/results/sharing_speed_amd/sitting_2 benchmarks/results/sharing_speed_amd/sitting_3 \\
         --out benchmarks/results/speed_pairs_amd.json
 """
 
@@ -74,7 +76,7 @@ def _pair(
 
 
 def swapped(pairs: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Pinned pairs of one scenario and seed run twice with the two cores swapped.
+    """The placement-free ratio of each scenario and seed whose pinned pair was run with the two cores swapped.
 
     With a core factor ``c`` (CPU-s on core 1 = ``c`` x CPU-s on core 0, the same for both methods), the two pairs'
     ratios are ``r c`` and ``r / c`` for the methods' own ratio ``r``: their geometric mean is ``r`` and the square

@@ -57,10 +57,9 @@ def test_a_report_over_records_with_and_without_a_machine_says_which(run: tuple[
 
 def test_every_benchmark_that_records_a_machine_records_its_description():
     """``platform.processor()`` is empty on Linux: a benchmark that names its machine with it writes no CPU at all."""
-    scripts = sorted((Path(__file__).resolve().parents[1] / "benchmarks").glob("*.py"))
-    assert scripts, "no benchmark scripts found"
-    with_processor = [script.name for script in scripts if "platform.processor()" in script.read_text()]
+    texts = {script.name: script.read_text() for script in (Path(__file__).resolve().parents[1] / "benchmarks").glob("*.py")}
+    assert texts, "no benchmark scripts found"
+    with_processor = sorted(name for name, text in texts.items() if "platform.processor()" in text)
     assert with_processor == [], f"{with_processor} name the machine by platform.processor(): use machine_description()"
-    recording = [script.name for script in scripts if '"machine"' in script.read_text()]
-    without = [name for name in recording if "machine_description" not in (Path(scripts[0]).parent / name).read_text()]
+    without = sorted(name for name, text in texts.items() if '"machine"' in text and "machine_description" not in text)
     assert without == [], f"{without} write a machine field without machine_description()"
