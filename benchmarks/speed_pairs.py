@@ -1,11 +1,13 @@
 """The speed item from side-by-side pairs: MADPS's agent-steps per CPU-second against FPS's, per scenario.
 
-A pair is one seed's FPS and MADPS runs started together, one per core: a ``madps_cost.py`` file (``--methods fps
-madps --jobs 2``) or the two records of one seed in a ``compare_sharing.py`` folder (``--methods fps madps --jobs 2``).
-Both train the zoo configs' runs at their full budgets. The ratio of a pair is FPS's CPU-s over MADPS's (the same
+A pair is one seed's FPS and MADPS runs started together, one per core: a ``madps_cost.py`` file (``--methods fps madps
+--jobs 2``) or the two records of one seed in a ``compare_sharing.py`` folder (``--methods fps madps --jobs 2``). Both
+train the zoo configs' runs at their full budgets. The ratio of a pair is FPS's CPU-s over MADPS's (the same
 agent-steps); this script reads the pairs, checks that each pair's two runs have the same budget, and reports every
-pair's ratio and each scenario's median. Pinned ``madps_cost.py`` pairs (``--cpus``) of one seed run with the cores
-swapped are also reported as one placement-free ratio and the cores' factor (:func:`swapped`).
+pair's ratio and each scenario's median. The ``madps_cost.py`` pairs are printed with their CPU split (what MADPS adds
+by part, against what the bar leaves), the records' pairs with their returns and final copies. Pinned ``madps_cost.py``
+pairs (``--cpus``) of one seed run with the cores swapped are also reported as one placement-free ratio and the cores'
+factor (:func:`swapped`).
 
 Usage::
 
@@ -26,6 +28,8 @@ from typing import Any
 
 #: the bar of the speed item: MADPS's agent-steps per CPU-second at least this fraction of FPS's
 BAR = 0.9
+#: the parts of ``madps_cost.py`` that MADPS adds whatever the copies: SePS's grouping, the MAPD window, the rounds
+FIXED_PARTS = ("seps grouping", "mapd window", "madps rounds")
 
 
 def cost_pairs(path: Path) -> list[dict[str, Any]]:
@@ -36,8 +40,23 @@ def cost_pairs(path: Path) -> list[dict[str, Any]]:
     fps, madps = results["fps"], results["madps"]
     if fps["agent_steps"] != madps["agent_steps"] or fps["seed"] != madps["seed"]:
         raise ValueError(f"{path}: the two runs differ in budget or seed")
-    cores = (fps.get("cpu"), madps.get("cpu"))
-    return [_pair(madps["scenario"], madps["seed"], fps["cpu_seconds"], madps["cpu_seconds"], str(path), cores)]
+    pair = _pair(madps["scenario"], madps["seed"], fps["cpu_seconds"], madps["cpu_seconds"], str(path))
+    final_copies, final_update = list(madps["update_ms_by_copies"].items())[-1]  # the copies held at the end
+    pair |= {
+        "fps_core": fps.get("cpu"),
+        "madps_core": madps.get("cpu"),
+        "end": json.loads(path.read_text())["date"],
+        "rounds": madps["rounds"],
+        # what MADPS adds over FPS, by part, and what the bar leaves for it
+        "allowance_cpu_seconds": fps["cpu_seconds"] / BAR - fps["cpu_seconds"],
+        "fixed_cpu_seconds": sum(madps["parts"][part] for part in FIXED_PARTS),
+        "rollouts_extra_cpu_seconds": madps["parts"]["rollouts"] - fps["parts"]["rollouts"],
+        "updates_extra_cpu_seconds": madps["parts"]["updates"] - fps["parts"]["updates"],
+        "fps_update_ms": fps["update_ms_by_copies"]["1/1/1"]["median_ms"],
+        "madps_final_update_ms": final_update["median_ms"],
+        "madps_final_copies": final_copies,
+    }
+    return [pair]
 
 
 def folder_pairs(folder: Path) -> list[dict[str, Any]]:
@@ -51,26 +70,25 @@ def folder_pairs(folder: Path) -> list[dict[str, Any]]:
             fps, madps = json.loads(fps_file.read_text()), json.loads(madps_file.read_text())
             if fps["n_timesteps"] != madps["n_timesteps"]:
                 raise ValueError(f"{madps_file}: FPS trained {fps['n_timesteps']} agent-steps, MADPS {madps['n_timesteps']}")
-            pairs.append(_pair(madps["scenario"], madps["seed"], fps["cpu_seconds"], madps["cpu_seconds"], str(madps_file)))
+            pair = _pair(madps["scenario"], madps["seed"], fps["cpu_seconds"], madps["cpu_seconds"], str(madps_file))
+            pair |= {
+                "ends": [fps["date"], madps["date"]],
+                "returns": [fps["eval_mean_return"], madps["eval_mean_return"]],
+                "madps_copies": f"{madps['copies']['shallow']}/{madps['copies']['deep']}",
+            }
+            pairs.append(pair)
     return pairs
 
 
-def _pair(
-    scenario: str,
-    seed: int,
-    fps_cpu: float,
-    madps_cpu: float,
-    source: str,
-    cores: tuple[int | None, int | None] = (None, None),
-) -> dict[str, Any]:
+def _pair(scenario: str, seed: int, fps_cpu: float, madps_cpu: float, source: str) -> dict[str, Any]:
     return {
         "scenario": scenario,
         "seed": int(seed),
         "fps_cpu_seconds": float(fps_cpu),
         "madps_cpu_seconds": float(madps_cpu),
         "speed_vs_fps": float(fps_cpu) / float(madps_cpu),
-        "fps_core": cores[0],
-        "madps_core": cores[1],
+        "fps_core": None,
+        "madps_core": None,
         "source": source,
     }
 
@@ -126,6 +144,45 @@ def per_scenario(pairs: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
     return table
 
 
+def _pair_tables(pairs: list[dict[str, Any]]) -> list[str]:
+    """Markdown rows of every unpinned ``madps_cost.py`` pair (with its CPU split) and of every records' pair."""
+    lines = []
+    split = [p for p in pairs if "allowance_cpu_seconds" in p and p["fps_core"] is None]
+    if split:
+        lines += [
+            f"| scenario | seed | end (UTC) | FPS CPU-s | MADPS CPU-s | speed vs FPS | rounds | {BAR}× leaves | fixed | "
+            "rollouts, MADPS − FPS | updates, MADPS − FPS | one update, FPS (ms) | "
+            "one update, MADPS at the end (ms, copies) |",
+            "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        ]
+        for p in split:
+            lines.append(
+                f"| {p['scenario']} | {p['seed']} | {p['end'][11:16]} | {p['fps_cpu_seconds']:.1f} | "
+                f"{p['madps_cpu_seconds']:.1f} | **{p['speed_vs_fps']:.2f}×** | {p['rounds']} | "
+                f"{p['allowance_cpu_seconds']:.1f} | {p['fixed_cpu_seconds']:.1f} | {p['rollouts_extra_cpu_seconds']:+.1f} | "
+                f"{p['updates_extra_cpu_seconds']:+.1f} | {p['fps_update_ms']:.1f} | "
+                f"{p['madps_final_update_ms']:.1f} ({p['madps_final_copies']}) |"
+            )
+        lines.append("")
+    records = [p for p in pairs if "returns" in p]
+    if records:
+        lines += [
+            "| folder | scenario | seed | ends (UTC), FPS–MADPS | FPS CPU-s | MADPS CPU-s | speed vs FPS | FPS return | "
+            "MADPS return | MADPS copies (shallow/deep) |",
+            "|---|---|---:|---|---:|---:|---:|---:|---:|---|",
+        ]
+        for p in records:
+            folder = Path(p["source"]).parents[2].name
+            ends = "–".join(end[11:16] for end in p["ends"])
+            lines.append(
+                f"| {folder} | {p['scenario']} | {p['seed']} | {ends} | {p['fps_cpu_seconds']:.1f} | "
+                f"{p['madps_cpu_seconds']:.1f} | **{p['speed_vs_fps']:.2f}×** | {p['returns'][0]:.1f} | "
+                f"{p['returns'][1]:.1f} | {p['madps_copies']} |"
+            )
+        lines.append("")
+    return lines
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--cost", nargs="*", default=[], type=Path, help="madps_cost.py files of fps and madps")
@@ -136,7 +193,8 @@ def main() -> None:
     if not pairs:
         raise SystemExit("no pairs: give --cost files and/or --pairs folders")
     table = per_scenario(pairs)
-    lines = ["| scenario | pairs | speed vs FPS, each pair | median | median ≥ 0.9× |", "|---|---:|---|---:|---|"]
+    lines = _pair_tables(pairs)
+    lines += [f"| scenario | pairs | speed vs FPS, each pair | median | median ≥ {BAR}× |", "|---|---:|---|---:|---|"]
     for scenario, row in table.items():
         each = ", ".join(f"{r:.2f}" for r in row["ratios"])
         reaches = "yes" if row["median_reaches_bar"] else "no"

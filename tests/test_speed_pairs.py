@@ -38,7 +38,13 @@ def _cost_file(
             "cpu": cores[1],
         },
     ]
-    path.write_text(json.dumps({"results": results}))
+    # the CPU split of madps_cost.py: FPS's rollouts and updates, MADPS's extra parts and its updates by copies
+    results[0] |= {"parts": {"rollouts": 0.4 * fps_cpu, "updates": 0.6 * fps_cpu}, "rounds": None}
+    results[0]["update_ms_by_copies"] = {"1/1/1": {"updates": 334, "median_ms": 100.0}}
+    fixed = {"seps grouping": 2.0, "mapd window": 0.5, "madps rounds": 2.5}
+    results[1] |= {"parts": {**fixed, "rollouts": 0.4 * fps_cpu + 1.0, "updates": madps_cpu - 0.4 * fps_cpu - 6.0}}
+    results[1] |= {"rounds": 5, "update_ms_by_copies": {"3/15/15": {"median_ms": 130.0}, "3/3/3": {"median_ms": 110.0}}}
+    path.write_text(json.dumps({"date": "2026-12-21 18:21 UTC", "results": results}))
     return path
 
 
@@ -46,12 +52,17 @@ def _record(folder: Path, method: str, seed: int, cpu: float, steps: int = 4_008
     runs = folder / "30a_5c_super" / "runs"
     runs.mkdir(parents=True, exist_ok=True)
     record = {"method": method, "scenario": "30a_5c_super", "seed": seed, "n_timesteps": steps, "cpu_seconds": cpu}
+    record |= {"date": "2026-12-21 18:30 UTC", "eval_mean_return": -30.0, "copies": {"shallow": 5, "deep": 5, "critic": 5}}
     (runs / f"{method}_s{seed}.json").write_text(json.dumps(record))
 
 
 def test_a_pair_is_fps_cpu_over_madps_cpu_and_a_scenario_reports_its_median(speed_pairs: ModuleType, tmp_path: Path):
     (pair,) = speed_pairs.cost_pairs(_cost_file(tmp_path / "cost.json", 60.0, 75.0))
     assert pair["speed_vs_fps"] == pytest.approx(0.8)
+    # 0.9x leaves FPS's CPU-s / 9; MADPS adds 5 fixed, 1 in rollouts and 9 in updates; the update of the last copies
+    assert pair["allowance_cpu_seconds"] == pytest.approx(60.0 / 9) and pair["fixed_cpu_seconds"] == pytest.approx(5.0)
+    assert pair["rollouts_extra_cpu_seconds"] == pytest.approx(1.0) and pair["updates_extra_cpu_seconds"] == pytest.approx(9.0)
+    assert (pair["madps_final_copies"], pair["madps_final_update_ms"], pair["rounds"]) == ("3/3/3", 110.0, 5)
     for seed, (fps, madps) in enumerate([(90.0, 100.0), (90.0, 95.0), (100.0, 150.0)]):
         _record(tmp_path / "pairs", "fps", seed, fps)
         _record(tmp_path / "pairs", "madps", seed, madps)
