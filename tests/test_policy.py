@@ -263,14 +263,17 @@ def test_fuse_makes_outputs_identical_and_freezes_the_released_copy():
     probe = obs[:5]
     assert th.allclose(policy._flat_heads(probe, 3)[0], policy._flat_heads(probe, 1)[0])
     head = policy.groups["deep"].nets["head"]
-    assert th.all(policy.optimizer.state[head.weight]["exp_avg"][3] == 0)
-    released = head.weight[3].detach().clone()
+    key = "groups.deep.nets.head.weight"
+    assert head.weight.shape[0] == 3  # the released copy is no longer held by the layer, nor are its moments
+    released = policy.state_dict()[key][3].clone()
     for _ in range(3):
         policy.optimizer.zero_grad()
         out, _, values = policy._flat_heads(obs, agent_ids)
         (out.pow(2).mean() + values.pow(2).mean()).backward()
         policy.optimizer.step()
-    assert th.equal(head.weight[3], released)
+    assert th.equal(policy.state_dict()[key][3], released)
+    sharing.divide("deep", 3)  # taken into use again: from the copy it joins, with that copy's moments
+    assert head.weight.shape[0] == 4
 
 
 def test_sharing_operations_reject_bad_requests():

@@ -7,14 +7,15 @@ import pytest
 import torch as th
 
 from sb3_mapd import MultiAgentPPO, make_vec_env
-from sb3_mapd.policies.storage import ALIGNMENT, every_copy_optimizer_state
+from sb3_mapd.policies.storage import every_copy_optimizer_state
 
 SMALL = {"n_steps": 8, "batch_size": 96, "n_epochs": 2}
 
 
 def small_model(sharing="fps", **policy_kwargs) -> MultiAgentPPO:
     return MultiAgentPPO(
-        env=make_vec_env("6a_2c", n_envs=2, seed=0),
+        "MultiAgentPolicy",
+        make_vec_env("6a_2c", n_envs=2, seed=0),
         sharing=sharing,
         init="different",
         seed=0,
@@ -27,25 +28,31 @@ def stored_rows(model: MultiAgentPPO) -> dict[str, list[int]]:
     return {name: [p.shape[0] for p in group.storage.parameters] for name, group in model.policy.groups.items()}
 
 
-def test_aligned_layers_hold_the_copies_in_use_and_narrow_heads_every_copy():
+def test_every_layer_holds_the_copies_in_use():
     model = small_model("fps")
-    assert stored_rows(model) == {"shallow": [1, 1, 1, 1], "deep": [1, 1], "critic": [1, 1, 1, 1]}
-    deep = model.policy.groups["deep"]
-    head = deep.nets["head"]  # 64 -> 5 actions: the bias has 5 values per copy
-    assert not head.stored_only and head.weight.shape[0] == 6 and head.bias[0].numel() % ALIGNMENT != 0
+    assert stored_rows(model) == {"shallow": [1, 1, 1, 1], "deep": [1, 1, 1, 1], "critic": [1] * 6}
+    head = model.policy.groups["deep"].nets["head"]  # 64 -> 5 actions
+    assert head.stored_only and head.weight.shape[0] == 1
     nps = small_model("nps")
-    assert stored_rows(nps) == {"shallow": [6, 6, 6, 6], "deep": [6, 6], "critic": [6, 6, 6, 6]}
+    assert stored_rows(nps) == {"shallow": [6, 6, 6, 6], "deep": [6, 6, 6, 6], "critic": [6] * 6}
     # the state dict has every copy, whatever is stored
     assert model.policy.state_dict().keys() == nps.policy.state_dict().keys()
     for name, value in nps.policy.state_dict().items():
         assert model.policy.state_dict()[name].shape == value.shape, name
+    # the optimizer steps exactly the stored rows: its parameters are the policy's
+    params = [p for group in model.policy.optimizer.param_groups for p in group["params"]]
+    assert len(params) == len(list(model.policy.parameters()))
+    assert all(any(p is q for q in params) for p in model.policy.parameters())
 
 
-def test_without_the_copy_aware_step_every_layer_holds_every_copy():
-    model = small_model("fps", copy_aware_step=False)
-    assert all(group.storage is None for group in model.policy.groups.values())
-    weight_decay = small_model("fps", optimizer_class=th.optim.AdamW)  # moves unused copies: every copy held
-    assert all(group.storage is None for group in weight_decay.policy.groups.values())
+def test_a_copy_no_agent_uses_is_frozen_whatever_the_optimizer():
+    """With weight decay an optimizer would move a copy that has a zero gradient; a copy not stored is not stepped."""
+    model = small_model("fps", optimizer_class=th.optim.AdamW, optimizer_kwargs={"weight_decay": 0.1})
+    before = model.policy.state_dict()["groups.shallow.nets.body.layers.0.weight"].clone()  # [6, in, out]
+    model.learn(96)
+    after = model.policy.state_dict()["groups.shallow.nets.body.layers.0.weight"]
+    assert not th.equal(after[0], before[0])
+    assert th.equal(after[1:], before[1:])
 
 
 def test_a_copy_let_go_keeps_its_values_and_comes_back_with_them():
@@ -124,30 +131,6 @@ def test_a_load_with_another_assignment_moves_the_rows():
     assert np.array_equal(target.policy.sharing.shallow, np.arange(6))
 
 
-def test_the_norm_of_the_stored_rows_is_the_norm_over_every_copy_bit_for_bit():
-    """What makes clipping over stored rows bit-identical: with rows of a multiple of ALIGNMENT elements the norm of the
-    stored rows equals the norm over every copy (zeros at the others); with narrow rows it need not (why narrow layers
-    hold every copy)."""
-    previous = th.get_num_threads()
-    th.set_num_threads(1)
-    try:
-        generator = th.Generator().manual_seed(0)
-        differs = 0
-        for n_copies in (15, 30, 600):
-            for row in (ALIGNMENT, 5 * ALIGNMENT, 18 * ALIGNMENT, 64 * ALIGNMENT, 1, 5, 100):
-                for used in ([0], [0, 5, 9], list(range(0, n_copies, 2)), [n_copies - 1], [1, 2, 3]):
-                    every = th.zeros(n_copies, row)  # [C, row]
-                    stored = th.randn(len(used), row, generator=generator) * 1e-2  # [S, row]
-                    every[used] = stored
-                    same = th.equal(th._foreach_norm([every])[0], th._foreach_norm([stored])[0])
-                    if row % ALIGNMENT == 0:
-                        assert same, (n_copies, row, used[:3])
-                    differs += not same
-        assert differs > 0  # narrow rows: some norms differ in their last bits
-    finally:
-        th.set_num_threads(previous)
-
-
 def test_a_block_of_changes_moves_the_rows_once_with_the_same_result():
     def changed(block: bool) -> MultiAgentPPO:
         model = small_model("nps")
@@ -167,5 +150,21 @@ def test_a_block_of_changes_moves_the_rows_once_with_the_same_result():
     assert moves_each["shallow"] == 5 and moves_each["deep"] == moves_each["critic"] == 1  # out; in, out; in, out
     for name, value in each.policy.state_dict().items():
         assert th.equal(one.policy.state_dict()[name], value), name
-    assert stored_rows(one) == stored_rows(each) == {"shallow": [5] * 4, "deep": [5] * 2, "critic": [5] * 4}
+    assert stored_rows(one) == stored_rows(each) == {"shallow": [5] * 4, "deep": [5] * 4, "critic": [5] * 6}
     one.learn(96, reset_num_timesteps=False)
+
+
+def test_a_division_inside_a_rollout_is_seen_by_the_kept_gathers():
+    """Within a rollout the layers keep their gathers; a change of the values (a division's copy) must drop them."""
+    model = small_model("nps")
+    model.learn(96)
+    policy = model.policy
+    obs = th.as_tensor(model.env.reset(), dtype=th.float32)  # [12, D]
+    ids = th.arange(12) % 6
+    with th.no_grad(), policy.reusing_gathers():
+        policy.get_distribution(obs, agent_ids=ids)  # gathers kept
+        policy.sharing.fuse("shallow", 1, 0)  # agent 1 now runs copy 0
+        with_reuse = policy.get_distribution(obs, agent_ids=ids).distribution.probs
+    with th.no_grad():
+        fresh = policy.get_distribution(obs, agent_ids=ids).distribution.probs
+    assert th.equal(with_reuse, fresh)

@@ -26,7 +26,6 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from sb3_mapd.dense_grad import AdamStep, DenseLayers, MeanLossGrads, gaussian_kl_backward
 from sb3_mapd.mapd.tensors import as_tensor, check_finite, validate_probabilities
 from sb3_mapd.validation import checked_int
 
@@ -226,66 +225,19 @@ def _validate_training_data(encoder_inputs: torch.Tensor, obs: torch.Tensor, tar
         validate_probabilities(targets, name=f"targets for reconstruction={kind!r}")
 
 
-def _autograd_step(
+def _minibatch_loss(
     model: ConditionalVAE,
     features: torch.Tensor,
     obs: torch.Tensor,
     targets: torch.Tensor,
     noise: torch.Tensor,
     config: CVAEConfig,
-) -> tuple[torch.Tensor, list[torch.Tensor]]:
-    """:return: one minibatch's loss and the gradients of ``model.parameters()`` by autograd."""
+) -> torch.Tensor:
+    """:return: one minibatch's mean loss, reconstruction plus ``kl_weight`` times the KL term (a scalar)."""
     recon, mu, log_var = model(features, obs, noise)  # [B, C], [B, Z], [B, Z]
     per_sample = reconstruction_loss(recon, targets, config.reconstruction)  # [B]
     per_sample = per_sample + config.kl_weight * kl_to_standard_normal(mu, log_var)  # [B]
-    loss = per_sample.mean()
-    parameters = list(model.parameters())
-    for parameter in parameters:
-        parameter.grad = None
-    loss.backward()
-    return loss, [parameter.grad for parameter in parameters]
-
-
-def _mse_step(
-    model: ConditionalVAE,
-    layers: tuple[DenseLayers, DenseLayers],
-    encoder_in: torch.Tensor,
-    obs: torch.Tensor,
-    targets: torch.Tensor,
-    noise: torch.Tensor,
-    kl_weight: float,
-    constants: MeanLossGrads,
-) -> tuple[torch.Tensor, list[torch.Tensor]]:
-    """One minibatch's loss with the ``"mse"`` reconstruction and the gradients of ``model.parameters()``, computed
-    by hand: bit for bit what :func:`_autograd_step` gives (``tests/test_dense_grad.py``).
-
-    :param layers: the model's encoder and decoder layers
-    :param encoder_in: the encoder's input, policy features and observations ``[B, P + D]``
-    :param obs: observations ``[B, D]``
-    :param targets: targets ``[B, C]``
-    :param noise: standard normal ``ε [B, Z]``
-    :param constants: the loss's constant gradients for ``B`` rows and ``kl_weight``
-    :return: the loss (a scalar) and the gradients, ordered as ``model.parameters()``
-    """
-    encoder, decoder = layers
-    with torch.no_grad():
-        encoded = encoder.forward(encoder_in)  # [..., [B, 2Z]]
-        mu, raw_log_var = encoded[-1].split(model.latent_dim, dim=-1)  # [B, Z] each
-        log_var = raw_log_var.clamp(*LOG_VAR_RANGE)  # [B, Z]
-        std = torch.exp(0.5 * log_var)  # [B, Z]
-        decoded = decoder.forward(torch.cat([mu + std * noise, obs], dim=-1))  # [..., [B, C]]
-        per_sample = reconstruction_loss(decoded[-1], targets, "mse")  # [B]
-        per_sample = per_sample + kl_weight * kl_to_standard_normal(mu, log_var)  # [B]
-        loss = per_sample.mean()
-
-        grad_recon = constants.recon * (decoded[-1] - targets)  # [B, C]
-        grad_decoder_in, decoder_grads = decoder.backward(grad_recon, decoded, input_grad=True)  # [B, Z + D]
-        grad_z = grad_decoder_in[:, : model.latent_dim]  # [B, Z]
-        grad_mu, grad_log_var = gaussian_kl_backward(grad_z, constants, mu, std, log_var.exp(), noise)  # [B, Z] each
-        in_range = (raw_log_var >= LOG_VAR_RANGE[0]).logical_and_(raw_log_var <= LOG_VAR_RANGE[1])  # [B, Z]: clamp's
-        grad_encoded = torch.cat([grad_mu, torch.where(in_range, grad_log_var, 0.0)], dim=-1)  # [B, 2Z]: split's
-        _, encoder_grads = encoder.backward(grad_encoded, encoded, input_grad=False)
-    return loss, encoder_grads + decoder_grads
+    return per_sample.mean()
 
 
 def fit_cvae(
@@ -322,13 +274,8 @@ def fit_cvae(
             x.shape[1], o.shape[1], y.shape[1], config.latent_dim, config.hidden_dim, config.decoder_hidden_layers
         ).to(device)
     generator = torch.Generator().manual_seed(config.seed)
-    # the fused kernel: one call per step for all parameters (by hand: a quarter faster than the per-tensor loop on CPU)
-    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, fused=True)
-    adam = AdamStep(optimizer)
-    # the MSE loss's gradients by hand on the CPU (bit for bit autograd's, sb3_mapd.dense_grad); autograd otherwise
-    by_hand = config.reconstruction == "mse" and device.type == "cpu"
-    layers = (DenseLayers.of(model.encoder), DenseLayers.of(model.decoder)) if by_hand else None
-    constants: dict[int, MeanLossGrads] = {}  # by minibatch size
+    # the fused kernel: one call per step for all parameters of this small network
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, fused=device.type in ("cpu", "cuda"))
 
     batches_per_pass = -(-n_samples // config.batch_size)
     total_steps = config.steps if config.steps is not None else config.epochs * batches_per_pass
@@ -339,7 +286,6 @@ def fit_cvae(
         order = torch.randperm(n_samples, generator=generator).to(device)  # [T]
         # the pass's order gathered once; each minibatch is a slice of it (the same rows as gathering per batch)
         x_pass, o_pass, y_pass = x[order], o[order], y[order]  # [T, P], [T, D], [T, C]
-        encoder_in_pass = torch.cat([x_pass, o_pass], dim=-1) if by_hand else None  # [T, P + D]
         epoch_loss, seen = torch.zeros((), device=device), 0
         for start in range(0, n_samples, config.batch_size):
             if step == total_steps:
@@ -348,15 +294,10 @@ def fit_cvae(
             end = start + config.batch_size
             x_b, o_b, y_b = x_pass[start:end], o_pass[start:end], y_pass[start:end]  # [B, P], [B, D], [B, C]
             noise = torch.randn(x_b.shape[0], config.latent_dim, generator=generator).to(device)  # [B, Z]
-            if by_hand:
-                rows = x_b.shape[0]
-                if rows not in constants:
-                    constants[rows] = MeanLossGrads.of(rows, config.kl_weight)
-                encoder_in = encoder_in_pass[start:end]  # [B, P + D]
-                loss, grads = _mse_step(model, layers, encoder_in, o_b, y_b, noise, config.kl_weight, constants[rows])
-            else:
-                loss, grads = _autograd_step(model, x_b, o_b, y_b, noise, config)
-            adam.step(grads)
+            loss = _minibatch_loss(model, x_b, o_b, y_b, noise, config)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
             epoch_loss += loss.detach() * x_b.shape[0]
             seen += x_b.shape[0]
         history.append(epoch_loss.item() / seen)

@@ -13,7 +13,7 @@ copy whose lengths share a divisor ``g > 1`` (colors in index blocks, ``[0, 0, 0
 each ``g`` consecutive agents into one matrix, ``[N, B, in] -> [N / g, g B, in]``, and gathers only ``N / g`` copies,
 or none when block ``k`` is on copy ``k`` of exactly ``N / g`` (stored rows of colors in index blocks).
 
-Inside a layer group a layer may hold only the copies in use (``stored_only``, see :mod:`sb3_mapd.policies.storage`):
+Inside a layer group a layer holds only the copies in use (``stored_only``, see :mod:`sb3_mapd.policies.storage`):
 its tensors then have one row per stored copy, and the group's :class:`GroupPlan` gives it the agents' rows instead of
 their copy indices.
 """
@@ -47,8 +47,8 @@ class StackedLinear(nn.Module):
         self.bias = nn.Parameter(th.zeros(n_copies, out_features))  # [C, out]
         #: the tensors hold only the rows of the copies in use (set by the layer group), not all ``C`` copies
         self.stored_only = False
-        #: (key, weight[index], bias[index]) of the last gather kept within :meth:`reusing_gathers`
-        self._gather_cache: tuple[tuple, th.Tensor, th.Tensor] | None = None
+        #: (index, weight, bias, weight[index], bias[index]) of the last gather kept within :meth:`reusing_gathers`
+        self._gather_cache: tuple[th.Tensor, ...] | None = None
         self._reuse_depth = 0
         self.reset_parameters(gain=math.sqrt(2))
 
@@ -100,30 +100,33 @@ class StackedLinear(nn.Module):
     def _gathered(self, index: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """``weight[index]`` and ``bias[index]``.
 
-        Within :meth:`reusing_gathers` and without autograd, the gathered tensors are kept while the index tensor, the
-        parameter objects, their storages and their version counters (bumped by in-place changes such as a division's
-        copy) stay the same: in a rollout the same values are gathered once instead of at every env step.
+        Within :meth:`reusing_gathers` and without autograd, the gathered tensors are kept while the index tensor and
+        the parameter objects stay the same: in a rollout the same values are gathered once instead of at every env
+        step. Whatever changes a layer's values in place (a division's copy, a ``load_state_dict``) goes through
+        :mod:`sb3_mapd.policies.sharing`, which calls :meth:`forget_gathers`; a move of the stored copies replaces
+        the parameter objects.
 
         :param index: copy (or stored row) of each agent or block ``[M]`` (long).
         :return: ``[M, in, out]`` and ``[M, out]``.
         """
         if not self._reuse_depth or th.is_grad_enabled():
             # index_select rather than advanced indexing: its backward (index_add_) sums the agents' gradients into
-            # their copy in the same order as indexing's (index_put_ with accumulate), bit for bit, in about half the time
+            # their copy in about half the time
             return self.weight.index_select(0, index), self.bias.index_select(0, index)
         weight, bias = self.weight, self.bias
-        key = (index, weight, weight._version, weight.data_ptr(), bias, bias._version, bias.data_ptr())
         cached = self._gather_cache
-        if cached is None or not _same_key(cached[0], key):
-            cached = self._gather_cache = (key, weight.index_select(0, index), bias.index_select(0, index))
-        return cached[1], cached[2]
+        if cached is None or cached[0] is not index or cached[1] is not weight or cached[2] is not bias:
+            cached = self._gather_cache = (index, weight, bias, weight.index_select(0, index), bias.index_select(0, index))
+        return cached[3], cached[4]
+
+    def forget_gathers(self) -> None:
+        """Drop the gather kept by :meth:`reusing_gathers` (the layer's values were changed in place)."""
+        self._gather_cache = None
 
     @contextmanager
     def reusing_gathers(self) -> Iterator[None]:
-        """A block in which the parameters change only by ordinary in-place operations or replacement (a rollout), so
-        that a gather without autograd may be reused (:meth:`_gathered`). An optimizer step inside it is not allowed:
-        torch's fused Adam changes the parameters without bumping their version counters. Blocks nest; the kept
-        tensors are dropped when the outermost one ends."""
+        """A block without optimizer steps (a rollout) in which a gather without autograd may be reused
+        (:meth:`_gathered`). Blocks nest; the kept tensors are dropped when the outermost one ends."""
         self._reuse_depth += 1
         try:
             yield
@@ -134,11 +137,6 @@ class StackedLinear(nn.Module):
 
     def extra_repr(self) -> str:
         return f"n_copies={self.n_copies}, in_features={self.in_features}, out_features={self.out_features}"
-
-
-def _same_key(a: tuple, b: tuple) -> bool:
-    """Whether two gather keys match: the same tensor objects, version counters and storages."""
-    return all(x is y if isinstance(x, th.Tensor) else x == y for x, y in zip(a, b, strict=True))
 
 
 class StackedMLP(nn.Module):

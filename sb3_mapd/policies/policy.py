@@ -32,15 +32,12 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from sb3_mapd.envs.padding import Shape, pad_observation
-from sb3_mapd.policies.copy_step import UsedCopyStep, zero_copy_fixed_point
 from sb3_mapd.policies.layers import AgentMajorLayout, StackedLinear, StackedMLP
 from sb3_mapd.policies.sharing import GROUP_NAMES, LayerGroup, ParameterSharing, validate_assignment
 from sb3_mapd.validation import checked_int
 
 SHARING_MODES = ("nps", "fps", "fps_id", "madps")
 INIT_MODES = ("identical", "different")
-#: Earlier spellings of the init modes, still accepted (saved models and configs).
-INIT_ALIASES = {"same": "identical"}
 CRITIC_FOLLOWS = ("deep", "shallow", None)
 
 SharingSpec = str | Mapping[str, Sequence[int] | np.ndarray]
@@ -123,8 +120,8 @@ class MultiAgentPolicy(ActorCriticPolicy):
     :param n_agents: number of agents ``N``.
     :param sharing: ``"nps" | "fps" | "fps_id" | "madps"`` or explicit assignment arrays (see
         :func:`initial_assignments`).
-    :param init: ``"identical"``: all copies of a group start from identical weights (the paper's case study;
-        ``"same"`` is the earlier spelling); ``"different"``: each copy is initialised independently.
+    :param init: ``"identical"``: all copies of a group start from identical weights (the paper's case study);
+        ``"different"``: each copy is initialised independently.
     :param one_hot_id: append a one-hot agent id to the observation (default: only for ``"fps_id"``).
     :param shallow_arch: hidden widths of the shallow group (obs -> ...).
     :param deep_arch: hidden widths of the deep group before the action head.
@@ -134,11 +131,6 @@ class MultiAgentPolicy(ActorCriticPolicy):
     :param activation_fn: activation between layers (ReLU, as the paper).
     :param ortho_init: orthogonal initialisation with SB3's gains (sqrt(2) hidden, 0.01 policy head, 1 value).
     :param log_std_init: initial log standard deviation for continuous actions (one per copy and action).
-    :param copy_aware_step: clip gradients and step the optimizer over the copies in use only, and let the layers
-        whose rows are multiples of 64 elements hold only those copies (:mod:`sb3_mapd.policies.copy_step`,
-        :mod:`sb3_mapd.policies.storage`); bit-identical to the full step with one torch thread. Not taken for an
-        optimizer that moves an unused copy (``copy_aware_step_note`` says why); ``False`` for a loss that reaches
-        every copy.
     :param observation_shapes: every agent's true observation shape when ``observation_space`` is the padded common
         space ``O_P`` of agents whose spaces differ (``N`` shapes of the rank of ``observation_space``, none larger
         than it, their largest sizes making it up); ``None`` when every agent observes ``observation_space`` itself.
@@ -161,7 +153,6 @@ class MultiAgentPolicy(ActorCriticPolicy):
         activation_fn: type[nn.Module] = nn.ReLU,
         ortho_init: bool = True,
         log_std_init: float = 0.0,
-        copy_aware_step: bool = True,
         use_sde: bool = False,
         net_arch: Any = None,
         observation_shapes: Sequence[Sequence[int]] | None = None,
@@ -178,7 +169,6 @@ class MultiAgentPolicy(ActorCriticPolicy):
             raise ValueError("use_sde=True is not supported by MultiAgentPolicy: expected use_sde=False")
         if net_arch is not None:
             raise ValueError(f"net_arch={net_arch!r} is not used: set shallow_arch, deep_arch and critic_arch instead")
-        init = INIT_ALIASES.get(init, init) if isinstance(init, str) else init
         if init not in INIT_MODES:
             raise ValueError(f"init={init!r}: expected one of {list(INIT_MODES)}")
         if critic_follows not in CRITIC_FOLLOWS:
@@ -188,9 +178,6 @@ class MultiAgentPolicy(ActorCriticPolicy):
                 raise ValueError(f"{name}={list(arch)}: expected positive layer widths")
         if len(shallow_arch) == 0:
             raise ValueError("shallow_arch=[]: expected at least one hidden layer in the shallow group")
-        if not isinstance(copy_aware_step, bool | np.bool_):
-            raise ValueError(f"copy_aware_step={copy_aware_step!r}: expected True or False")
-        self.copy_aware_step = bool(copy_aware_step)
         self.n_agents = int(n_agents)
         self.observation_shapes = checked_observation_shapes(observation_shapes, self.n_agents, observation_space)
         self.sharing_spec = sharing
@@ -250,16 +237,9 @@ class MultiAgentPolicy(ActorCriticPolicy):
         if self.optimizer_class is th.optim.Adam and not {"fused", "foreach"} & set(self.optimizer_kwargs):
             # one fused kernel over all stacked copies: half the time of the per-tensor loop torch picks on CPU
             self.optimizer_kwargs = {**self.optimizer_kwargs, "fused": True}
-        #: why the copy-aware step is not taken although asked for (``None`` when it is, or was not asked for)
-        self.copy_aware_step_note: str | None = None
-        if self.copy_aware_step:
-            self.copy_aware_step_note = zero_copy_fixed_point(self.optimizer_class, self.optimizer_kwargs)
-        stored_copies = self.copy_aware_step and self.copy_aware_step_note is None
-        if stored_copies:  # the aligned layers hold only the copies in use (an unused copy would not move anyway)
-            for group in self.groups.values():
-                group.store_copies_in_use()
+        for group in self.groups.values():  # the layers hold only the copies in use (sb3_mapd.policies.storage)
+            group.store_copies_in_use()
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
-        self.copy_step: UsedCopyStep | None = UsedCopyStep(self.groups) if stored_copies else None
         for group in self.groups.values():
             if group.storage is not None:
                 group.storage.optimizer = self.optimizer
@@ -274,23 +254,6 @@ class MultiAgentPolicy(ActorCriticPolicy):
         if self.ortho_init:
             self.groups["deep"].nets["head"].reset_parameters(gain=0.01, same=same)
             self.groups["critic"].nets["body"].layers[-1].reset_parameters(gain=1.0, same=same)
-
-    def clip_gradients(self, max_norm: float) -> th.Tensor:
-        """``torch.nn.utils.clip_grad_norm_(self.parameters(), max_norm)``; with the copy-aware step only the used copies'
-        gradients are scaled (the norm is still taken over every copy, bit-identical).
-
-        :return: the total gradient norm.
-        """
-        if self.copy_step is None:
-            return th.nn.utils.clip_grad_norm_(self.parameters(), max_norm)
-        return self.copy_step.clip_grad_norm_(self.parameters(), max_norm, self.optimizer)
-
-    def step_optimizer(self) -> None:
-        """``self.optimizer.step()``; with the copy-aware step over the used copies only (bit-identical)."""
-        if self.copy_step is None:
-            self.optimizer.step()
-        else:
-            self.copy_step.step(self.optimizer)
 
     @contextmanager
     def reusing_gathers(self) -> Iterator[None]:
@@ -357,17 +320,23 @@ class MultiAgentPolicy(ActorCriticPolicy):
         """Checked agent index of each row ``[B]`` and the agent-major layout of the rows.
 
         Rollouts pass one slot -> agent tensor at every step and the stratified buffer one agent-id tensor per
-        minibatch size, so the last result is kept for that tensor (same object, unchanged since) and reused.
+        minibatch size, so the last result is kept for that tensor and reused while its values are those it was
+        checked with (compared, so that an in-place change is seen).
         """
         cache = self.__dict__.get("_rows_cache")
         if isinstance(agent_ids, th.Tensor):
-            key = (agent_ids._version, agent_ids.data_ptr(), n_rows)
-            if cache is not None and cache[0] is agent_ids and cache[1] == key:
+            if (
+                cache is not None
+                and cache[0] is agent_ids
+                and cache[1].shape == agent_ids.shape
+                and cache[2].shape[0] == n_rows
+                and th.equal(cache[1], agent_ids)
+            ):
                 return cache[2], cache[3]
         ids = self._agent_ids_for(n_rows, agent_ids)
         layout = AgentMajorLayout.from_agent_ids(ids, self.n_agents)
         if isinstance(agent_ids, th.Tensor):
-            self.__dict__["_rows_cache"] = (agent_ids, key, ids, layout)
+            self.__dict__["_rows_cache"] = (agent_ids, agent_ids.detach().clone(), ids, layout)
         return ids, layout
 
     def _agent_inputs(self, obs: PyTorchObs, agent_ids: th.Tensor) -> th.Tensor:

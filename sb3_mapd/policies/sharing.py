@@ -2,9 +2,9 @@
 
 Every layer group (``"shallow"``, ``"deep"``, ``"critic"``) has ``N`` parameter copies (enough for fully
 independent agents) and an assignment ``[N]``: agents with the same entry share that copy. The assignment
-is a registered buffer of the group module, so it is saved and loaded with the policy's ``state_dict``. Layers whose
-rows are aligned may hold only the copies in use (:mod:`sb3_mapd.policies.storage`); the operations here see every
-copy, as they run with every copy stored and the group stores the copies in use again afterwards.
+is a registered buffer of the group module, so it is saved and loaded with the policy's ``state_dict``. The layers
+hold only the copies in use (:mod:`sb3_mapd.policies.storage`); the operations here see every copy, as they run with
+every copy stored and the group stores the copies in use again afterwards.
 
 Optimizer rule (Adam and any optimizer whose per-parameter state holds tensors shaped like the parameter):
 
@@ -12,9 +12,9 @@ Optimizer rule (Adam and any optimizer whose per-parameter state holds tensors s
   copy, so right after a division both copies are identical in every respect and move apart only as their
   gradients differ.
 - a copy that no agent points at any more (after a **fuse**, or a reassignment) has its optimizer moments
-  cleared. Its gradient is zero from then on, so with zero moments Adam's update ``m / (sqrt(v) + eps)`` is
-  exactly zero: unused copies receive no updates. That is what lets the copy-aware step
-  (:mod:`sb3_mapd.policies.copy_step`) skip them, bit-identical to stepping every copy.
+  cleared, and the layers stop holding it: it receives no updates until an agent is divided onto it again. (A
+  parameter that keeps every copy, such as a continuous policy's ``log_std``, sees a zero gradient on an unused
+  copy, and with zero moments Adam's update ``m / (sqrt(v) + eps)`` there is exactly zero.)
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ import torch as th
 from torch import nn
 
 from sb3_mapd.policies.layers import CopyPlan, GroupPlan, StackedLinear
-from sb3_mapd.policies.storage import CopyStorage, rows_are_aligned
+from sb3_mapd.policies.storage import CopyStorage
 from sb3_mapd.validation import checked_int
 
 GROUP_NAMES = ("shallow", "deep", "critic")
@@ -37,7 +37,7 @@ GROUP_NAMES = ("shallow", "deep", "critic")
 class LayerGroup(nn.Module):
     """Modules whose parameters all carry a leading copy axis ``C``, plus the agent -> copy assignment.
 
-    After :meth:`store_copies_in_use` its aligned layers hold only the copies in use (:mod:`sb3_mapd.policies.storage`);
+    After :meth:`store_copies_in_use` its layers hold only the copies in use (:mod:`sb3_mapd.policies.storage`);
     its ``state_dict`` still has every copy, so saved policies do not depend on it.
 
     :param modules: the group's stacked modules (every parameter shaped ``[C, ...]``).
@@ -59,10 +59,10 @@ class LayerGroup(nn.Module):
         if len(n_copies) != 1:
             raise ValueError(f"parameters of a layer group must share one leading copy axis, got sizes {sorted(n_copies)}")
         self.n_copies = n_copies.pop()
-        #: the stored copies of the aligned layers (``None``: every layer holds every copy)
+        #: the stored copies of the layers (``None``: every layer holds every copy)
         self.storage: CopyStorage | None = None
         self._plan: GroupPlan | None = None
-        self._plan_key: tuple[int, int, int] | None = None
+        self._plan_storage_version = -1
         self.register_load_state_dict_post_hook(_store_after_load)
 
     @property
@@ -70,40 +70,54 @@ class LayerGroup(nn.Module):
         return int(self.assignment.shape[0])
 
     def store_copies_in_use(self) -> None:
-        """From now on the layers whose rows are aligned hold only the copies the assignment points at (call it before
-        the optimizer exists; the policy then sets ``storage.optimizer``, whose moments move with the rows)."""
-        layers = [module for module in self.nets.modules() if isinstance(module, StackedLinear) and rows_are_aligned(module)]
+        """From now on the layers hold only the copies the assignment points at (call it before the optimizer exists;
+        the policy then sets ``storage.optimizer``, whose moments move with the rows)."""
+        layers = [module for module in self.nets.modules() if isinstance(module, StackedLinear)]
         if self.storage is not None or not layers:
             return
         self.storage = CopyStorage(layers, self.n_copies)
         self.storage.store(self.assignment)
 
-    def every_copy_stored(self) -> Any:
-        """A context in which every layer holds every copy (rows are copy indices); afterwards only the copies in use."""
-        return nullcontext() if self.storage is None else self.storage.every_copy_stored(self.assignment)
+    @contextmanager
+    def every_copy_stored(self) -> Iterator[None]:
+        """A context in which every layer holds every copy (rows are copy indices); afterwards only the copies in use.
+        The values may change inside it (a division's copy), so the layers' kept gathers are dropped at its end."""
+        try:
+            with nullcontext() if self.storage is None else self.storage.every_copy_stored(self.assignment):
+                yield
+        finally:
+            self.forget_gathers()
+
+    def forget_gathers(self) -> None:
+        """Drop the gathers the layers keep within a rollout (:meth:`StackedLinear.reusing_gathers`)."""
+        for module in self.nets.modules():
+            if isinstance(module, StackedLinear):
+                module.forget_gathers()
 
     @property
     def plan(self) -> GroupPlan:
-        """How the layers reach each agent's copy, rebuilt only when the assignment changes (an in-place write
-        bumps the tensor's version counter; a device move changes its storage) or the stored copies do."""
+        """How the layers reach each agent's copy, rebuilt only when the assignment (compared with the one the plan was
+        built for, so an in-place write is seen too), its device or the stored copies change."""
+        assignment = self._buffers["assignment"]  # [N]; read directly: this runs at every forward pass
         storage = self.storage
-        if self._plan is None or self.layout_key() != self._plan_key:
-            copies = CopyPlan.of(self.assignment, self.n_copies)
+        storage_version = -1 if storage is None else storage.version
+        built_for = None if self._plan is None else self._plan.copies.copy_of_agent
+        if (
+            built_for is None
+            or storage_version != self._plan_storage_version
+            or built_for.device != assignment.device
+            or not th.equal(built_for, assignment)
+        ):
+            copies = CopyPlan.of(assignment, self.n_copies)
             rows = copies
             if storage is not None:
-                if not bool(th.isin(self.assignment, storage.stored.to(self.assignment.device)).all()):  # written in place
-                    storage.store(self.assignment)
+                if not bool(th.isin(assignment, storage.stored.to(assignment.device)).all()):  # written in place
+                    storage.store(assignment)
                 if storage.stored.numel() < self.n_copies:
-                    rows = CopyPlan.of(storage.rows_of(self.assignment), storage.stored.numel())
+                    rows = CopyPlan.of(storage.rows_of(assignment), storage.stored.numel())
             self._plan = GroupPlan(copies=copies, rows=rows)
-            self._plan_key = self.layout_key()  # after a store above, its new version
+            self._plan_storage_version = -1 if storage is None else storage.version  # after a store above, its new one
         return self._plan
-
-    def layout_key(self) -> tuple[int, int, int]:
-        """What the plan (and the copy-aware step's planning) depends on: the assignment's storage and version, and the
-        version of the stored copies (``_buffers`` read directly: this runs at every optimizer step)."""
-        assignment = self._buffers["assignment"]
-        return (assignment.data_ptr(), assignment._version, -1 if self.storage is None else self.storage.version)
 
     def state_dict(self, *args: Any, destination: Any = None, prefix: str = "", keep_vars: bool = False) -> Any:
         """``nn.Module.state_dict`` with every copy of the stored-only layers (the layout without stored copies)."""
@@ -122,9 +136,10 @@ class LayerGroup(nn.Module):
 
 
 def _store_after_load(group: LayerGroup, incompatible_keys: Any) -> None:
-    """After a ``load_state_dict``: hold only the copies of the loaded assignment again."""
+    """After a ``load_state_dict``: hold only the copies of the loaded assignment again (the values changed in place)."""
     if group.storage is not None:
         group.storage.store(group.assignment)
+    group.forget_gathers()
 
 
 class ParameterSharing:

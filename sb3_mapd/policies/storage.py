@@ -1,29 +1,16 @@
-"""Stored copies: a layer group's layers that hold only the rows of the copies in use, bit-identical to holding all.
+"""Stored copies: the layers of a layer group hold only the rows of the copies in use.
 
 A layer group has ``C = N`` copies of its parameters, enough for independent agents, but FPS uses one of them and
-MADPS a few once it has fused. :class:`CopyStorage` keeps, for the layers of a group whose every tensor has rows of
-a whole number of :data:`ALIGNMENT` elements, only the rows of the copies some agent points at (the *stored* copies,
-in increasing copy order); the values of the other copies are kept aside, unchanged, and come back when a copy is
-taken into use again. Gradients, gradient clipping and the optimizer's step and
-moments then cover ``S`` rows instead of ``C``.
+MADPS a few once it has fused. :class:`CopyStorage` keeps, for every :class:`~sb3_mapd.policies.layers.StackedLinear`
+of a group, only the rows of the copies some agent points at (the *stored* copies, in increasing copy order); the
+values of the other copies are kept aside, unchanged, and come back when a copy is taken into use again. Gradients,
+gradient clipping and the optimizer's stock ``step()`` then cover ``S`` rows instead of ``C``: an FPS policy trains
+one copy, not ``N`` copies of which ``N - 1`` receive zero gradients.
 
-Why training stays bit for bit what it is with every copy held (one torch thread; checked by the tests that train
-both layouts):
-
-- **Forward and backward**: a layer gathers the same values, and the gradient of a stored row is the sum of the same
-  agents' gradients in the same order (``index_select``'s backward); a copy no agent points at has a zero gradient
-  with every copy held, and no row here.
-- **The gradient norm**: the vectorised reduction puts an element in the lane of its offset modulo the vector width,
-  so with rows of a multiple of :data:`ALIGNMENT` elements each element of a stored row meets the same partial sums
-  in the same order; the zero rows of unused copies only add zeros. With several torch
-  threads a long tensor is split at other offsets and the norm may differ in its last bits.
-- **The optimizer step**: every element falls in the kernels' vectorised body, as in the full step, and the moments
-  of a copy no agent points at are zero with every copy held (:mod:`sb3_mapd.policies.sharing` clears them), so
-  dropping them loses nothing.
-
-Layers with narrower rows (a 5-action head's bias, the value head) keep all ``C`` copies; they are small. Storing
-only the copies in use needs an optimizer that leaves an unused copy unchanged (the copy-aware step's condition,
-:func:`~sb3_mapd.policies.copy_step.zero_copy_fixed_point`): with weight decay, say, every copy is held.
+A copy no agent points at is frozen: it keeps its values whatever the optimizer (with weight decay too), and its
+optimizer moments are dropped when it is let go, so it starts again from zero moments when an agent is divided onto
+it. :mod:`sb3_mapd.policies.sharing` moves the rows (and the moments with them) whenever an assignment changes;
+``state_dict`` always holds every copy, so a saved policy does not depend on which copies were stored.
 """
 
 from __future__ import annotations
@@ -37,17 +24,8 @@ from torch import nn
 
 from sb3_mapd.policies.layers import StackedLinear
 
-#: Element counts that keep CPU kernels' vectorised loops in step: rows of a stored-only layer are whole multiples of
-#: it, and the copy-aware step's views start at multiples of it (a multiple of every CPU vector width, up to 64 bytes
-#: of 8-bit values, and of the fused Adam kernel's cache-line work unit).
-ALIGNMENT = 64
 #: the tensors of a stored-only layer
 TENSOR_NAMES = ("weight", "bias")
-
-
-def rows_are_aligned(layer: StackedLinear) -> bool:
-    """Whether every tensor of ``layer`` has rows of a multiple of :data:`ALIGNMENT` elements."""
-    return all(parameter[0].numel() % ALIGNMENT == 0 for parameter in (layer.weight, layer.bias))
 
 
 class CopyStorage:

@@ -39,7 +39,6 @@ from sklearn.preprocessing import StandardScaler
 from torch import nn
 from torch.nn import functional as F
 
-from sb3_mapd.dense_grad import AdamStep, DenseLayers, MeanLossGrads, gaussian_kl_backward
 from sb3_mapd.mapd.cvae import kl_to_standard_normal
 from sb3_mapd.relabel import relabel_by_first_appearance
 from sb3_mapd.validation import checked_int
@@ -209,68 +208,34 @@ def _train(
     with th.random.fork_rng(devices=[]):
         th.manual_seed(config.seed)
         model = SePSEncoder(n_agents, obs.shape[1], actions.shape[1], config.latent_dim, config.hidden)
-        # foreach: the per-tensor step's arithmetic in one call per operation (bit for bit the same, a fifth faster)
+        # foreach: the per-tensor step's arithmetic in one call per operation
         optimizer = th.optim.Adam(model.parameters(), lr=config.lr, foreach=True)
-        adam = AdamStep(optimizer)
-        layers = (DenseLayers.of(model.encoder), DenseLayers.of(model.decoder))
-        constants: dict[int, MeanLossGrads] = {}  # by minibatch size
-        one_hot = F.one_hot(agent_ids, n_agents).float()  # [T, N]: the encoder's input
         model.train()
         for _ in range(config.epochs):
             permutation = th.randperm(n_transitions)  # [T]
             # the epoch's order gathered once; each minibatch is a slice of it (the same rows as gathering per batch)
-            epoch = [tensor[permutation] for tensor in (one_hot, obs, actions, targets)]  # [T, N], [T, D], [T, A], [T, D + 1]
+            epoch = [tensor[permutation] for tensor in (agent_ids, obs, actions, targets)]  # [T], [T, D], [T, A], [T, D + 1]
             for start in range(0, n_transitions, config.batch_size):
                 end = start + config.batch_size
-                one_hot_b, obs_b, actions_b, targets_b = (tensor[start:end] for tensor in epoch)  # [B, N], ..., [B, D + 1]
-                rows = one_hot_b.shape[0]
-                if rows not in constants:
-                    constants[rows] = MeanLossGrads.of(rows, config.kl_weight)
-                adam.step(_step(model, layers, one_hot_b, obs_b, actions_b, targets_b, constants[rows]))
+                ids_b, obs_b, actions_b, targets_b = (tensor[start:end] for tensor in epoch)  # [B], ..., [B, D + 1]
+                loss = _minibatch_loss(model, ids_b, obs_b, actions_b, targets_b, config.kl_weight)
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                optimizer.step()
     return model
 
 
-def _autograd_step(
+def _minibatch_loss(
     model: SePSEncoder, agent_ids: th.Tensor, obs: th.Tensor, actions: th.Tensor, targets: th.Tensor, kl_weight: float
-) -> list[th.Tensor]:
-    """:return: the gradients of ``model.parameters()`` for one minibatch by autograd, the reference of :func:`_step`
-    (its latent noise from the global generator at the same point)."""
-    prediction, mean, log_var = model(agent_ids, obs, actions)  # [B, D + 1], [B, Z] x2
-    loss = ((prediction - targets).pow(2).sum(dim=-1) + kl_weight * kl_to_standard_normal(mean, log_var)).mean()
-    return list(th.autograd.grad(loss, list(model.parameters())))
+) -> th.Tensor:
+    """One minibatch's mean loss: squared error of the standardised (next observation, reward) plus ``kl_weight``
+    times the KL term (its latent noise drawn from the global generator, forked and seeded by :func:`_train`).
 
-
-def _step(
-    model: SePSEncoder,
-    layers: tuple[DenseLayers, DenseLayers],
-    one_hot: th.Tensor,
-    obs: th.Tensor,
-    actions: th.Tensor,
-    targets: th.Tensor,
-    constants: MeanLossGrads,
-) -> list[th.Tensor]:
-    """The gradients of ``model.parameters()`` for one minibatch, by hand: bit for bit those of :func:`_autograd_step`
-    (``tests/test_dense_grad.py``), and the latent noise drawn from the global generator at the same point.
-
-    :param model: the VAE (what the autograd reference differentiates; its layers are ``layers``).
-    :param layers: the model's encoder and decoder layers.
-    :param one_hot: the one-hot agent ids ``[B, N]`` (float); ``obs`` ``[B, D]``; ``actions`` ``[B, A]``; ``targets``
-        ``[B, D + 1]``.
-    :param constants: the loss's constant gradients for ``B`` rows and the KL weight.
+    :param agent_ids: the agent of each transition ``[B]`` (long); ``obs`` ``[B, D]``; ``actions`` ``[B, A]``;
+        ``targets`` ``[B, D + 1]``.
     """
-    encoder, decoder = layers
-    with th.no_grad():
-        encoded = encoder.forward(one_hot)  # [..., [B, 2Z]]
-        mean, log_var = encoded[-1].chunk(2, dim=-1)  # [B, Z], [B, Z]
-        std = th.exp(0.5 * log_var)  # [B, Z]
-        noise = th.randn_like(mean)  # [B, Z]
-        decoded = decoder.forward(th.cat([obs, actions, mean + std * noise], dim=-1))  # [..., [B, D + 1]]
-        grad_prediction = constants.recon * (decoded[-1] - targets)  # [B, D + 1]
-        grad_decoder_in, decoder_grads = decoder.backward(grad_prediction, decoded, input_grad=True)  # [B, D + A + Z]
-        grad_z = grad_decoder_in[:, obs.shape[1] + actions.shape[1] :]  # [B, Z]
-        grad_mean, grad_log_var = gaussian_kl_backward(grad_z, constants, mean, std, log_var.exp(), noise)  # [B, Z] each
-        _, encoder_grads = encoder.backward(th.cat([grad_mean, grad_log_var], dim=-1), encoded, input_grad=False)
-    return encoder_grads + decoder_grads
+    prediction, mean, log_var = model(agent_ids, obs, actions)  # [B, D + 1], [B, Z] x2
+    return ((prediction - targets).pow(2).sum(dim=-1) + kl_weight * kl_to_standard_normal(mean, log_var)).mean()
 
 
 def kmeans_clusters(
