@@ -1,23 +1,34 @@
 #!/usr/bin/env bash
-# The full sharing comparison (§6): six scenarios x {NPS, FPS, FPS-id, SePS, MADPS} at the zoo configs' budgets
-# (2M agent-steps with 15 agents, 4M with 30), 5 seeds on the 15-agent scenarios and 3 on the others, plus MADPS with
-# the paper's rule and MADPS from SePS groups on 15a_3c and 30a_5c_super, and MADPS from the paper's start and from
-# full sharing on 15a_3c. Two runs at a time, one torch thread each.
-# Finished runs are cached under benchmarks/results/sharing/<scenario>/runs: run this again to continue after a stop.
+# The sharing comparison of RESULTS.md, "Sharing methods compared (§6)": the six colored spread scenarios x {NPS, FPS,
+# FPS-id, SePS, MADPS} at the zoo configs' budgets (2M agent-steps with 15 agents, 4M with 30), 10 seeds for SePS and
+# MADPS and 5 for the others on the 15-agent scenarios (6 and 3 on the 30-agent ones), and the MADPS variants of its
+# table (other starts on 15a_3c, the paper's rule and SePS's clusters in every group on 15a_3c and 30a_5c_super).
+# Two runs at a time, one torch thread each. Finished runs are cached under $OUT/<scenario>/runs: run this again to
+# continue after a stop. Then every scenario's report is written from all its cached runs, the cross-scenario
+# summary and performance profiles from the five methods, and RESULTS.md from the summaries.
+#
+#   OUT=benchmarks/results/sharing_other_cpu bash benchmarks/full_comparison.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PYTHON=${PYTHON:-.venv/bin/python}
 OUT=${OUT:-benchmarks/results/sharing}
-BASE=(nps fps fps_id seps madps)
-EXTRA=("madps[rule=paper]" "madps[sharing=seps]")
+BASE=(nps fps fps_id)
+CONFIG=(seps madps)
+SIX=(15a_3c 15a_3c_shuffle 30a_3c 30a_5c 30a_5c_super 30a_3c_shuffle)
 run() { "$PYTHON" benchmarks/compare_sharing.py --jobs 2 --out "$OUT" "$@"; }
-run --scenarios 15a_3c --seeds 5 --methods "${BASE[@]}" "${EXTRA[@]}"
-run --scenarios 30a_5c_super --seeds 3 --methods "${BASE[@]}" "${EXTRA[@]}"
-run --scenarios 15a_3c_shuffle --seeds 5 --methods "${BASE[@]}"
-for scenario in 30a_3c 30a_5c 30a_3c_shuffle; do
-    run --scenarios "$scenario" --seeds 3 --methods "${BASE[@]}"
+for scenario in 15a_3c 15a_3c_shuffle; do
+    run --scenarios "$scenario" --seeds 5 --methods "${BASE[@]}"
+    run --scenarios "$scenario" --seeds 10 --methods "${CONFIG[@]}"
 done
-# every start the paper allows, on 15a_3c: independent (above), the paper's (shallow shared, deep independent),
-# fully shared, SePS clusters (above)
-run --scenarios 15a_3c --seeds 3 --methods "madps[sharing=madps]" "madps[sharing=fps]"
-run --summary --scenarios 15a_3c 15a_3c_shuffle 30a_3c 30a_5c 30a_5c_super 30a_3c_shuffle --methods "${BASE[@]}"
+for scenario in 30a_3c 30a_5c 30a_5c_super 30a_3c_shuffle; do
+    run --scenarios "$scenario" --seeds 3 --methods "${BASE[@]}"
+    run --scenarios "$scenario" --seeds 6 --methods "${CONFIG[@]}"
+done
+# the variants: the paper's rule and SePS's clusters in every group; on 15a_3c also the paper's start, independent
+# copies and full sharing (every start the paper allows)
+run --scenarios 15a_3c --seeds 5 --methods "madps[rule=paper]" "madps[sharing=seps]"
+run --scenarios 30a_5c_super --seeds 3 --methods "madps[rule=paper]" "madps[sharing=seps]"
+run --scenarios 15a_3c --seeds 3 --methods "madps[sharing=madps]" "madps[sharing=nps]" "madps[sharing=fps]"
+run --report --scenarios "${SIX[@]}" --methods "${BASE[@]}" "${CONFIG[@]}"
+run --summary --scenarios "${SIX[@]}" --methods "${BASE[@]}" "${CONFIG[@]}"
+"$PYTHON" -m sb3_mapd results
