@@ -1,7 +1,7 @@
 """MAPD case studies of §3.4 and §4.2: colored spread with 15 agents of 3 colors, independent networks.
 
 For each scenario (``15a_3c``: same observation space; ``15a_3c_shuffle``: observations permuted per color) and
-seed, a :class:`sb3_mapd.MultiAgentPPO` with ``sharing="nps"`` and ``init="same"`` is trained with the
+seed, a :class:`sb3_mapd.MultiAgentPPO` with ``sharing="nps"`` and ``init="identical"`` is trained with the
 hyper-parameters of ``zoo_configs/nps.yml`` (8 env copies). It is measured twice, after ``--early-timesteps``
 and after ``--timesteps`` agent-steps: each time the current policy runs for only ``--steps`` env steps on the 8
 copies (stochastic actions) and, on that data alone:
@@ -202,7 +202,7 @@ def run_one(job: dict[str, Any]) -> dict[str, Any]:
     th.set_num_threads(1)
     scenario, seed = job["scenario"], job["seed"]
     env = make_vec_env(scenario, n_envs=N_ENVS, seed=seed, **job["env_kwargs"])
-    model = MultiAgentPPO(env=env, sharing="nps", init="same", seed=seed, **PPO_KWARGS)
+    model = MultiAgentPPO("MultiAgentPolicy", env, sharing="nps", init="identical", seed=seed, **PPO_KWARGS)
     out: dict[str, Any] = {"scenario": scenario, "seed": seed}
     train_seconds = 0.0
     for tag, budget in (("early", job["early_timesteps"]), ("final", job["timesteps"])):
@@ -233,7 +233,8 @@ def measure_cost(scenario: str, train_timesteps: int, every: int, n_samples_list
     :return: rates, measurement seconds and their share of the interval
     """
     th.set_num_threads(1)
-    model = MultiAgentPPO(env=make_vec_env(scenario, n_envs=N_ENVS, seed=0), sharing="nps", init="same", seed=0, **PPO_KWARGS)
+    env = make_vec_env(scenario, n_envs=N_ENVS, seed=0)
+    model = MultiAgentPPO("MultiAgentPolicy", env, sharing="nps", init="identical", seed=0, **PPO_KWARGS)
     callback = MAPDCallback(every=10**12, window=DEFAULT_WINDOW)
     model.learn(2 * DEFAULT_WINDOW * N_ENVS * model.n_agents, callback=callback)  # fill the window: 100 steps x 8 copies
     start = time.perf_counter()

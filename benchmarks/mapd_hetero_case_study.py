@@ -5,7 +5,7 @@ the three colors observe different layouts of different sizes: color 0 the landm
 also its own velocity and position (10), color 2 also the distance to every landmark (13). Training and measuring run
 on ``make_vec_env(..., pad=True)``: every observation is zero-padded at the end to 13 entries, as SuperSuit pads it.
 
-The runs are those of ``benchmarks/mapd_case_study.py`` (its ``run_one``: NPS with ``init="same"``, the
+The runs are those of ``benchmarks/mapd_case_study.py`` (its ``run_one``: NPS with ``init="identical"``, the
 hyper-parameters of ``zoo_configs/nps.yml``, 8 copies; measured after ``--early-timesteps`` and ``--timesteps``
 agent-steps on ``--steps`` env steps of the current policy), one at a time in this process with one torch thread.
 Reported per measurement and kind: same-color / different-color means, ratio, the average-linkage clustering ARI

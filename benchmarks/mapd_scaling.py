@@ -44,7 +44,14 @@ def measure_one(n_agents: int, window: int, n_samples: int, repeats: int) -> dic
     th.set_num_threads(1)
     env = make_vec_env(f"{n_agents}a_6c", n_envs=2, seed=0)
     model = MultiAgentPPO(
-        env=env, sharing="nps", init="different", n_steps=window, batch_size=window * 2 * n_agents, n_epochs=1, seed=0
+        "MultiAgentPolicy",
+        env,
+        sharing="nps",
+        init="different",
+        n_steps=window,
+        batch_size=window * 2 * n_agents,
+        n_epochs=1,
+        seed=0,
     )
     callback = MAPDCallback(every=10**9, window=window, n_samples=n_samples, log_figure=False)
     model.learn(window * 2 * n_agents, callback=callback)  # one rollout fills the window; no update is timed

@@ -139,7 +139,7 @@ def run_seed(seed: int, args: argparse.Namespace, out: Path, types: np.ndarray, 
     :return: the run's record
     """
     env = make_vec_env(ENV, n_envs=N_ENVS, seed=seed)
-    model = MultiAgentPPO(env=env, sharing="nps", init="identical", seed=seed, **PPO_KWARGS)
+    model = MultiAgentPPO("MultiAgentPolicy", env, sharing="nps", init="identical", seed=seed, **PPO_KWARGS)
     record: dict[str, Any] = {"seed": seed}
     train_seconds = 0.0
     for tag, budget in (("early", args.early_timesteps), ("final", args.timesteps)):

@@ -16,7 +16,10 @@ the policy and saves it, so ``predict`` and MAPD accept true-size observations a
 
 from __future__ import annotations
 
+import io
 import math
+import warnings
+from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
@@ -26,6 +29,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.buffers import RolloutBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.common.utils import explained_variance, obs_as_tensor
 from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
@@ -100,7 +104,8 @@ def resolve_observation_shapes(env: VecEnv | None, shapes: Any = None) -> list[t
 def check_hyperparameters(kwargs: dict[str, Any]) -> None:
     """Check PPO's hyper-parameters with ``ValueError``s (SB3's own checks are ``assert``s, gone under ``python -O``).
 
-    :param kwargs: the keyword arguments given to :class:`MultiAgentPPO` (absent keys keep SB3's defaults).
+    :param kwargs: PPO's hyper-parameters by name (absent keys are not checked); checked values are written back
+        converted (``2.0`` -> ``2`` for an integer).
     :raises ValueError: naming the first bad value and what was expected.
     """
     for name, minimum in (("n_steps", 1), ("batch_size", 2), ("n_epochs", 1), ("stats_window_size", 1)):
@@ -126,6 +131,22 @@ def check_hyperparameters(kwargs: dict[str, Any]) -> None:
         raise ValueError(f"normalize_advantage={kwargs['normalize_advantage']!r}: expected True or False")
 
 
+def warn_untested_device(device: th.device | str) -> None:
+    """Warn when CUDA is asked for: sb3_mapd has been tested on the CPU only.
+
+    :param device: the ``device`` argument of :class:`MultiAgentPPO` (``"auto"`` asks for CUDA when a GPU is present).
+    """
+    cuda = th.device("cuda" if device == "auto" and th.cuda.is_available() else "cpu" if device == "auto" else device)
+    if cuda.type != "cpu":
+        warnings.warn(
+            f"device={str(device)!r} gives {cuda.type}: sb3_mapd has not been tested on {cuda.type.upper()} (every test "
+            "and benchmark runs on the CPU); results may differ from the CPU's. Pass device='cpu' (the default) to train "
+            "on the CPU",
+            UserWarning,
+            stacklevel=3,
+        )
+
+
 class NonFiniteTrainingError(RuntimeError):
     """A loss or a gradient norm became NaN or infinite during an update: training stopped before the step."""
 
@@ -133,19 +154,50 @@ class NonFiniteTrainingError(RuntimeError):
 class MultiAgentPPO(PPO):
     """PPO over a multi-agent vec env where each agent runs its own copies of the policy's layer groups.
 
+    Built like SB3's ``PPO(policy, env, ...)``: the same arguments in the same order with the same defaults (but
+    ``device``, ``"cpu"`` here), then the multi-agent ones, by keyword. ``use_sde`` / ``sde_sample_freq`` (the policy
+    has no state-dependent exploration) and ``rollout_buffer_class`` / ``rollout_buffer_kwargs`` (the
+    :class:`~sb3_mapd.buffers.MultiAgentRolloutBuffer` is required) are not taken. Every hyper-parameter is checked
+    with a ``ValueError`` naming it (:func:`check_hyperparameters`).
+
     :param policy: ``"MultiAgentPolicy"`` (alias ``"MlpPolicy"``) or the class.
-    :param env: a vec env from :func:`sb3_mapd.make_vec_env` (or any vec env with ``n_agents`` given).
-    :param sharing: ``"nps" | "fps" | "fps_id" | "madps"`` or explicit ``{"shallow": [...], "deep": [...]}``.
-    :param init: ``"identical"`` (independent copies start from identical weights; ``"same"`` is the earlier
-        spelling) or ``"different"``.
+    :param env: a vec env from :func:`sb3_mapd.make_vec_env` (or any vec env, with ``n_agents`` given); ``None``
+        only to load a saved model.
+    :param learning_rate: Adam's learning rate, or a schedule ``progress_remaining -> rate`` (>= 0; 0 freezes).
+    :param n_steps: env steps of every slot per rollout (SB3's: the rollout holds ``n_steps * n_slots`` timesteps).
+    :param batch_size: minibatch size, in rows of the rollout (>= 2).
+    :param n_epochs: passes over the rollout per update (>= 1).
+    :param gamma: discount factor, in [0, 1].
+    :param gae_lambda: GAE's bias / variance trade-off, in [0, 1].
+    :param clip_range: PPO's clipping parameter (> 0), or a schedule.
+    :param clip_range_vf: clipping of the value function (> 0), a schedule, or ``None`` for no clipping.
+    :param normalize_advantage: normalise the advantages of every minibatch.
+    :param ent_coef: entropy coefficient of the loss (>= 0).
+    :param vf_coef: value-function coefficient of the loss (>= 0).
+    :param max_grad_norm: largest gradient norm, clipped to (> 0); over the copies in use.
+    :param target_kl: stop an update's epochs early when the approximate KL exceeds ``1.5 * target_kl`` (> 0);
+        ``None`` for no limit.
+    :param stats_window_size: episodes averaged in the rollout logs (>= 1).
+    :param tensorboard_log: TensorBoard folder, or ``None``.
+    :param policy_kwargs: keyword arguments of the policy (``shallow_arch``, ``deep_arch``, ``critic_arch``,
+        ``activation_fn``, ``optimizer_class``, ...); ``n_agents``, ``sharing`` and ``init`` come from the model.
+    :param verbose: 0 silent, 1 training information, 2 debug.
+    :param seed: seed of the random generators (python, numpy, torch, the action space).
+    :param device: ``"cpu"`` (default, the only device tested); ``"cuda"``, or ``"auto"`` on a machine with a GPU,
+        runs there after a warning (:func:`warn_untested_device`).
+    :param _init_setup_model: build the network now (``False`` when loading a model).
+    :param sharing: the start of the sharing: ``"nps" | "fps" | "fps_id" | "madps"`` or explicit
+        ``{"shallow": [...], "deep": [...]}``; SePS's clusters are set by a callback (``MADPSCallback(start=...)``,
+        ``SePSCallback``).
+    :param init: ``"identical"`` (independent copies start from identical weights) or ``"different"``.
     :param n_agents: number of agents, only for a vec env that does not carry it.
     :param agent_ids: agent index of each slot, only with ``n_agents`` and a non-SuperSuit slot order.
-    :param observation_shapes: every agent's true observation shape, only for a vec env that pads observations into a
-        common space but does not record it (one from :func:`sb3_mapd.make_vec_env` with ``pad=True`` does).
     :param use_masking: action masks in rollouts and updates: ``None`` (default) when the env reports them (asked
         once per env, after its first reset in ``learn``), ``True`` requires them, ``False`` ignores them. Masks need
         a ``Discrete`` action space.
-    :param kwargs: every other ``PPO`` argument (``n_steps``, ``batch_size``, ``policy_kwargs``, ``seed``, ...).
+    :param observation_shapes: every agent's true observation shape, only for a vec env that pads observations into a
+        common space but does not record it (one from :func:`sb3_mapd.make_vec_env` with ``pad=True`` does).
+    :raises ValueError: naming the first bad argument and what was expected.
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
@@ -157,15 +209,35 @@ class MultiAgentPPO(PPO):
 
     def __init__(
         self,
-        policy: str | type[MultiAgentPolicy] = "MultiAgentPolicy",
-        env: VecEnv | None = None,
+        policy: str | type[MultiAgentPolicy],
+        env: VecEnv | None,
+        learning_rate: float | Schedule = 3e-4,
+        n_steps: int = 2048,
+        batch_size: int = 64,
+        n_epochs: int = 10,
+        gamma: float = 0.99,
+        gae_lambda: float = 0.95,
+        clip_range: float | Schedule = 0.2,
+        clip_range_vf: float | Schedule | None = None,
+        normalize_advantage: bool = True,
+        ent_coef: float = 0.0,
+        vf_coef: float = 0.5,
+        max_grad_norm: float = 0.5,
+        target_kl: float | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "cpu",
+        _init_setup_model: bool = True,
+        *,
         sharing: SharingSpec = "nps",
         init: str = "identical",
         n_agents: int | None = None,
         agent_ids: Any = None,
         use_masking: bool | None = None,
         observation_shapes: Any = None,
-        **kwargs: Any,
     ):
         if use_masking is not None and not isinstance(use_masking, bool | np.bool_):
             raise ValueError(f"use_masking={use_masking!r}: expected None (when the env reports masks), True or False")
@@ -173,15 +245,11 @@ class MultiAgentPPO(PPO):
         self._action_masking: bool | None = None  # decided once per env, after its first reset
         if env is not None and not isinstance(env, VecEnv):
             raise ValueError(f"env is a {type(env).__name__}: expected an SB3 VecEnv, e.g. from sb3_mapd.make_vec_env")
-        if sharing == "seps":
+        if sharing in ("seps", "seps_shallow"):
             raise ValueError(
-                "sharing='seps': SePS is a callback, not a start: use sharing='fps' and pass "
-                "sb3_mapd.seps.SePSCallback(pretrain_steps=..., config=...) to learn()"
-            )
-        if sharing == "seps_shallow":
-            raise ValueError(
-                "sharing='seps_shallow': SePS is a callback, not a start: use sharing='madps' and pass "
-                "sb3_mapd.seps.SePSCallback(pretrain_steps=..., config=..., groups=['shallow']) to learn()"
+                f"sharing={sharing!r}: SePS's clusters are a start of MADPS, set by its callback: use sharing='madps' and "
+                f"pass sb3_mapd.MADPSCallback(start={'seps' if sharing == 'seps' else 'seps_shallow'!r}) to learn() (or "
+                "sharing='fps' and sb3_mapd.seps.SePSCallback() for SePS itself)"
             )
         self.n_agents, self.slot_agent_ids = resolve_slot_agents(env, n_agents, agent_ids)
         self.observation_shapes = resolve_observation_shapes(env, observation_shapes)
@@ -189,10 +257,67 @@ class MultiAgentPPO(PPO):
             initial_assignments(sharing, self.n_agents)  # fail now on a bad spec, not after the first rollout
         self.initial_sharing = sharing
         self.init = init
-        check_hyperparameters(kwargs)
-        if kwargs.get("rollout_buffer_class") not in (None, MultiAgentRolloutBuffer):
-            raise ValueError("MultiAgentPPO needs its MultiAgentRolloutBuffer: leave rollout_buffer_class unset")
-        super().__init__(policy, env, **kwargs)
+        hyperparameters = {
+            "learning_rate": learning_rate,
+            "n_steps": n_steps,
+            "batch_size": batch_size,
+            "n_epochs": n_epochs,
+            "gamma": gamma,
+            "gae_lambda": gae_lambda,
+            "clip_range": clip_range,
+            "clip_range_vf": clip_range_vf,
+            "normalize_advantage": normalize_advantage,
+            "ent_coef": ent_coef,
+            "vf_coef": vf_coef,
+            "max_grad_norm": max_grad_norm,
+            "target_kl": target_kl,
+            "stats_window_size": stats_window_size,
+        }
+        check_hyperparameters(hyperparameters)
+        warn_untested_device(device)
+        super().__init__(
+            policy,
+            env,
+            **hyperparameters,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            seed=seed,
+            device=device,
+            _init_setup_model=_init_setup_model,
+        )
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls,
+        path: str | Path | io.BufferedIOBase,
+        env: VecEnv | None = None,
+        device: th.device | str = "cpu",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> MultiAgentPPO:
+        """SB3's ``load``, on the CPU by default (SB3's default, ``"auto"``, picks a GPU when one is present).
+
+        :param path: the saved model (``model.zip``)
+        :param env: the env to continue on (``None``: predict only)
+        :param device: ``"cpu"`` (default); asking for CUDA warns, see :func:`warn_untested_device`
+        :param custom_objects: objects to replace on load, as in SB3
+        :param print_system_info: print the saved and the current system's versions
+        :param force_reset: reset the env before the next ``learn``
+        :param kwargs: attributes to set on the loaded model, as in SB3
+        :return: the model
+        """
+        return super().load(
+            path,
+            env=env,
+            device=device,
+            custom_objects=custom_objects,
+            print_system_info=print_system_info,
+            force_reset=force_reset,
+            **kwargs,
+        )
 
     def _setup_model(self) -> None:
         if self.env is not None:
@@ -388,7 +513,7 @@ class MultiAgentPPO(PPO):
         names = ("policy loss", "value loss", "entropy loss", "gradient norm")
         bad = next(i for i in range(len(names)) if not math.isfinite(float(values[i])))
         raise NonFiniteTrainingError(
-            f"update {self._n_updates + 1} (epoch {epoch + 1}) at {self.num_timesteps} agent-steps: the {names[bad]} is "
+            f"update {self._n_updates + 1} (epoch {epoch + 1}) at {self.num_timesteps} timesteps: the {names[bad]} is "
             f"{float(values[bad])}; the parameters were not changed by it. Rewards of very large scale or a too large "
             "learning rate usually cause it: normalise the rewards (VecNormalize) or lower learning_rate"
         )
@@ -447,9 +572,9 @@ class MultiAgentPPO(PPO):
 
                 self.policy.optimizer.zero_grad()
                 loss.backward()
-                grad_norm = self.policy.clip_gradients(self.max_grad_norm)  # over the used copies (bit-identical)
+                grad_norm = th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
                 self._check_finite(epoch, policy_loss, value_loss, entropy_loss, grad_norm)
-                self.policy.step_optimizer()
+                self.policy.optimizer.step()
             self._n_updates += 1
             if not continue_training:
                 break

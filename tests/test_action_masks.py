@@ -117,7 +117,7 @@ def audit(venv) -> tuple[int, int, int]:
 
 def test_no_unavailable_action_is_ever_sampled():
     venv = masked_env()
-    model = MultiAgentPPO(env=venv, seed=0, **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", venv, seed=0, **SMALL)
     model.learn(6 * ROLLOUT)
     assert model.action_masking is True and model.rollout_buffer.stores_action_masks
     checked, violations, masked_out = audit(venv)
@@ -133,7 +133,7 @@ def test_seps_pretraining_acts_only_among_the_available_actions():
     """SePS's random-action phase draws from each slot's available actions (an env such as SMAX refuses the others)."""
     venv = masked_env()
     seps = SePSCallback(pretrain_steps=40, config=SePSConfig(n_clusters=2, epochs=1))
-    model = MultiAgentPPO(env=venv, seed=0, sharing="fps", **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", venv, seed=0, sharing="fps", **SMALL)
     model.learn(ROLLOUT, callback=seps)
     checked, violations, masked_out = audit(venv)
     assert checked >= 40 * 12 + ROLLOUT and masked_out > checked // 2  # pretraining steps checked against real masks
@@ -152,7 +152,7 @@ def test_random_available_actions_are_uniform_over_the_available_ones():
 def test_a_model_that_ignores_masks_samples_unavailable_actions():
     """The audit can fail: with use_masking=False on the same env it finds unavailable actions."""
     venv = masked_env()
-    model = MultiAgentPPO(env=venv, seed=0, use_masking=False, **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", venv, seed=0, use_masking=False, **SMALL)
     model.learn(2 * ROLLOUT)
     assert model.action_masking is False and not model.rollout_buffer.stores_action_masks
     _, violations, _ = audit(venv)
@@ -162,7 +162,7 @@ def test_a_model_that_ignores_masks_samples_unavailable_actions():
 def test_updates_evaluate_the_stored_actions_under_the_stored_masks():
     """With learning rate 0 the update sees the rollout's own policy: a ratio of 1 for every row only if the stored
     actions are evaluated under the masks they were sampled under."""
-    model = MultiAgentPPO(env=masked_env(), seed=0, learning_rate=0.0, **{**SMALL, "n_epochs": 1})
+    model = MultiAgentPPO("MultiAgentPolicy", masked_env(), seed=0, learning_rate=0.0, **{**SMALL, "n_epochs": 1})
     model.learn(ROLLOUT)
     logged = model.logger.name_to_value  # the last update's statistics
     assert logged["train/clip_fraction"] == 0.0
@@ -275,7 +275,7 @@ def test_all_ones_masks_give_the_unmasked_log_probs_and_entropy():
 def test_seeded_learn_with_all_ones_masks_matches_learn_without_masks():
     params = {}
     for mode in ("all", None):
-        model = MultiAgentPPO(env=masked_env(mode), seed=3, **SMALL)
+        model = MultiAgentPPO("MultiAgentPolicy", masked_env(mode), seed=3, **SMALL)
         model.learn(3 * ROLLOUT)
         assert model.action_masking is (mode == "all")
         params[mode] = {k: v.clone() for k, v in model.policy.state_dict().items()}
@@ -288,7 +288,7 @@ def test_seeded_learn_with_all_ones_masks_matches_learn_without_masks():
 
 def test_predict_with_and_without_masks():
     venv = masked_env()
-    model = MultiAgentPPO(env=venv, seed=0, **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", venv, seed=0, **SMALL)
     obs = venv.reset()  # [12, D]
     only = np.arange(12) % N_ACTIONS  # one allowed action per row
     one_hot = np.eye(N_ACTIONS, dtype=bool)[only]  # [12, A]
@@ -320,14 +320,14 @@ def test_predict_with_and_without_masks():
 )
 def test_predict_rejects_bad_masks(masks, message):
     venv = masked_env()
-    model = MultiAgentPPO(env=venv, seed=0, **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", venv, seed=0, **SMALL)
     with pytest.raises(ValueError, match=message):
         model.predict(venv.reset(), action_masks=masks)
 
 
 def test_save_load_round_trip_of_a_masked_model(tmp_path):
     venv = masked_env()
-    model = MultiAgentPPO(env=venv, seed=0, **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", venv, seed=0, **SMALL)
     model.learn(2 * ROLLOUT)
     model.save(tmp_path / "masked.zip")
     obs, masks = venv.reset(), venv.get_action_masks()
@@ -349,13 +349,13 @@ def test_save_load_round_trip_of_a_masked_model(tmp_path):
 
 
 def test_evaluation_acts_under_the_masks():
-    model = MultiAgentPPO(env=masked_env(), seed=0, **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", masked_env(), seed=0, **SMALL)
     for deterministic in (True, False):
         eval_env = masked_env(seed=7)
         evaluate_multi_agent(model, eval_env, n_episodes=2, deterministic=deterministic)
         checked, violations, _ = audit(eval_env)
         assert checked >= 50 * N_AGENTS and violations == 0
-    ignoring = MultiAgentPPO(env=masked_env(), seed=0, use_masking=False, **SMALL)
+    ignoring = MultiAgentPPO("MultiAgentPolicy", masked_env(), seed=0, use_masking=False, **SMALL)
     eval_env = masked_env(seed=7)
     evaluate_multi_agent(ignoring, eval_env, n_episodes=2, deterministic=False)
     assert audit(eval_env)[1] > 0
@@ -366,22 +366,22 @@ def test_evaluation_acts_under_the_masks():
 
 def test_bad_mask_settings_fail_at_construction_or_setup():
     with pytest.raises(ValueError, match="use_masking='yes': expected None"):
-        MultiAgentPPO(env=masked_env(), use_masking="yes")
+        MultiAgentPPO("MultiAgentPolicy", masked_env(), use_masking="yes")
     with pytest.raises(ValueError, match="use_masking=True but the action space is Box"):
-        MultiAgentPPO(env=masked_env(continuous_actions=True), use_masking=True)
+        MultiAgentPPO("MultiAgentPolicy", masked_env(continuous_actions=True), use_masking=True)
     with pytest.raises(ValueError, match="reports no action masks"):
-        MultiAgentPPO(env=masked_env(None), use_masking=True, **SMALL).learn(ROLLOUT)
+        MultiAgentPPO("MultiAgentPolicy", masked_env(None), use_masking=True, **SMALL).learn(ROLLOUT)
     with pytest.raises(ValueError, match="reports no action masks"):
-        MultiAgentPPO(env=make_vec_env("6a_2c", n_envs=2, seed=0), use_masking=True, **SMALL).learn(ROLLOUT)
+        MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), use_masking=True, **SMALL).learn(ROLLOUT)
     with pytest.raises(ValueError, match="the env reports action masks but the action space is Box"):
-        MultiAgentPPO(env=masked_env(continuous_actions=True), **SMALL).learn(ROLLOUT)
+        MultiAgentPPO("MultiAgentPolicy", masked_env(continuous_actions=True), **SMALL).learn(ROLLOUT)
     policy = small_policy(spaces.Box(-1, 1, (2,)))
     with pytest.raises(ValueError, match="masks need a Discrete action space"):
         policy.predict(np.zeros((3, OBS_DIM), dtype=np.float32), action_masks=np.ones((3, 2), dtype=bool))
     with pytest.raises(ValueError, match="masks need a Discrete action space"):
         policy.agent_features(np.zeros((3, OBS_DIM), dtype=np.float32), action_masks=np.ones((3, 2), dtype=bool))
     # continuous actions without masks still train as before
-    MultiAgentPPO(env=masked_env(continuous_actions=True), use_masking=False, **SMALL).learn(ROLLOUT)
+    MultiAgentPPO("MultiAgentPolicy", masked_env(continuous_actions=True), use_masking=False, **SMALL).learn(ROLLOUT)
 
 
 # ---------------------------------------------------------------------------------------------- MAPD with masks
@@ -417,7 +417,7 @@ class MaskSpy(BaseCallback):
 
 def test_mapd_callback_keeps_each_observations_mask_and_measures_on_a_masked_env(monkeypatch):
     venv = masked_env()
-    model = MultiAgentPPO(env=venv, seed=0, **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", venv, seed=0, **SMALL)
     spy = MaskSpy()
     normal = MAPDCallback(every=16, window=20, n_samples=100, config=FAST)
     custom = MAPDCallback(every=16, window=20, config=FAST, customized="landmark_distances", prefix="mapd_c")
@@ -448,7 +448,7 @@ def test_mapd_callback_keeps_each_observations_mask_and_measures_on_a_masked_env
 
 
 def test_standalone_measurement_keeps_the_masks_of_the_rollout():
-    model = MultiAgentPPO(env=masked_env(), seed=0, **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", masked_env(), seed=0, **SMALL)
     rollout = collect_observations(model, lambda: MaskedSpread("random"), steps=10, n_envs=2, seed=1)
     assert rollout.masks.shape == (10, 12, N_ACTIONS) and not rollout.masks.all()
     expected = np.stack([observation_mask(o) for o in rollout.pooled_obs]).astype(bool)
@@ -489,7 +489,7 @@ class MaskAudit(VecEnvWrapper):
 @pytest.mark.smax
 def test_smax_3m_masked_training_never_takes_an_unavailable_action():
     venv = MaskAudit(make_vec_env("smax:3m", n_envs=4, seed=0, max_steps=15))
-    model = MultiAgentPPO(env=venv, seed=0, n_steps=16, batch_size=48, n_epochs=1)
+    model = MultiAgentPPO("MultiAgentPolicy", venv, seed=0, n_steps=16, batch_size=48, n_epochs=1)
     mapd = MAPDCallback(every=16, window=16, n_samples=96, config=FAST)
     model.learn(2 * 16 * 12, callback=mapd)
     assert model.action_masking is True

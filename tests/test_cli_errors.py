@@ -20,7 +20,7 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """A real model, broken models, bad configs and a plain file to stand where a folder should be."""
     root = tmp_path_factory.mktemp("cli_errors")
     model = root / "model.zip"
-    MultiAgentPPO(env=make_vec_env("6a_2c", n_envs=1), n_steps=16, batch_size=48).save(model)
+    MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=1), n_steps=16, batch_size=48).save(model)
     garbage = root / "garbage.zip"
     with zipfile.ZipFile(model) as source, zipfile.ZipFile(garbage, "w") as target:
         for item in source.namelist():

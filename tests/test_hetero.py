@@ -45,7 +45,7 @@ def hetero_env(**kwargs: Any) -> Any:
 def trained() -> tuple[MultiAgentPPO, MAPDCallback]:
     """A short NPS run on the padded hetero env, with a MAPD callback measuring once."""
     th.set_num_threads(1)
-    model = MultiAgentPPO(env=hetero_env(), sharing="nps", seed=0, **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", hetero_env(), sharing="nps", seed=0, **SMALL)
     callback = MAPDCallback(every=ROLLOUT, unit="agent_steps", window=20, n_samples=120, config=FAST)
     model.learn(3 * ROLLOUT, callback=callback)
     return model, callback
@@ -235,7 +235,7 @@ def test_a_model_refuses_an_env_padded_differently(trained: tuple[MultiAgentPPO,
     with pytest.raises(ValueError, match=r"observation_shapes=\[\[6\], \[6\], \[10\].*records no padding"):
         model.set_env(other)
     with pytest.raises(ValueError, match="records no padding"):
-        MultiAgentPPO(env=make_vec_env("6a_3c", n_envs=1), observation_shapes=SHAPES, **SMALL)
+        MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_3c", n_envs=1), observation_shapes=SHAPES, **SMALL)
 
 
 @pytest.mark.parametrize(

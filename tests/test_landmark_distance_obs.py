@@ -215,7 +215,7 @@ def own_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """An untrained 6-agent model on observations with the own-landmark distance, saved."""
     env = make_vec_env("6a_2c", n_envs=1, seed=0, landmark_distance_obs="own")
     path = tmp_path_factory.mktemp("own_model") / "model.zip"
-    MultiAgentPPO(env=env, sharing="nps", n_steps=8, batch_size=48, seed=0).save(path)
+    MultiAgentPPO("MultiAgentPolicy", env, sharing="nps", n_steps=8, batch_size=48, seed=0).save(path)
     return path
 
 

@@ -11,7 +11,9 @@ from sb3_mapd.mapd import CVAEConfig, MAPDConfig
 
 def test_mapd_one_madps_round_and_save_load_at_120_agents(tmp_path):
     env = make_vec_env("120a_6c", n_envs=1, seed=0)
-    model = MultiAgentPPO(env=env, sharing="nps", init="different", n_steps=8, batch_size=960, n_epochs=1, seed=0)
+    model = MultiAgentPPO(
+        "MultiAgentPolicy", env, sharing="nps", init="different", n_steps=8, batch_size=960, n_epochs=1, seed=0
+    )
     mapd = {"window": 8, "n_samples": 500, "config": MAPDConfig(cvae=CVAEConfig(steps=300))}
     callback = MADPSCallback(epsilon1=1e9, every=8, mapd_kwargs=mapd)  # every pair fuses: the rule's worst case
     start = time.perf_counter()

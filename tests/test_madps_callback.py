@@ -17,7 +17,7 @@ FAST_MAPD = {"window": 8, "n_samples": 64, "config": MAPDConfig(cvae=CVAEConfig(
 def two_identical_groups_model() -> MultiAgentPPO:
     """Shallow shared; deep copies 0-2 identical to copy 0 and 3-5 identical to copy 3; learning frozen (lr 0)."""
     env = make_vec_env("6a_2c", n_envs=2, seed=0)
-    model = MultiAgentPPO(env=env, sharing="madps", init="different", learning_rate=0.0, seed=0, **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", env, sharing="madps", init="different", learning_rate=0.0, seed=0, **SMALL)
     deep = model.policy.groups["deep"]
     with th.no_grad():
         for parameter in deep.parameters():
@@ -123,7 +123,9 @@ def test_mapd_settings_can_come_from_a_zoo_style_mapping():
 
 def _chunked_run(chunks: int, rule: str = "layerwise") -> tuple[MultiAgentPPO, MADPSCallback]:
     """Six rollouts of training as ``chunks`` calls of ``learn(reset_num_timesteps=False)``, a round every rollout."""
-    model = MultiAgentPPO(env=make_vec_env("6a_2c", n_envs=2, seed=0), sharing="nps", init="different", seed=0, **SMALL)
+    model = MultiAgentPPO(
+        "MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), sharing="nps", init="different", seed=0, **SMALL
+    )
     callback = MADPSCallback(epsilon1=0.3, every=ROLLOUT_STEPS, rule=rule, mapd_kwargs=FAST_MAPD)
     for _ in range(chunks):
         model.learn(ROLLOUT * 6 // chunks, callback=callback, reset_num_timesteps=False)
@@ -166,7 +168,9 @@ def test_schedule_in_env_steps_gives_the_same_rounds_per_agent_whatever_n():
     timesteps = {}
     for scenario, n_agents in (("6a_2c", 6), ("4a_2c", 4)):
         small = {**SMALL, "batch_size": 8 * 2 * n_agents}
-        model = MultiAgentPPO(env=make_vec_env(scenario, n_envs=2, seed=0), sharing="nps", init="different", seed=0, **small)
+        model = MultiAgentPPO(
+            "MultiAgentPolicy", make_vec_env(scenario, n_envs=2, seed=0), sharing="nps", init="different", seed=0, **small
+        )
         callback = MADPSCallback(epsilon1=0.3, every=16, mapd_kwargs=FAST_MAPD)
         model.learn(8 * 2 * n_agents * 4, callback=callback)
         timesteps[n_agents] = [r.timestep // n_agents for r in callback.history]
@@ -195,7 +199,9 @@ def test_backoff_grows_the_interval_while_rounds_change_nothing():
 
 def test_save_load_continues_the_schedule_history_window_and_thresholds(tmp_path):
     whole_model, whole = _chunked_run(1)  # six rollouts, a round at the start of rollouts 2-6
-    model = MultiAgentPPO(env=make_vec_env("6a_2c", n_envs=2, seed=0), sharing="nps", init="different", seed=0, **SMALL)
+    model = MultiAgentPPO(
+        "MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), sharing="nps", init="different", seed=0, **SMALL
+    )
     callback = MADPSCallback(epsilon1=0.3, every=ROLLOUT_STEPS, mapd_kwargs=FAST_MAPD)
     model.learn(ROLLOUT * 3, callback=callback)
     model.save(tmp_path / "model.zip")

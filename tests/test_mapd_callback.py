@@ -35,7 +35,7 @@ def one_thread():
 
 
 def small_model(**kwargs) -> MultiAgentPPO:
-    return MultiAgentPPO(env=make_vec_env(SCENARIO, n_envs=2, seed=0), seed=0, **{**SMALL, **kwargs})
+    return MultiAgentPPO("MultiAgentPolicy", make_vec_env(SCENARIO, n_envs=2, seed=0), seed=0, **{**SMALL, **kwargs})
 
 
 @pytest.fixture(scope="module")

@@ -21,7 +21,7 @@ def small_env(continuous=False, n_envs=2, seed=0):
     "sharing", ["nps", "fps", "fps_id", "madps", {"shallow": [0, 0, 0, 1, 1, 1], "deep": [0, 1, 2, 3, 4, 5]}]
 )
 def test_every_sharing_mode_learns(sharing, continuous):
-    model = MultiAgentPPO(env=small_env(continuous), sharing=sharing, seed=0, **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", small_env(continuous), sharing=sharing, seed=0, **SMALL)
     before = {k: v.clone() for k, v in model.policy.state_dict().items()}
     model.learn(400)
     assert model.num_timesteps >= 400
@@ -68,7 +68,7 @@ def test_minibatches_are_stratified_by_agent_and_cover_every_row_once():
 
 
 def test_rollout_uses_each_slots_own_agent():
-    model = MultiAgentPPO(env=small_env(), sharing="nps", init="different", seed=0, **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", small_env(), sharing="nps", init="different", seed=0, **SMALL)
     obs = model.env.reset()
     with th.no_grad():
         _, values, _ = model.policy(th.as_tensor(obs), agent_ids=th.as_tensor(model.slot_agent_ids))
@@ -78,7 +78,7 @@ def test_rollout_uses_each_slots_own_agent():
 
 def test_save_load_round_trip_after_restructuring(tmp_path):
     env = small_env()
-    model = MultiAgentPPO(env=env, sharing="madps", seed=0, **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", env, sharing="madps", seed=0, **SMALL)
     model.learn(200)
     model.policy.sharing.divide("shallow", 4)
     model.policy.sharing.fuse("deep", 5, 0)
@@ -103,7 +103,7 @@ def test_save_load_round_trip_after_restructuring(tmp_path):
 
 def test_same_seed_gives_identical_parameters():
     def run():
-        model = MultiAgentPPO(env=small_env(seed=None), sharing="nps", seed=7, **SMALL)
+        model = MultiAgentPPO("MultiAgentPolicy", small_env(seed=None), sharing="nps", seed=7, **SMALL)
         model.learn(300)
         return model.policy.state_dict()
 
@@ -118,34 +118,73 @@ def test_explicit_n_agents_for_a_users_own_pipeline():
 
     raw = ss.pettingzoo_env_to_vec_env_v1(colored_spread_v0.parallel_env(groups=[2, 2]))
     venv = ss.concat_vec_envs_v1(raw, 2, base_class="stable_baselines3")
-    model = MultiAgentPPO(env=venv, n_agents=4, sharing="nps", **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", venv, n_agents=4, sharing="nps", **SMALL)
     assert model.slot_agent_ids.tolist() == [0, 1, 2, 3] * 2
     with pytest.raises(ValueError, match="not a multiple of n_agents=3"):
-        MultiAgentPPO(env=venv, n_agents=3)
+        MultiAgentPPO("MultiAgentPolicy", venv, n_agents=3)
 
 
 def test_bad_input_raises_clear_errors():
     env = small_env()
     with pytest.raises(ValueError, match="sharing='everything'"):
-        MultiAgentPPO(env=env, sharing="everything")
+        MultiAgentPPO("MultiAgentPolicy", env, sharing="everything")
     with pytest.raises(ValueError, match="has shape"):
-        MultiAgentPPO(env=env, sharing={"shallow": [0, 0], "deep": [0, 1]})
+        MultiAgentPPO("MultiAgentPolicy", env, sharing={"shallow": [0, 0], "deep": [0, 1]})
     with pytest.raises(ValueError, match="out of range"):
-        MultiAgentPPO(env=env, sharing={"shallow": [0] * 6, "deep": [0, 1, 2, 3, 4, 6]})
+        MultiAgentPPO("MultiAgentPolicy", env, sharing={"shallow": [0] * 6, "deep": [0, 1, 2, 3, 4, 6]})
     with pytest.raises(ValueError, match="n_agents=5 but the vec env holds 6"):
-        MultiAgentPPO(env=env, n_agents=5)
+        MultiAgentPPO("MultiAgentPolicy", env, n_agents=5)
     plain = DummyVecEnv([lambda: __import__("gymnasium").make("CartPole-v1")])
     with pytest.raises(ValueError, match="carries no agent information"):
-        MultiAgentPPO(env=plain)
+        MultiAgentPPO("MultiAgentPolicy", plain)
     with pytest.raises(ValueError, match="expected an SB3 VecEnv"):
-        MultiAgentPPO(env=object())
+        MultiAgentPPO("MultiAgentPolicy", object())
 
 
 def test_sharing_seps_points_to_the_callback():
-    with pytest.raises(ValueError, match="SePS is a callback"):
-        MultiAgentPPO(env=small_env(), sharing="seps")
-    with pytest.raises(ValueError, match=r"sharing='seps_shallow'.*sharing='madps'.*groups=\['shallow'\]"):
-        MultiAgentPPO(env=small_env(), sharing="seps_shallow")
+    with pytest.raises(ValueError, match=r"sharing='seps'.*MADPSCallback\(start='seps'\)"):
+        MultiAgentPPO("MultiAgentPolicy", small_env(), sharing="seps")
+    with pytest.raises(ValueError, match=r"sharing='seps_shallow'.*sharing='madps'.*MADPSCallback\(start='seps_shallow'\)"):
+        MultiAgentPPO("MultiAgentPolicy", small_env(), sharing="seps_shallow")
+
+
+def test_policy_and_env_are_required_and_positional_as_in_ppo():
+    """``MultiAgentPPO(policy, env, ...)`` as SB3's ``PPO``: the PPO arguments in PPO's order with PPO's defaults."""
+    import inspect
+
+    from stable_baselines3 import PPO
+
+    with pytest.raises(TypeError, match="env"):
+        MultiAgentPPO(small_env())  # the env is not taken for the policy
+    ours, sb3 = inspect.signature(MultiAgentPPO.__init__).parameters, inspect.signature(PPO.__init__).parameters
+    positional = [name for name, p in ours.items() if p.kind is p.POSITIONAL_OR_KEYWORD]
+    not_taken = {"use_sde", "sde_sample_freq", "rollout_buffer_class", "rollout_buffer_kwargs"}
+    assert positional == [name for name in sb3 if name not in not_taken]
+    assert ours["policy"].default is ours["env"].default is inspect.Parameter.empty
+    for name in positional[3:]:
+        expected = "cpu" if name == "device" else sb3[name].default
+        assert ours[name].default == expected, name
+    model = MultiAgentPPO("MultiAgentPolicy", small_env(), 1e-3, 16, 48, 1, 0.9)
+    assert (model.learning_rate, model.n_steps, model.batch_size, model.n_epochs, model.gamma) == (1e-3, 16, 48, 1, 0.9)
+
+
+def test_cpu_by_default_and_a_warning_for_cuda():
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        model = MultiAgentPPO("MultiAgentPolicy", small_env(), **SMALL)
+    assert model.device == th.device("cpu")
+    with pytest.warns(UserWarning, match="device='cuda' gives cuda: sb3_mapd has not been tested on CUDA"):
+        MultiAgentPPO("MultiAgentPolicy", small_env(), device="cuda", **SMALL)
+
+
+def test_load_is_on_the_cpu_by_default(tmp_path):
+    MultiAgentPPO("MultiAgentPolicy", small_env(), sharing="madps", **SMALL).save(tmp_path / "model")
+    loaded = MultiAgentPPO.load(tmp_path / "model.zip", env=small_env())
+    assert loaded.device == th.device("cpu") and loaded.policy.sharing.n_copies("shallow") == 1
+    with pytest.warns(UserWarning, match="not been tested on CUDA"):
+        MultiAgentPPO.load(tmp_path / "model.zip", device="cuda")
 
 
 @pytest.mark.parametrize("sharing", ["nps", "fps", "madps"])
@@ -155,7 +194,12 @@ def test_fused_adam_default_matches_the_per_tensor_update(sharing):
 
     def run(**optimizer_kwargs):
         model = MultiAgentPPO(
-            env=small_env(seed=3), sharing=sharing, seed=3, policy_kwargs={"optimizer_kwargs": optimizer_kwargs}, **SMALL
+            "MultiAgentPolicy",
+            small_env(seed=3),
+            sharing=sharing,
+            seed=3,
+            policy_kwargs={"optimizer_kwargs": optimizer_kwargs},
+            **SMALL,
         )
         model.learn(320)
         return model
@@ -173,7 +217,7 @@ def test_fused_adam_default_matches_the_per_tensor_update(sharing):
 def test_cached_layout_and_copy_plan_follow_in_place_changes():
     """The policy keeps the agent-major layout of the last agent-id tensor and each group's copy plan: an in-place
     change of either must be seen by the next call."""
-    model = MultiAgentPPO(env=small_env(), sharing="nps", init="different", seed=0, **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", small_env(), sharing="nps", init="different", seed=0, **SMALL)
     policy = model.policy
     obs = th.as_tensor(model.env.reset(), dtype=th.float32)  # [12, D]
     ids = th.arange(12) % 6  # [12]

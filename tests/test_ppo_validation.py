@@ -44,23 +44,25 @@ SMALL = {"n_steps": 8, "batch_size": 48, "n_epochs": 1}
 )
 def test_bad_hyperparameters_raise_at_construction(kwargs, message):
     with pytest.raises(ValueError, match=message):
-        MultiAgentPPO(env=make_vec_env("6a_2c", n_envs=1), **{**SMALL, **kwargs})
+        MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=1), **{**SMALL, **kwargs})
 
 
 def test_schedules_and_defaults_are_accepted():
-    model = MultiAgentPPO(env=make_vec_env("6a_2c", n_envs=1), learning_rate=lambda p: 1e-3 * p, clip_range=lambda p: 0.2)
+    model = MultiAgentPPO(
+        "MultiAgentPolicy", make_vec_env("6a_2c", n_envs=1), learning_rate=lambda p: 1e-3 * p, clip_range=lambda p: 0.2
+    )
     assert model.n_steps == 2048 and model.batch_size == 64
 
 
 @pytest.mark.parametrize("total", [-5, 0, 1.5, True, "100"])
 def test_learn_refuses_a_budget_that_is_not_a_positive_integer(total):
-    model = MultiAgentPPO(env=make_vec_env("6a_2c", n_envs=1), **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=1), **SMALL)
     with pytest.raises(ValueError, match="total_timesteps="):
         model.learn(total)
 
 
 def test_a_float_budget_with_an_integer_value_is_accepted():
-    model = MultiAgentPPO(env=make_vec_env("6a_2c", n_envs=1), **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=1), **SMALL)
     model.learn(4.8e1)
     assert model.num_timesteps == 48
 
@@ -69,7 +71,7 @@ def test_python_dash_o_still_refuses_a_bad_batch_size():
     code = (
         "from sb3_mapd import MultiAgentPPO, make_vec_env\n"
         "try:\n"
-        "    MultiAgentPPO(env=make_vec_env('6a_2c', n_envs=1), batch_size=-4)\n"
+        "    MultiAgentPPO('MultiAgentPolicy', make_vec_env('6a_2c', n_envs=1), batch_size=-4)\n"
         "except ValueError as error:\n"
         "    print('refused:', error)\n"
     )
@@ -94,9 +96,9 @@ class ScaledRewards(VecEnvWrapper):
 
 def test_a_non_finite_loss_stops_training_before_the_parameters_change():
     env = ScaledRewards(make_vec_env("6a_2c", n_envs=1), 1e20)
-    model = MultiAgentPPO(env=env, n_agents=6, **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", env, n_agents=6, **SMALL)
     before = {k: v.clone() for k, v in model.policy.state_dict().items()}
-    with pytest.raises(NonFiniteTrainingError, match=r"update 1 \(epoch 1\) at 48 agent-steps: the value loss is inf"):
+    with pytest.raises(NonFiniteTrainingError, match=r"update 1 \(epoch 1\) at 48 timesteps: the value loss is inf"):
         model.learn(48)
     after = model.policy.state_dict()
     assert all(th.equal(before[k], after[k]) for k in before)

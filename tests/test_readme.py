@@ -17,7 +17,9 @@ def test_the_custom_sharing_callback_of_the_readme_fuses_deep_copies():
     assert code is not None, "the README example is gone"
     namespace = {"np": np, "BaseCallback": BaseCallback}
     exec(code.group(0), namespace)  # the README's own text, nothing else
-    model = MultiAgentPPO(env=make_vec_env("6a_2c", n_envs=2, seed=0), init="different", n_steps=8, batch_size=96, n_epochs=1)
+    model = MultiAgentPPO(
+        "MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), init="different", n_steps=8, batch_size=96, n_epochs=1
+    )
     mapd = MAPDCallback(every=16, window=8, n_samples=64, config=MAPDConfig(cvae=CVAEConfig(epochs=1)))
     model.learn(96 * 4, callback=[mapd, namespace["FuseNearest"](mapd, 1e9)])
     assert model.policy.sharing.n_copies("deep") < 6

@@ -10,7 +10,7 @@ SMALL = {"n_steps": 8, "batch_size": 48, "n_epochs": 1}
 
 
 def model(**kwargs) -> MultiAgentPPO:
-    return MultiAgentPPO(env=make_vec_env("6a_2c", n_envs=1), sharing="fps", **{**SMALL, **kwargs})
+    return MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=1), sharing="fps", **{**SMALL, **kwargs})
 
 
 def test_the_critic_that_follows_the_deep_group_refuses_direct_changes():

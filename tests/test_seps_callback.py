@@ -12,7 +12,7 @@ SMALL = {"n_steps": 8, "batch_size": 96, "n_epochs": 1}
 
 
 def test_clusters_are_set_before_training_and_kept_on_later_learn_calls():
-    model = MultiAgentPPO(env=make_vec_env("6a_2c", n_envs=4, seed=0), sharing="fps", seed=0, **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=4, seed=0), sharing="fps", seed=0, **SMALL)
     callback = SePSCallback(pretrain_steps=100, config={"n_clusters": 2})
     assert callback.clusters is None
     model.learn(200, callback=callback)
@@ -26,7 +26,7 @@ def test_clusters_are_set_before_training_and_kept_on_later_learn_calls():
 
 
 def test_madps_after_seps_starts_from_the_clusters():
-    model = MultiAgentPPO(env=make_vec_env("6a_2c", n_envs=2, seed=0), sharing="fps", seed=0, **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), sharing="fps", seed=0, **SMALL)
     seps = SePSCallback(pretrain_steps=50, config=SePSConfig(n_clusters=2))
     fast = {"window": 8, "n_samples": 64, "config": MAPDConfig(cvae=CVAEConfig(epochs=1))}
     madps = MADPSCallback(epsilon1=1e-6, every=16, mapd_kwargs=fast)
@@ -44,7 +44,7 @@ def test_bad_input_is_refused_before_training():
     with pytest.raises(ValueError, match="unexpected keyword argument 'clusters'"):
         SePSCallback(config={"clusters": 2})
     with pytest.raises(ValueError, match="K=7 with N=6"):
-        MultiAgentPPO(env=make_vec_env("6a_2c", n_envs=1), sharing="fps", **{**SMALL, "batch_size": 48}).learn(
+        MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=1), sharing="fps", **{**SMALL, "batch_size": 48}).learn(
             96, callback=SePSCallback(config={"n_clusters": 7})
         )
     with pytest.raises(TypeError, match="needs a sb3_mapd.MultiAgentPPO model"):
@@ -53,7 +53,7 @@ def test_bad_input_is_refused_before_training():
 
 def test_groups_left_out_keep_the_models_start():
     # the paper's start within SePS's clusters: one shallow copy per cluster, one deep (and critic) copy per agent
-    model = MultiAgentPPO(env=make_vec_env("6a_2c", n_envs=2, seed=0), sharing="madps", seed=0, **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), sharing="madps", seed=0, **SMALL)
     callback = SePSCallback(pretrain_steps=50, config={"n_clusters": 2}, groups=["shallow"])
     model.learn(96, callback=callback)
     sharing = model.policy.sharing
@@ -66,7 +66,7 @@ def test_groups_left_out_keep_the_models_start():
 def test_the_critic_takes_the_clusters_only_when_it_follows_no_group():
     env = make_vec_env("6a_2c", n_envs=2, seed=0)
     kwargs = {"policy_kwargs": {"critic_follows": None}, "seed": 0, **SMALL}
-    model = MultiAgentPPO(env=env, sharing="nps", **kwargs)
+    model = MultiAgentPPO("MultiAgentPolicy", env, sharing="nps", **kwargs)
     model.learn(96, callback=SePSCallback(pretrain_steps=50, config={"n_clusters": 2}, groups=("deep", "critic")))
     sharing = model.policy.sharing
     assert sharing.assignment("shallow").tolist() == list(range(6))
@@ -87,7 +87,7 @@ def test_bad_groups_are_refused_at_construction(groups, message):
 
 
 def test_a_critic_listed_without_the_group_it_follows_is_refused_before_training():
-    model = MultiAgentPPO(env=make_vec_env("6a_2c", n_envs=2, seed=0), sharing="madps", seed=0, **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), sharing="madps", seed=0, **SMALL)
     callback = SePSCallback(pretrain_steps=50, config={"n_clusters": 2}, groups=["shallow", "critic"])
     with pytest.raises(ValueError, match="the critic follows the 'deep' group, which groups leaves out"):
         model.learn(96, callback=callback)
