@@ -7,7 +7,7 @@ import importlib
 import sys
 
 from sb3_mapd.commands import COMMANDS
-from sb3_mapd.commands.train import TrainingError
+from sb3_mapd.commands.common import TrainingError
 from sb3_mapd.zoo import ConfigError
 
 EXIT_USAGE = 2

@@ -14,8 +14,6 @@ with one line naming the model.
 from __future__ import annotations
 
 import argparse
-import json
-import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -23,11 +21,10 @@ import torch as th
 from stable_baselines3 import A2C, PPO
 from stable_baselines3.common.base_class import BaseAlgorithm
 
-from sb3_mapd.commands.train import add_env_kwargs_argument, checked_env_kwargs, writable_folder
+from sb3_mapd.commands.common import add_env_kwargs_argument, checked_env_kwargs, load_model, writable_folder
 from sb3_mapd.envs.vec import check_env_name
 from sb3_mapd.mapd.plots import cluster_agents, plot_dendrogram, plot_distance_heatmap
 from sb3_mapd.mapd.standalone import collect_observations, measure_trained
-from sb3_mapd.policies.policy import MultiAgentPolicy
 from sb3_mapd.ppo import MultiAgentPPO
 from sb3_mapd.zoo import ConfigError
 
@@ -63,38 +60,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (small MLPs run fastest on one)")
     add_env_kwargs_argument(parser)
     parser.set_defaults(run=run)
-
-
-def load_model(path: str | Path) -> MultiAgentPPO:
-    """Load a saved :class:`~sb3_mapd.MultiAgentPPO`, with one-line errors for the user.
-
-    The file is first checked without unpickling anything: its ``data`` entry (JSON) must name sb3_mapd's
-    ``MultiAgentPolicy``. Loading it then unpickles parts of it, as every SB3 model load does: load only files you
-    trust.
-
-    :param path: the ``.zip`` file
-    :return: the model
-    :raises ConfigError: if the file is missing, unreadable, or not a saved sb3_mapd model
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"model file {str(path)!r} does not exist")
-    try:
-        with zipfile.ZipFile(path) as archive:
-            data = json.loads(archive.read("data"))
-    except (zipfile.BadZipFile, KeyError, ValueError, OSError, EOFError) as error:
-        raise ConfigError(f"{str(path)!r} is not a saved sb3_mapd model: {' '.join(str(error).split())}") from None
-    policy_class = data.get("policy_class") if isinstance(data, dict) else None
-    module = policy_class.get("__module__") if isinstance(policy_class, dict) else None
-    if module != MultiAgentPolicy.__module__ or "agent_features" not in policy_class:
-        origin = f"comes from {module}" if isinstance(module, str) else "is not recorded"
-        raise ConfigError(
-            f"{str(path)!r} is not a saved sb3_mapd model (its policy {origin}, not sb3_mapd's MultiAgentPolicy)"
-        )
-    try:
-        return MultiAgentPPO.load(path, device="cpu")
-    except Exception as error:  # noqa: BLE001 - a corrupt archive fails in many ways; the user gets one line
-        raise ConfigError(f"cannot load {str(path)!r} as a MultiAgentPPO: {type(error).__name__}: {error}") from None
 
 
 def load_sb3_models(paths: list[str], algo: str) -> list[BaseAlgorithm]:

@@ -20,8 +20,7 @@ import torch as th
 from gymnasium import spaces
 from PIL import Image, ImageDraw, ImageFont
 
-from sb3_mapd.commands.measure import load_model
-from sb3_mapd.commands.train import add_env_kwargs_argument, checked_env_kwargs, writable_folder
+from sb3_mapd.commands.common import add_env_kwargs_argument, checked_env_kwargs, load_model, writable_folder
 from sb3_mapd.envs import colored_spread_v0
 from sb3_mapd.envs.scenarios import parse_scenario
 from sb3_mapd.envs.smax_v0 import is_smax_name

@@ -17,18 +17,22 @@ from __future__ import annotations
 
 import argparse
 import json
-import tempfile
 import time
-from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import CheckpointCallback
 
-from sb3_mapd.envs import colored_spread_v0, smax_v0
-from sb3_mapd.envs.jax_runtime import MissingSMAXDependencyError
+from sb3_mapd.commands.common import (
+    EXIT_INTERRUPTED,
+    TrainingError,
+    add_env_kwargs_argument,
+    checked_env_kwargs,
+    load_model,
+    one_line,
+    writable_folder,
+)
 from sb3_mapd.envs.vec import check_env_name, env_folder_name, make_vec_env, scenario_needs_padding
 from sb3_mapd.evaluation import evaluate_multi_agent
 from sb3_mapd.madps.callback import MADPSCallback
@@ -37,25 +41,13 @@ from sb3_mapd.zoo import ALGOS, ConfigError, RunConfig, build_run_config, parse_
 
 DEFAULT_ALGO = "madps"
 DEFAULT_ENV = "15a_3c"
-#: Exit code after Ctrl-C (128 + SIGINT), as shells report it.
-EXIT_INTERRUPTED = 130
 #: The MADPS state written next to a run's model.
 MADPS_STATE = "madps_state.npz"
-
-
-class TrainingError(RuntimeError):
-    """Training stopped on its own (a non-finite loss): reported in one line with exit code 1."""
-
-
-def _one_line(error: BaseException) -> str:
-    return " ".join(str(error).split())
 
 
 def _continued_model(args: argparse.Namespace, env, config: RunConfig) -> MultiAgentPPO:
     """The model of ``--trained-agent`` on the new env, with the MADPS callback of the config replaced by the state
     saved next to the model (when there is one)."""
-    from sb3_mapd.commands.measure import load_model
-
     model = load_model(args.trained_agent)
     model.set_env(env)
     model.tensorboard_log = args.tensorboard_log or None
@@ -94,77 +86,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--save-freq", type=int, default=None, help="write a checkpoint every this many agent-steps")
     parser.add_argument("--trained-agent", default=None, help="continue training this saved model (model.zip)")
     parser.set_defaults(run=run)
-
-
-def add_env_kwargs_argument(parser: argparse.ArgumentParser) -> None:
-    """Add ``--env-kwargs KEY:VALUE ...`` (rl-zoo's option: keyword arguments of the env, values read as YAML).
-
-    :param parser: the parser of a subcommand
-    """
-    parser.add_argument(
-        "--env-kwargs",
-        nargs="*",
-        default=[],
-        metavar="KEY:VALUE",
-        help="env options, e.g. landmark_distance_obs:own or, for SMAX, max_steps:150 (on top of the config's "
-        "env_kwargs for train)",
-    )
-
-
-def checked_env_kwargs(items: list[str] | None, env: str, reserved: Mapping[str, str] | None = None) -> dict[str, Any]:
-    """The ``--env-kwargs`` entries of a command, checked by building the env of ``--env`` with them once.
-
-    A colored spread scenario builds ``colored_spread_v0.parallel_env(scenario=env, ...)``; a SMAX map
-    ``smax:<map>`` builds ``smax_v0.parallel_env(map_name=<map>, ...)`` (options ``max_steps``, ``observation_type``),
-    which also checks that the ``smax`` extra is installed. The SMAX kernel built here is the one training reuses.
-
-    :param items: the ``KEY:VALUE`` entries
-    :param env: the env name of ``--env`` (checked with :func:`~sb3_mapd.envs.vec.check_env_name`)
-    :param reserved: keys the command sets itself, each with what sets it (``scenario``, resp. ``map_name``, is
-        always reserved)
-    :return: the env keyword arguments
-    :raises ConfigError: on a bad env name, a malformed entry, a reserved key, an option or value the env refuses, or
-        a SMAX map without the ``smax`` extra (the one line names the install command)
-    """
-    env_kwargs = parse_overrides(items, option="--env-kwargs")
-    try:
-        check_env_name(env)
-    except ValueError as error:
-        raise ConfigError(str(error)) from None
-    smax = smax_v0.is_smax_name(env)
-    for key, origin in {("map_name" if smax else "scenario"): "--env", **(reserved or {})}.items():
-        if key in env_kwargs:
-            raise ConfigError(f"--env-kwargs {key}:{env_kwargs[key]!r}: {key} is set by {origin}, not by --env-kwargs")
-    unknown = sorted(set(env_kwargs) - set(smax_v0.SMAX_OPTIONS)) if smax else []
-    if unknown:
-        raise ConfigError(
-            f"--env-kwargs {', '.join(unknown)}: not an option of SMAX envs; expected among {', '.join(smax_v0.SMAX_OPTIONS)}"
-        )
-    try:
-        if smax:
-            smax_v0.parallel_env(map_name=smax_v0.parse_smax_name(env), **env_kwargs).close()
-        else:
-            colored_spread_v0.parallel_env(scenario=env, **env_kwargs).close()
-    except MissingSMAXDependencyError as error:
-        raise ConfigError(f"--env={env}: {_one_line(error)}") from None
-    except (TypeError, ValueError) as error:
-        raise ConfigError(f"--env-kwargs {env_kwargs}: {_one_line(error)}") from None
-    return env_kwargs
-
-
-def writable_folder(path: str | Path, option: str) -> Path:
-    """Create ``path`` if needed and check that files can be written in it, before any work is done.
-
-    :raises ConfigError: naming the option and the folder.
-    """
-    folder = Path(path)
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=folder, prefix=".write-test-"):
-            pass
-    except OSError as error:
-        raise ConfigError(f"{option}={str(path)!r} is not a writable folder: {error.strerror or error}") from None
-    return folder
 
 
 def run_folder(log_folder: Path, algo: str, env: str, seed: int, overwrite: bool) -> Path:
@@ -220,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
                 **config.model_kwargs,
             )
     except (TypeError, ValueError) as error:
-        raise ConfigError(f"cannot build the run: {_one_line(error)}") from None
+        raise ConfigError(f"cannot build the run: {one_line(error)}") from None
     run_dir = writable_folder(run_folder(log_folder, args.algo, args.env, args.seed, args.overwrite), "run folder")
     callbacks = list(config.callbacks)
     if args.save_freq is not None:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import re
 
-from sb3_mapd.commands.train import EXIT_INTERRUPTED
+from sb3_mapd.commands.common import EXIT_INTERRUPTED
 from sb3_mapd.experiments.tune import OBJECTIVES, PRUNERS, SAMPLERS, TUNED_ALGO, TuneResult, tune
 from sb3_mapd.zoo import ConfigError, parse_overrides
 

@@ -146,7 +146,7 @@ def _checked_storage(storage: Any) -> str | None:
     if url.get_backend_name() not in STORAGE_DIALECTS:
         raise ConfigError(f"storage={storage!r}: unknown database {url.get_backend_name()!r}; expected {expected}")
     if url.get_backend_name() == "sqlite" and url.database not in (None, "", ":memory:"):
-        from sb3_mapd.commands.train import writable_folder
+        from sb3_mapd.commands.common import writable_folder
 
         try:
             writable_folder(Path(url.database).parent, "folder")
@@ -243,7 +243,7 @@ def check_tune(
                 f"hold {most} rollout(s) of {rollout} agent-steps (evaluations fall between rollouts)"
             )
         eval_envs[env] = (config.n_envs, dict(config.env_kwargs))
-    from sb3_mapd.commands.train import writable_folder
+    from sb3_mapd.commands.common import writable_folder
 
     storage = _checked_storage(storage)  # the checks that create folders come last
     out = writable_folder(Path("runs") / "tune" / study_name if out is None else out, "out")

@@ -1,0 +1,138 @@
+"""Helpers shared by the subcommands of ``python -m sb3_mapd``: the ``--env-kwargs`` option, output folder checks,
+loading a saved model, and the errors and exit codes the command line reports.
+
+Every check raises :class:`~sb3_mapd.zoo.ConfigError` with one line naming the option and the bad value, which the
+command line prints without a traceback (exit code 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import zipfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from sb3_mapd.envs import colored_spread_v0, smax_v0
+from sb3_mapd.envs.jax_runtime import MissingSMAXDependencyError
+from sb3_mapd.envs.vec import check_env_name
+from sb3_mapd.policies.policy import MultiAgentPolicy
+from sb3_mapd.ppo import MultiAgentPPO
+from sb3_mapd.zoo import ConfigError, parse_overrides
+
+#: Exit code after Ctrl-C (128 + SIGINT), as shells report it.
+EXIT_INTERRUPTED = 130
+
+
+class TrainingError(RuntimeError):
+    """Training stopped on its own (a non-finite loss): reported in one line with exit code 1."""
+
+
+def one_line(error: BaseException) -> str:
+    """The message of ``error`` on one line (the command line prints one line per error)."""
+    return " ".join(str(error).split())
+
+
+def add_env_kwargs_argument(parser: argparse.ArgumentParser) -> None:
+    """Add ``--env-kwargs KEY:VALUE ...`` (rl-zoo's option: keyword arguments of the env, values read as YAML).
+
+    :param parser: the parser of a subcommand
+    """
+    parser.add_argument(
+        "--env-kwargs",
+        nargs="*",
+        default=[],
+        metavar="KEY:VALUE",
+        help="env options, e.g. landmark_distance_obs:own or, for SMAX, max_steps:150 (on top of the config's "
+        "env_kwargs for train)",
+    )
+
+
+def checked_env_kwargs(items: list[str] | None, env: str, reserved: Mapping[str, str] | None = None) -> dict[str, Any]:
+    """The ``--env-kwargs`` entries of a command, checked by building the env of ``--env`` with them once.
+
+    A colored spread scenario builds ``colored_spread_v0.parallel_env(scenario=env, ...)``; a SMAX map
+    ``smax:<map>`` builds ``smax_v0.parallel_env(map_name=<map>, ...)`` (options ``max_steps``, ``observation_type``),
+    which also checks that the ``smax`` extra is installed. The SMAX kernel built here is the one training reuses.
+
+    :param items: the ``KEY:VALUE`` entries
+    :param env: the env name of ``--env`` (checked with :func:`~sb3_mapd.envs.vec.check_env_name`)
+    :param reserved: keys the command sets itself, each with what sets it (``scenario``, resp. ``map_name``, is
+        always reserved)
+    :return: the env keyword arguments
+    :raises ConfigError: on a bad env name, a malformed entry, a reserved key, an option or value the env refuses, or
+        a SMAX map without the ``smax`` extra (the one line names the install command)
+    """
+    env_kwargs = parse_overrides(items, option="--env-kwargs")
+    try:
+        check_env_name(env)
+    except ValueError as error:
+        raise ConfigError(str(error)) from None
+    smax = smax_v0.is_smax_name(env)
+    for key, origin in {("map_name" if smax else "scenario"): "--env", **(reserved or {})}.items():
+        if key in env_kwargs:
+            raise ConfigError(f"--env-kwargs {key}:{env_kwargs[key]!r}: {key} is set by {origin}, not by --env-kwargs")
+    unknown = sorted(set(env_kwargs) - set(smax_v0.SMAX_OPTIONS)) if smax else []
+    if unknown:
+        raise ConfigError(
+            f"--env-kwargs {', '.join(unknown)}: not an option of SMAX envs; expected among {', '.join(smax_v0.SMAX_OPTIONS)}"
+        )
+    try:
+        if smax:
+            smax_v0.parallel_env(map_name=smax_v0.parse_smax_name(env), **env_kwargs).close()
+        else:
+            colored_spread_v0.parallel_env(scenario=env, **env_kwargs).close()
+    except MissingSMAXDependencyError as error:
+        raise ConfigError(f"--env={env}: {one_line(error)}") from None
+    except (TypeError, ValueError) as error:
+        raise ConfigError(f"--env-kwargs {env_kwargs}: {one_line(error)}") from None
+    return env_kwargs
+
+
+def writable_folder(path: str | Path, option: str) -> Path:
+    """Create ``path`` if needed and check that files can be written in it, before any work is done.
+
+    :raises ConfigError: naming the option and the folder.
+    """
+    folder = Path(path)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".write-test-"):
+            pass
+    except OSError as error:
+        raise ConfigError(f"{option}={str(path)!r} is not a writable folder: {error.strerror or error}") from None
+    return folder
+
+
+def load_model(path: str | Path) -> MultiAgentPPO:
+    """Load a saved :class:`~sb3_mapd.MultiAgentPPO`, with one-line errors for the user.
+
+    The file is first checked without unpickling anything: its ``data`` entry (JSON) must name sb3_mapd's
+    ``MultiAgentPolicy``. Loading it then unpickles parts of it, as every SB3 model load does: load only files you
+    trust.
+
+    :param path: the ``.zip`` file
+    :return: the model
+    :raises ConfigError: if the file is missing, unreadable, or not a saved sb3_mapd model
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"model file {str(path)!r} does not exist")
+    try:
+        with zipfile.ZipFile(path) as archive:
+            data = json.loads(archive.read("data"))
+    except (zipfile.BadZipFile, KeyError, ValueError, OSError, EOFError) as error:
+        raise ConfigError(f"{str(path)!r} is not a saved sb3_mapd model: {' '.join(str(error).split())}") from None
+    policy_class = data.get("policy_class") if isinstance(data, dict) else None
+    module = policy_class.get("__module__") if isinstance(policy_class, dict) else None
+    if module != MultiAgentPolicy.__module__ or "agent_features" not in policy_class:
+        origin = f"comes from {module}" if isinstance(module, str) else "is not recorded"
+        raise ConfigError(
+            f"{str(path)!r} is not a saved sb3_mapd model (its policy {origin}, not sb3_mapd's MultiAgentPolicy)"
+        )
+    try:
+        return MultiAgentPPO.load(path, device="cpu")
+    except Exception as error:  # noqa: BLE001 - a corrupt archive fails in many ways; the user gets one line
+        raise ConfigError(f"cannot load {str(path)!r} as a MultiAgentPPO: {type(error).__name__}: {error}") from None
