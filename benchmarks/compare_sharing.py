@@ -1,6 +1,11 @@
 """Compare parameter-sharing methods (§6 of the paper) on colored spread scenarios: a thin caller of
 :func:`sb3_mapd.experiments.run_comparison`.
 
+Remakes the tables of RESULTS.md, "Sharing methods compared (§6)": the method x scenario IQM tables, P(MADPS > method),
+the variants and the performance profiles, for the colored spread scenarios and SMAX (``bash
+benchmarks/full_comparison.sh`` runs the whole colored spread comparison; ``python -m sb3_mapd results`` then rewrites
+the page from the summaries this script writes).
+
 Per scenario, under ``<out>/<scenario>/``: ``runs/<method>_s<seed>.json`` (one record per finished run: curve, final
 evaluation, copies, MADPS rounds, code commit; read back instead of training again, so a killed invocation resumes),
 ``results.md`` / ``results.json`` (IQM and probability of improvement with stratified-bootstrap intervals, mean ± CI,

@@ -1,5 +1,9 @@
 """MAPD case studies of §3.4 and §4.2: colored spread with 15 agents of 3 colors, independent networks.
 
+Remakes RESULTS.md, "MAPD case study (§3.4)": the same- and different-color distances, the clustering scores and the
+seed-mean heatmap ``15a_3c_final_mean_mapd.png`` (``python -m sb3_mapd results`` then rewrites the page from
+``results.json``). ``--markdown`` prints the full tables of §3.4 and §4.2 from a saved ``results.json``.
+
 For each scenario (``15a_3c``: same observation space; ``15a_3c_shuffle``: observations permuted per color) and
 seed, a :class:`sb3_mapd.MultiAgentPPO` with ``sharing="nps"`` and ``init="identical"`` is trained with the
 hyper-parameters of ``zoo_configs/nps.yml`` (8 env copies). It is measured twice, after ``--early-timesteps``
@@ -50,6 +54,7 @@ from sb3_mapd.envs.scenarios import observation_permutations, parse_scenario
 from sb3_mapd.envs.vec import find_multi_agent_vec_env
 from sb3_mapd.evaluation import evaluate_multi_agent
 from sb3_mapd.experiments.machine import machine_description
+from sb3_mapd.experiments.runs import code_commit
 from sb3_mapd.mapd import CVAEConfig, MAPDConfig, cluster_agents, measure_customized_distance, plot_distance_heatmap
 from sb3_mapd.mapd.callback import DEFAULT_EVERY, DEFAULT_N_SAMPLES, DEFAULT_WINDOW, MAPDCallback
 from sb3_mapd.mapd.policy_features import own_agent_features
@@ -370,7 +375,8 @@ def markdown_tables(out: Path) -> str:
 def report_header(args: argparse.Namespace, env_kwargs: dict[str, Any]) -> dict[str, Any]:
     """The machine, the load and the settings of a study, the first entries of its ``results.json``."""
     return {
-        "machine": {"cpus": os.cpu_count(), "processor": machine_description()["cpu"], "python": platform.python_version()},
+        "commit": code_commit(),
+        "machine": {"cpus": os.cpu_count(), **machine_description(), "python": platform.python_version()},
         "load_before": os.getloadavg(),
         "settings": {
             **vars(args),

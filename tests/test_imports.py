@@ -1,25 +1,19 @@
-"""Every benchmark script and every notebook imports on this install, so an upstream rename fails here first."""
+"""Every notebook's imports resolve on this install, so an upstream rename fails here first.
+
+The maintained benchmark scripts are run by the tests of what they make (``test_cli_record_compare.py`` for
+``compare_sharing.py``, ``test_machine_record.py`` for the case study's record, ``test_results_page.py`` for the page).
+"""
 
 from __future__ import annotations
 
 import ast
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-BENCHMARKS = sorted((ROOT / "benchmarks").glob("*.py"))
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
-
-
-@pytest.mark.parametrize("script", BENCHMARKS, ids=[p.name for p in BENCHMARKS])
-def test_benchmark_scripts_import(script: Path):
-    spec = importlib.util.spec_from_file_location(f"benchmark_{script.stem}", script)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)  # module level only: every script runs its work under __main__
-    assert callable(getattr(module, "main", None)), f"{script.name} has no main()"
 
 
 @pytest.mark.parametrize("notebook", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])

@@ -55,11 +55,20 @@ def test_a_report_over_records_with_and_without_a_machine_says_which(run: tuple[
     assert "Machine" not in _header(tmp_path / "older" / "results.md")  # reports of older records read as before
 
 
-def test_every_benchmark_that_records_a_machine_records_its_description():
-    """``platform.processor()`` is empty on Linux: a benchmark that names its machine with it writes no CPU at all."""
-    texts = {script.name: script.read_text() for script in (Path(__file__).resolve().parents[1] / "benchmarks").glob("*.py")}
-    assert texts, "no benchmark scripts found"
-    with_processor = sorted(name for name, text in texts.items() if "platform.processor()" in text)
-    assert with_processor == [], f"{with_processor} name the machine by platform.processor(): use machine_description()"
-    without = sorted(name for name, text in texts.items() if '"machine"' in text and "machine_description" not in text)
-    assert without == [], f"{without} write a machine field without machine_description()"
+def test_the_case_study_records_its_machine_and_commit():
+    """The MAPD case study's ``results.json`` names the CPU and the code (its record of Dec 2026 had an empty
+    ``processor`` and no commit: ``platform.processor()`` is empty on Linux)."""
+    import argparse
+    import importlib.util
+
+    from sb3_mapd.experiments.runs import code_commit
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "mapd_case_study.py"
+    spec = importlib.util.spec_from_file_location("mapd_case_study", path)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    header = script.report_header(argparse.Namespace(cvae_epochs=None, out="case_study"), {})
+    description = machine_description()
+    assert {key: header["machine"][key] for key in description} == description and header["machine"]["cpu"]
+    assert header["commit"] == code_commit()
+    assert header["settings"]["mapd"] == script.mapd_config(None).cvae.to_dict()

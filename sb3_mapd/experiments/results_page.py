@@ -413,7 +413,7 @@ def case_study_section(root: Path, study: CaseStudy = CASE_STUDY) -> list[str]:
         "ARI per seed",
     ]
     machine = data.get("machine", {})
-    cpu = machine.get("cpu") or "not recorded in `results.json`"
+    cpu = machine.get("cpu") or machine.get("processor") or "not recorded in `results.json`"
     return [
         "## MAPD case study (§3.4)",
         "",
