@@ -54,7 +54,7 @@ def _significant(value: float) -> float:
 class SearchSpace:
     """Ranges and choices of a MADPS tuning study.
 
-    The default thresholds span the distance scale in BENCHMARKS.md ("MAPD distance scale over training": same-color
+    The default thresholds span the distance scale in docs/lab_notebook.md ("MAPD distance scale over training": same-color
     means 0.7-1.3, cross-color means 2.7-3.0 with the 1500-step CVAE) with room on both sides; the schedules run from a
     round every 5,000 to every 50,000 env steps, after a warmup of none up to 100,000 (the shipped config: 12,500 and
     25,000).

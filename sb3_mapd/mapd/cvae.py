@@ -36,7 +36,7 @@ RECONSTRUCTIONS = ("mse", "kl", "wasserstein")
 LOG_VAR_RANGE = (-20.0, 10.0)
 
 #: Default training length in Adam steps. The scale of MAPD distances follows the number of CVAE gradient steps
-#: (BENCHMARKS.md, "MAPD distance scale"); a fixed step budget makes it independent of the number of agents, the
+#: (docs/lab_notebook.md, "MAPD distance scale"); a fixed step budget makes it independent of the number of agents, the
 #: window and the pooled-set size, and keeps one measurement's cost flat in ``N``.
 DEFAULT_STEPS = 1500
 
