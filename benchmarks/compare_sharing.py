@@ -29,7 +29,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from sb3_mapd.envs.vec import env_folder_name
+from sb3_mapd.envs.make import env_folder_name
 from sb3_mapd.experiments import DEFAULT_METHODS, load_records, run_comparison, write_scenario_report, write_summary
 from sb3_mapd.zoo import parse_overrides
 

@@ -51,7 +51,7 @@ from sklearn.metrics import adjusted_rand_score
 
 from sb3_mapd import MultiAgentPPO, make_vec_env
 from sb3_mapd.envs.scenarios import observation_permutations, parse_scenario
-from sb3_mapd.envs.vec import find_multi_agent_vec_env
+from sb3_mapd.envs.slots import find_multi_agent_vec_env
 from sb3_mapd.evaluation import evaluate_multi_agent
 from sb3_mapd.experiments.machine import machine_description
 from sb3_mapd.experiments.runs import code_commit

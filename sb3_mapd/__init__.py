@@ -1,6 +1,7 @@
 """sb3_mapd: multi-agent policy distance (MAPD) and dynamic parameter sharing (MADPS) for Stable-Baselines3."""
 
-from sb3_mapd.envs.vec import MultiAgentVecEnv, make_vec_env
+from sb3_mapd.envs.make import make_vec_env
+from sb3_mapd.envs.vec import MultiAgentVecEnv
 from sb3_mapd.madps.callback import MADPSCallback
 from sb3_mapd.mapd.callback import MAPDCallback
 from sb3_mapd.mapd.measure import MAPDConfig, MAPDResult, measure_customized_distance, measure_policy_distance

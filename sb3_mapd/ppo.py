@@ -35,7 +35,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
 from sb3_mapd.buffers import MultiAgentRolloutBuffer
-from sb3_mapd.envs.vec import find_multi_agent_vec_env
+from sb3_mapd.envs.slots import find_multi_agent_vec_env
 from sb3_mapd.masking import check_action_masks, reported_action_masks, vec_env_action_masks
 from sb3_mapd.policies.policy import MultiAgentPolicy, SharingSpec, initial_assignments
 from sb3_mapd.validation import checked_float, checked_int
@@ -83,7 +83,7 @@ def resolve_observation_shapes(env: VecEnv | None, shapes: Any = None) -> list[t
 
     :param env: the (possibly wrapped) training vec env, or ``None``
     :param shapes: shapes given explicitly (or saved with a model), one per agent, or ``None``
-    :return: the vec env's record (:attr:`~sb3_mapd.envs.vec.MultiAgentSlots.observation_shapes`), else ``shapes``
+    :return: the vec env's record (:attr:`~sb3_mapd.envs.slots.MultiAgentSlots.observation_shapes`), else ``shapes``
     :raises ValueError: if ``shapes`` are given and differ from the record of an sb3_mapd vec env (or it records
         none: its agents all observe one space)
     """

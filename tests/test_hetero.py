@@ -21,7 +21,7 @@ from sb3_mapd import MultiAgentPPO, make_vec_env
 from sb3_mapd.cli import main
 from sb3_mapd.envs import colored_spread_v0
 from sb3_mapd.envs.padding import PaddedParallelEnv, pad_observation, true_observation
-from sb3_mapd.envs.vec import find_multi_agent_vec_env
+from sb3_mapd.envs.slots import find_multi_agent_vec_env
 from sb3_mapd.mapd import CVAEConfig, MAPDConfig
 from sb3_mapd.mapd.callback import MAPDCallback
 from sb3_mapd.mapd.policy_features import align_sb3_models, sb3_models_features

@@ -18,7 +18,7 @@ import pytest
 
 from sb3_mapd import make_vec_env
 from sb3_mapd.envs import smax_v0
-from sb3_mapd.envs.vec import find_multi_agent_vec_env
+from sb3_mapd.envs.slots import find_multi_agent_vec_env
 
 SMALL = {"map_name": "3m", "max_steps": 15}
 SMALL_VEC = {"max_steps": 15}
@@ -58,6 +58,20 @@ def test_parallel_api_test_passes_without_warnings(map_name):
     observations, _ = env.reset(seed=0)
     assert all(env.observation_space(agent).contains(obs) for agent, obs in observations.items())
     assert env.state().shape == env.state_space.shape == (12 * (n_allies + n_enemies),)
+
+
+@pytest.mark.smax
+def test_aec_envs_pass_the_api_test_and_assert_out_of_range_actions():
+    from pettingzoo.test import api_test
+    from pettingzoo.utils.wrappers import AssertOutOfBoundsWrapper, OrderEnforcingWrapper
+
+    api_test(smax_v0.env(**SMALL), num_cycles=20)
+    assert isinstance(smax_v0.raw_env(**SMALL).unwrapped, smax_v0.SMAXParallelEnv)
+    wrapped = smax_v0.env(**SMALL)
+    assert isinstance(wrapped, OrderEnforcingWrapper) and isinstance(wrapped.env, AssertOutOfBoundsWrapper)
+    wrapped.reset(seed=0)
+    with pytest.raises(AssertionError):
+        wrapped.step(wrapped.action_space(wrapped.agent_selection).n)  # one past the last action
 
 
 @pytest.mark.smax

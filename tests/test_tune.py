@@ -13,7 +13,7 @@ import pytest
 import yaml
 
 from sb3_mapd.cli import main
-from sb3_mapd.envs.vec import make_vec_env
+from sb3_mapd.envs.make import make_vec_env
 from sb3_mapd.experiments import SearchSpace, TrialEvalCallback, run_one
 from sb3_mapd.experiments.references import ReturnScale
 from sb3_mapd.experiments.tune import tune

@@ -6,7 +6,7 @@ from stable_baselines3 import PPO
 
 from sb3_mapd import make_vec_env
 from sb3_mapd.envs import colored_spread_v0
-from sb3_mapd.envs.vec import find_multi_agent_vec_env
+from sb3_mapd.envs.slots import find_multi_agent_vec_env
 
 
 def random_actions(venv, rng):

@@ -4,7 +4,7 @@ Compares ``colored_spread_v0`` (scenarios ``15a_3c`` and ``30a_3c``) with mpe2's
 the same number of agents ``N`` (and ``N`` landmarks), both with 50-step episodes, in two settings:
 
 * the raw PettingZoo ``ParallelEnv`` alone, stepped with one action dict per step;
-* ``n_envs`` copies through :func:`sb3_mapd.envs.vec.make_vec_env` (SuperSuit's ``pettingzoo_env_to_vec_env_v1``
+* ``n_envs`` copies through :func:`sb3_mapd.envs.make.make_vec_env` (SuperSuit's ``pettingzoo_env_to_vec_env_v1``
   → ``concat_vec_envs_v1(..., base_class="stable_baselines3")`` and the thin multi-agent wrapper, without the
   monitor), the same pipeline for both environments.
 
@@ -37,7 +37,7 @@ except ImportError:
 from pettingzoo import ParallelEnv
 
 from sb3_mapd.envs import colored_spread_v0
-from sb3_mapd.envs.vec import make_vec_env
+from sb3_mapd.envs.make import make_vec_env
 from sb3_mapd.experiments.machine import machine_description
 
 MAX_CYCLES = 50

@@ -1,6 +1,6 @@
 """SMAX throughput: agent-steps per second of the batched JAX vector env against the SuperSuit path.
 
-Both are built by :func:`sb3_mapd.envs.vec.make_vec_env` on the same map (default ``3s5z_vs_3s6z``, 8 allies against
+Both are built by :func:`sb3_mapd.envs.make.make_vec_env` on the same map (default ``3s5z_vs_3s6z``, 8 allies against
 SMAX's heuristic enemy) without the monitor: ``backend="jax"`` steps all copies in one jitted, vmapped call
 (:mod:`sb3_mapd.envs.smax_vec`), ``backend="supersuit"`` steps SuperSuit's concatenated copies of the PettingZoo
 parallel env, one jitted call per copy. Every step draws a uniformly random *available* action per slot from the
@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from sb3_mapd.envs.jax_runtime import jax_thread_settings
-from sb3_mapd.envs.vec import make_vec_env
+from sb3_mapd.envs.make import make_vec_env
 from sb3_mapd.experiments.machine import machine_description
 from sb3_mapd.experiments.runs import code_commit
 

@@ -17,7 +17,7 @@ from typing import Any
 
 from sb3_mapd.envs import colored_spread_v0, smax_v0
 from sb3_mapd.envs.jax_runtime import MissingSMAXDependencyError
-from sb3_mapd.envs.vec import check_env_name
+from sb3_mapd.envs.make import check_env_name
 from sb3_mapd.policies.policy import MultiAgentPolicy
 from sb3_mapd.ppo import MultiAgentPPO
 from sb3_mapd.zoo import ConfigError, parse_overrides
@@ -58,7 +58,7 @@ def checked_env_kwargs(items: list[str] | None, env: str, reserved: Mapping[str,
     which also checks that the ``smax`` extra is installed. The SMAX kernel built here is the one training reuses.
 
     :param items: the ``KEY:VALUE`` entries
-    :param env: the env name of ``--env`` (checked with :func:`~sb3_mapd.envs.vec.check_env_name`)
+    :param env: the env name of ``--env`` (checked with :func:`~sb3_mapd.envs.make.check_env_name`)
     :param reserved: keys the command sets itself, each with what sets it (``scenario``, resp. ``map_name``, is
         always reserved)
     :return: the env keyword arguments

@@ -22,7 +22,7 @@ from stable_baselines3 import A2C, PPO
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_mapd.commands.common import add_env_kwargs_argument, checked_env_kwargs, load_model, writable_folder
-from sb3_mapd.envs.vec import check_env_name
+from sb3_mapd.envs.make import check_env_name
 from sb3_mapd.mapd.plots import cluster_agents, plot_dendrogram, plot_distance_heatmap
 from sb3_mapd.mapd.standalone import collect_observations, measure_trained
 from sb3_mapd.ppo import MultiAgentPPO

@@ -33,7 +33,7 @@ from sb3_mapd.commands.common import (
     one_line,
     writable_folder,
 )
-from sb3_mapd.envs.vec import check_env_name, env_folder_name, make_vec_env, scenario_needs_padding
+from sb3_mapd.envs.make import check_env_name, env_folder_name, make_vec_env, scenario_needs_padding
 from sb3_mapd.evaluation import evaluate_multi_agent
 from sb3_mapd.madps.callback import MADPSCallback
 from sb3_mapd.ppo import MultiAgentPPO, NonFiniteTrainingError

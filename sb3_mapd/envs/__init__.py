@@ -5,8 +5,10 @@ The mpe2-engine reference of the tests lives in ``tests/mpe2_scenario.py``: mpe2
 
 from sb3_mapd.envs import colored_spread_v0
 from sb3_mapd.envs.colored_spread_v0 import ColoredSpreadEnv
+from sb3_mapd.envs.make import make_vec_env
 from sb3_mapd.envs.scenarios import SCENARIOS, Scenario, parse_scenario
-from sb3_mapd.envs.vec import MultiAgentVecEnv, find_multi_agent_vec_env, make_vec_env
+from sb3_mapd.envs.slots import find_multi_agent_vec_env
+from sb3_mapd.envs.vec import MultiAgentVecEnv
 
 __all__ = [
     "SCENARIOS",

@@ -1,7 +1,7 @@
 """Batched SMAX vector env for Stable-Baselines3: every env copy stepped in one jitted, vmapped JAX call.
 
 ``make_vec_env("smax:3s5z_vs_3s6z", n_envs=64)`` builds :class:`SMAXVecEnv`. It presents what the SuperSuit path
-over :class:`sb3_mapd.envs.smax_v0.SMAXParallelEnv` (``make_vec_env(..., backend="supersuit")``) presents: slot ``k``
+over :class:`sb3_mapd.envs.smax.SMAXParallelEnv` (``make_vec_env(..., backend="supersuit")``) presents: slot ``k``
 holds agent ``k % N`` of copy ``k // N``; copy ``c`` is reset with ``seed + c``; a copy whose episode ended is reset in
 the same step (from its own key chain, as the parallel env's ``reset()`` without a seed) and its slots carry
 ``terminal_observation`` and ``TimeLimit.truncated`` in their infos; rewards are float32, dones bool. For the same
@@ -26,15 +26,15 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
-from sb3_mapd.envs.smax_v0 import SMAXParallelEnv, checked_seed, seed_keys
-from sb3_mapd.envs.vec import ACTION_MASKS_METHOD, MultiAgentSlots
+from sb3_mapd.envs.slots import ACTION_MASKS_METHOD, MultiAgentSlots
+from sb3_mapd.envs.smax import SMAXParallelEnv, checked_seed, seed_keys
 from sb3_mapd.validation import checked_int
 
 
 class SMAXVecEnv(MultiAgentSlots, VecEnv):
     """``n_envs`` copies of a SMAX map as one SB3 vector env of ``n_envs * N`` agent slots.
 
-    :param map_name: a map of :data:`sb3_mapd.envs.smax_v0.SMAX_MAPS`
+    :param map_name: a map of :data:`sb3_mapd.envs.smax.SMAX_MAPS`
     :param n_envs: number of env copies
     :param max_steps: SMAX's time limit (an episode lasts at most ``max_steps + 1`` steps)
     :param observation_type: ``"unit_list"`` or ``"conic"``

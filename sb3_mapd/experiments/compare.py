@@ -15,7 +15,7 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
-from sb3_mapd.envs.vec import check_env_name, env_folder_name, make_vec_env
+from sb3_mapd.envs.make import check_env_name, env_folder_name, make_vec_env
 from sb3_mapd.experiments.report import write_scenario_report
 from sb3_mapd.experiments.runs import RunCache, run_one
 from sb3_mapd.experiments.specs import build_config, parse_method

@@ -352,7 +352,7 @@ def _scales(study, request: TuneRequest, verbose: int) -> dict[str, ReturnScale]
 
 def _objective(trial, request: TuneRequest, scales: dict[str, ReturnScale]) -> float:
     """Train one setting on every scenario in turn; report after every evaluation; return the aggregate."""
-    from sb3_mapd.envs.vec import make_vec_env
+    from sb3_mapd.envs.make import make_vec_env
 
     settings = request.space.sample(trial, request.base)
     spec = format_method(TUNED_ALGO, {**request.params, **settings})

@@ -33,7 +33,8 @@ import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_mapd.envs.padding import pad_observation, true_observation
-from sb3_mapd.envs.vec import find_multi_agent_vec_env, make_vec_env
+from sb3_mapd.envs.make import make_vec_env
+from sb3_mapd.envs.slots import find_multi_agent_vec_env
 from sb3_mapd.mapd.callback import type_means
 from sb3_mapd.mapd.customized import FeatureFn, InfoFeature
 from sb3_mapd.mapd.measure import MAPDConfig, MAPDResult
