@@ -52,7 +52,7 @@ from sklearn.metrics import adjusted_rand_score
 from sb3_mapd import MultiAgentPPO, make_vec_env
 from sb3_mapd.envs.scenarios import observation_permutations, parse_scenario
 from sb3_mapd.envs.slots import find_multi_agent_vec_env
-from sb3_mapd.evaluation import evaluate_multi_agent
+from sb3_mapd.experiments.evaluation import evaluate_multi_agent
 from sb3_mapd.experiments.machine import machine_description
 from sb3_mapd.experiments.runs import code_commit
 from sb3_mapd.mapd import CVAEConfig, MAPDConfig, cluster_agents, measure_customized_distance, plot_distance_heatmap

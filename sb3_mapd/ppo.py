@@ -5,7 +5,7 @@ swaps the rollout buffer in ``_setup_model`` and overrides only what differs: ``
 ``train`` pass the agent index of every row to the policy.
 
 Action masks follow sb3-contrib's ``MaskablePPO``: when the env reports masks (detected once per env, after its first
-reset in ``learn``; see :mod:`sb3_mapd.masking`), every rollout step reads them, samples under them, stores them in
+reset in ``learn``; see :mod:`sb3_mapd.common.masking`), every rollout step reads them, samples under them, stores them in
 the rollout buffer next to the agent identities, and ``train`` evaluates the stored actions under the stored masks.
 Without masks nothing of this runs.
 
@@ -34,11 +34,11 @@ from stable_baselines3.common.utils import explained_variance, obs_as_tensor
 from stable_baselines3.common.vec_env import VecEnv
 from torch.nn import functional as F
 
-from sb3_mapd.buffers import MultiAgentRolloutBuffer
+from sb3_mapd.common.buffers import MultiAgentRolloutBuffer
+from sb3_mapd.common.masking import check_action_masks, reported_action_masks, vec_env_action_masks
+from sb3_mapd.common.validation import checked_float, checked_int
 from sb3_mapd.envs.slots import find_multi_agent_vec_env
-from sb3_mapd.masking import check_action_masks, reported_action_masks, vec_env_action_masks
 from sb3_mapd.policies.policy import MultiAgentPolicy, SharingSpec, initial_assignments
-from sb3_mapd.validation import checked_float, checked_int
 
 
 def resolve_slot_agents(
@@ -157,7 +157,7 @@ class MultiAgentPPO(PPO):
     Built like SB3's ``PPO(policy, env, ...)``: the same arguments in the same order with the same defaults (but
     ``device``, ``"cpu"`` here), then the multi-agent ones, by keyword. ``use_sde`` / ``sde_sample_freq`` (the policy
     has no state-dependent exploration) and ``rollout_buffer_class`` / ``rollout_buffer_kwargs`` (the
-    :class:`~sb3_mapd.buffers.MultiAgentRolloutBuffer` is required) are not taken. Every hyper-parameter is checked
+    :class:`~sb3_mapd.common.buffers.MultiAgentRolloutBuffer` is required) are not taken. Every hyper-parameter is checked
     with a ``ValueError`` naming it (:func:`check_hyperparameters`).
 
     :param policy: ``"MultiAgentPolicy"`` (alias ``"MlpPolicy"``) or the class.

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from sb3_mapd.validation import checked_choice
+from sb3_mapd.common.validation import checked_choice
 
 ScheduleUnit = Literal["env_steps", "agent_steps"]
 

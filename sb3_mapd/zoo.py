@@ -23,11 +23,11 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.utils import get_linear_fn
 from torch import nn
 
+from sb3_mapd.common.validation import checked_int
 from sb3_mapd.envs.scenarios import HETERO_SUFFIX
 from sb3_mapd.policies.policy import SHARING_MODES
 from sb3_mapd.policies.sharing import GROUP_NAMES
 from sb3_mapd.seps.callback import SePSCallback, checked_groups
-from sb3_mapd.validation import checked_int
 
 ALGOS = ("madps", "nps", "fps", "fps_id", "seps")
 #: The shipped configs. ``sb3_mapd/zoo_configs`` is a link to the checkout's top-level ``zoo_configs/`` (the one copy a

@@ -19,9 +19,9 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
 from sb3_mapd import MultiAgentPPO, make_vec_env
-from sb3_mapd.buffers import MultiAgentRolloutBuffer
+from sb3_mapd.common.buffers import MultiAgentRolloutBuffer
 from sb3_mapd.envs import colored_spread_v0
-from sb3_mapd.evaluation import evaluate_multi_agent
+from sb3_mapd.experiments.evaluation import evaluate_multi_agent
 from sb3_mapd.mapd import CVAEConfig, MAPDConfig
 from sb3_mapd.mapd.callback import MAPDCallback
 from sb3_mapd.mapd.policy_features import own_agent_features

@@ -7,7 +7,7 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_mapd import MultiAgentPPO, make_vec_env
-from sb3_mapd.buffers import MultiAgentRolloutBuffer
+from sb3_mapd.common.buffers import MultiAgentRolloutBuffer
 
 SMALL = {"n_steps": 16, "batch_size": 64, "n_epochs": 2}
 

@@ -18,7 +18,7 @@ import pytest
 from sb3_mapd import make_vec_env
 from sb3_mapd.cli import main
 from sb3_mapd.commands import train as train_command
-from sb3_mapd.evaluation import evaluate_multi_agent
+from sb3_mapd.experiments.evaluation import evaluate_multi_agent
 
 MAP = "smax:3m"
 N_ENVS = 2

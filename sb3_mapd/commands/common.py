@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import tempfile
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from sb3_mapd.common.validation import checked_writable_folder
 from sb3_mapd.envs import colored_spread_v0, smax_v0
 from sb3_mapd.envs.jax_runtime import MissingSMAXDependencyError
 from sb3_mapd.envs.make import check_env_name
@@ -94,16 +94,15 @@ def checked_env_kwargs(items: list[str] | None, env: str, reserved: Mapping[str,
 def writable_folder(path: str | Path, option: str) -> Path:
     """Create ``path`` if needed and check that files can be written in it, before any work is done.
 
-    :raises ConfigError: naming the option and the folder.
+    :param path: the folder
+    :param option: the command-line option that gave it, named in the error
+    :return: the folder
+    :raises ConfigError: naming the option and the folder
     """
-    folder = Path(path)
     try:
-        folder.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=folder, prefix=".write-test-"):
-            pass
-    except OSError as error:
-        raise ConfigError(f"{option}={str(path)!r} is not a writable folder: {error.strerror or error}") from None
-    return folder
+        return checked_writable_folder(option, path)
+    except ValueError as error:
+        raise ConfigError(str(error)) from None
 
 
 def load_model(path: str | Path) -> MultiAgentPPO:

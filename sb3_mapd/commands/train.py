@@ -34,7 +34,7 @@ from sb3_mapd.commands.common import (
     writable_folder,
 )
 from sb3_mapd.envs.make import check_env_name, env_folder_name, make_vec_env, scenario_needs_padding
-from sb3_mapd.evaluation import evaluate_multi_agent
+from sb3_mapd.experiments.evaluation import evaluate_multi_agent
 from sb3_mapd.madps.callback import MADPSCallback
 from sb3_mapd.ppo import MultiAgentPPO, NonFiniteTrainingError
 from sb3_mapd.zoo import ALGOS, ConfigError, RunConfig, build_run_config, parse_overrides

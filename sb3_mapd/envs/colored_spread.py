@@ -32,8 +32,8 @@ from pettingzoo import AECEnv, ParallelEnv
 from pettingzoo.utils import wrappers
 from pettingzoo.utils.conversions import parallel_to_aec
 
+from sb3_mapd.common.validation import checked_int
 from sb3_mapd.envs.scenarios import hetero_observation_columns, observation_permutations, resolve_scenario
-from sb3_mapd.validation import checked_int
 
 AgentID = str
 Action = int | np.integer | np.ndarray

@@ -15,11 +15,11 @@ from typing import Any
 from pettingzoo.utils.env import ParallelEnv
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor
 
+from sb3_mapd.common.validation import checked_int
 from sb3_mapd.envs import colored_spread, smax
 from sb3_mapd.envs.scenarios import parse_scenario
 from sb3_mapd.envs.smax import SMAX_MAPS, SMAX_PREFIX, is_smax_name, parse_smax_name
 from sb3_mapd.envs.vec import supersuit_vec_env
-from sb3_mapd.validation import checked_int
 
 EnvSource = str | ParallelEnv | Callable[..., ParallelEnv]
 

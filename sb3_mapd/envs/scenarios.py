@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sb3_mapd.validation import checked_int
+from sb3_mapd.common.validation import checked_int
 
 SCENARIOS: tuple[str, ...] = ("15a_3c", "30a_3c", "30a_5c", "30a_5c_super", "15a_3c_shuffle", "30a_3c_shuffle")
 """The scenarios of the paper's experiments."""

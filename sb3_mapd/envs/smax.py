@@ -61,7 +61,7 @@ from pettingzoo import AECEnv, ParallelEnv
 from pettingzoo.utils import wrappers
 from pettingzoo.utils.conversions import parallel_to_aec
 
-from sb3_mapd.validation import checked_int
+from sb3_mapd.common.validation import checked_int
 
 AgentID = str
 

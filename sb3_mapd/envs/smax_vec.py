@@ -26,9 +26,9 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
+from sb3_mapd.common.validation import checked_int
 from sb3_mapd.envs.slots import ACTION_MASKS_METHOD, MultiAgentSlots
 from sb3_mapd.envs.smax import SMAXParallelEnv, checked_seed, seed_keys
-from sb3_mapd.validation import checked_int
 
 
 class SMAXVecEnv(MultiAgentSlots, VecEnv):

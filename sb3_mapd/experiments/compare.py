@@ -15,11 +15,11 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
+from sb3_mapd.common.validation import checked_choice, checked_int
 from sb3_mapd.envs.make import check_env_name, env_folder_name, make_vec_env
 from sb3_mapd.experiments.report import write_scenario_report
 from sb3_mapd.experiments.runs import RunCache, run_one
 from sb3_mapd.experiments.specs import build_config, parse_method
-from sb3_mapd.validation import checked_choice, checked_int
 from sb3_mapd.zoo import ConfigError
 
 #: Where the runs of a comparison execute.

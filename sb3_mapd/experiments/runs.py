@@ -116,7 +116,7 @@ def run_one(
     import torch as th
 
     from sb3_mapd.envs.make import env_folder_name, make_vec_env, scenario_needs_padding
-    from sb3_mapd.evaluation import evaluate_multi_agent
+    from sb3_mapd.experiments.evaluation import evaluate_multi_agent
     from sb3_mapd.madps.callback import MADPSCallback
     from sb3_mapd.ppo import MultiAgentPPO
     from sb3_mapd.seps.callback import SePSCallback

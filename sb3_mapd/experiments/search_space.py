@@ -18,7 +18,7 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING, Any
 
-from sb3_mapd.validation import checked_float, checked_int
+from sb3_mapd.common.validation import checked_float, checked_int
 
 if TYPE_CHECKING:
     import optuna

@@ -16,8 +16,8 @@ from typing import TYPE_CHECKING
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_mapd.evaluation import evaluate_multi_agent
-from sb3_mapd.validation import checked_int
+from sb3_mapd.common.validation import checked_int
+from sb3_mapd.experiments.evaluation import evaluate_multi_agent
 
 if TYPE_CHECKING:
     import optuna

@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3 import PPO
 
+from sb3_mapd.common.validation import checked_choice, checked_int, checked_writable_folder
 from sb3_mapd.envs.scenarios import parse_scenario
 from sb3_mapd.experiments.references import REFERENCE_ALGOS, ReturnScale, measure_scale, reference_spec
 from sb3_mapd.experiments.runs import EVAL_SEED_OFFSET, run_one
@@ -42,7 +43,6 @@ from sb3_mapd.experiments.specs import build_config, format_method, madps_config
 from sb3_mapd.experiments.trial_eval import TrialEvalCallback
 from sb3_mapd.experiments.tune_report import write_study
 from sb3_mapd.ppo import NonFiniteTrainingError
-from sb3_mapd.validation import checked_choice, checked_int
 from sb3_mapd.zoo import MODEL_KEYS, ConfigError
 
 #: The algo whose settings a study searches.
@@ -146,11 +146,9 @@ def _checked_storage(storage: Any) -> str | None:
     if url.get_backend_name() not in STORAGE_DIALECTS:
         raise ConfigError(f"storage={storage!r}: unknown database {url.get_backend_name()!r}; expected {expected}")
     if url.get_backend_name() == "sqlite" and url.database not in (None, "", ":memory:"):
-        from sb3_mapd.commands.common import writable_folder
-
         try:
-            writable_folder(Path(url.database).parent, "folder")
-        except ConfigError as error:
+            checked_writable_folder("folder", Path(url.database).parent)
+        except ValueError as error:
             raise ConfigError(f"storage={storage!r}: the database's {error}") from None
     return storage
 
@@ -243,10 +241,11 @@ def check_tune(
                 f"hold {most} rollout(s) of {rollout} agent-steps (evaluations fall between rollouts)"
             )
         eval_envs[env] = (config.n_envs, dict(config.env_kwargs))
-    from sb3_mapd.commands.common import writable_folder
-
     storage = _checked_storage(storage)  # the checks that create folders come last
-    out = writable_folder(Path("runs") / "tune" / study_name if out is None else out, "out")
+    try:
+        out = checked_writable_folder("out", Path("runs") / "tune" / study_name if out is None else out)
+    except ValueError as error:
+        raise ConfigError(str(error)) from None
     return TuneRequest(
         envs=tuple(envs),
         n_trials=n_trials,

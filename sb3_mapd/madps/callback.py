@@ -38,6 +38,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from stable_baselines3.common.callbacks import BaseCallback
 
+from sb3_mapd.common.validation import checked_int
 from sb3_mapd.madps.plots import plot_sharing_timeline
 from sb3_mapd.madps.rule import RuleName, SharingOperation, SharingThresholds, apply_sharing_rule, checked_rule
 from sb3_mapd.mapd.callback import MAPDCallback
@@ -45,7 +46,6 @@ from sb3_mapd.mapd.cvae import CVAEConfig
 from sb3_mapd.mapd.measure import MAPDConfig
 from sb3_mapd.ppo import MultiAgentPPO
 from sb3_mapd.schedule import ScheduleUnit, checked_unit, clock
-from sb3_mapd.validation import checked_int
 
 #: Default round interval in env steps (agent-steps per agent): 200k agent-steps at N = 15, 400k at N = 30.
 DEFAULT_EVERY = 15_000

@@ -9,7 +9,7 @@ from matplotlib import colormaps
 from matplotlib.colors import ListedColormap
 from matplotlib.figure import Figure
 
-from sb3_mapd.relabel import relabel_by_first_appearance
+from sb3_mapd.common.relabel import relabel_by_first_appearance
 
 
 def _canonical(assignments: np.ndarray) -> np.ndarray:

@@ -85,7 +85,7 @@ from typing import Literal, NamedTuple
 import numpy as np
 from scipy.sparse.csgraph import connected_components
 
-from sb3_mapd.validation import checked_choice
+from sb3_mapd.common.validation import checked_choice
 
 GroupName = Literal["shallow", "deep"]
 OperationKind = Literal["divide", "fuse"]

@@ -41,6 +41,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import Figure, TensorBoardOutputFormat
 
+from sb3_mapd.common.validation import checked_int
 from sb3_mapd.mapd.customized import FeatureFn, InfoFeature
 from sb3_mapd.mapd.cvae import CVAEConfig
 from sb3_mapd.mapd.measure import MAPDConfig, MAPDResult
@@ -50,7 +51,6 @@ from sb3_mapd.mapd.tensors import as_tensor
 from sb3_mapd.mapd.window import Window, measure_window
 from sb3_mapd.ppo import MultiAgentPPO
 from sb3_mapd.schedule import ScheduleUnit, checked_unit, clock
-from sb3_mapd.validation import checked_int
 
 #: Default measurement interval in env steps (agent-steps per agent), of the order of the paper's MADPS round (2000
 #: A2C updates of 8 × 5 env steps = 80,000 env steps): 1.5M agent-steps at N = 15. A measurement then costs a few

@@ -26,8 +26,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from sb3_mapd.common.validation import checked_int
 from sb3_mapd.mapd.tensors import as_tensor, check_finite, validate_probabilities
-from sb3_mapd.validation import checked_int
 
 #: Reconstruction losses accepted by :class:`CVAEConfig`.
 RECONSTRUCTIONS = ("mse", "kl", "wasserstein")

@@ -16,7 +16,7 @@ from matplotlib.figure import Figure
 from scipy.cluster.hierarchy import dendrogram, fcluster, leaves_list, linkage
 from scipy.spatial.distance import squareform
 
-from sb3_mapd.relabel import relabel_by_first_appearance
+from sb3_mapd.common.relabel import relabel_by_first_appearance
 
 #: Colors of agent types: matplotlib's tab10.
 TYPE_COLORS = tuple(to_hex(color) for color in colormaps["tab10"].colors)

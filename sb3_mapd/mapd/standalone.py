@@ -32,8 +32,10 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 
-from sb3_mapd.envs.padding import pad_observation, true_observation
+from sb3_mapd.common.masking import check_action_masks, reported_action_masks, vec_env_action_masks
+from sb3_mapd.common.validation import checked_int
 from sb3_mapd.envs.make import make_vec_env
+from sb3_mapd.envs.padding import pad_observation, true_observation
 from sb3_mapd.envs.slots import find_multi_agent_vec_env
 from sb3_mapd.mapd.callback import type_means
 from sb3_mapd.mapd.customized import FeatureFn, InfoFeature
@@ -41,9 +43,7 @@ from sb3_mapd.mapd.measure import MAPDConfig, MAPDResult
 from sb3_mapd.mapd.policy_features import align_sb3_models, own_agent_features, sb3_models_features
 from sb3_mapd.mapd.tensors import as_tensor
 from sb3_mapd.mapd.window import Window, measure_window
-from sb3_mapd.masking import check_action_masks, reported_action_masks, vec_env_action_masks
 from sb3_mapd.ppo import MultiAgentPPO
-from sb3_mapd.validation import checked_int
 
 Models = MultiAgentPPO | Sequence[BaseAlgorithm]
 

@@ -264,7 +264,7 @@ class AgentMajorLayout:
 
         Two layouts need no scatter: ``"interleaved"`` rows (vec-env slot order, row ``k`` is agent ``k % N``)
         and ``"blocked"`` rows (``B / N`` rows of agent 0, then of agent 1, ..., as
-        :class:`sb3_mapd.buffers.MultiAgentRolloutBuffer` yields minibatches); both are reshapes.
+        :class:`sb3_mapd.common.buffers.MultiAgentRolloutBuffer` yields minibatches); both are reshapes.
         """
         n_rows = agent_ids.shape[0]
         if n_rows and n_rows % n_agents == 0:

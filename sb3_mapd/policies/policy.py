@@ -31,10 +31,10 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
+from sb3_mapd.common.validation import checked_int
 from sb3_mapd.envs.padding import Shape, pad_observation
 from sb3_mapd.policies.layers import AgentMajorLayout, StackedLinear, StackedMLP
 from sb3_mapd.policies.sharing import GROUP_NAMES, LayerGroup, ParameterSharing, validate_assignment
-from sb3_mapd.validation import checked_int
 
 SHARING_MODES = ("nps", "fps", "fps_id", "madps")
 INIT_MODES = ("identical", "different")

@@ -27,9 +27,9 @@ import numpy as np
 import torch as th
 from torch import nn
 
+from sb3_mapd.common.validation import checked_int
 from sb3_mapd.policies.layers import CopyPlan, GroupPlan, StackedLinear
 from sb3_mapd.policies.storage import CopyStorage
-from sb3_mapd.validation import checked_int
 
 GROUP_NAMES = ("shallow", "deep", "critic")
 

@@ -26,11 +26,11 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_mapd.masking import reported_action_masks, vec_env_action_masks
+from sb3_mapd.common.masking import reported_action_masks, vec_env_action_masks
+from sb3_mapd.common.validation import checked_int
 from sb3_mapd.policies.sharing import GROUP_NAMES
 from sb3_mapd.ppo import MultiAgentPPO
 from sb3_mapd.seps.grouping import SePSConfig, seps_clusters
-from sb3_mapd.validation import checked_int
 
 #: Default length of the pretraining phase, in env steps per slot.
 DEFAULT_PRETRAIN_STEPS = 200

@@ -39,9 +39,9 @@ from sklearn.preprocessing import StandardScaler
 from torch import nn
 from torch.nn import functional as F
 
+from sb3_mapd.common.relabel import relabel_by_first_appearance
+from sb3_mapd.common.validation import checked_int
 from sb3_mapd.mapd.cvae import kl_to_standard_normal
-from sb3_mapd.relabel import relabel_by_first_appearance
-from sb3_mapd.validation import checked_int
 
 MAX_AUTOMATIC_CLUSTERS = 9
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 import operator
+import tempfile
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -74,3 +76,21 @@ def checked_choice(name: str, value: Any, choices: tuple[str, ...]) -> str:
     if not isinstance(value, str) or value not in choices:
         raise ValueError(f"{name}={value!r}: expected one of {list(choices)}")
     return value
+
+
+def checked_writable_folder(name: str, path: str | Path) -> Path:
+    """Create the folder ``path`` if needed and check that files can be written in it, before any work is done.
+
+    :param name: argument name, used in the error message.
+    :param path: the folder.
+    :return: ``path`` as a ``Path``.
+    :raises ValueError: ``"<name>='<path>' is not a writable folder: <reason>"``.
+    """
+    folder = Path(path)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".write-test-"):
+            pass
+    except OSError as error:
+        raise ValueError(f"{name}={str(path)!r} is not a writable folder: {error.strerror or error}") from None
+    return folder

@@ -10,8 +10,8 @@ import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_mapd.common.masking import reported_action_masks, vec_env_action_masks
 from sb3_mapd.envs.slots import find_multi_agent_vec_env
-from sb3_mapd.masking import reported_action_masks, vec_env_action_masks
 
 
 @dataclass(frozen=True)
