@@ -56,7 +56,7 @@ from sb3_mapd.experiments.evaluation import evaluate_multi_agent
 from sb3_mapd.experiments.machine import machine_description
 from sb3_mapd.experiments.runs import code_commit
 from sb3_mapd.mapd import CVAEConfig, MAPDConfig, cluster_agents, measure_customized_distance, plot_distance_heatmap
-from sb3_mapd.mapd.callback import DEFAULT_EVERY, DEFAULT_N_SAMPLES, DEFAULT_WINDOW, MAPDCallback
+from sb3_mapd.mapd.callback import DEFAULT_MEASURE_STEPS_PER_AGENT, DEFAULT_N_SAMPLES, DEFAULT_WINDOW, MAPDCallback
 from sb3_mapd.mapd.policy_features import own_agent_features
 from sb3_mapd.mapd.standalone import Rollout, collect_observations, measure_trained
 
@@ -233,14 +233,14 @@ def measure_cost(scenario: str, train_timesteps: int, every: int, n_samples_list
 
     :param scenario: e.g. ``"30a_3c"``
     :param train_timesteps: agent-steps timed to get the training rate
-    :param every: the measurement interval to compare with (agent-steps)
+    :param every: the measurement interval to compare with (timesteps)
     :param n_samples_list: pooled-set sizes to time (``None`` = all window observations)
     :return: rates, measurement seconds and their share of the interval
     """
     th.set_num_threads(1)
     env = make_vec_env(scenario, n_envs=N_ENVS, seed=0)
     model = MultiAgentPPO("MultiAgentPolicy", env, sharing="nps", init="identical", seed=0, **PPO_KWARGS)
-    callback = MAPDCallback(every=10**12, window=DEFAULT_WINDOW)
+    callback = MAPDCallback(measure_freq=10**12, window=DEFAULT_WINDOW)
     model.learn(2 * DEFAULT_WINDOW * N_ENVS * model.n_agents, callback=callback)  # fill the window: 100 steps x 8 copies
     start = time.perf_counter()
     model.learn(train_timesteps, reset_num_timesteps=False)
@@ -428,7 +428,8 @@ def main() -> None:
     parser.add_argument("--skip-cost", action="store_true", help="only the case study")
     parser.add_argument("--cost-scenario", default="30a_3c")
     parser.add_argument("--cost-train-timesteps", type=int, default=480_000)
-    parser.add_argument("--cost-every", type=int, default=DEFAULT_EVERY)
+    # the default measurement interval at 15 agents, in timesteps
+    parser.add_argument("--cost-every", type=int, default=DEFAULT_MEASURE_STEPS_PER_AGENT * 15)
     parser.add_argument("--markdown", action="store_true", help="print tables of the saved results and exit")
     parser.add_argument("--kinds", nargs="+", default=list(KINDS), choices=KINDS, help="distances to measure")
     parser.add_argument(

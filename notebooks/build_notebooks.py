@@ -449,7 +449,7 @@ plt.show()"""
 ## The same measurement during training: `MAPDCallback`
 
 To follow an aspect while the agents learn, pass a `MAPDCallback` in customized mode to `learn`. It keeps the last \
-`window` env steps of every agent, measures every `every` env steps (here agent-steps: `unit="agent_steps"`), \
+`window` env steps of every agent, measures every `measure_freq` timesteps (SB3's `num_timesteps`, here one rollout), \
 logs `<prefix>/same_type_mean`, `<prefix>/cross_type_mean` and a heatmap to TensorBoard, and keeps the history. \
 Here: two more rollouts of training with measurements of the own-landmark aspect."""
         ),
@@ -457,10 +457,9 @@ Here: two more rollouts of training with measurements of the own-landmark aspect
             """\
 from sb3_mapd import MAPDCallback
 
-rollout_size = model.n_steps * model.n_envs  # agent-steps per rollout
+rollout_size = model.n_steps * model.n_envs  # timesteps per rollout (n_envs counts the slots)
 own_landmark = MAPDCallback(
-    every=rollout_size,
-    unit="agent_steps",
+    measure_freq=rollout_size,
     window=100,
     n_samples=1000,
     customized="landmark_distances",
@@ -736,25 +735,22 @@ import time
 from sb3_mapd import MADPSCallback, MultiAgentPPO, make_vec_env
 from sb3_mapd.zoo import build_run_config
 
-# zoo_configs/madps.yml, shorter and from independent copies (sharing "nps" instead of the config's seps_shallow)
+# zoo_configs/madps.yml, shorter and from independent copies (sharing "nps", the callback's start="model")
 config = build_run_config("madps", SCENARIO, overrides={"n_timesteps": 324_000, "sharing": "nps"})
-(zoo,) = config.callbacks  # the MADPSCallback of zoo_configs/madps.yml
-madps = MADPSCallback(
-    epsilon1=zoo.thresholds.epsilon1,  # epsilon2 = 2 epsilon1; under the clusters rule epsilon0 (deep) = epsilon1
-    rule=zoo.rule,
-    warmup=16_000,  # the demo's schedule (env steps); the zoo config: warmup 25,000, every 12,500
-    every=1_600,
-    backoff=zoo.backoff,
-    max_every=zoo.max_every,
-    mapd_kwargs={"window": zoo.mapd.window, "n_samples": zoo.mapd.n_samples},
+env = make_vec_env(SCENARIO, n_envs=config.n_envs, seed=0)
+madps = MADPSCallback(  # the validated setting (the config's), but its start and a schedule shortened for the demo
+    start="model",
+    warmup_timesteps=16_000 * env.n_agents,  # the setting's: 25,000 steps of every agent, then a round every 12,500
+    round_freq=1_600 * env.n_agents,
 )
 thresholds = madps.thresholds
 print(f"epsilon1 {thresholds.epsilon1}, epsilon2 {thresholds.epsilon2}, epsilon0 {thresholds.epsilon0}")
-print(f"start: sharing={config.model_kwargs['sharing']!r}; rounds every {madps.every:,} env steps after {madps.warmup:,}")
-model = MultiAgentPPO(config.policy, make_vec_env(SCENARIO, n_envs=config.n_envs, seed=0), seed=0, **config.model_kwargs)
+print(f"start: sharing={config.model_kwargs['sharing']!r}, MADPS start={madps.start!r}")
+print(f"rounds every {madps.round_freq:,} timesteps after {madps.warmup_timesteps:,}")
+model = MultiAgentPPO(config.policy, env, seed=0, **config.model_kwargs)
 start = time.perf_counter()
 model.learn(config.n_timesteps, callback=madps)  # this callback instead of the zoo config's own instance
-print(f"trained for {model.num_timesteps:,} agent-steps in {time.perf_counter() - start:.0f} s")
+print(f"trained for {model.num_timesteps:,} timesteps in {time.perf_counter() - start:.0f} s")
 print(model.policy.sharing)"""
         ),
         new_markdown_cell(

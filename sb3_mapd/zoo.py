@@ -5,6 +5,16 @@ Same keys and semantics as rl-zoo3's ``hyperparams/*.yml``: ``n_envs``, ``n_time
 ``{class path: kwargs}`` mapping or a list of them), linear schedules written ``lin_<value>``, and every
 other key passed on to :class:`sb3_mapd.MultiAgentPPO`. Write floats as ``0.001`` or ``!!float 1e-3``:
 PyYAML reads a bare ``1e-3`` as a string.
+
+**Budgets** are timesteps (SB3's ``num_timesteps``: one per agent slot per env step), as every interval of the
+callbacks (:mod:`sb3_mapd.schedule`). One more key, ``budget_agents``, makes the budget scale with the number of
+agents: an entry with ``n_timesteps: 2e6`` and ``budget_agents: 15`` trains ``2e6 × N / 15`` timesteps on a scenario of
+``N`` agents (4e6 at 30); ``budget_agents: 1`` makes ``n_timesteps`` a number of steps of every agent. A budget given
+explicitly (``--n-timesteps``, ``overrides``) is used as it is.
+
+**Entries.** A scenario's own entry, else (``…_hetero``) that of its base scenario, else its family's default entry:
+``default`` for a colored spread scenario (e.g. ``24a_4c``), ``smax_default`` for a SMAX map; a one-line warning
+of the ``sb3_mapd.zoo`` logger says which entry is used.
 """
 
 from __future__ import annotations
@@ -12,7 +22,9 @@ from __future__ import annotations
 import ast
 import importlib
 import importlib.resources
-from collections.abc import Mapping, Sequence
+import logging
+import re
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,25 +32,28 @@ from typing import Any
 import torch as th
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.utils import get_linear_fn
+from stable_baselines3.common.utils import LinearSchedule
 from torch import nn
 
 from sb3_mapd.common.validation import checked_int
-from sb3_mapd.envs.scenarios import HETERO_SUFFIX
+from sb3_mapd.envs.scenarios import HETERO_SUFFIX, parse_scenario
+from sb3_mapd.envs.smax import is_smax_name, parse_smax_name
 from sb3_mapd.policies.policy import SHARING_MODES
-from sb3_mapd.policies.sharing import GROUP_NAMES
-from sb3_mapd.seps.callback import SePSCallback, checked_groups
+from sb3_mapd.seps.callback import SePSCallback
+
+LOGGER = logging.getLogger(__name__)
 
 ALGOS = ("madps", "nps", "fps", "fps_id", "seps")
 #: The shipped configs. ``sb3_mapd/zoo_configs`` is a link to the checkout's top-level ``zoo_configs/`` (the one copy a
 #: user reads and edits); building the sdist or wheel copies the files it points to into the package.
 CONFIG_DIR = Path(str(importlib.resources.files("sb3_mapd") / "zoo_configs"))
 
-#: The key of a zoo config, ``--params`` or a method spec that sets SePS's clusters on the named layer groups before
-#: the first update (``shallow``, ``[shallow, critic]`` or ``shallow+critic``); the other groups keep the model's start.
-SEPS_GROUPS_KEY = "seps_groups"
+#: The key that scales an entry's budget with the number of agents: ``n_timesteps × N / budget_agents``.
+BUDGET_AGENTS_KEY = "budget_agents"
+#: The default entry of each family of scenarios: colored spread scenarios, SMAX maps.
+DEFAULT_ENTRY, SMAX_DEFAULT_ENTRY = "default", "smax_default"
 # keys consumed by the runner, not by the model
-RUNNER_KEYS = ("n_envs", "n_timesteps", "env_kwargs", "callback", "policy", SEPS_GROUPS_KEY)
+RUNNER_KEYS = ("n_envs", "n_timesteps", "env_kwargs", "callback", "policy", BUDGET_AGENTS_KEY)
 MODEL_KEYS = (
     "learning_rate",
     "n_steps",
@@ -85,7 +100,7 @@ class RunConfig:
     """Everything needed to build and train one run.
 
     :param n_envs: env copies.
-    :param n_timesteps: training budget in agent-steps (SB3 timesteps: one per slot per step).
+    :param n_timesteps: training budget in timesteps (SB3's ``num_timesteps``: one per agent slot per env step).
     :param env_kwargs: keyword arguments of the env.
     :param model_kwargs: keyword arguments of :class:`sb3_mapd.MultiAgentPPO`.
     :param callbacks: callback instances to pass to ``learn``.
@@ -98,6 +113,7 @@ class RunConfig:
     model_kwargs: dict[str, Any] = field(default_factory=dict)
     callbacks: list[BaseCallback] = field(default_factory=list)
     policy: str = "MultiAgentPolicy"
+    entry: str = ""
 
 
 def config_path(algo: str, conf: str | Path | None = None) -> Path:
@@ -111,11 +127,52 @@ def config_path(algo: str, conf: str | Path | None = None) -> Path:
 
 
 def read_hyperparams(path: Path, env: str) -> dict[str, Any]:
-    """The hyperparameters of ``env`` in the YAML file at ``path``.
+    """The hyperparameters of ``env`` in the YAML file at ``path`` (the entry :func:`config_entry` picks).
 
-    A ``…_hetero`` scenario without an entry of its own takes the entry of its base scenario (``15a_3c_hetero`` that
-    of ``15a_3c``): the same task and budget, trained in the padded observation space.
+    :raises ConfigError: if the file cannot be read, or has no entry for ``env`` (nor a default one).
     """
+    content = _read_config(path)
+    return dict(content[config_entry(content, env, path)])
+
+
+def config_entry(content: Mapping[str, Any], env: str, path: Path) -> str:
+    """The key of ``env``'s hyperparameters in a config file's content.
+
+    ``env``'s own entry; else, for a ``…_hetero`` scenario, the entry of its base scenario (``15a_3c_hetero`` that of
+    ``15a_3c``: the same task, trained in the padded observation space); else its family's default entry
+    (:data:`DEFAULT_ENTRY` for a colored spread scenario, :data:`SMAX_DEFAULT_ENTRY` for a SMAX map).
+
+    :raises ConfigError: if there is none of them, or the entry is not a mapping.
+    """
+    key = env
+    if key not in content and env.endswith(HETERO_SUFFIX) and env.removesuffix(HETERO_SUFFIX) in content:
+        key = env.removesuffix(HETERO_SUFFIX)
+    if key not in content:
+        key = SMAX_DEFAULT_ENTRY if is_smax_name(env) else DEFAULT_ENTRY
+    if key not in content:
+        raise ConfigError(f"scenario {env!r} not in config file {str(path)!r}, nor a {key!r} entry; it has {sorted(content)}")
+    if not isinstance(content[key], Mapping):
+        raise ConfigError(f"hyperparameters of {key!r} in {str(path)!r} must be a mapping, got {content[key]!r}")
+    return key
+
+
+def scenario_n_agents(env: str) -> int:
+    """Agents of a colored spread scenario (``24a_4c``: 24) or the allies of a SMAX map (``smax:3s5z_vs_3s6z``: 8),
+    read from the name without building the env.
+
+    :raises ConfigError: on a name that is neither.
+    """
+    try:
+        if is_smax_name(env):
+            allies = parse_smax_name(env).split("_vs_")[0]  # e.g. 3s5z: 3 stalkers and 5 zealots
+            return sum(int(count) for count in re.findall(r"\d+", allies))
+        return parse_scenario(env.removesuffix(HETERO_SUFFIX)).n_agents
+    except ValueError as error:
+        raise ConfigError(str(error)) from None
+
+
+def _read_config(path: Path) -> Mapping[str, Any]:
+    """The content of a config file: scenario names -> hyperparameters."""
     try:
         content = yaml.safe_load(path.read_text(encoding="utf-8"))
     except yaml.YAMLError as error:
@@ -128,14 +185,7 @@ def read_hyperparams(path: Path, env: str) -> dict[str, Any]:
         raise ConfigError(
             f"config file {str(path)!r} must map scenario names to hyperparameters, got {type(content).__name__}"
         )
-    if env not in content and env.endswith(HETERO_SUFFIX) and env.removesuffix(HETERO_SUFFIX) in content:
-        env = env.removesuffix(HETERO_SUFFIX)
-    if env not in content:
-        raise ConfigError(f"scenario {env!r} not in config file {str(path)!r}; it has {sorted(content)}")
-    params = content[env]
-    if not isinstance(params, Mapping):
-        raise ConfigError(f"hyperparameters of {env!r} in {str(path)!r} must be a mapping, got {params!r}")
-    return dict(params)
+    return content
 
 
 def parse_overrides(items: list[str] | None, option: str = "--params") -> dict[str, Any]:
@@ -165,7 +215,7 @@ def _number(key: str, value: Any) -> Any:
         if key not in SCHEDULE_KEYS:
             raise ConfigError(f"{key}={value!r}: linear schedules apply only to {list(SCHEDULE_KEYS)}")
         try:
-            return get_linear_fn(float(value[len("lin_") :]), 0.0, 1.0)  # progress_remaining 1 -> 0
+            return LinearSchedule(float(value[len("lin_") :]), 0.0, 1.0)  # progress_remaining 1 -> 0
         except ValueError:
             raise ConfigError(f"{key}={value!r}: expected lin_<number>, e.g. lin_0.0003") from None
     if isinstance(value, str):
@@ -315,19 +365,21 @@ def build_run_config(
 ) -> RunConfig:
     """Read, merge and check the hyperparameters of one run.
 
-    :param algo: one of :data:`ALGOS`; sets ``sharing`` unless the file does.
-    :param env: scenario name (the YAML key).
+    :param algo: one of :data:`ALGOS`; sets ``sharing`` unless the file does (``seps``: ``fps`` with a
+        :class:`~sb3_mapd.seps.SePSCallback` unless one is listed).
+    :param env: scenario name (picks the entry, see :func:`config_entry`).
     :param conf: a YAML file to use instead of ``zoo_configs/<algo>.yml``.
-    :param overrides: values that replace the file's (``--params``).
-    :return: the run configuration, callbacks instantiated. ``sharing: seps`` is the SePS start: the model starts with
-        one copy and a SePS callback runs first (:func:`_seps_first`), ``sharing: seps_shallow`` the paper's start with
-        SePS's clusters in the shallow group (:data:`SEPS_STARTS`); every other ``sharing`` goes to the model.
-        ``seps_groups`` (:data:`SEPS_GROUPS_KEY`) puts the SePS callback first on any start, on the groups it names
-        (on a SePS start, instead of the start's).
+    :param overrides: values that replace the file's (``--params``); an ``n_timesteps`` here is the budget as it is.
+    :return: the run configuration, callbacks instantiated; ``n_timesteps`` scaled to the scenario's agents when the
+        entry gives ``budget_agents``.
+    :raises ConfigError: naming the bad key or value.
     """
-    params = read_hyperparams(config_path(algo, conf), env)
+    path = config_path(algo, conf)
+    content = _read_config(path)
+    entry = config_entry(content, env, path)
+    params = dict(content[entry])
     params.update(overrides or {})
-    seps_groups = _seps_groups(params.pop(SEPS_GROUPS_KEY, None))
+    budget_agents = params.pop(BUDGET_AGENTS_KEY, None)
     unknown = sorted(set(params) - set(RUNNER_KEYS) - set(MODEL_KEYS))
     if unknown:
         raise ConfigError(f"unknown hyperparameter key(s) {unknown}; expected keys among {sorted(RUNNER_KEYS + MODEL_KEYS)}")
@@ -335,6 +387,17 @@ def build_run_config(
         if key not in params:
             raise ConfigError(f"hyperparameters of {env!r} lack {key!r}")
     n_envs, n_timesteps = (_whole_number(key, _number(key, params.pop(key))) for key in ("n_envs", "n_timesteps"))
+    if budget_agents is not None and "n_timesteps" not in (overrides or {}):
+        n_timesteps = round(n_timesteps * scenario_n_agents(env) / _whole_number(BUDGET_AGENTS_KEY, budget_agents))
+    if entry not in (env, env.removesuffix(HETERO_SUFFIX)):
+        LOGGER.warning(
+            "%s has no entry for %s: using its %r entry (%d timesteps for %d agents)",
+            path.name,
+            env,
+            entry,
+            n_timesteps,
+            scenario_n_agents(env),
+        )
     env_kwargs = params.pop("env_kwargs", None) or {}
     if not isinstance(env_kwargs, Mapping):
         raise ConfigError(f"env_kwargs={env_kwargs!r}: expected a mapping")
@@ -344,81 +407,17 @@ def build_run_config(
     model_kwargs = {key: _number(key, value) for key, value in params.items() if key not in ("policy_kwargs", "sharing")}
     if "policy_kwargs" in params:
         model_kwargs["policy_kwargs"] = _policy_kwargs(params["policy_kwargs"])
+    if "sharing" not in params and algo == "seps":  # SePS: one copy, replaced by the clusters of a SePS callback
+        params["sharing"] = "fps"
+        if not any(isinstance(callback, SePSCallback) for callback in callbacks):
+            callbacks.insert(0, SePSCallback())
     model_kwargs["sharing"] = params.get("sharing", algo)
-    if isinstance(model_kwargs["sharing"], str) and model_kwargs["sharing"] not in (*SHARING_MODES, *SEPS_STARTS):
+    sharing = model_kwargs["sharing"]
+    if isinstance(sharing, str) and sharing in ("seps", "seps_shallow"):
         raise ConfigError(
-            f"sharing={model_kwargs['sharing']!r}: expected one of {[*SHARING_MODES, *SEPS_STARTS]} "
-            f"({' and '.join(SEPS_STARTS)} start from SePS's clusters) or a mapping of assignment arrays"
+            f"sharing={sharing!r}: SePS's clusters are a start of MADPS, set by its callback: use sharing: madps and "
+            f"callback: [sb3_mapd.MADPSCallback: {{start: {sharing}}}] (or sharing: fps and sb3_mapd.SePSCallback for SePS)"
         )
-    if model_kwargs["sharing"] in SEPS_STARTS:
-        start = model_kwargs["sharing"]
-        model_kwargs["sharing"], groups = SEPS_STARTS[start]
-        if seps_groups is None:
-            callbacks = _seps_first(env, callbacks, groups, f"sharing: {start}")
-    if seps_groups is not None:
-        callbacks = _seps_first(env, callbacks, seps_groups, f"{SEPS_GROUPS_KEY}={list(seps_groups)}")
-    return RunConfig(n_envs, n_timesteps, dict(env_kwargs), model_kwargs, callbacks, policy)
-
-
-#: The ``sharing`` values of a zoo config (or ``--params sharing:...``) that start training from SePS's clusters: the
-#: model's start and the layer groups the clusters replace (``None``: every group). ``seps``: one copy, replaced in
-#: every group. ``seps_shallow``: the paper's start (shallow shared, deep and critic one copy per agent) with the shallow
-#: group replaced, so one shallow copy per cluster and one deep and critic copy per agent.
-SEPS_STARTS: dict[str, tuple[str, tuple[str, ...] | None]] = {"seps": ("fps", None), "seps_shallow": ("madps", ("shallow",))}
-
-
-def _seps_groups(value: Any) -> tuple[str, ...] | None:
-    """:return: the layer groups of a ``seps_groups`` value (``None`` if not given).
-
-    :raises ConfigError: naming the value, if it is neither names joined by ``+`` nor a list of names of layer groups.
-    """
-    if value is None:
-        return None
-    names = value.split("+") if isinstance(value, str) else value
-    if not isinstance(names, list | tuple) or not all(isinstance(name, str) for name in names):
-        raise ConfigError(f"{SEPS_GROUPS_KEY}={value!r}: expected layer group names joined by '+', e.g. shallow+critic")
-    try:
-        return checked_groups(names)
-    except ValueError as error:
-        raise ConfigError(f"{SEPS_GROUPS_KEY}={value!r}: {error}") from None
-
-
-def _seps_first(env: str, callbacks: list[BaseCallback], groups: tuple[str, ...] | None, source: str) -> list[BaseCallback]:
-    """The callbacks with a :class:`sb3_mapd.seps.SePSCallback` first, set to ``groups`` (``None``: its own).
-
-    The SePS callback is the one the config lists, else that of the shipped ``seps.yml`` for ``env`` (its defaults for a
-    scenario the file lacks), so that ``madps`` from SePS's clusters clusters exactly as the ``seps`` baseline does.
-
-    :param source: what asks for ``groups`` (``sharing: seps_shallow``, ``seps_groups=[...]``), for the error.
-    :raises ConfigError: if a listed SePS callback names other groups than ``groups``.
-    """
-    listed = [callback for callback in callbacks if isinstance(callback, SePSCallback)]
-    others = [callback for callback in callbacks if not isinstance(callback, SePSCallback)]
-    if not listed:
-        return [shipped_seps_callback(env, groups)] + others
-    for callback in listed if groups is not None else ():
-        if callback.groups not in (GROUP_NAMES, groups):
-            raise ConfigError(
-                f"{source} sets SePS's clusters on the groups {list(groups)}, but the listed SePSCallback names "
-                f"groups={list(callback.groups)}; use sharing: madps (or fps) with that callback instead"
-            )
-        callback.groups = groups
-    return listed + others
-
-
-def shipped_seps_callback(env: str, groups: Sequence[str] | None = None) -> SePSCallback:
-    """A fresh :class:`sb3_mapd.seps.SePSCallback` with the settings of the shipped ``seps.yml`` for ``env`` (the
-    callback's defaults for a scenario the file lacks).
-
-    :param env: scenario name.
-    :param groups: the layer groups it sets to the clusters; ``None`` keeps the file's (all groups by default).
-    """
-    try:
-        entries = read_hyperparams(config_path("seps"), env).get("callback") or []
-    except ConfigError:
-        entries = []
-    shipped = [callback for callback in _callbacks(entries) if isinstance(callback, SePSCallback)]
-    callback = shipped[0] if shipped else SePSCallback()
-    if groups is not None:
-        callback.groups = checked_groups(groups)
-    return callback
+    if isinstance(sharing, str) and sharing not in SHARING_MODES:
+        raise ConfigError(f"sharing={sharing!r}: expected one of {list(SHARING_MODES)} or a mapping of assignment arrays")
+    return RunConfig(n_envs, n_timesteps, dict(env_kwargs), model_kwargs, callbacks, policy, entry)

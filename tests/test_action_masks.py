@@ -419,8 +419,8 @@ def test_mapd_callback_keeps_each_observations_mask_and_measures_on_a_masked_env
     venv = masked_env()
     model = MultiAgentPPO("MultiAgentPolicy", venv, seed=0, **SMALL)
     spy = MaskSpy()
-    normal = MAPDCallback(every=16, window=20, n_samples=100, config=FAST)
-    custom = MAPDCallback(every=16, window=20, config=FAST, customized="landmark_distances", prefix="mapd_c")
+    normal = MAPDCallback(measure_freq=16 * N_AGENTS, window=20, n_samples=100, config=FAST)
+    custom = MAPDCallback(measure_freq=16 * N_AGENTS, window=20, config=FAST, customized="landmark_distances", prefix="mapd_c")
     seen_masks: list[np.ndarray | None] = []
     agent_features = model.policy.agent_features
 
@@ -440,9 +440,9 @@ def test_mapd_callback_keeps_each_observations_mask_and_measures_on_a_masked_env
     obs_masks = np.stack([observation_mask(o) for o in normal._obs[: normal.n_stored].reshape(-1, OBS_DIM)]).astype(bool)
     np.testing.assert_array_equal(window_masks.reshape(-1, N_ACTIONS), obs_masks)  # the mask reported with each obs
     assert len(seen_masks) >= 4 and all(m is not None and m.shape[1] == N_ACTIONS for m in seen_masks)
-    assert "window_masks" in normal.state_dict()
-    restored = MAPDCallback(every=16, window=20, n_samples=100, config=FAST)
-    restored.load_state_dict(normal.state_dict())
+    assert "window_masks" in normal.state_arrays()
+    restored = MAPDCallback(measure_freq=16 * N_AGENTS, window=20, n_samples=100, config=FAST)
+    restored.restore_state(normal.state_arrays())
     model.learn(ROLLOUT, callback=restored, reset_num_timesteps=False)
     assert len(restored.history) == 3
 
@@ -490,7 +490,7 @@ class MaskAudit(VecEnvWrapper):
 def test_smax_3m_masked_training_never_takes_an_unavailable_action():
     venv = MaskAudit(make_vec_env("smax:3m", n_envs=4, seed=0, max_steps=15))
     model = MultiAgentPPO("MultiAgentPolicy", venv, seed=0, n_steps=16, batch_size=48, n_epochs=1)
-    mapd = MAPDCallback(every=16, window=16, n_samples=96, config=FAST)
+    mapd = MAPDCallback(measure_freq=16 * 3, window=16, n_samples=96, config=FAST)
     model.learn(2 * 16 * 12, callback=mapd)
     assert model.action_masking is True
     assert venv.checked == 2 * 16 * 12 and venv.violations == 0

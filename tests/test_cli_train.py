@@ -83,7 +83,8 @@ def test_save_freq_writes_checkpoints_and_trained_agent_continues_the_madps_sche
     conf = write_config(
         tmp_path,
         "6a_2c:\n  n_envs: 2\n  n_timesteps: 480\n  sharing: nps\n  init: different\n  callback:\n"
-        "    - sb3_mapd.MADPSCallback: {epsilon: 0.3, every: 16, mapd_kwargs: {window: 8, n_samples: 64}}\n",
+        "    - sb3_mapd.MADPSCallback: {epsilon1: 0.3, start: model, round_freq: 96, warmup_timesteps: 0, backoff: 1,\n"
+        "        mapd_kwargs: {window: 8, n_samples: 64}}\n",
     )
     common = ["--algo", "madps", "--env", "6a_2c", "--conf", str(conf), "--eval-episodes", "1", "--no-progress-bar"]
     common += ["--tensorboard-log", "", "--log-folder", str(tmp_path / "runs"), "--params", *TINY_PARAMS]
@@ -93,12 +94,12 @@ def test_save_freq_writes_checkpoints_and_trained_agent_continues_the_madps_sche
     assert (first / "madps_state.npz").is_file()
     from sb3_mapd import MADPSCallback
 
-    rounds_before = len(MADPSCallback.load_state(first / "madps_state.npz").history)
+    rounds_before = len(MADPSCallback.load(first / "madps_state.npz").history)
     assert main(["train", *common, "--trained-agent", str(first / "model.zip")]) == 0
     second = tmp_path / "runs" / "madps" / "6a_2c_s0_1"
     summary = json.loads((second / "summary.json").read_text())
-    assert summary["n_timesteps"] >= 960  # continued: 480 + 480 agent-steps
-    resumed = MADPSCallback.load_state(second / "madps_state.npz")
+    assert summary["n_timesteps"] >= 960  # continued: 480 + 480 timesteps
+    resumed = MADPSCallback.load(second / "madps_state.npz")
     timesteps = [r.timestep for r in resumed.history]
     assert len(timesteps) > rounds_before and timesteps == sorted(set(timesteps))
     assert all(b - a == 96 for a, b in zip(timesteps, timesteps[1:]))  # one round per rollout, across the resume

@@ -46,7 +46,7 @@ def trained() -> tuple[MultiAgentPPO, MAPDCallback]:
     """A short NPS run on the padded hetero env, with a MAPD callback measuring once."""
     th.set_num_threads(1)
     model = MultiAgentPPO("MultiAgentPolicy", hetero_env(), sharing="nps", seed=0, **SMALL)
-    callback = MAPDCallback(every=ROLLOUT, unit="agent_steps", window=20, n_samples=120, config=FAST)
+    callback = MAPDCallback(measure_freq=ROLLOUT, window=20, n_samples=120, config=FAST)
     model.learn(3 * ROLLOUT, callback=callback)
     return model, callback
 

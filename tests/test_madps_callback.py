@@ -1,4 +1,4 @@
-"""MADPSCallback on MultiAgentPPO: rounds restructure the policy, history and plots, bad input."""
+"""MADPSCallback on MultiAgentPPO: the settings, the start, rounds restructure the policy, history and plots, bad input."""
 
 import numpy as np
 import pytest
@@ -6,12 +6,17 @@ import torch as th
 from stable_baselines3 import PPO
 
 from sb3_mapd import MADPSCallback, MAPDCallback, MultiAgentPPO, make_vec_env
+from sb3_mapd.madps import PAPER, VALIDATED
 from sb3_mapd.mapd import CVAEConfig, MAPDConfig
 
 SMALL = {"n_steps": 8, "batch_size": 96, "n_epochs": 1}
-ROLLOUT = 8 * 12  # agent-steps of one rollout: 8 steps x 2 copies x 6 agents
-ROLLOUT_STEPS = ROLLOUT // 6  # the same rollout in env steps (agent-steps per agent), the callbacks' unit
+ROLLOUT = 8 * 12  # timesteps of one rollout: 8 steps x 2 copies x 6 agents
 FAST_MAPD = {"window": 8, "n_samples": 64, "config": MAPDConfig(cvae=CVAEConfig(epochs=2))}
+
+
+def quick(**kwargs) -> MADPSCallback:
+    """MADPS from the model's own start, a round at every rollout from the first on (unless told otherwise)."""
+    return MADPSCallback(**{"start": "model", "round_freq": ROLLOUT, "warmup_timesteps": 0, "backoff": 1, **kwargs})
 
 
 def two_identical_groups_model() -> MultiAgentPPO:
@@ -29,7 +34,7 @@ def two_identical_groups_model() -> MultiAgentPPO:
 
 def test_rounds_fuse_agents_with_identical_policies_and_keep_the_groups_apart():
     model = two_identical_groups_model()
-    callback = MADPSCallback(epsilon1=0.02, epsilon0=0.01, every=ROLLOUT_STEPS, mapd_kwargs=FAST_MAPD)
+    callback = quick(epsilon1=0.02, epsilon0=0.01, mapd_kwargs=FAST_MAPD)
     model.learn(ROLLOUT * 12, callback=callback)
     assert len(callback.history) >= 3
     deep = model.policy.sharing.deep
@@ -44,7 +49,7 @@ def test_rounds_fuse_agents_with_identical_policies_and_keep_the_groups_apart():
 
 def test_a_large_distance_divides_a_shared_shallow_copy():
     model = two_identical_groups_model()
-    callback = MADPSCallback(epsilon1=1e-4, every=ROLLOUT_STEPS, mapd_kwargs=FAST_MAPD)  # every cross-type pair is > 2e-4
+    callback = quick(epsilon1=1e-4, mapd_kwargs=FAST_MAPD)  # every cross-type pair is > 2e-4
     model.learn(ROLLOUT * 4, callback=callback)
     assert model.policy.sharing.n_copies("shallow") >= 2
     divisions = [op for record in callback.history for op in record.operations if op.kind == "divide"]
@@ -53,7 +58,7 @@ def test_a_large_distance_divides_a_shared_shallow_copy():
 
 def test_history_save_plot_and_save_load_after_restructuring(tmp_path):
     model = two_identical_groups_model()
-    callback = MADPSCallback(epsilon1=0.02, epsilon0=0.01, every=ROLLOUT_STEPS, mapd_kwargs=FAST_MAPD)
+    callback = quick(epsilon1=0.02, epsilon0=0.01, mapd_kwargs=FAST_MAPD)
     model.learn(ROLLOUT * 6, callback=callback)
     path = callback.save(tmp_path / "madps")
     with np.load(path) as data:
@@ -71,21 +76,28 @@ def test_history_save_plot_and_save_load_after_restructuring(tmp_path):
     assert np.array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
 
 
-def test_an_external_mapd_callback_is_reused_and_must_be_passed_to_learn():
-    model = two_identical_groups_model()
-    mapd = MAPDCallback(every=ROLLOUT_STEPS, **FAST_MAPD)
-    madps = MADPSCallback(epsilon1=0.02, epsilon0=0.01, every=ROLLOUT_STEPS, mapd=mapd)
-    model.learn(ROLLOUT * 4, callback=[mapd, madps])
-    assert len(mapd.history) >= len(madps.history) >= 1
-    assert np.array_equal(madps.history[0].matrix, mapd.history[0].matrix)
-    lonely = MADPSCallback(every=ROLLOUT_STEPS, mapd=MAPDCallback(every=ROLLOUT_STEPS, **FAST_MAPD))
-    with pytest.raises(ValueError, match="must also be passed to learn"):
-        two_identical_groups_model().learn(2 * ROLLOUT, callback=lonely)
+def test_an_external_mapd_callback_is_driven_by_madps_wherever_it_is_listed():
+    """A MAPDCallback given to MADPS measures on its own schedule too; listed in learn() before MADPS, after it, or not
+    at all, every step is recorded once and the run is the same."""
+    runs = {}
+    for placement in ("before", "after", "absent"):
+        model = two_identical_groups_model()
+        mapd = MAPDCallback(measure_freq=ROLLOUT, **FAST_MAPD)
+        madps = quick(epsilon1=0.02, epsilon0=0.01, mapd=mapd)
+        callbacks = {"before": [mapd, madps], "after": [madps, mapd], "absent": [madps]}[placement]
+        model.learn(ROLLOUT * 4, callback=callbacks)
+        assert len(mapd.history) >= len(madps.history) >= 1
+        assert np.array_equal(madps.history[0].matrix, mapd.history[0].matrix)
+        runs[placement] = (mapd._obs.copy(), [r.timestep for r in mapd.history], model.policy.sharing.deep.copy())
+    for placement in ("after", "absent"):
+        np.testing.assert_array_equal(runs[placement][0], runs["before"][0])
+        assert runs[placement][1] == runs["before"][1]
+        np.testing.assert_array_equal(runs[placement][2], runs["before"][2])
 
 
 def test_warmup_delays_the_first_round():
     model = two_identical_groups_model()
-    callback = MADPSCallback(epsilon1=0.02, every=ROLLOUT_STEPS, warmup=ROLLOUT_STEPS * 5, mapd_kwargs=FAST_MAPD)
+    callback = quick(epsilon1=0.02, warmup_timesteps=ROLLOUT * 5, mapd_kwargs=FAST_MAPD)
     model.learn(ROLLOUT * 8, callback=callback)
     assert callback.history and callback.history[0].timestep >= ROLLOUT * 5
 
@@ -97,9 +109,12 @@ def test_warmup_delays_the_first_round():
         ({"epsilon1": -1.0}, "epsilon1 must be a finite number > 0"),
         ({"epsilon1": 0.5, "epsilon2": 0.9}, r"epsilon2 must be >= 2 \* epsilon1"),
         ({"epsilon0": 0.0}, "epsilon0 must be a finite number > 0"),
-        ({"every": 0}, "every=0"),
-        ({"warmup": -5}, "warmup=-5"),
+        ({"round_freq": 0}, "round_freq=0"),
+        ({"warmup_timesteps": -5}, "warmup_timesteps=-5"),
         ({"mapd": "yes"}, "expected a MAPDCallback"),
+        ({"start": "seps_deep"}, r"start='seps_deep': expected one of \['seps_shallow', 'seps', 'model'\]"),
+        ({"setting": "tuned"}, r"setting='tuned': expected one of \['validated', 'paper'\]"),
+        ({"seps_kwargs": {"groups": ["deep"]}}, "the start sets the groups"),
     ],
 )
 def test_bad_arguments_raise_value_errors(kwargs, message):
@@ -126,7 +141,7 @@ def _chunked_run(chunks: int, rule: str = "layerwise") -> tuple[MultiAgentPPO, M
     model = MultiAgentPPO(
         "MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), sharing="nps", init="different", seed=0, **SMALL
     )
-    callback = MADPSCallback(epsilon1=0.3, every=ROLLOUT_STEPS, rule=rule, mapd_kwargs=FAST_MAPD)
+    callback = quick(epsilon1=0.3, rule=rule, mapd_kwargs=FAST_MAPD)
     for _ in range(chunks):
         model.learn(ROLLOUT * 6 // chunks, callback=callback, reset_num_timesteps=False)
     return model, callback
@@ -159,29 +174,71 @@ def test_epsilon0_default_follows_the_rule():
     assert MADPSCallback(epsilon1=0.8, rule="paper").thresholds.epsilon0 == 0.4
     with pytest.raises(ValueError, match=r"rule='fast': expected one of \['paper', 'layerwise', 'clusters'\]"):
         MADPSCallback(rule="fast")
-    with pytest.raises(ValueError, match=r"unit='updates': expected one of \['env_steps', 'agent_steps'\]"):
-        MADPSCallback(unit="updates")
 
 
-def test_schedule_in_env_steps_gives_the_same_rounds_per_agent_whatever_n():
-    """every=16 env steps: one round per rollout of 8 steps x 2 copies, with 6 agents as with 4."""
-    timesteps = {}
+def test_default_intervals_scale_with_the_number_of_agents_once_the_model_is_known():
+    """round_freq=None is the setting's steps of every agent x N timesteps: the same rounds per agent at 6 and 4 agents;
+    a value given in timesteps is used as it is."""
     for scenario, n_agents in (("6a_2c", 6), ("4a_2c", 4)):
-        small = {**SMALL, "batch_size": 8 * 2 * n_agents}
-        model = MultiAgentPPO(
-            "MultiAgentPolicy", make_vec_env(scenario, n_envs=2, seed=0), sharing="nps", init="different", seed=0, **small
-        )
-        callback = MADPSCallback(epsilon1=0.3, every=16, mapd_kwargs=FAST_MAPD)
-        model.learn(8 * 2 * n_agents * 4, callback=callback)
-        timesteps[n_agents] = [r.timestep // n_agents for r in callback.history]
-    assert timesteps[6] == timesteps[4] == [16, 32, 48]
+        model = MultiAgentPPO("MultiAgentPolicy", make_vec_env(scenario, n_envs=2, seed=0), **{**SMALL, "batch_size": 32})
+        callback = MADPSCallback(start="model")
+        callback.init_callback(model)
+        assert callback.interval_timesteps == {
+            "round_freq": VALIDATED.round_steps * n_agents,
+            "warmup_timesteps": VALIDATED.warmup_steps * n_agents,
+            "max_round_freq": VALIDATED.max_round_steps * n_agents,
+        }
+        assert callback.interval == VALIDATED.round_steps * n_agents
+        given = MADPSCallback(start="model", round_freq=1000, warmup_timesteps=0, max_round_freq=3000)
+        given.init_callback(model)
+        assert given.interval_timesteps == {"round_freq": 1000, "warmup_timesteps": 0, "max_round_freq": 3000}
+        paper = MADPSCallback.paper()
+        paper.init_callback(model)
+        assert paper.interval_timesteps["round_freq"] == PAPER.round_steps * n_agents
+        assert paper.interval_timesteps["max_round_freq"] == 8 * PAPER.round_steps * n_agents
+
+
+def test_the_defaults_are_the_validated_setting_and_the_papers_is_one_option_away():
+    default = MADPSCallback()
+    assert (default.setting, default.thresholds.epsilon1, default.thresholds.epsilon2) == ("validated", 1.5, 3.0)
+    assert (default.thresholds.epsilon0, default.rule, default.start, default.backoff) == (
+        1.5,
+        "clusters",
+        "seps_shallow",
+        2.0,
+    )
+    assert (default.mapd.window, default.mapd.n_samples) == (VALIDATED.window, VALIDATED.n_samples) == (100, 1000)
+    assert default.seps is not None and default.seps.groups == ("shallow",) and default.seps.pretrain_steps == 200
+    paper = MADPSCallback.paper()
+    assert (paper.setting, paper.thresholds.epsilon1, paper.thresholds.epsilon0, paper.rule) == ("paper", 0.5, 0.25, "paper")
+    assert paper.start == "model" and paper.seps is None and paper.backoff == 1.0 and paper.mapd.n_samples == 500
+    assert MADPSCallback(setting="paper").settings() == paper.settings()
+    assert MADPSCallback.paper(epsilon1=0.7).thresholds.epsilon1 == 0.7
+    assert MADPSCallback(start="seps").seps.groups == ("shallow", "deep", "critic")
+
+
+def test_the_start_runs_sepss_pretraining_once_and_keeps_the_other_groups():
+    """start='seps_shallow' on sharing='madps': one shallow copy per SePS cluster, the deep group one copy per agent;
+    a further learn() runs no second pretraining."""
+    model = MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), sharing="madps", seed=0, **SMALL)
+    callback = MADPSCallback(
+        round_freq=ROLLOUT, warmup_timesteps=10**9, mapd_kwargs=FAST_MAPD, seps_kwargs={"pretrain_steps": 20}
+    )
+    model.learn(ROLLOUT, callback=callback)
+    clusters = callback.seps.clusters
+    assert clusters is not None and clusters.shape == (6,)
+    np.testing.assert_array_equal(model.policy.sharing.shallow, clusters)
+    np.testing.assert_array_equal(model.policy.sharing.deep, np.arange(6))
+    assert model.num_timesteps == ROLLOUT  # the pretraining's steps are not counted
+    model.policy.sharing.fuse("shallow", 0, int(model.policy.sharing.shallow[5]))  # a change the start must not undo
+    shallow = model.policy.sharing.shallow.copy()
+    model.learn(ROLLOUT, callback=callback, reset_num_timesteps=False)
+    np.testing.assert_array_equal(model.policy.sharing.shallow, shallow)
 
 
 def test_backoff_grows_the_interval_while_rounds_change_nothing():
     model = two_identical_groups_model()  # learning frozen: once fused, the distances stay and rounds change nothing
-    callback = MADPSCallback(
-        epsilon1=0.02, epsilon0=0.01, every=ROLLOUT_STEPS, backoff=2, max_every=4 * ROLLOUT_STEPS, mapd_kwargs=FAST_MAPD
-    )
+    callback = quick(epsilon1=0.02, epsilon0=0.01, backoff=2, max_round_freq=4 * ROLLOUT, mapd_kwargs=FAST_MAPD)
     model.learn(ROLLOUT * 16, callback=callback)
     gaps = np.diff([r.timestep for r in callback.history]) // ROLLOUT  # rollouts between rounds
     changed = [bool(r.operations) for r in callback.history]
@@ -193,8 +250,8 @@ def test_backoff_grows_the_interval_while_rounds_change_nothing():
     assert 4 in expected  # the interval reached its cap
     with pytest.raises(ValueError, match="backoff=0.5: expected a finite number >= 1"):
         MADPSCallback(backoff=0.5)
-    with pytest.raises(ValueError, match="max_every=10: expected an integer >= 20"):
-        MADPSCallback(every=20, max_every=10)
+    with pytest.raises(ValueError, match="max_round_freq=10: expected an integer >= round_freq=20"):
+        MADPSCallback(round_freq=20, max_round_freq=10)
 
 
 def test_save_load_continues_the_schedule_history_window_and_thresholds(tmp_path):
@@ -202,15 +259,15 @@ def test_save_load_continues_the_schedule_history_window_and_thresholds(tmp_path
     model = MultiAgentPPO(
         "MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), sharing="nps", init="different", seed=0, **SMALL
     )
-    callback = MADPSCallback(epsilon1=0.3, every=ROLLOUT_STEPS, mapd_kwargs=FAST_MAPD)
+    callback = quick(epsilon1=0.3, mapd_kwargs=FAST_MAPD)
     model.learn(ROLLOUT * 3, callback=callback)
     model.save(tmp_path / "model.zip")
-    state_file = callback.save_state(tmp_path / "madps_state")
+    state_file = callback.save(tmp_path / "madps_state")
     window = callback.mapd._obs.copy()
 
     loaded = MultiAgentPPO.load(tmp_path / "model.zip", env=make_vec_env("6a_2c", n_envs=2, seed=0))
-    resumed = MADPSCallback.load_state(state_file)
-    assert resumed.thresholds == callback.thresholds and resumed.rule == callback.rule and resumed.every == callback.every
+    resumed = MADPSCallback.load(state_file)
+    assert resumed.settings() == callback.settings() and resumed.interval == callback.interval
     assert [r.timestep for r in resumed.history] == [r.timestep for r in callback.history]
     assert resumed.mapd.config == callback.mapd.config and resumed.mapd.n_samples == callback.mapd.n_samples
     resumed.init_callback(loaded)  # what learn() does first: the saved window is taken up
@@ -222,12 +279,25 @@ def test_save_load_continues_the_schedule_history_window_and_thresholds(tmp_path
     assert len(resumed.mapd.history) == len(resumed.history)
     assert not np.array_equal(resumed.mapd._obs, window)  # the window went on filling
 
-    with pytest.raises(ValueError, match="is not a MADPSCallback state file"):
+    with pytest.raises(ValueError, match="is not a MADPSCallback file"):
         np.savez(tmp_path / "other.npz", x=np.zeros(2))
-        MADPSCallback.load_state(tmp_path / "other.npz")
+        MADPSCallback.load(tmp_path / "other.npz")
 
 
-def test_the_old_epsilon_spelling_still_works_with_a_deprecation_warning():
-    with pytest.warns(DeprecationWarning, match="epsilon1"):
-        callback = MADPSCallback(epsilon=0.7)
-    assert callback.thresholds.epsilon1 == 0.7
+def test_save_load_keeps_the_starts_clusters_so_a_resumed_run_does_not_pretrain_again(tmp_path):
+    model = MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), sharing="madps", seed=0, **SMALL)
+    callback = MADPSCallback(round_freq=ROLLOUT, mapd_kwargs=FAST_MAPD, seps_kwargs={"pretrain_steps": 20})
+    model.learn(ROLLOUT, callback=callback)
+    resumed = MADPSCallback.load(callback.save(tmp_path / "madps"))
+    np.testing.assert_array_equal(resumed.seps.clusters, callback.seps.clusters)
+    assert resumed.seps.pretrain_steps == 20 and resumed.interval_timesteps == {k: 0 for k in callback.interval_timesteps}
+    resumed.seps._pretraining_transitions = None  # a second pretraining would call it
+    resumed.init_callback(model)
+    resumed.on_training_start({}, {})
+
+
+def test_no_deprecated_spelling_is_accepted():
+    with pytest.raises(TypeError, match="epsilon"):
+        MADPSCallback(epsilon=0.7)
+    with pytest.raises(TypeError, match="every"):
+        MADPSCallback(every=100)

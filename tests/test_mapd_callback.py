@@ -22,8 +22,7 @@ SCENARIO = "6a_2c"
 TYPES = [0, 0, 0, 1, 1, 1]
 SMALL = {"n_steps": 16, "batch_size": 96, "n_epochs": 1}
 FAST = MAPDConfig(cvae=CVAEConfig(epochs=2))
-ROLLOUT = 16 * 2 * 6  # agent-steps per rollout: n_steps x n_envs x N
-ROLLOUT_STEPS = ROLLOUT // 6  # the same rollout in env steps (agent-steps per agent), the callbacks' unit
+ROLLOUT = 16 * 2 * 6  # timesteps per rollout: n_steps x n_envs x N
 
 
 @pytest.fixture(autouse=True)
@@ -44,9 +43,9 @@ def trained(tmp_path_factory):
     th.set_num_threads(1)
     log_dir = tmp_path_factory.mktemp("tb")
     model = small_model(tensorboard_log=str(log_dir))
-    normal = MAPDCallback(every=ROLLOUT_STEPS, window=20, n_samples=120, config=FAST, log_pairs=True)
+    normal = MAPDCallback(measure_freq=ROLLOUT, window=20, n_samples=120, config=FAST, log_pairs=True)
     custom = MAPDCallback(
-        every=ROLLOUT_STEPS,
+        measure_freq=ROLLOUT,
         window=60,
         n_samples=120,
         config=FAST,
@@ -79,11 +78,15 @@ def test_callback_measures_a_zero_diagonal_matrix_and_keeps_history(trained):
     assert normal.history[-1].matrix[0, 1] >= 0
 
 
-def test_history_round_trips_through_npz_and_csv(trained, tmp_path):
-    _, normal, _, _ = trained
-    npz_path, csv_path = normal.save(tmp_path / "history.npz")
-    assert npz_path == tmp_path / "history.npz" and csv_path == tmp_path / "history.csv"
-    records = MAPDCallback.load_history(npz_path)
+def test_save_load_round_trips_the_callback_and_writes_the_history_as_csv(trained, tmp_path):
+    _, normal, custom, _ = trained
+    npz_path = normal.save(tmp_path / "history.npz")
+    csv_path = tmp_path / "history.csv"
+    assert npz_path == tmp_path / "history.npz" and csv_path.is_file()
+    loaded = MAPDCallback.load(npz_path)
+    assert loaded.settings() == normal.settings() and loaded.n_samples == 120 and loaded.log_pairs
+    assert loaded._rng.bit_generator.state == normal._rng.bit_generator.state
+    records = loaded.history
     assert [r.timestep for r in records] == [r.timestep for r in normal.history]
     for loaded, original in zip(records, normal.history):
         np.testing.assert_allclose(loaded.matrix, original.matrix)
@@ -93,6 +96,26 @@ def test_history_round_trips_through_npz_and_csv(trained, tmp_path):
     assert len(rows) == 4 * 36
     last = rows[rows["timestep"] == normal.latest_timestep]
     np.testing.assert_allclose(last["distance"].reshape(6, 6), normal.latest, rtol=1e-8)
+    # a function argument is not saved: load asks for it again
+    custom_path = custom.save(tmp_path / "custom")
+    with pytest.raises(ValueError, match=r"used a function as features_fn: pass it again, load\(path, features_fn=fn\)"):
+        MAPDCallback.load(custom_path)
+    restored = MAPDCallback.load(custom_path, features_fn=custom.features_fn)
+    assert restored.feature.source == "landmark_distances" and restored.feature.own_type and restored.window == 60
+    with pytest.raises(ValueError, match="is not a MAPDCallback file"):
+        np.savez(tmp_path / "other.npz", x=np.zeros(2))
+        MAPDCallback.load(tmp_path / "other.npz")
+
+
+def test_the_default_interval_scales_with_the_number_of_agents():
+    from sb3_mapd.mapd.callback import DEFAULT_MEASURE_STEPS_PER_AGENT
+
+    callback = MAPDCallback()
+    callback.init_callback(small_model())
+    assert callback._measure_freq == DEFAULT_MEASURE_STEPS_PER_AGENT * 6
+    given = MAPDCallback(measure_freq=500)
+    given.init_callback(small_model())
+    assert given._measure_freq == 500
 
 
 def test_scalars_and_heatmap_reach_tensorboard(trained):
@@ -142,7 +165,7 @@ def test_callback_separates_two_groups_of_policies():
     with th.no_grad():
         head.bias[0, 1] += 3.0  # copy 0 (agents 0-2) prefers action 1
         head.bias[1, 3] += 3.0  # copy 1 (agents 3-5) prefers action 3
-    callback = MAPDCallback(every=1, window=16, n_samples=150, config=FAST)
+    callback = MAPDCallback(measure_freq=1, window=16, n_samples=150, config=FAST)
     model.learn(ROLLOUT, callback=callback)
     record = callback.history[-1]
     assert record.same_type_mean * 3 < record.cross_type_mean
@@ -152,8 +175,8 @@ def test_callback_separates_two_groups_of_policies():
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
-        ({"every": 0}, "every=0: expected a positive integer"),
-        ({"every": True}, "every=True"),
+        ({"measure_freq": 0}, "measure_freq=0: expected a positive integer"),
+        ({"measure_freq": True}, "measure_freq=True"),
         ({"window": -3}, "window=-3"),
         ({"n_samples": 0}, "n_samples=0"),
         ({"config": "fast"}, "config='fast': expected a MAPDConfig"),

@@ -29,7 +29,7 @@ def test_madps_after_seps_starts_from_the_clusters():
     model = MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), sharing="fps", seed=0, **SMALL)
     seps = SePSCallback(pretrain_steps=50, config=SePSConfig(n_clusters=2))
     fast = {"window": 8, "n_samples": 64, "config": MAPDConfig(cvae=CVAEConfig(epochs=1))}
-    madps = MADPSCallback(epsilon1=1e-6, every=16, mapd_kwargs=fast)
+    madps = MADPSCallback(epsilon1=1e-6, start="model", round_freq=96, warmup_timesteps=0, backoff=1, mapd_kwargs=fast)
     model.learn(96 * 3, callback=[seps, madps])
     first = madps.history[0]
     # the first round starts from the clusters: agents of one cluster have identical policies (distance 0)
@@ -92,3 +92,16 @@ def test_a_critic_listed_without_the_group_it_follows_is_refused_before_training
     with pytest.raises(ValueError, match="the critic follows the 'deep' group, which groups leaves out"):
         model.learn(96, callback=callback)
     assert callback.clusters is None and model.num_timesteps == 0  # refused before the pretraining phase
+
+
+def test_save_load_keeps_the_settings_and_the_clusters(tmp_path):
+    model = MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), sharing="fps", seed=0, **SMALL)
+    callback = SePSCallback(pretrain_steps=50, config={"n_clusters": 2}, groups=["shallow", "deep"])
+    assert SePSCallback.load(callback.save(tmp_path / "fresh")).clusters is None
+    model.learn(96, callback=callback)
+    loaded = SePSCallback.load(callback.save(tmp_path / "seps"))
+    assert loaded.describe() == callback.describe() and loaded.groups == ("shallow", "deep")
+    np.testing.assert_array_equal(loaded.clusters, callback.clusters)
+    with pytest.raises(ValueError, match="is not a SePSCallback file"):
+        np.savez(tmp_path / "other.npz", x=np.zeros(2))
+        SePSCallback.load(tmp_path / "other.npz")

@@ -19,12 +19,12 @@ from sb3_mapd.experiments.references import ReturnScale
 from sb3_mapd.experiments.tune import tune
 from sb3_mapd.zoo import CONFIG_DIR, ConfigError, build_run_config
 
-#: One env copy of 15 agents: a rollout is 750 agent-steps, so 2250 agent-steps are three rollouts.
+#: One env copy of 15 agents: a rollout is 750 timesteps, so 2250 timesteps are three rollouts.
 PARAMS = {"n_envs": 1, "batch_size": 750, "n_epochs": 1}
 CLI_PARAMS = ["--params", "n_envs:1", "batch_size:750", "n_epochs:1"]
 TINY = {"n_timesteps": 2250, "eval_episodes": 1, "n_evaluations": 3, "params": PARAMS, "verbose": 0}
-#: Rounds every 50 env steps (one rollout) with a small CVAE, so that the drawn thresholds act during the run.
-SPACE = SearchSpace(every=(50, 100), warmup=(0, 50), cvae_steps=(50, 100))
+#: Rounds every 750 timesteps (one rollout) with a small CVAE, so that the drawn thresholds act during the run.
+SPACE = SearchSpace(round_freq=(750, 1500), warmup_timesteps=(0, 750), cvae_steps=(50, 100))
 
 
 class _AlwaysPrune(optuna.pruners.BasePruner):
@@ -67,15 +67,15 @@ def test_the_best_setting_is_a_zoo_config_callback_entry_that_trains_with_it(stu
     snippet = yaml.safe_load((out / "best.yml").read_text())
     assert snippet == {"callback": [{"sb3_mapd.MADPSCallback": result.best_kwargs}]}
     config = yaml.safe_load((CONFIG_DIR / "madps.yml").read_text())["15a_3c"]
-    shipped = config["callback"][0]["sb3_mapd.MADPSCallback"]
-    assert set(shipped) <= set(result.best_kwargs)  # the shipped config's keys, and the tuned ones
+    assert config["callback"] == ["sb3_mapd.MADPSCallback"]  # the shipped config: the callback's defaults
     (tmp_path / "madps.yml").write_text(yaml.safe_dump({"15a_3c": {**config, **snippet}}))
     callbacks = build_run_config("madps", "15a_3c", tmp_path / "madps.yml").callbacks
-    assert [type(cb).__name__ for cb in callbacks] == ["SePSCallback", "MADPSCallback"]  # the SePS start, then MADPS
-    callback = callbacks[1]
+    (callback,) = callbacks
+    assert type(callback).__name__ == "MADPSCallback" and callback.start == "seps_shallow"  # the SePS start in MADPS
     used = result.study.trials[result.best_number].user_attrs["madps/15a_3c"]
     built = {key: getattr(callback.thresholds, key) for key in ("epsilon1", "epsilon2", "epsilon0")}
-    built.update({key: getattr(callback, key) for key in ("every", "warmup", "backoff", "max_every", "unit", "rule")})
+    built.update({key: getattr(callback, key) for key in ("backoff", "rule")})
+    built.update({key: getattr(callback, key) for key in ("round_freq", "warmup_timesteps")})
     assert {**built, "cvae_steps": callback.mapd.config.cvae.steps} == {
         k: v for k, v in used.items() if k in {*built, "cvae_steps"}
     }
@@ -123,7 +123,7 @@ def test_several_scenarios_make_one_objective(tmp_path: Path, objective, aggrega
 
 
 def test_intermediate_evaluations_report_to_the_trial_and_leave_the_training_unchanged(tmp_path: Path):
-    spec = "madps[n_envs=1,batch_size=750,n_epochs=1,every=50,warmup=0,cvae_steps=50]"
+    spec = "madps[n_envs=1,batch_size=750,n_epochs=1,round_freq=750,warmup_timesteps=0,cvae_steps=50]"
     plain = run_one(spec, "15a_3c", 0, 2250, 1, str(tmp_path))
     trial = optuna.create_study(direction="maximize").ask()
     make_env = functools.partial(make_vec_env, "15a_3c", n_envs=1, seed=10_000)
@@ -154,7 +154,6 @@ ERRORS = [
     ("n_trials 0", {"n_trials": 0}, r"n_trials=0: expected a positive integer"),
     ("n_trials float", {"n_trials": 1.5}, r"n_trials=1.5: expected a positive integer"),
     ("unknown env", {"envs": "banana"}, r"unknown scenario 'banana'"),
-    ("env not configured", {"envs": "6a_2c"}, r"scenario '6a_2c' not in config file"),
     ("env twice", {"envs": ["15a_3c", "15a_3c"]}, r"a scenario is listed twice"),
     ("algo", {"algo": "nps"}, r"algo='nps': expected 'madps'"),
     ("storage scheme", {"storage": "redis://localhost/0"}, r"storage='redis://localhost/0': unknown database 'redis'"),
@@ -194,8 +193,8 @@ def test_bad_arguments_are_refused_before_any_training(tmp_path: Path, change, m
 def test_a_search_space_refuses_thresholds_that_break_the_triangle_inequality():
     with pytest.raises(ValueError, match=r"SearchSpace.epsilon2_factor low=1.5: expected a finite number >= 2"):
         SearchSpace(epsilon2_factor=(1.5, 3.0))
-    with pytest.raises(ValueError, match=r"SearchSpace.every=\(\): expected a non-empty tuple"):
-        SearchSpace(every=())
+    with pytest.raises(ValueError, match=r"SearchSpace.round_freq=\(\): expected a non-empty tuple"):
+        SearchSpace(round_freq=())
 
 
 CLI_ERRORS = [

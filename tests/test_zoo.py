@@ -37,7 +37,7 @@ def test_a_hetero_scenario_takes_its_base_scenarios_entry(algo, tmp_path):
     own.write_text("15a_3c: {n_envs: 1, n_timesteps: 100}\n15a_3c_hetero: {n_envs: 1, n_timesteps: 200}\n")
     assert build_run_config(algo, "15a_3c_hetero", conf=own).n_timesteps == 200  # an entry of its own wins
     with pytest.raises(ConfigError, match="scenario '6a_2c_hetero' not in config file"):
-        build_run_config(algo, "6a_2c_hetero")
+        build_run_config(algo, "6a_2c_hetero", conf=own)
 
 
 #: agents of the SMAX maps of the shipped configs
@@ -168,93 +168,74 @@ def test_linear_schedules_are_sb3s():
     assert schedule(1.0) == 0.5 and schedule(0.25) == pytest.approx(0.125) and schedule(0.0) == 0.0
 
 
-def test_the_seps_starts_put_the_shipped_seps_callback_first(tmp_path):
+def test_the_madps_config_names_the_validated_callback_and_the_papers_start():
     from sb3_mapd import MADPSCallback
     from sb3_mapd.experiments.specs import build_config, parse_method
-    from sb3_mapd.seps.callback import SePSCallback
 
-    seps = build_run_config("seps", "30a_5c")
-    (shipped,) = seps.callbacks
-    for scenario in ["15a_3c", "30a_5c", "smax:3m"]:
-        # the shipped MADPS config starts from the paper's start within SePS's clusters
+    for scenario in ("15a_3c", "30a_5c_super", "smax:3m"):
         config = build_run_config("madps", scenario)
-        assert config.model_kwargs["sharing"] == "madps"  # deep and critic: one copy per agent
-        assert [type(cb) for cb in config.callbacks] == [SePSCallback, MADPSCallback]
-        assert config.callbacks[0].groups == ("shallow",)
-        assert {**config.callbacks[0].describe(), "groups": None} == {**shipped.describe(), "groups": None}
-        assert {key: value for key, value in config.model_kwargs.items() if key != "sharing"} == {
-            key: value for key, value in build_run_config("seps", scenario).model_kwargs.items() if key != "sharing"
-        }
-        # the same run as the spec it replaced (the records of that spec are the config's)
-        spec = build_config(*parse_method("madps[sharing=madps,seps_groups=shallow]"), scenario, None)
-        assert spec.model_kwargs == config.model_kwargs
-        assert [cb.describe() for cb in spec.callbacks[:1]] == [cb.describe() for cb in config.callbacks[:1]]
-        # sharing: seps, SePS's clusters in every group on one copy
-        config = build_run_config("madps", scenario, overrides={"sharing": "seps"})
-        assert config.model_kwargs["sharing"] == "fps"
-        assert [type(cb) for cb in config.callbacks] == [SePSCallback, MADPSCallback]
-        assert config.callbacks[0].describe() == shipped.describe()
-    # any other start goes to the model, and no SePS callback runs
-    for start in ["nps", "madps", "fps"]:
-        config = build_run_config("madps", "15a_3c", overrides={"sharing": start})
-        assert config.model_kwargs["sharing"] == start
-        assert [type(cb) for cb in config.callbacks] == [MADPSCallback]
-    # --params sharing:seps / seps_shallow on another algo's config: the SePS starts there too
-    config = build_run_config("nps", "15a_3c", overrides={"sharing": "seps"})
-    assert config.model_kwargs["sharing"] == "fps" and [type(cb) for cb in config.callbacks] == [SePSCallback]
-    config = build_run_config("nps", "15a_3c", overrides={"sharing": "seps_shallow"})
-    assert config.model_kwargs["sharing"] == "madps" and config.callbacks[0].groups == ("shallow",)
-    # a config that lists its own SePS callback keeps it, placed first; seps_shallow sets its groups
-    starts = (("seps", "fps", ("shallow", "deep", "critic")), ("seps_shallow", "madps", ("shallow",)))
-    for start, model_start, groups in starts:
-        own = write_config(
-            tmp_path,
-            f"15a_3c: {{n_envs: 1, n_timesteps: 100, sharing: {start}, callback: "
-            "[sb3_mapd.MADPSCallback, {sb3_mapd.SePSCallback: {pretrain_steps: 7}}]}\n",
-        )
-        config = build_run_config("madps", "15a_3c", conf=own)
-        assert [type(cb) for cb in config.callbacks] == [SePSCallback, MADPSCallback]
-        assert config.callbacks[0].pretrain_steps == 7 and config.model_kwargs["sharing"] == model_start
-        assert config.callbacks[0].groups == groups
-    # ... but refuses one that names other groups than seps_shallow's
-    own = write_config(
-        tmp_path,
-        "15a_3c: {n_envs: 1, n_timesteps: 100, sharing: seps_shallow, callback: "
-        "[{sb3_mapd.SePSCallback: {groups: [deep]}}]}\n",
-    )
-    with pytest.raises(ConfigError, match=r"sharing: seps_shallow sets SePS's clusters on the groups \['shallow'\]"):
-        build_run_config("madps", "15a_3c", conf=own)
-    # seps_groups puts the SePS callback first on any start, from --params or a config's list, on the groups it names
-    config = build_run_config("nps", "15a_3c", overrides={"seps_groups": "shallow+critic"})
-    assert config.model_kwargs["sharing"] == "nps" and config.callbacks[0].groups == ("shallow", "critic")
-    listed = write_config(tmp_path, "15a_3c: {n_envs: 1, n_timesteps: 100, sharing: madps, seps_groups: [shallow]}\n")
-    (callback,) = build_run_config("madps", "15a_3c", conf=listed).callbacks
-    assert isinstance(callback, SePSCallback) and callback.groups == ("shallow",)
-    with pytest.raises(ConfigError, match=r"seps_groups=\['actor'\]: groups="):
-        build_run_config("nps", "15a_3c", overrides={"seps_groups": ["actor"]})
-    # an unknown start is refused before any model is built, naming the starts a config may use
-    with pytest.raises(ConfigError, match=r"sharing='seps_deep': expected one of \['nps', 'fps', 'fps_id', 'madps', 'seps', "):
+        (callback,) = config.callbacks
+        assert isinstance(callback, MADPSCallback) and callback.settings() == MADPSCallback().settings()
+        assert config.model_kwargs["sharing"] == "madps" and callback.start == "seps_shallow"
+    # a spec changes the callback's start or setting, and the model's sharing
+    (callback,) = build_config(*parse_method("madps[start=seps]"), "15a_3c", None).callbacks
+    assert callback.start == "seps" and callback.seps.groups == ("shallow", "deep", "critic")
+    config = build_config(*parse_method("madps[start=model,sharing=nps]"), "15a_3c", None)
+    (callback,) = config.callbacks
+    assert callback.start == "model" and callback.seps is None and config.model_kwargs["sharing"] == "nps"
+    (callback,) = build_config(*parse_method("madps[setting=paper]"), "15a_3c", None).callbacks
+    assert callback.settings() == MADPSCallback.paper().settings()
+    (callback,) = build_config(*parse_method("madps[round_freq=5000,warmup_timesteps=0]"), "15a_3c", None).callbacks
+    assert (callback.round_freq, callback.warmup_timesteps, callback.start) == (5000, 0, "seps_shallow")
+
+
+def test_sepss_config_and_madpss_start_cluster_alike():
+    from sb3_mapd import MADPSCallback
+
+    (seps,) = build_run_config("seps", "30a_5c").callbacks
+    start = MADPSCallback().seps
+    assert {**seps.describe(), "groups": None} == {**start.describe(), "groups": None}
+    assert build_run_config("seps", "30a_5c").model_kwargs["sharing"] == "fps"
+
+
+@pytest.mark.parametrize("sharing", ["seps", "seps_shallow"])
+def test_a_seps_start_is_the_callbacks_not_a_sharing(sharing):
+    with pytest.raises(ConfigError, match=rf"sharing='{sharing}'.*sb3_mapd.MADPSCallback: {{start: {sharing}}}"):
+        build_run_config("madps", "15a_3c", overrides={"sharing": sharing})
+    with pytest.raises(ConfigError, match=r"sharing='seps_deep': expected one of \['nps', 'fps', 'fps_id', 'madps'\]"):
         build_run_config("madps", "15a_3c", overrides={"sharing": "seps_deep"})
-    # a scenario the shipped seps.yml lacks: SePS's defaults
-    other = write_config(tmp_path, "6a_2c: {n_envs: 1, n_timesteps: 100, sharing: seps}\n")
-    (callback,) = build_run_config("madps", "6a_2c", conf=other).callbacks
-    assert isinstance(callback, SePSCallback) and callback.describe() == SePSCallback().describe()
+    with pytest.raises(ConfigError, match=r"unknown hyperparameter key\(s\) \['seps_groups'\]"):
+        build_run_config("nps", "15a_3c", overrides={"seps_groups": "shallow"})
 
 
-def test_a_spec_puts_the_shipped_seps_callback_first_on_the_groups_it_names():
-    from sb3_mapd.experiments.specs import build_config, parse_method
-    from sb3_mapd.seps.callback import SePSCallback
+@pytest.mark.parametrize("algo", ALGOS)
+def test_budgets_scale_with_the_number_of_agents(algo):
+    for scenario, expected in (("15a_3c", 2_000_000), ("30a_3c", 4_000_000), ("30a_5c_super", 4_000_000)):
+        assert build_run_config(algo, scenario).n_timesteps == expected
+    for env, n_agents in SMAX_AGENTS.items():
+        assert build_run_config(algo, env).n_timesteps == 2_000_000 * n_agents
+    # a budget given explicitly is used as it is
+    assert build_run_config(algo, "30a_3c", overrides={"n_timesteps": 1000}).n_timesteps == 1000
 
-    config = build_config(*parse_method("madps[sharing=madps,seps_groups=shallow]"), "30a_5c", None)
-    seps, madps = config.callbacks
-    assert isinstance(seps, SePSCallback) and seps.groups == ("shallow",)
-    assert config.model_kwargs["sharing"] == "madps"  # deep and critic start with one copy per agent
-    (shipped,) = build_run_config("seps", "30a_5c").callbacks
-    assert {**seps.describe(), "groups": None} == {**shipped.describe(), "groups": None}  # clustered as SePS does
-    # on a SePS start the spec's callback replaces the one of the start, in first place
-    config = build_config(*parse_method("madps[seps_groups=shallow+critic]"), "15a_3c", None)
-    assert [type(cb).__name__ for cb in config.callbacks] == ["SePSCallback", "MADPSCallback"]
-    assert config.callbacks[0].groups == ("shallow", "critic")
-    for bad, message in (("shallow+actor", "seps_groups='shallow\\+actor': groups="), ("1", "seps_groups=1: expected")):
-        with pytest.raises(ConfigError, match=message):
-            build_config(*parse_method(f"madps[seps_groups={bad}]"), "15a_3c", None)
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_a_scenario_without_an_entry_takes_its_familys_default_and_says_so(algo, caplog, tmp_path):
+    with caplog.at_level("WARNING", logger="sb3_mapd.zoo"):
+        config = build_run_config(algo, "24a_4c")
+    assert config.entry == "default" and config.n_timesteps == 3_200_000  # 2e6 x 24 / 15
+    assert caplog.messages == [
+        f"{algo}.yml has no entry for 24a_4c: using its 'default' entry (3200000 timesteps for 24 agents)"
+    ]
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="sb3_mapd.zoo"):
+        smax = build_run_config(algo, "smax:2s3z")
+    assert smax.entry == "smax_default" and smax.n_timesteps == 2_000_000 * 5 and len(caplog.messages) == 1
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="sb3_mapd.zoo"):
+        assert build_run_config(algo, "15a_3c").entry == "15a_3c"
+        assert build_run_config(algo, "15a_3c_hetero").entry == "15a_3c"
+    assert caplog.messages == []
+    assert build_run_config(algo, "24a_4c").model_kwargs == build_run_config(algo, "15a_3c").model_kwargs
+    own = write_config(tmp_path, "15a_3c: {n_envs: 1, n_timesteps: 100}\n")
+    with pytest.raises(ConfigError, match="scenario '24a_4c' not in config file .*, nor a 'default' entry"):
+        build_run_config(algo, "24a_4c", conf=own)

@@ -1,8 +1,11 @@
 # Full parameter sharing: one copy of every layer group for all agents.
-# Budgets are agent-steps (SB3 timesteps: one per agent slot per env step).
+# Budgets are timesteps (SB3's num_timesteps: one per agent slot per env step), scaled with the number of agents N:
+# n_timesteps x N / budget_agents (2e6 at 15 agents, 4e6 at 30; a scenario without an entry, e.g. 24a_4c, takes
+# `default` and trains 2e6 x 24 / 15).
 default: &default
   n_envs: 8
   n_timesteps: !!float 2e6
+  budget_agents: 15
   policy: MultiAgentPolicy
   n_steps: 50
   batch_size: 1200
@@ -17,18 +20,10 @@ default: &default
 
 15a_3c: *default
 15a_3c_shuffle: *default
-30a_3c:
-  <<: *default
-  n_timesteps: !!float 4e6
-30a_5c:
-  <<: *default
-  n_timesteps: !!float 4e6
-30a_5c_super:
-  <<: *default
-  n_timesteps: !!float 4e6
-30a_3c_shuffle:
-  <<: *default
-  n_timesteps: !!float 4e6
+30a_3c: *default
+30a_5c: *default
+30a_5c_super: *default
+30a_3c_shuffle: *default
 
 # SMAX maps (JaxMARL's StarCraft micromanagement, `--env smax:<map>`, pip install sb3_mapd[smax]). The hyper-parameters
 # are those of MAPPO on SMAC (Yu et al. 2022, "The Surprising Effectiveness of PPO in Cooperative Multi-Agent Games",
@@ -37,11 +32,13 @@ default: &default
 # (MAPPO's value on the hard maps; one value for all maps here) on one minibatch, the whole rollout (batch_size =
 # n_envs x n_steps x agents), and 3200 env steps per update (MAPPO: 8 envs x 400 steps; here 32 copies x 100 steps, as
 # the batched JAX env makes copies cheap). SMAX's own time limit (max_steps 100) is kept.
-# Budget: SMAC papers train 10M env steps (80M agent-steps on 3s5z_vs_3s6z). For a CPU these configs train 2M env
-# steps (n_timesteps = 2M x the number of agents); 3m is usually solved well within that in the SMAC literature, the
-# hard maps 3s5z_vs_3s6z and 6h_vs_8z are not expected to reach the literature's win rates. Pass --n-timesteps for more.
+# Budget: SMAC papers train 10M env steps (80M timesteps on 3s5z_vs_3s6z). For a CPU these configs train 2M env
+# steps (budget_agents 1: n_timesteps 2M x the number of agents); 3m is usually solved well within that in the SMAC
+# literature, the hard maps 3s5z_vs_3s6z and 6h_vs_8z are not expected to reach the literature's win rates. Pass --n-timesteps for more.
 smax_default: &smax_default
   n_envs: 32
+  n_timesteps: !!float 2e6
+  budget_agents: 1
   policy: MultiAgentPolicy
   n_steps: 100
   n_epochs: 5
@@ -57,13 +54,10 @@ smax_default: &smax_default
 
 "smax:3m":  # 3 marines vs 3 marines
   <<: *smax_default
-  n_timesteps: !!float 6e6
   batch_size: 9600
 "smax:3s5z_vs_3s6z":  # 3 stalkers and 5 zealots vs 3 stalkers and 6 zealots
   <<: *smax_default
-  n_timesteps: !!float 16e6
   batch_size: 25600
 "smax:6h_vs_8z":  # 6 hydralisks vs 8 zealots
   <<: *smax_default
-  n_timesteps: !!float 12e6
   batch_size: 19200

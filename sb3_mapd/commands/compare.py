@@ -32,7 +32,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--seeds", type=int, default=3, help="number of seeds per method (default 3)")
     parser.add_argument("--first-seed", type=int, default=0, help="seeds are first-seed, first-seed + 1, ... (default 0)")
-    parser.add_argument("--n-timesteps", type=int, default=None, help="agent-steps per run (default: the zoo config's)")
+    parser.add_argument("--n-timesteps", type=int, default=None, help="timesteps per run (default: the zoo config's)")
     parser.add_argument("--jobs", type=int, default=2, help="runs in parallel, one torch thread each (default 2)")
     parser.add_argument("--eval-episodes", type=int, default=32, help="episodes of each run's final evaluation (default 32)")
     parser.add_argument(

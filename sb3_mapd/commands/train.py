@@ -3,7 +3,8 @@
 Every input is checked before training starts (scenario, config, overrides, output folders' writability). A run
 goes to ``<log-folder>/<algo>/<env>_s<seed>``, or ``..._1``, ``..._2`` when that folder already holds a model (rl-zoo's
 convention; ``--overwrite`` reuses it). Ctrl-C saves the model and the MADPS state reached so far and exits 130.
-``--save-freq`` writes checkpoints; ``--trained-agent`` continues a saved run, MADPS schedule included (the
+``--save-freq`` writes checkpoints (every that many timesteps, as every interval and budget of the package:
+:mod:`sb3_mapd.schedule`); ``--trained-agent`` continues a saved run, MADPS schedule included (the
 ``madps_state.npz`` written next to its model). ``--env-kwargs KEY:VALUE`` sets env options on top of the config's
 ``env_kwargs`` (e.g. ``landmark_distance_obs:own``, or ``max_steps:150`` on a SMAX map); ``measure`` and ``record``
 take the same option, so that they build the env a model was trained on.
@@ -37,6 +38,7 @@ from sb3_mapd.envs.make import check_env_name, env_folder_name, make_vec_env, sc
 from sb3_mapd.experiments.evaluation import evaluate_multi_agent
 from sb3_mapd.madps.callback import MADPSCallback
 from sb3_mapd.ppo import MultiAgentPPO, NonFiniteTrainingError
+from sb3_mapd.schedule import callback_calls
 from sb3_mapd.zoo import ALGOS, ConfigError, RunConfig, build_run_config, parse_overrides
 
 DEFAULT_ALGO = "madps"
@@ -54,13 +56,13 @@ def _continued_model(args: argparse.Namespace, env, config: RunConfig) -> MultiA
     state = Path(args.trained_agent).with_name(MADPS_STATE)
     if state.is_file():
         config.callbacks = [cb for cb in config.callbacks if not isinstance(cb, MADPSCallback)]
-        config.callbacks.append(MADPSCallback.load_state(state))
+        config.callbacks.append(MADPSCallback.load(state))
     return model
 
 
 def _save_callback_state(callbacks: list, run_dir: Path) -> Path | None:
     madps = next((cb for cb in callbacks if isinstance(cb, MADPSCallback)), None)
-    return None if madps is None else madps.save_state(run_dir / MADPS_STATE)
+    return None if madps is None else madps.save(run_dir / MADPS_STATE)
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -72,7 +74,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help=f"scenario name, e.g. 15a_3c or 30a_5c_super, or a SMAX map smax:<map> (default {DEFAULT_ENV})",
     )
     parser.add_argument("--conf", default=None, help="hyperparameter YAML (default zoo_configs/<algo>.yml)")
-    parser.add_argument("--n-timesteps", type=int, default=None, help="override the budget (agent-steps)")
+    parser.add_argument("--n-timesteps", type=int, default=None, help="override the budget (timesteps)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--tensorboard-log", default="runs/tensorboard", help="TensorBoard folder ('' to disable)")
     parser.add_argument("--log-folder", default="runs", help="where the model and summary are written")
@@ -83,7 +85,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--verbose", type=int, default=0)
     parser.add_argument("--no-progress-bar", action="store_true")
     parser.add_argument("--overwrite", action="store_true", help="reuse the run folder even if it holds a model")
-    parser.add_argument("--save-freq", type=int, default=None, help="write a checkpoint every this many agent-steps")
+    parser.add_argument("--save-freq", type=int, default=None, help="write a checkpoint every this many timesteps")
     parser.add_argument("--trained-agent", default=None, help="continue training this saved model (model.zip)")
     parser.set_defaults(run=run)
 
@@ -146,9 +148,10 @@ def run(args: argparse.Namespace) -> int:
     callbacks = list(config.callbacks)
     if args.save_freq is not None:
         checkpoints = run_dir / "checkpoints"
-        callbacks.append(CheckpointCallback(max(args.save_freq // env.num_envs, 1), str(checkpoints), name_prefix="model"))
+        save_calls = callback_calls(args.save_freq, env.num_envs)  # SB3's save_freq counts calls, one per vec-env step
+        callbacks.append(CheckpointCallback(save_calls, str(checkpoints), name_prefix="model"))
     print(
-        f"training {args.algo} on {args.env}: {config.n_timesteps} agent-steps, {config.n_envs} copies x {env.n_agents} agents"
+        f"training {args.algo} on {args.env}: {config.n_timesteps} timesteps, {config.n_envs} copies x {env.n_agents} agents"
         f" -> {run_dir}"
     )
     model_path = run_dir / "model.zip"
@@ -164,7 +167,7 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         model.save(model_path)
         state = _save_callback_state(callbacks, run_dir)
-        print(f"\ninterrupted at {model.num_timesteps} agent-steps: saved {model_path}" + (f" and {state}" if state else ""))
+        print(f"\ninterrupted at {model.num_timesteps} timesteps: saved {model_path}" + (f" and {state}" if state else ""))
         return EXIT_INTERRUPTED
     except NonFiniteTrainingError as error:
         raise TrainingError(str(error)) from None
@@ -198,8 +201,8 @@ def run(args: argparse.Namespace) -> int:
 
 def _print_summary(summary: dict, per_agent: np.ndarray) -> None:
     print()
-    print(f"trained {summary['algo']} on {summary['env']} for {summary['n_timesteps']} agent-steps")
-    print(f"  in {summary['train_seconds']} s ({summary['agent_steps_per_second']} agent-steps/s)")
+    print(f"trained {summary['algo']} on {summary['env']} for {summary['n_timesteps']} timesteps")
+    print(f"  in {summary['train_seconds']} s ({summary['agent_steps_per_second']} timesteps/s)")
     print(f"evaluation over {summary['eval_episodes']} episodes (deterministic):")
     print(f"  mean episode return per agent {summary['eval_mean_return']:.2f} +- {summary['eval_std_return']:.2f}")
     print(f"  per agent: {np.array2string(per_agent, precision=1, max_line_width=120)}")

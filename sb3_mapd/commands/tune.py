@@ -53,7 +53,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--storage", default=None, help="Optuna database URL shared by calls and machines, e.g. sqlite:///study.db"
     )
     parser.add_argument("--study-name", default=None, help="study name in the storage (default madps_<env>+...)")
-    parser.add_argument("--n-timesteps", type=int, default=None, help="agent-steps per run (default: the zoo config's)")
+    parser.add_argument("--n-timesteps", type=int, default=None, help="timesteps per run (default: the zoo config's)")
     parser.add_argument("--seed", type=int, default=0, help="seed of every run (default 0)")
     parser.add_argument("--eval-episodes", type=int, default=16, help="episodes per evaluation (default 16)")
     parser.add_argument("--n-evaluations", type=int, default=5, help="evaluations per run, for pruning (default 5)")

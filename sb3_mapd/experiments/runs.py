@@ -119,7 +119,6 @@ def run_one(
     from sb3_mapd.experiments.evaluation import evaluate_multi_agent
     from sb3_mapd.madps.callback import MADPSCallback
     from sb3_mapd.ppo import MultiAgentPPO
-    from sb3_mapd.seps.callback import SePSCallback
 
     th.set_num_threads(1)
     algo, overrides = parse_method(spec)
@@ -166,7 +165,7 @@ def run_one(
         "copies": {name: int(sharing.n_copies(name)) for name in sharing.group_names},
         "mixed_copies": {name: mixed_copies(np.asarray(a), types) for name, a in assignment.items()},
         "assignment": assignment,
-        "seps_clusters": next((cb.describe()["clusters"] for cb in config.callbacks if isinstance(cb, SePSCallback)), None),
+        "seps_clusters": seps_clusters(config.callbacks),
         "curve": monitor.rows,
         **({"win_curve": monitor.win_rows} if monitor.win_rows else {}),
     }
@@ -176,11 +175,11 @@ def run_one(
         record["madps"] = {
             "thresholds": {k: getattr(madps.thresholds, k) for k in ("epsilon1", "epsilon2", "epsilon0")},
             "rule": madps.rule,
-            "every": madps.every,
-            "warmup": madps.warmup,
+            "start": madps.start,
+            "round_freq": madps.interval_timesteps["round_freq"],
+            "warmup_timesteps": madps.interval_timesteps["warmup_timesteps"],
             "backoff": madps.backoff,
-            "max_every": madps.max_every,
-            "unit": madps.unit,
+            "max_round_freq": madps.interval_timesteps["max_round_freq"],
             "window": madps.mapd.window,
             "n_samples": madps.mapd.n_samples,
             "cvae": madps.mapd.config.cvae.to_dict(),
@@ -200,6 +199,18 @@ def run_one(
             ],
         }
     return record
+
+
+def seps_clusters(callbacks: list) -> list[int] | None:
+    """:return: the clusters of the run's SePS pretraining (a SePS callback's, or a MADPS callback's start), or ``None``"""
+    from sb3_mapd.madps.callback import MADPSCallback
+    from sb3_mapd.seps.callback import SePSCallback
+
+    for callback in callbacks:
+        seps = callback.seps if isinstance(callback, MADPSCallback) else callback
+        if isinstance(seps, SePSCallback) and seps.clusters is not None:
+            return seps.clusters.tolist()
+    return None
 
 
 def mixed_copies(assignment: np.ndarray, types: np.ndarray) -> int:

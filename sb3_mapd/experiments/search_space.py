@@ -55,16 +55,17 @@ class SearchSpace:
     """Ranges and choices of a MADPS tuning study.
 
     The default thresholds span the distance scale in docs/lab_notebook.md ("MAPD distance scale over training": same-color
-    means 0.7-1.3, cross-color means 2.7-3.0 with the 1500-step CVAE) with room on both sides; the schedules run from a
-    round every 5,000 to every 50,000 env steps, after a warmup of none up to 100,000 (the shipped config: 12,500 and
-    25,000).
+    means 0.7-1.3, cross-color means 2.7-3.0 with the 1500-step CVAE) with room on both sides; the schedules, in
+    timesteps, run from a round every 75,000 to every 750,000, after a warmup of none up to 1,500,000 (at 15 agents,
+    5,000 to 50,000 and up to 100,000 steps of every agent; the validated setting: 187,500 and 375,000). One drawn
+    setting trains on every scenario of a study with the same timesteps.
 
     :param epsilon1: ``(low, high)`` of the shallow fusion threshold, drawn log-uniformly.
     :param epsilon2_factor: ``(low, high)`` of ``epsilon2 / epsilon1``, uniform; ``low >= 2`` (the triangle inequality,
         :class:`sb3_mapd.madps.SharingThresholds`).
     :param epsilon0_factor: ``(low, high)`` of ``epsilon0 / epsilon1`` (the deep fusion threshold), uniform.
-    :param every: choices of the round interval (> 0, in the config's ``unit``).
-    :param warmup: choices of the steps before the first round (>= 0, in the config's ``unit``).
+    :param round_freq: choices of the round interval in timesteps (> 0).
+    :param warmup_timesteps: choices of the timesteps before the first round (>= 0).
     :param backoff: choices of the interval's growth factor after a round without change (>= 1).
     :param cvae_steps: choices of the CVAE's Adam steps per MAPD measurement (> 0).
     """
@@ -72,8 +73,8 @@ class SearchSpace:
     epsilon1: tuple[float, float] = (0.25, 4.0)
     epsilon2_factor: tuple[float, float] = (2.0, 4.0)
     epsilon0_factor: tuple[float, float] = (0.25, 1.0)
-    every: tuple[int, ...] = (5000, 7500, 12500, 25000, 50000)
-    warmup: tuple[int, ...] = (0, 12500, 25000, 50000, 100000)
+    round_freq: tuple[int, ...] = (75_000, 112_500, 187_500, 375_000, 750_000)
+    warmup_timesteps: tuple[int, ...] = (0, 187_500, 375_000, 750_000, 1_500_000)
     backoff: tuple[float, ...] = (1.0, 1.5, 2.0, 3.0)
     cvae_steps: tuple[int, ...] = (500, 1000, 1500, 3000)
 
@@ -81,8 +82,9 @@ class SearchSpace:
         object.__setattr__(self, "epsilon1", _range("epsilon1", self.epsilon1, 0))
         object.__setattr__(self, "epsilon2_factor", _range("epsilon2_factor", self.epsilon2_factor, 2.0))
         object.__setattr__(self, "epsilon0_factor", _range("epsilon0_factor", self.epsilon0_factor, 0))
-        object.__setattr__(self, "every", _choices("every", self.every, checked_int))
-        object.__setattr__(self, "warmup", _choices("warmup", self.warmup, lambda n, v: checked_int(n, v, minimum=0)))
+        object.__setattr__(self, "round_freq", _choices("round_freq", self.round_freq, checked_int))
+        warmup = _choices("warmup_timesteps", self.warmup_timesteps, lambda n, v: checked_int(n, v, minimum=0))
+        object.__setattr__(self, "warmup_timesteps", warmup)
         object.__setattr__(self, "backoff", _choices("backoff", self.backoff, lambda n, v: checked_float(n, v, minimum=1)))
         object.__setattr__(self, "cvae_steps", _choices("cvae_steps", self.cvae_steps, checked_int))
 
@@ -94,9 +96,10 @@ class SearchSpace:
         """Draw one setting.
 
         :param trial: the trial that draws (its parameters are the raw draws: ``epsilon1``, ``epsilon2_factor``, ...).
-        :param base: the MADPS callback kwargs of the zoo config (for ``max_every``).
-        :return: method-spec keys: ``epsilon1``, ``epsilon2``, ``epsilon0``, ``every``, ``warmup``, ``backoff``,
-            ``cvae_steps`` and, when the config's ``max_every`` is below the drawn ``every``, ``max_every = every``.
+        :param base: the MADPS callback kwargs of the zoo config (for ``max_round_freq``).
+        :return: method-spec keys: ``epsilon1``, ``epsilon2``, ``epsilon0``, ``round_freq``, ``warmup_timesteps``,
+            ``backoff``, ``cvae_steps`` and, when the config's ``max_round_freq`` is below the drawn ``round_freq``,
+            ``max_round_freq = round_freq``.
         """
         epsilon1 = _significant(trial.suggest_float("epsilon1", *self.epsilon1, log=True))
         epsilon2 = max(_significant(epsilon1 * trial.suggest_float("epsilon2_factor", *self.epsilon2_factor)), 2 * epsilon1)
@@ -105,14 +108,14 @@ class SearchSpace:
             "epsilon1": epsilon1,
             "epsilon2": epsilon2,
             "epsilon0": epsilon0,
-            "every": trial.suggest_categorical("every", self.every),
-            "warmup": trial.suggest_categorical("warmup", self.warmup),
+            "round_freq": trial.suggest_categorical("round_freq", self.round_freq),
+            "warmup_timesteps": trial.suggest_categorical("warmup_timesteps", self.warmup_timesteps),
             "backoff": trial.suggest_categorical("backoff", self.backoff),
             "cvae_steps": trial.suggest_categorical("cvae_steps", self.cvae_steps),
         }
-        max_every = base.get("max_every")
-        if max_every is not None and max_every < settings["every"]:
-            settings["max_every"] = settings["every"]
+        max_round_freq = base.get("max_round_freq")
+        if max_round_freq is not None and max_round_freq < settings["round_freq"]:
+            settings["max_round_freq"] = settings["round_freq"]
         return settings
 
     def middle(self, base: Mapping[str, Any]) -> dict[str, Any]:
@@ -122,10 +125,13 @@ class SearchSpace:
             "epsilon1": epsilon1,
             "epsilon2": max(_significant(epsilon1 * sum(self.epsilon2_factor) / 2), 2 * epsilon1),
             "epsilon0": _significant(epsilon1 * sum(self.epsilon0_factor) / 2),
-            **{key: getattr(self, key)[len(getattr(self, key)) // 2] for key in ("every", "warmup", "backoff", "cvae_steps")},
+            **{
+                key: getattr(self, key)[len(getattr(self, key)) // 2]
+                for key in ("round_freq", "warmup_timesteps", "backoff", "cvae_steps")
+            },
         }
-        if base.get("max_every") is not None and base["max_every"] < middle["every"]:
-            middle["max_every"] = middle["every"]
+        if base.get("max_round_freq") is not None and base["max_round_freq"] < middle["round_freq"]:
+            middle["max_round_freq"] = middle["round_freq"]
         return middle
 
 
@@ -139,7 +145,17 @@ def callback_kwargs(settings: Mapping[str, Any], base: Mapping[str, Any]) -> dic
     :param base: the MADPS callback kwargs of the zoo config.
     :return: the kwargs, in the key order of ``zoo_configs/madps.yml``.
     """
-    order = ("epsilon1", "epsilon2", "epsilon0", "rule", "every", "warmup", "backoff", "max_every", "unit")
+    order = (
+        "epsilon1",
+        "epsilon2",
+        "epsilon0",
+        "rule",
+        "start",
+        "round_freq",
+        "warmup_timesteps",
+        "backoff",
+        "max_round_freq",
+    )
     merged = {**base, **{key: value for key, value in settings.items() if key != "cvae_steps"}}
     kwargs = {key: merged[key] for key in order if key in merged}
     kwargs.update({key: value for key, value in merged.items() if key not in kwargs and key != "mapd_kwargs"})

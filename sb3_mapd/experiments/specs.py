@@ -1,13 +1,12 @@
 """Method specs of a comparison: an algo name with optional overrides, and the run configuration it stands for.
 
 A method is an algo name (``nps``, ``fps``, ``fps_id``, ``seps``, ``madps``), optionally with overrides in
-brackets, e.g. ``madps[rule=paper,epsilon1=0.5]``. Accepted keys: those of the MADPS callback (``epsilon1``,
-``epsilon2``, ``epsilon0``, ``every``, ``warmup``, ``backoff``, ``max_every``, ``unit``, ``rule``), of its MAPD
-window (``window``, ``n_samples``), of the CVAE (any :class:`sb3_mapd.mapd.CVAEConfig` field prefixed ``cvae_``, e.g.
-``cvae_steps=3000``, so that ``batch_size`` stays the model's), ``seps_groups`` (SePS's clusters, clustered as the
-``seps`` baseline does, set on the named layer groups before the first update: ``shallow``, or names joined by ``+``
-such as ``shallow+critic``) and of the model (``init``, ``sharing``, ``learning_rate``, ``batch_size``, ...). The
-full spec names the method in every output.
+brackets, e.g. ``madps[setting=paper]`` or ``madps[start=model,sharing=nps]``. Accepted keys: those of the MADPS
+callback (``epsilon1``, ``epsilon2``, ``epsilon0``, ``rule``, ``start``, ``round_freq``, ``warmup_timesteps``,
+``backoff``, ``max_round_freq``, ``setting``; intervals in timesteps), of its MAPD window (``window``,
+``n_samples``), of the CVAE (any :class:`sb3_mapd.mapd.CVAEConfig` field prefixed ``cvae_``, e.g.
+``cvae_steps=3000``, so that ``batch_size`` stays the model's) and of the model (``init``, ``sharing``,
+``learning_rate``, ``batch_size``, ...). The full spec names the method in every output.
 """
 
 from __future__ import annotations
@@ -23,7 +22,6 @@ from sb3_mapd.mapd.cvae import CVAEConfig
 from sb3_mapd.mapd.measure import MAPDConfig
 from sb3_mapd.zoo import (
     MODEL_KEYS,
-    SEPS_GROUPS_KEY,
     ConfigError,
     RunConfig,
     build_run_config,
@@ -32,7 +30,18 @@ from sb3_mapd.zoo import (
 )
 
 #: Keys of a spec that go to :class:`sb3_mapd.MADPSCallback`.
-CALLBACK_KEYS = ("epsilon1", "epsilon2", "epsilon0", "every", "warmup", "backoff", "max_every", "unit", "rule")
+CALLBACK_KEYS = (
+    "epsilon1",
+    "epsilon2",
+    "epsilon0",
+    "rule",
+    "start",
+    "round_freq",
+    "warmup_timesteps",
+    "backoff",
+    "max_round_freq",
+    "setting",
+)
 #: Keys of a spec that go to the callback's MAPD window.
 MAPD_KEYS = ("window", "n_samples")
 #: Keys of a spec that go to the callback's CVAE: ``cvae_<CVAEConfig field>``.
@@ -62,7 +71,7 @@ def parse_method(spec: str) -> tuple[str, dict[str, Any]]:
 
 
 def format_method(algo: str, overrides: dict[str, Any]) -> str:
-    """The spec of an algo with overrides, the inverse of :func:`parse_method`: ``madps[epsilon1=0.5,every=500]``.
+    """The spec of an algo with overrides, the inverse of :func:`parse_method`: ``madps[epsilon1=0.5,round_freq=500]``.
 
     :param algo: algo name.
     :param overrides: scalar values (numbers, booleans, strings without ``,``, ``[``, ``]`` or ``=``).
@@ -126,28 +135,30 @@ def madps_config_kwargs(algo: str, scenario: str) -> dict[str, Any]:
     for entry in entries if isinstance(entries, list) else [entries]:
         if isinstance(entry, dict) and "sb3_mapd.MADPSCallback" in entry:
             base = dict(entry["sb3_mapd.MADPSCallback"] or {})
+        elif entry == "sb3_mapd.MADPSCallback":
+            base = {}
     return base
 
 
 def build_config(algo: str, overrides: dict[str, Any], scenario: str, timesteps: int | None) -> RunConfig:
     """The run configuration of a method: zoo config, MADPS callback and model overrides merged.
 
-    The start of MADPS is the model's ``sharing``: ``madps`` starts from the paper's start within SePS's clusters (one
-    shallow copy per cluster, one deep copy per agent: ``sharing: seps_shallow`` in ``zoo_configs/madps.yml``, see
-    :func:`sb3_mapd.zoo.build_run_config`; the same run as ``madps[sharing=madps,seps_groups=shallow]``),
-    ``madps[sharing=seps]`` from SePS's clusters in every group, ``madps[sharing=nps]`` from independent copies and
-    ``madps[sharing=madps]`` from the paper's start (shallow shared, deep independent).
+    The start of MADPS is the callback's ``start`` on the model's ``sharing``: ``madps`` starts from the paper's start
+    within SePS's clusters (one shallow copy per cluster, one deep copy per agent: the validated setting of
+    ``zoo_configs/madps.yml``), ``madps[start=seps]`` from SePS's clusters in every group,
+    ``madps[start=model,sharing=nps]`` from independent copies and ``madps[start=model]`` from the paper's start
+    (shallow shared, deep independent).
 
     :param algo: algo name.
     :param overrides: the spec's overrides.
     :param scenario: scenario name.
-    :param timesteps: budget in agent-steps (``None``: the zoo config's).
+    :param timesteps: budget in timesteps (``None``: the zoo config's).
     :return: the run configuration, callbacks instantiated.
     :raises ConfigError: on an unknown key or a value a constructor refuses.
     """
     madps_keys = set(CALLBACK_KEYS) | set(MAPD_KEYS) | set(CVAE_KEYS)
     model_overrides = {key: value for key, value in overrides.items() if key not in madps_keys}
-    unknown = sorted(set(model_overrides) - set(MODEL_KEYS) - {"n_envs", SEPS_GROUPS_KEY})
+    unknown = sorted(set(model_overrides) - set(MODEL_KEYS) - {"n_envs"})
     if unknown:
         raise ConfigError(f"unknown override key(s) {unknown} for {algo}")
     if timesteps is not None:

@@ -1,7 +1,7 @@
 """Optuna search of the MADPS settings, in the style of rl-zoo's ``--optimize``: :func:`tune` and ``sb3-mapd tune``.
 
 Every trial draws a setting from a :class:`sb3_mapd.experiments.SearchSpace` (thresholds, schedule, CVAE budget),
-writes it as a method spec (``madps[epsilon1=...,every=...,cvae_steps=...]``) and trains it with the comparison
+writes it as a method spec (``madps[epsilon1=...,round_freq=...,cvae_steps=...]``) and trains it with the comparison
 harness (:func:`sb3_mapd.experiments.run_one`, one torch thread) on every scenario in turn, with the same budget, seed
 and evaluation each time. Its objective is the worst (or the mean) over the scenarios of the final evaluation
 return normalised by the scenario's :class:`sb3_mapd.experiments.ReturnScale` (0 at the lower and 1 at the higher of
@@ -380,7 +380,7 @@ def _objective(trial, request: TuneRequest, scales: dict[str, ReturnScale]) -> f
             f"madps/{env}",
             {
                 **madps["thresholds"],
-                **{key: madps[key] for key in ("every", "warmup", "backoff", "max_every", "unit", "rule")},
+                **{key: madps[key] for key in ("round_freq", "warmup_timesteps", "backoff", "max_round_freq", "rule")},
                 "cvae_steps": madps["cvae"]["steps"],
                 "rounds": len(madps["rounds"]),
                 "copies": record["copies"],

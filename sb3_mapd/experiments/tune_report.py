@@ -23,7 +23,16 @@ from sb3_mapd.experiments.references import ReturnScale
 from sb3_mapd.experiments.search_space import callback_kwargs
 
 #: Setting columns of ``trials.csv``, in order (``max_every`` only when a draw raised it).
-SETTING_COLUMNS = ("epsilon1", "epsilon2", "epsilon0", "every", "warmup", "backoff", "max_every", "cvae_steps")
+SETTING_COLUMNS = (
+    "epsilon1",
+    "epsilon2",
+    "epsilon0",
+    "round_freq",
+    "warmup_timesteps",
+    "backoff",
+    "max_round_freq",
+    "cvae_steps",
+)
 
 
 def _finite(value: Any) -> Any:

@@ -3,13 +3,18 @@
 from sb3_mapd.madps.callback import MADPSCallback, MADPSRecord
 from sb3_mapd.madps.plots import plot_sharing_timeline
 from sb3_mapd.madps.rule import SharingDecision, SharingOperation, SharingThresholds, apply_sharing_rule
+from sb3_mapd.madps.settings import PAPER, SETTINGS, VALIDATED, MADPSSetting
 
 __all__ = [
     "MADPSCallback",
     "MADPSRecord",
+    "MADPSSetting",
+    "PAPER",
+    "SETTINGS",
     "SharingDecision",
     "SharingOperation",
     "SharingThresholds",
+    "VALIDATED",
     "apply_sharing_rule",
     "plot_sharing_timeline",
 ]

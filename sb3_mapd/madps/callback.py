@@ -1,36 +1,43 @@
 """``MADPSCallback``: multi-agent dynamic parameter sharing during SB3 training (§5.1 of the paper).
 
-Every ``every`` env steps (agent-steps per agent; :mod:`sb3_mapd.schedule`) a *round* takes the latest MAPD matrix
-and applies the fusion / division rule of
-:func:`sb3_mapd.madps.apply_sharing_rule` to the shallow and deep groups of ``model.policy.sharing``: a
-shared shallow copy is divided when two of its agents are farther apart than ``epsilon2`` (the leaver's new
-copy starts from the parameters and optimizer moments of the one it leaves), agents on different shallow
-copies are fused below ``epsilon1``, deep copies below ``epsilon0``; at most one change per agent per round and
-layer group (``rule="layerwise"``; ``rule="clusters"``, the default, also divides a shallow copy holding separate
-clusters of agents) or over both groups (``rule="paper"``). The critic follows the deep group (the policy's
-``critic_follows``).
+``MADPSCallback()`` is the validated setting (that of ``zoo_configs/madps.yml``), start included;
+``MADPSCallback.paper()`` the paper's (:mod:`sb3_mapd.madps.settings`). Every argument left at ``None`` takes its
+setting's value.
+
+**Start.** Before the first update the callback runs its start: by default (``start="seps_shallow"``) SePS's
+pretraining (:class:`sb3_mapd.seps.SePSCallback`, random actions not counted in ``num_timesteps``) and one shallow
+copy per SePS cluster; on a model built with ``sharing="madps"`` (shallow shared, deep and critic one copy per agent)
+that is the paper's start within SePS's clusters. ``start="seps"`` sets every layer group to the clusters,
+``start="model"`` keeps whatever the model starts with (``"madps"``, the paper's start, ``"nps"``, ``"fps"``, ...).
+
+**Rounds.** Every ``round_freq`` timesteps (SB3's ``num_timesteps``; :mod:`sb3_mapd.schedule`) a *round* measures
+MAPD on the window of the callback's :class:`sb3_mapd.MAPDCallback` and applies the fusion / division rule of
+:func:`sb3_mapd.madps.apply_sharing_rule` to the shallow and deep groups of ``model.policy.sharing``: a shared shallow
+copy is divided when two of its agents are farther apart than ``epsilon2`` (the leaver's new copy starts from the
+parameters and optimizer moments of the one it leaves), agents on different shallow copies are fused below
+``epsilon1``, deep copies below ``epsilon0``; at most one change per agent per round and layer group
+(``rule="layerwise"``; ``rule="clusters"`` also divides a shallow copy holding separate clusters of agents) or over
+both groups (``rule="paper"``). The critic follows the deep group (the policy's ``critic_follows``).
 
 **Schedule.** Rounds follow ``model.num_timesteps``: ``learn`` in chunks (``reset_num_timesteps=False``) gives the
 same rounds at the same timesteps as one call, and the MAPD window carries over between the calls. With
-``backoff > 1`` the interval grows by that factor after every round that changes nothing (up to ``max_every``) and
-returns to ``every`` after a round that changes something: once the sharing has settled, measurements, the cost of
-a round, become rare, and a change of the distances is still answered.
+``backoff > 1`` the interval grows by that factor after every round that changes nothing (up to ``max_round_freq``)
+and returns to ``round_freq`` after a round that changes something: once the sharing has settled, measurements, the
+cost of a round, become rare, and a change of the distances is still answered.
 
 **Timing.** A round runs at the start of a rollout, so the policy never changes in the middle of the data PPO
 trains on: the rollout after a round is collected and trained with the new structure. The distance matrix is
-measured right then on the MAPD window (the last ``window`` env steps of every slot), with the current policy.
+measured right then on the MAPD window (the last ``window`` steps of every slot), with the current policy.
 
-**Initial scheme.** MADPS restructures whatever sharing the model starts with: ``sharing="madps"`` (shallow
-shared, deep independent, the paper's choice), ``"fps"`` (fully shared), ``"nps"`` (independent), or SePS's
-clusters set by a :class:`sb3_mapd.seps.SePSCallback` listed before it (in every group, or with ``groups=["shallow"]``
-on ``"madps"`` in the shallow group only: the zoo starts ``seps`` and ``seps_shallow``).
+**Measurement.** The callback owns its MAPD callback and forwards SB3's hooks to it; ``mapd=`` gives one of your own
+(e.g. to log its heatmaps on a schedule of its own), which it drives the same way, whether or not it is also listed
+in ``learn``'s callbacks, and in any place there.
 """
 
 from __future__ import annotations
 
 import json
-import warnings
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -38,17 +45,17 @@ import numpy as np
 from matplotlib.figure import Figure
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_mapd.common.validation import checked_int
+from sb3_mapd.common.validation import checked_choice, checked_int
 from sb3_mapd.madps.plots import plot_sharing_timeline
 from sb3_mapd.madps.rule import RuleName, SharingOperation, SharingThresholds, apply_sharing_rule, checked_rule
+from sb3_mapd.madps.settings import SETTINGS, START_GROUPS, MADPSSetting, StartName
 from sb3_mapd.mapd.callback import MAPDCallback
-from sb3_mapd.mapd.cvae import CVAEConfig
-from sb3_mapd.mapd.measure import MAPDConfig
 from sb3_mapd.ppo import MultiAgentPPO
-from sb3_mapd.schedule import ScheduleUnit, checked_unit, clock
+from sb3_mapd.schedule import per_agent_timesteps
+from sb3_mapd.seps.callback import SePSCallback
 
-#: Default round interval in env steps (agent-steps per agent): 200k agent-steps at N = 15, 400k at N = 30.
-DEFAULT_EVERY = 15_000
+#: The interval of a MAPD callback that measures only when a round asks.
+NEVER = 2**62
 
 
 @dataclass
@@ -77,69 +84,104 @@ class MADPSRecord:
 class MADPSCallback(BaseCallback):
     """Fuse and divide layer-group copies of a :class:`sb3_mapd.MultiAgentPPO` as policy distances cross thresholds.
 
+    ``MADPSCallback()`` trains the validated setting; pass the model ``sharing="madps"``. Every argument left at
+    ``None`` takes the value of ``setting`` (:mod:`sb3_mapd.madps.settings`).
+
     :param epsilon1: the shallow fusion threshold ε1 (the paper's single hyperparameter).
     :param epsilon2: shallow division threshold; default ``2 * epsilon1``. Must be ``>= 2 * epsilon1``: see
         :class:`sb3_mapd.madps.SharingThresholds` for why the triangle inequality demands it.
     :param epsilon0: deep fusion threshold; default ``epsilon1`` with ``rule="layerwise"`` or ``"clusters"``,
         ``epsilon1 / 2`` (the paper's) with ``rule="paper"``.
-    :param every: env steps between rounds (> 0).
-    :param warmup: no round before this many env steps (>= 0): with ``init="identical"`` every independent copy
-        starts identical (distance 0), so a round before the policies have diverged fuses them all.
-    :param backoff: factor (>= 1) by which the interval grows after a round without change; 1 keeps it fixed.
-    :param max_every: largest interval reached by backing off (>= ``every``); ``None`` means ``8 * every``.
-    :param unit: the unit of ``every``, ``warmup`` and ``max_every``: ``"env_steps"`` (agent-steps per agent, the same
-        experience per agent whatever ``N``) or ``"agent_steps"`` (SB3 timesteps); see :mod:`sb3_mapd.schedule`.
     :param rule: ``"layerwise"`` (one change per agent per round in each layer group, deep guard ``epsilon2``, an
         agent with no copy mate closer than the fusion threshold may be re-homed), ``"clusters"`` (the layerwise rule,
         and a shallow copy whose members form two or more clusters at ``epsilon1`` is divided into one copy per cluster)
         or ``"paper"`` (one change per agent per round over both groups); see :mod:`sb3_mapd.madps.rule`.
-    :param mapd: a :class:`sb3_mapd.MAPDCallback` (also passed to ``learn``) whose window and latest matrix the
-        rounds use; ``None`` builds an internal one from ``mapd_kwargs``.
-    :param mapd_kwargs: arguments of the internal MAPD callback (``window``, ``n_samples``, ``config``, ...).
+    :param start: ``"seps_shallow"`` (SePS's clusters in the shallow group before the first update), ``"seps"`` (in
+        every group) or ``"model"`` (the model's own start).
+    :param round_freq: timesteps between rounds (> 0); ``None``: the setting's steps of every agent × N.
+    :param warmup_timesteps: no round before this many timesteps (>= 0; ``None``: the setting's steps of every agent
+        × N): with ``init="identical"`` every independent copy starts identical (distance 0), so a round before the
+        policies have diverged fuses them all.
+    :param backoff: factor (>= 1) by which the interval grows after a round without change; 1 keeps it fixed.
+    :param max_round_freq: largest interval reached by backing off, in timesteps (>= ``round_freq``); ``None``: the
+        setting's (steps of every agent × N, or ``8 * round_freq``).
+    :param mapd: a :class:`sb3_mapd.MAPDCallback` to measure with (the callback drives it); ``None`` builds one from
+        the setting's window and pooled-set size and ``mapd_kwargs``, measuring only for the rounds.
+    :param mapd_kwargs: arguments of the callback's own MAPD callback (``window``, ``n_samples``, ``config``, ...).
+    :param seps_kwargs: arguments of the start's :class:`sb3_mapd.seps.SePSCallback` (``pretrain_steps``,
+        ``config``); its ``groups`` are the start's.
+    :param setting: ``"validated"`` (default) or ``"paper"``, the values of the arguments left at ``None``.
     :param verbose: 1 prints one line per round.
+    :raises ValueError: naming the first bad argument and what was expected.
     """
 
     def __init__(
         self,
-        epsilon1: float = 0.5,
+        epsilon1: float | None = None,
         epsilon2: float | None = None,
         epsilon0: float | None = None,
-        every: int = DEFAULT_EVERY,
-        warmup: int = 0,
-        backoff: float = 1.0,
-        max_every: int | None = None,
-        unit: ScheduleUnit = "env_steps",
-        rule: RuleName = "clusters",
+        rule: RuleName | None = None,
+        start: StartName | None = None,
+        round_freq: int | None = None,
+        warmup_timesteps: int | None = None,
+        backoff: float | None = None,
+        max_round_freq: int | None = None,
         mapd: MAPDCallback | None = None,
         mapd_kwargs: dict[str, Any] | None = None,
+        seps_kwargs: dict[str, Any] | None = None,
+        setting: str = "validated",
         verbose: int = 0,
-        epsilon: float | None = None,
     ):
         super().__init__(verbose)
-        if epsilon is not None:
-            warnings.warn("MADPSCallback(epsilon=...) is now epsilon1=...", DeprecationWarning, stacklevel=2)
-            epsilon1 = epsilon
-        self.rule = checked_rule(rule)
-        if epsilon0 is None and rule != "paper":
+        self.setting = checked_choice("setting", setting, tuple(SETTINGS))
+        values: MADPSSetting = SETTINGS[self.setting]
+        epsilon1 = values.epsilon1 if epsilon1 is None else epsilon1
+        self.rule = checked_rule(values.rule if rule is None else rule)
+        if epsilon0 is None and self.rule != "paper":
             epsilon0 = epsilon1
         self.thresholds = SharingThresholds(epsilon1, epsilon2, epsilon0)
-        self.every = checked_int("every", every)
-        self.warmup = checked_int("warmup", warmup, minimum=0)
+        self.start = checked_choice("start", values.start if start is None else start, tuple(START_GROUPS))
+        self.round_freq = None if round_freq is None else checked_int("round_freq", round_freq)
+        self.warmup_timesteps = None if warmup_timesteps is None else checked_int("warmup_timesteps", warmup_timesteps, 0)
+        backoff = values.backoff if backoff is None else backoff
         if isinstance(backoff, bool) or not isinstance(backoff, int | float) or not backoff >= 1 or backoff == float("inf"):
             raise ValueError(f"backoff={backoff!r}: expected a finite number >= 1 (1 keeps the interval fixed)")
         self.backoff = float(backoff)
-        self.max_every = 8 * self.every if max_every is None else checked_int("max_every", max_every, minimum=self.every)
-        self.unit = checked_unit(unit)
-        self.interval = self.every  # the current interval, grown by backoff while rounds change nothing
+        self.max_round_freq = None if max_round_freq is None else checked_int("max_round_freq", max_round_freq)
+        if self.max_round_freq is not None and self.round_freq is not None and self.max_round_freq < self.round_freq:
+            raise ValueError(f"max_round_freq={self.max_round_freq}: expected an integer >= round_freq={self.round_freq}")
         if mapd is not None and not isinstance(mapd, MAPDCallback):
             raise ValueError(f"mapd={mapd!r}: expected a MAPDCallback or None")
         if mapd is not None and mapd_kwargs:
             raise ValueError("pass either mapd= or mapd_kwargs=, not both")
         self._owns_mapd = mapd is None
-        # the internal measurement runs only when a round asks for it
-        self.mapd = mapd if mapd is not None else MAPDCallback(**{**(mapd_kwargs or {}), "every": 2**62, "log_figure": False})
+        if mapd is None:
+            own = {"window": values.window, "n_samples": values.n_samples, **(mapd_kwargs or {})}
+            mapd = MAPDCallback(**{**own, "measure_freq": NEVER, "log_figure": False})  # measures when a round asks
+        self.mapd = mapd
+        if seps_kwargs is not None and "groups" in seps_kwargs:
+            raise ValueError(f"seps_kwargs={seps_kwargs!r}: the start sets the groups; leave groups out")
+        groups = START_GROUPS[self.start]
+        self.seps = None if groups is None else SePSCallback(**(seps_kwargs or {}), groups=groups, verbose=verbose)
         self.history: list[MADPSRecord] = []
         self._last_round = 0
+        # in timesteps, resolved for the model's N in _init_callback
+        self._round_freq = self._warmup = self._max_round_freq = self.interval = 0
+
+    @property
+    def interval_timesteps(self) -> dict[str, int]:
+        """:return: the schedule in timesteps for the model's N: ``round_freq``, ``warmup_timesteps``,
+        ``max_round_freq`` (0 before the callback has met its model)"""
+        return {"round_freq": self._round_freq, "warmup_timesteps": self._warmup, "max_round_freq": self._max_round_freq}
+
+    @classmethod
+    def paper(cls, **kwargs: Any) -> MADPSCallback:
+        """The paper's setting (ε1 = 0.5, the paper's rule, the model's start; :data:`sb3_mapd.madps.settings.PAPER`).
+
+        :param kwargs: any other argument of :class:`MADPSCallback`, to change one value of the setting
+        :return: the callback
+        """
+        return cls(**kwargs, setting="paper")
 
     # -- SB3 hooks
     def _init_callback(self) -> None:
@@ -148,31 +190,44 @@ class MADPSCallback(BaseCallback):
                 f"MADPSCallback needs a sb3_mapd.MultiAgentPPO model, got {type(self.model).__name__}: it restructures "
                 "the per-agent layer groups of MultiAgentPolicy"
             )
-        if self._owns_mapd:
-            self.mapd.init_callback(self.model)
+        values, n_agents = SETTINGS[self.setting], int(self.model.n_agents)
+        self._round_freq = per_agent_timesteps("round_freq", self.round_freq, values.round_steps, n_agents)
+        self._warmup = values.warmup_steps * n_agents if self.warmup_timesteps is None else self.warmup_timesteps
+        if self.max_round_freq is not None:
+            self._max_round_freq = self.max_round_freq
+        elif values.max_round_steps is not None:
+            self._max_round_freq = max(values.max_round_steps * n_agents, self._round_freq)
+        else:
+            self._max_round_freq = 8 * self._round_freq
+        if self._max_round_freq < self._round_freq:
+            raise ValueError(f"max_round_freq={self._max_round_freq}: expected an integer >= round_freq={self._round_freq}")
+        if self.interval == 0:
+            self.interval = self._round_freq  # the current interval, grown by backoff while rounds change nothing
+        if self.seps is not None:
+            self.seps.init_callback(self.model)
+        self.mapd.init_callback(self.model)
 
     def _on_training_start(self) -> None:
-        if not self._owns_mapd and getattr(self.mapd, "model", None) is not self.model:
-            raise ValueError("the MAPDCallback given to MADPSCallback must also be passed to learn(), before it")
-        if self._owns_mapd:
-            self.mapd.on_training_start(self.locals, self.globals)
+        if self.seps is not None:
+            self.seps.on_training_start(self.locals, self.globals)  # the start: SePS's clusters, once
+        self.mapd.on_training_start(self.locals, self.globals)
         # the schedule follows num_timesteps: a chunked learn(reset_num_timesteps=False) keeps it, a reset restarts it
         if int(self.model.num_timesteps) < self._last_round:
-            self._last_round, self.interval = 0, self.every
+            self._last_round, self.interval = 0, self._round_freq
         self._log_structure()
 
     def _on_step(self) -> bool:
-        if self._owns_mapd:
-            self.mapd.update_locals(self.locals)
-            self.mapd.on_step()
-        return True
+        self.mapd.update_locals(self.locals)
+        return self.mapd.on_step()
 
     def _on_rollout_start(self) -> None:
-        n_agents = self.model.n_agents
-        now = clock(self.num_timesteps, n_agents, self.unit)
-        due = now - clock(self._last_round, n_agents, self.unit) >= self.interval and now >= self.warmup
-        if due and self.mapd.n_stored > 0:
+        now = int(self.num_timesteps)
+        if now - self._last_round >= self.interval and now >= self._warmup and self.mapd.n_stored > 0:
             self.run_round()
+
+    def _on_rollout_end(self) -> None:
+        self.mapd.update_locals(self.locals)
+        self.mapd.on_rollout_end()  # a MAPD callback of its own schedule measures (the callback's own never does)
 
     # -- a round
     def run_round(self) -> MADPSRecord:
@@ -194,7 +249,8 @@ class MADPSCallback(BaseCallback):
         record = MADPSRecord(int(self.num_timesteps), matrix, sharing.shallow, sharing.deep, decision.operations)
         self.history.append(record)
         self._last_round = int(self.num_timesteps)
-        self.interval = self.every if decision.changed else min(int(self.interval * self.backoff), self.max_every)
+        grown = min(int(self.interval * self.backoff), self._max_round_freq)
+        self.interval = self._round_freq if decision.changed else grown
         self._log_structure(record)
         return record
 
@@ -214,9 +270,26 @@ class MADPSCallback(BaseCallback):
                 )
 
     # -- persistence
-    def save_state(self, path: str | Path) -> Path:
-        """Write everything needed to continue training with the same schedule to ``<path>.npz`` (no pickles): the
-        settings, the rounds so far, the current interval and, for the internal MAPD window, the window itself.
+    def settings(self) -> dict[str, Any]:
+        """:return: the constructor's arguments, JSON-ready (intervals as given: ``None`` scales with N again)."""
+        return {
+            **{name: getattr(self.thresholds, name) for name in ("epsilon1", "epsilon2", "epsilon0")},
+            **{
+                name: getattr(self, name)
+                for name in ("rule", "start", "round_freq", "warmup_timesteps", "backoff", "max_round_freq", "setting")
+            },
+            "seps_kwargs": None
+            if self.seps is None
+            else {"pretrain_steps": self.seps.pretrain_steps, "config": self.seps.settings()["config"]},
+            "verbose": self.verbose,
+        }
+
+    def save(self, path: str | Path) -> Path:
+        """Write everything needed to continue training with the same schedule to ``<path>.npz`` (no pickles).
+
+        The archive holds the settings (``settings``, JSON), the rounds (``timesteps [R]``, ``matrices [R, N, N]``,
+        ``shallow [R, N]``, ``deep [R, N]``, ``changes [R]``, ``operations``), the current interval, the MAPD
+        callback (settings, window and measurements under ``mapd_*``) and the start's clusters (``seps_*``).
 
         :param path: output path (``.npz`` added if missing)
         :return: the file written
@@ -224,60 +297,47 @@ class MADPSCallback(BaseCallback):
         path = Path(path)
         path = path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
         path.parent.mkdir(parents=True, exist_ok=True)
-        mapd_settings = None
-        if self._owns_mapd:
-            mapd_settings = {
-                "window": self.mapd.window,
-                "n_samples": self.mapd.n_samples,
-                "seed": self.mapd.seed,
-                "config": {**asdict(self.mapd.config), "cvae": self.mapd.config.cvae.to_dict()},
-            }
         operations = [[list(op) for op in r.operations] for r in self.history]  # the rule's operations hold plain ints
-        settings = {
-            **{name: getattr(self.thresholds, name) for name in ("epsilon1", "epsilon2", "epsilon0")},
-            **{name: getattr(self, name) for name in ("every", "warmup", "backoff", "max_every", "unit", "rule", "verbose")},
-        }
         arrays = {
-            "settings": np.asarray(json.dumps({"madps": settings, "mapd": mapd_settings})),
+            "settings": np.asarray(json.dumps(self.settings())),
             "last_round": np.asarray(self._last_round, dtype=np.int64),
             "interval": np.asarray(self.interval, dtype=np.int64),
             "operations": np.asarray(json.dumps(operations)),
-            **{f"rounds_{key}": value for key, value in self._history_arrays().items()},
+            **self._history_arrays(),
+            "mapd_settings": np.asarray(json.dumps(self.mapd.settings())),
+            **{f"mapd_{key}": value for key, value in self.mapd.state_arrays().items()},
         }
-        if self._owns_mapd:
-            arrays.update({f"mapd_{key}": value for key, value in self.mapd.state_dict().items()})
-        np.savez(path, **arrays)
+        if self.seps is not None and self.seps.clusters is not None:
+            arrays["seps_clusters"] = self.seps.clusters
+        np.savez_compressed(path, **arrays)
         return path
 
     @classmethod
-    def load_state(cls, path: str | Path, mapd: MAPDCallback | None = None) -> MADPSCallback:
-        """A callback that goes on from :meth:`save_state`'s file: same settings, rounds, interval and window.
+    def load(cls, path: str | Path, **mapd_overrides: Any) -> MADPSCallback:
+        """The callback written by :meth:`save`: same settings, rounds, interval, MAPD window and start's clusters.
 
         :param path: the ``.npz`` file (or its path without suffix)
-        :param mapd: the external MAPD callback to use, if the saved callback had one (its window is not saved)
+        :param mapd_overrides: arguments of the MAPD callback to use instead of the saved ones (a function it was
+            given, ``features_fn=`` or ``customized=``, must be given again)
         :return: the callback, to pass to ``learn(..., reset_num_timesteps=False)`` of the loaded model
-        :raises ValueError: if the file is not a MADPS state file
+        :raises ValueError: if the file is not a MADPSCallback file
         """
         path = Path(path)
         path = path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
         with np.load(path, allow_pickle=False) as data:
             state = {key: data[key] for key in data.files}
-        if "settings" not in state or "last_round" not in state:
-            raise ValueError(f"{str(path)!r} is not a MADPSCallback state file (written by MADPSCallback.save_state)")
-        settings = json.loads(str(state["settings"]))
-        mapd_settings = settings["mapd"]
-        if mapd_settings is not None and mapd is None:
-            config = dict(mapd_settings.pop("config"))
-            config["cvae"] = CVAEConfig(**config["cvae"])
-            callback = cls(**settings["madps"], mapd_kwargs={**mapd_settings, "config": MAPDConfig(**config)})
-            callback.mapd.load_state_dict({k[len("mapd_") :]: v for k, v in state.items() if k.startswith("mapd_")})
-        else:
-            callback = cls(**settings["madps"], mapd=mapd)
+        if "settings" not in state or "last_round" not in state or "mapd_settings" not in state:
+            raise ValueError(f"{str(path)!r} is not a MADPSCallback file (written by MADPSCallback.save)")
+        mapd_state = {k[len("mapd_") :]: v for k, v in state.items() if k.startswith("mapd_") and k != "mapd_settings"}
+        mapd = MAPDCallback(**{**json.loads(str(state["mapd_settings"])), **mapd_overrides})
+        mapd.restore_state(mapd_state)
+        callback = cls(**json.loads(str(state["settings"])), mapd=mapd)
+        if callback.seps is not None and "seps_clusters" in state:
+            callback.seps.clusters = np.asarray(state["seps_clusters"], dtype=np.int64)  # the start ran: not again
         callback._last_round = int(state["last_round"])
         callback.interval = int(state["interval"])
-        rounds = {k[len("rounds_") :]: v for k, v in state.items() if k.startswith("rounds_")}
         operations = json.loads(str(state["operations"]))
-        columns = (rounds["timesteps"], rounds["matrices"], rounds["shallow"], rounds["deep"], operations)
+        columns = (state["timesteps"], state["matrices"], state["shallow"], state["deep"], operations)
         callback.history = [
             MADPSRecord(int(t), np.asarray(m), np.asarray(sh), np.asarray(dp), tuple(SharingOperation(*op) for op in ops))
             for t, m, sh, dp, ops in zip(*columns)
@@ -294,15 +354,6 @@ class MADPSCallback(BaseCallback):
             "deep": np.asarray([r.deep for r in self.history], dtype=np.int64).reshape(rounds, n),
             "changes": np.asarray([len(r.operations) for r in self.history], dtype=np.int64),
         }
-
-    def save(self, path: str | Path) -> Path:
-        """Write the rounds to ``<path>.npz``: ``timesteps [R]``, ``matrices [R, N, N]``, ``shallow [R, N]``,
-        ``deep [R, N]``, ``changes [R]``."""
-        path = Path(path)
-        path = path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(path, **self._history_arrays())
-        return path
 
     def plot(self, types: np.ndarray | None = None) -> Figure:
         """The sharing timeline of the rounds so far (:func:`sb3_mapd.madps.plots.plot_sharing_timeline`)."""

@@ -12,8 +12,8 @@ the rollout buffer at ``_on_rollout_end``) lets the window span several rollouts
 ``n_steps = 50``. Observations in the window may come from older policies; distances are always computed with the
 current one.
 
-**Measurement.** At the end of the first rollout after every ``every`` env steps (or agent-steps with
-``unit="agent_steps"``, see :mod:`sb3_mapd.schedule`), the pooled set
+**Measurement.** At the end of the first rollout after every ``measure_freq`` timesteps (SB3's ``num_timesteps``; by
+default 100,000 steps of every agent, i.e. 100,000 × N timesteps, see :mod:`sb3_mapd.schedule`), the pooled set
 ``O'`` (every slot's observations in the window, a seeded random subset of ``n_samples`` of them) is fed to every
 agent's policy, one CVAE is fitted and the ``N × N`` matrix computed (:func:`~sb3_mapd.mapd.measure_policy_distance`);
 in customized mode the CVAE learns ``(π_i(a|o_i^t), o_i^t) → c_i^{t+1}`` on each slot's own pairs of the window
@@ -21,8 +21,16 @@ in customized mode the CVAE learns ``(π_i(a|o_i^t), o_i^t) → c_i^{t+1}`` on e
 
 **Outputs.** ``mapd/mean_distance``, ``mapd/same_type_mean`` and ``mapd/cross_type_mean`` (when the env exposes
 ``agent_types``), ``mapd/seconds``, optional per-pair scalars, and a heatmap figure for TensorBoard; the list
-:attr:`MAPDCallback.history`, :meth:`MAPDCallback.save`, and :attr:`MAPDCallback.latest` /
-:attr:`MAPDCallback.latest_timestep` for other callbacks.
+:attr:`MAPDCallback.history`, and :attr:`MAPDCallback.latest` / :attr:`MAPDCallback.latest_timestep` for other
+callbacks.
+
+**Persistence.** :meth:`MAPDCallback.save` writes the settings, the schedule, the window and the history to one
+``.npz`` (no pickles; a CSV of the history beside it) and :meth:`MAPDCallback.load` builds the callback that goes on
+from it, e.g. after ``MultiAgentPPO.load`` and ``learn(..., reset_num_timesteps=False)``.
+
+**Driven by another callback.** :class:`sb3_mapd.MADPSCallback` forwards SB3's hooks to the MAPD callback it
+measures with. A step is recorded once whoever forwards it (the window keeps the timestep of its last row), so a
+MAPD callback given to MADPS may also be listed in ``learn``'s callbacks, in any place.
 """
 
 from __future__ import annotations
@@ -32,7 +40,7 @@ import inspect
 import json
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -50,13 +58,13 @@ from sb3_mapd.mapd.policy_features import own_agent_features
 from sb3_mapd.mapd.tensors import as_tensor
 from sb3_mapd.mapd.window import Window, measure_window
 from sb3_mapd.ppo import MultiAgentPPO
-from sb3_mapd.schedule import ScheduleUnit, checked_unit, clock
+from sb3_mapd.schedule import per_agent_timesteps
 
-#: Default measurement interval in env steps (agent-steps per agent), of the order of the paper's MADPS round (2000
-#: A2C updates of 8 × 5 env steps = 80,000 env steps): 1.5M agent-steps at N = 15. A measurement then costs a few
-#: percent of the training time (see BENCHMARKS.md); a much shorter interval would spend more time measuring than
-#: training.
-DEFAULT_EVERY = 100_000
+#: Default measurement interval in steps of every agent (``measure_freq=None`` is this × N timesteps), of the order of
+#: the paper's MADPS round (2000 A2C updates of 8 × 5 env steps = 80,000 env steps): 1.5M timesteps at N = 15. A
+#: measurement then costs a few percent of the training time; a much shorter interval would spend more time measuring
+#: than training.
+DEFAULT_MEASURE_STEPS_PER_AGENT = 100_000
 #: Default window: the last 100 env steps of every slot (the paper's "100 steps of data").
 DEFAULT_WINDOW = 100
 #: Default number of pooled observations ``|O'|`` per measurement (a seeded random subset of the window).
@@ -122,10 +130,10 @@ def type_means(matrix: np.ndarray, types: np.ndarray | None) -> tuple[float, flo
 class MAPDCallback(BaseCallback):
     """Measure the ``N × N`` multi-agent policy distance matrix periodically during training.
 
-    :param every: measure at the end of the first rollout after every ``every`` env steps (> 0); the schedule follows
-        ``model.num_timesteps``, so chunked or resumed ``learn`` calls keep it
-    :param unit: the unit of ``every``: ``"env_steps"`` (agent-steps per agent, ``num_timesteps / N``) or
-        ``"agent_steps"`` (SB3 timesteps); see :mod:`sb3_mapd.schedule`
+    :param measure_freq: measure at the end of the first rollout after every ``measure_freq`` timesteps (> 0, SB3's
+        ``num_timesteps``); ``None``: :data:`DEFAULT_MEASURE_STEPS_PER_AGENT` steps of every agent, × N timesteps,
+        resolved when training starts. The schedule follows ``model.num_timesteps``, so chunked or resumed ``learn``
+        calls keep it
     :param window: env steps of every slot kept for the measurement (> 0)
     :param n_samples: size of the pooled observation set ``O'``, a random subset of the window's ``window × S``
         observations (all of them when fewer); ``None`` uses all
@@ -149,8 +157,7 @@ class MAPDCallback(BaseCallback):
 
     def __init__(
         self,
-        every: int = DEFAULT_EVERY,
-        unit: ScheduleUnit = "env_steps",
+        measure_freq: int | None = None,
         window: int = DEFAULT_WINDOW,
         n_samples: int | None = DEFAULT_N_SAMPLES,
         config: MAPDConfig | None = None,
@@ -166,8 +173,8 @@ class MAPDCallback(BaseCallback):
         verbose: int = 0,
     ) -> None:
         super().__init__(verbose)
-        self.every = checked_int("every", every)
-        self.unit = checked_unit(unit)
+        self.measure_freq = None if measure_freq is None else checked_int("measure_freq", measure_freq)
+        self._measure_freq = self.measure_freq  # in timesteps, resolved for the model's N in _init_callback
         self.window = checked_int("window", window)
         self.n_samples = None if n_samples is None else checked_int("n_samples", n_samples)
         if isinstance(config, dict):  # e.g. from a zoo YAML: {cvae: {epochs: 20}, distance: hellinger}
@@ -196,6 +203,7 @@ class MAPDCallback(BaseCallback):
         self.last_result: MAPDResult | None = None
         self._rng = np.random.default_rng(self.seed)
         self._last_measure_timestep = 0
+        self._last_step_timestep = -1  # num_timesteps of the window's last row: a step forwarded twice is kept once
         self._pos = 0
         self._count = 0
 
@@ -223,6 +231,9 @@ class MAPDCallback(BaseCallback):
                 "agent's policy on the pooled observations"
             )
         self.n_agents = int(self.model.n_agents)
+        self._measure_freq = per_agent_timesteps(
+            "measure_freq", self.measure_freq, DEFAULT_MEASURE_STEPS_PER_AGENT, self.n_agents
+        )
         self.slot_agents = np.asarray(self.model.slot_agent_ids, dtype=np.int64)  # [S]
         n_slots = self.slot_agents.shape[0]
         self.obs_dim = int(np.prod(self.model.observation_space.shape))
@@ -235,7 +246,7 @@ class MAPDCallback(BaseCallback):
         if getattr(self, "_window_model", None) is self.model and self._obs.shape == shape:
             return  # a further learn() call on the same model: the window goes on
         pending = getattr(self, "_pending_window", None)
-        if pending is not None and pending["window_obs"].shape == shape:  # restored by load_state_dict
+        if pending is not None and pending["window_obs"].shape == shape:  # restored by load
             self._window_model = self.model
             self._obs, self._valid = pending["window_obs"].copy(), pending["window_valid"].copy()
             self._custom = pending["window_custom"].copy() if "window_custom" in pending else None
@@ -255,6 +266,9 @@ class MAPDCallback(BaseCallback):
         self._last_measure_timestep = min(self._last_measure_timestep, int(self.model.num_timesteps))
 
     def _on_step(self) -> bool:
+        if int(self.num_timesteps) == self._last_step_timestep:
+            return True  # this step is already in the window (forwarded by another callback too)
+        self._last_step_timestep = int(self.num_timesteps)
         obs = np.asarray(self.model._last_obs, dtype=np.float32).reshape(self.slot_agents.shape[0], self.obs_dim)  # [S, D]
         row = self._pos
         self._obs[row] = obs
@@ -287,9 +301,7 @@ class MAPDCallback(BaseCallback):
         self._masks[row] = masks
 
     def _on_rollout_end(self) -> None:
-        now = clock(self.num_timesteps, self.n_agents, self.unit)
-        elapsed = now - clock(self._last_measure_timestep, self.n_agents, self.unit)
-        if elapsed >= self.every and self._count > 0:
+        if self.num_timesteps - self._last_measure_timestep >= self._measure_freq and self._count > 0:
             self.measure()
 
     # -- measurement
@@ -361,17 +373,42 @@ class MAPDCallback(BaseCallback):
             print(f"{p} at {record.timestep}: mean {record.mean_distance:.3f}{types} ({record.seconds:.2f} s)")
 
     # -- persistence
-    def state_dict(self) -> dict[str, np.ndarray]:
+    def settings(self) -> dict[str, Any]:
+        """:return: the constructor's arguments, JSON-ready; a function (``customized``, ``features_fn``) is recorded
+        as ``"<function>"`` and must be given again to :meth:`load`."""
+        source = None if self.feature is None else self.feature.source
+        index = None if self.feature is None or self.feature.feature_index is None else self.feature.feature_index.tolist()
+        return {
+            "measure_freq": self.measure_freq,
+            "window": self.window,
+            "n_samples": self.n_samples,
+            "config": asdict(self.config),
+            "customized": FUNCTION if callable(source) else source,
+            "feature_index": index,
+            "own_type": bool(self.feature is not None and self.feature.own_type),
+            "features_fn": None if self.features_fn is None else FUNCTION,
+            "types": None if self.types is None else self.types.tolist(),
+            "log_pairs": self.log_pairs,
+            "log_figure": self.log_figure,
+            "prefix": self.prefix,
+            "seed": self.seed,
+            "verbose": self.verbose,
+        }
+
+    def state_arrays(self) -> dict[str, np.ndarray]:
         """The schedule, the window, the subset generator and the history, as plain arrays (no pickles).
 
-        :return: arrays for :func:`numpy.savez`; :meth:`load_state_dict` reads them back.
+        :return: arrays for :func:`numpy.savez`: the history under ``timesteps [R]``, ``matrices [R, N, N]``,
+            ``mean_distance``, ``same_type_mean``, ``cross_type_mean``, ``seconds`` ``[R]``; the window under
+            ``window_*``.
         """
         state: dict[str, np.ndarray] = {
             "last_measure_timestep": np.asarray(self._last_measure_timestep, dtype=np.int64),
+            "last_step_timestep": np.asarray(self._last_step_timestep, dtype=np.int64),
             "pos": np.asarray(self._pos, dtype=np.int64),
             "count": np.asarray(self._count, dtype=np.int64),
             "rng_state": np.asarray(json.dumps(self._rng.bit_generator.state)),
-            **{f"history_{key}": value for key, value in self._history_arrays().items()},
+            **self._history_arrays(),
         }
         if getattr(self, "_window_model", None) is not None:
             state["window_obs"], state["window_valid"] = self._obs, self._valid
@@ -381,17 +418,18 @@ class MAPDCallback(BaseCallback):
                 state["window_masks"] = self._masks
         return state
 
-    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
-        """Restore :meth:`state_dict`'s arrays; the window is used at the next ``learn`` if its shape fits the model.
+    def restore_state(self, state: dict[str, np.ndarray]) -> None:
+        """Restore :meth:`state_arrays`' arrays; the window is used at the next ``learn`` if its shape fits the model.
 
         :raises ValueError: when a required entry is missing.
         """
-        missing = [key for key in ("last_measure_timestep", "pos", "count", "rng_state") if key not in state]
+        missing = [key for key in ("last_measure_timestep", "pos", "count", "rng_state", "timesteps") if key not in state]
         if missing:
             raise ValueError(f"MAPDCallback state lacks {missing}")
         self._last_measure_timestep = int(state["last_measure_timestep"])
+        self._last_step_timestep = int(state.get("last_step_timestep", -1))
         self._rng.bit_generator.state = json.loads(str(state["rng_state"]))
-        self.history = self._records_from({k[len("history_") :]: v for k, v in state.items() if k.startswith("history_")})
+        self.history = self._records_from(state)
         self._window_model = None
         self._pending_window = None
         if "window_obs" in state:
@@ -410,11 +448,6 @@ class MAPDCallback(BaseCallback):
 
     @staticmethod
     def _records_from(arrays: dict[str, np.ndarray]) -> list[MAPDRecord]:
-        if "timesteps" not in arrays:
-            return []
-        for old, new in EARLIER_HISTORY_KEYS.items():  # files written before the agent-type vocabulary
-            if old in arrays and new not in arrays:
-                arrays[new] = arrays[old]
         return [
             MAPDRecord(int(t), np.asarray(m), float(mean), float(same), float(cross), float(sec))
             for t, m, mean, same, cross, sec in zip(
@@ -427,49 +460,57 @@ class MAPDCallback(BaseCallback):
             )
         ]
 
-    def save(self, path: str | Path) -> tuple[Path, Path]:
-        """Write the history to ``<path>.npz`` and ``<path>.csv`` (a ``.npz`` / ``.csv`` suffix is replaced).
+    def save(self, path: str | Path) -> Path:
+        """Write the callback to ``<path>.npz`` (no pickles), and its history as ``<path>.csv`` beside it.
 
-        The archive holds ``timesteps [R]``, ``matrices [R, N, N]``, ``mean_distance``, ``same_type_mean``,
-        ``cross_type_mean``, ``seconds`` ``[R]`` and ``types [N]`` (if known); the CSV one row per record and
-        ordered pair: ``timestep, agent_i, agent_j, distance``.
+        The archive holds the settings (``settings``, JSON), the schedule, the window and the history
+        (:meth:`state_arrays`); the CSV one row per measurement and ordered pair: ``timestep, agent_i, agent_j,
+        distance``. A ``.npz`` / ``.csv`` suffix of ``path`` is replaced.
 
         :param path: output path
-        :return: ``(npz_path, csv_path)``
+        :return: the ``.npz`` written
         """
         base = Path(path)
         if base.suffix in (".npz", ".csv"):
             base = base.with_suffix("")
         base.parent.mkdir(parents=True, exist_ok=True)
         npz_path, csv_path = base.with_name(base.name + ".npz"), base.with_name(base.name + ".csv")
-        arrays = self._history_arrays()
-        if self.types is not None:
-            arrays["types"] = self.types
-        np.savez(npz_path, **arrays)
+        np.savez(npz_path, settings=np.asarray(json.dumps(self.settings())), **self.state_arrays())
         with open(csv_path, "w", newline="") as handle:
             writer = csv.writer(handle)
             writer.writerow(["timestep", "agent_i", "agent_j", "distance"])
             for record in self.history:
                 for (i, j), value in np.ndenumerate(record.matrix):
                     writer.writerow([record.timestep, i, j, f"{value:.10g}"])
-        return npz_path, csv_path
+        return npz_path
 
-    @staticmethod
-    def load_history(path: str | Path) -> list[MAPDRecord]:
-        """Read a history written by :meth:`save`.
+    @classmethod
+    def load(cls, path: str | Path, **overrides: Any) -> MAPDCallback:
+        """The callback written by :meth:`save`: same settings, schedule, window and history (``.history``).
 
         :param path: the ``.npz`` file (or its path without suffix)
-        :return: the records
+        :param overrides: constructor arguments to use instead of the saved ones; a function the saved callback had
+            (``customized``, ``features_fn``) must be given here
+        :return: the callback, to pass to ``learn(..., reset_num_timesteps=False)`` of the loaded model
+        :raises ValueError: if the file is not a MAPDCallback file, or a saved function is not given again
         """
         path = Path(path)
-        if path.suffix != ".npz":
-            path = path.with_name(path.name + ".npz")
-        with np.load(path) as data:
-            return MAPDCallback._records_from({key: data[key] for key in data.files})
+        path = path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
+        with np.load(path, allow_pickle=False) as data:
+            state = {key: data[key] for key in data.files}
+        if "settings" not in state or "last_measure_timestep" not in state:
+            raise ValueError(f"{str(path)!r} is not a MAPDCallback file (written by MAPDCallback.save)")
+        settings = {**json.loads(str(state.pop("settings"))), **overrides}
+        for name in ("customized", "features_fn"):
+            if settings.get(name) == FUNCTION:
+                raise ValueError(f"the saved MAPDCallback used a function as {name}: pass it again, load(path, {name}=fn)")
+        callback = cls(**settings)
+        callback.restore_state(state)
+        return callback
 
 
-#: History keys of earlier files (same meaning, earlier names) -> today's keys.
-EARLIER_HISTORY_KEYS = {"same_group_mean": "same_type_mean", "cross_group_mean": "cross_type_mean", "groups": "types"}
+#: How :meth:`MAPDCallback.settings` records a function argument, which is not saved.
+FUNCTION = "<function>"
 
 
 def _takes_action_masks(fn: Callable[..., Any]) -> bool:

@@ -9,17 +9,21 @@ to the clusters (by default all of them: agents of one cluster share all paramet
 the env, so training starts from fresh episodes. Groups left out keep the sharing the model was built with: a model
 built with ``sharing="madps"`` (shallow shared, deep independent) and ``groups=("shallow",)`` starts from the paper's
 start within SePS's clusters, one shallow copy per cluster and one deep (and critic) copy per agent, so that MAPD can
-still tell apart agents of one cluster. The clusters stay fixed; a :class:`sb3_mapd.MADPSCallback` placed after it
-in the callback list restructures them during training (MADPS from SePS clusters).
+still tell apart agents of one cluster. The clusters stay fixed; :class:`sb3_mapd.MADPSCallback` runs this start itself
+(``start="seps_shallow"``, its default, or ``"seps"``) and restructures the clusters during training.
 
 Start the model with ``sharing="fps"`` (one copy, which the clusters replace) for SePS itself. A further ``learn``
-call on the same model keeps the clusters and runs no second pretraining.
+call on the same model keeps the clusters and runs no second pretraining; :meth:`SePSCallback.save` /
+:meth:`SePSCallback.load` carry them over to a loaded model. ``pretrain_steps`` counts steps of every env slot, as
+SB3's ``n_steps`` does (``pretrain_steps × n_envs × N`` transitions, not counted in ``num_timesteps``).
 """
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from dataclasses import asdict
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -32,7 +36,8 @@ from sb3_mapd.policies.sharing import GROUP_NAMES
 from sb3_mapd.ppo import MultiAgentPPO
 from sb3_mapd.seps.grouping import SePSConfig, seps_clusters
 
-#: Default length of the pretraining phase, in env steps per slot.
+#: Default length of the pretraining phase, in steps of every env slot (SePS's 200; the start of the validated MADPS
+#: setting and the ``seps`` zoo config use this default).
 DEFAULT_PRETRAIN_STEPS = 200
 
 
@@ -135,14 +140,49 @@ class SePSCallback(BaseCallback):
         data = {key: np.concatenate(values) for key, values in records.items()}
         return agent_ids, data["obs"], data["actions"].reshape(len(agent_ids), -1), data["next_obs"], data["rewards"]
 
-    def describe(self) -> dict[str, Any]:
-        """:return: the settings and the clusters, JSON-ready."""
+    def settings(self) -> dict[str, Any]:
+        """:return: the constructor's arguments, JSON-ready."""
         return {
             "pretrain_steps": self.pretrain_steps,
             "config": asdict(self.config),
             "groups": list(self.groups),
-            "clusters": None if self.clusters is None else self.clusters.tolist(),
+            "verbose": self.verbose,
         }
+
+    def describe(self) -> dict[str, Any]:
+        """:return: the settings and the clusters, JSON-ready."""
+        return {**self.settings(), "clusters": None if self.clusters is None else self.clusters.tolist()}
+
+    def save(self, path: str | Path) -> Path:
+        """Write the settings and the clusters (once pretrained) to ``<path>.npz`` (no pickles).
+
+        :param path: output path (``.npz`` added if missing)
+        :return: the file written
+        """
+        path = Path(path)
+        path = path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        clusters = {} if self.clusters is None else {"clusters": self.clusters}
+        np.savez(path, settings=np.asarray(json.dumps(self.settings())), **clusters)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> SePSCallback:
+        """The callback written by :meth:`save`; with its clusters it runs no second pretraining.
+
+        :param path: the ``.npz`` file (or its path without suffix)
+        :return: the callback
+        :raises ValueError: if the file is not a SePSCallback file
+        """
+        path = Path(path)
+        path = path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
+        with np.load(path, allow_pickle=False) as data:
+            state = {key: data[key] for key in data.files}
+        if "settings" not in state:
+            raise ValueError(f"{str(path)!r} is not a SePSCallback file (written by SePSCallback.save)")
+        callback = cls(**json.loads(str(state["settings"])))
+        callback.clusters = None if "clusters" not in state else np.asarray(state["clusters"], dtype=np.int64)
+        return callback
 
 
 def checked_groups(groups: Sequence[str]) -> tuple[str, ...]:
