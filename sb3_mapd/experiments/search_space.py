@@ -4,7 +4,7 @@ A draw sets the thresholds of :class:`sb3_mapd.MADPSCallback` (``epsilon1``, and
 multiples of it, so that ``epsilon2 >= 2 * epsilon1`` holds by construction), its schedule (``every``, ``warmup``,
 ``backoff``, in the unit of the zoo config, env steps in ``zoo_configs/madps.yml``) and the CVAE budget of every
 MAPD measurement (``cvae_steps``, :attr:`sb3_mapd.mapd.CVAEConfig.steps`). The rest of the callback (``rule``,
-``unit``, the MAPD window, ``max_every`` unless ``every`` exceeds it) stays the zoo config's.
+the start, the MAPD window, ``max_round_freq`` unless ``round_freq`` exceeds it) stays the zoo config's.
 
 The settings of a draw are keys of a method spec (:func:`sb3_mapd.experiments.parse_method`), so a trial runs through
 the comparison harness unchanged, and :func:`callback_kwargs` writes them back as the kwargs of a zoo config's

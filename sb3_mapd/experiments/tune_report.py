@@ -22,7 +22,7 @@ import yaml
 from sb3_mapd.experiments.references import ReturnScale
 from sb3_mapd.experiments.search_space import callback_kwargs
 
-#: Setting columns of ``trials.csv``, in order (``max_every`` only when a draw raised it).
+#: Setting columns of ``trials.csv``, in order (``max_round_freq`` only when a draw raised it).
 SETTING_COLUMNS = (
     "epsilon1",
     "epsilon2",
