@@ -1,8 +1,8 @@
 """The MADPS settings a tuning study searches over, and how a trial's draw becomes callback settings.
 
 A draw sets the thresholds of :class:`sb3_mapd.MADPSCallback` (``epsilon1``, and ``epsilon2`` / ``epsilon0`` as
-multiples of it, so that ``epsilon2 >= 2 * epsilon1`` holds by construction), its schedule (``every``, ``warmup``,
-``backoff``, in the unit of the zoo config, env steps in ``zoo_configs/madps.yml``) and the CVAE budget of every
+multiples of it, so that ``epsilon2 >= 2 * epsilon1`` holds by construction), its schedule (``round_freq``,
+``warmup_timesteps`` in timesteps, ``backoff``) and the CVAE budget of every
 MAPD measurement (``cvae_steps``, :attr:`sb3_mapd.mapd.CVAEConfig.steps`). The rest of the callback (``rule``,
 the start, the MAPD window, ``max_round_freq`` unless ``round_freq`` exceeds it) stays the zoo config's.
 
