@@ -183,6 +183,8 @@ def test_the_madps_config_names_the_validated_callback_and_the_papers_start():
     config = build_config(*parse_method("madps[start=model,sharing=nps]"), "15a_3c", None)
     (callback,) = config.callbacks
     assert callback.start == "model" and callback.seps is None and config.model_kwargs["sharing"] == "nps"
+    with pytest.raises(ConfigError, match=r"madps\[sharing=nps\] without start.*madps\[start=model,sharing=nps\]"):
+        build_config(*parse_method("madps[sharing=nps]"), "15a_3c", None)
     (callback,) = build_config(*parse_method("madps[setting=paper]"), "15a_3c", None).callbacks
     assert callback.settings() == MADPSCallback.paper().settings()
     (callback,) = build_config(*parse_method("madps[round_freq=5000,warmup_timesteps=0]"), "15a_3c", None).callbacks

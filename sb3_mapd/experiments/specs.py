@@ -157,6 +157,12 @@ def build_config(algo: str, overrides: dict[str, Any], scenario: str, timesteps:
     :raises ConfigError: on an unknown key or a value a constructor refuses.
     """
     madps_keys = set(CALLBACK_KEYS) | set(MAPD_KEYS) | set(CVAE_KEYS)
+    if algo == "madps" and overrides.get("sharing", "madps") != "madps" and "start" not in overrides:
+        raise ConfigError(
+            f"madps[sharing={overrides['sharing']}] without start: the callback's start (SePS's clusters in the shallow "
+            f"group) would replace the model's shallow group; write madps[start=model,sharing={overrides['sharing']}] for "
+            "MADPS from that sharing, or madps[start=seps] for SePS's clusters in every group"
+        )
     model_overrides = {key: value for key, value in overrides.items() if key not in madps_keys}
     unknown = sorted(set(model_overrides) - set(MODEL_KEYS) - {"n_envs"})
     if unknown:
