@@ -31,7 +31,7 @@ from pathlib import Path
 
 from sb3_mapd.envs.make import env_folder_name
 from sb3_mapd.experiments import DEFAULT_METHODS, load_records, run_comparison, write_scenario_report, write_summary
-from sb3_mapd.zoo import parse_overrides
+from sb3_mapd.experiments.zoo import parse_overrides
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -55,7 +55,7 @@ import sb3_mapd.policies.policy as policy_module
 from sb3_mapd import MultiAgentPPO, make_vec_env
 from sb3_mapd.envs.scenarios import parse_scenario
 from sb3_mapd.experiments.machine import machine_description
-from sb3_mapd.zoo import ConfigError, build_run_config
+from sb3_mapd.experiments.zoo import ConfigError, build_run_config
 
 VARIANTS = ("nps", "fps", "madps", "colors", "sb3", "fps_one_copy")
 #: suffix of a MultiAgentPPO variant stepped over every copy (``copy_aware_step=False``)

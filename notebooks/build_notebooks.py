@@ -84,7 +84,7 @@ TRAIN_NPS = """\
 import time
 
 from sb3_mapd import MultiAgentPPO, make_vec_env
-from sb3_mapd.zoo import build_run_config
+from sb3_mapd.experiments.zoo import build_run_config
 
 config = build_run_config("nps", SCENARIO, overrides={"n_timesteps": STEPS})  # zoo_configs/nps.yml
 vec_env = make_vec_env(SCENARIO, n_envs=config.n_envs, seed=0)
@@ -733,7 +733,7 @@ use."""
 import time
 
 from sb3_mapd import MADPSCallback, MultiAgentPPO, make_vec_env
-from sb3_mapd.zoo import build_run_config
+from sb3_mapd.experiments.zoo import build_run_config
 
 # zoo_configs/madps.yml, shorter and from independent copies (sharing "nps", the callback's start="model")
 config = build_run_config("madps", SCENARIO, overrides={"n_timesteps": 324_000, "sharing": "nps"})

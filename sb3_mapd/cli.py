@@ -8,7 +8,7 @@ import sys
 
 from sb3_mapd.commands import COMMANDS
 from sb3_mapd.commands.common import TrainingError
-from sb3_mapd.zoo import ConfigError
+from sb3_mapd.experiments.zoo import ConfigError
 
 EXIT_USAGE = 2
 EXIT_FAILURE = 1

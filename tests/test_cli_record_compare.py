@@ -148,7 +148,7 @@ def test_a_comparison_with_other_methods_adds_to_the_scenario_table(tmp_path: Pa
 def test_a_comparison_with_env_options_trains_on_that_env_and_keeps_its_folder_to_it(tmp_path: Path):
     from sb3_mapd.experiments import run_comparison
     from sb3_mapd.experiments.specs import method_slug
-    from sb3_mapd.zoo import ConfigError
+    from sb3_mapd.experiments.zoo import ConfigError
 
     common = {"seeds": 1, "timesteps": 750, "jobs": 1, "eval_episodes": 1, "out": tmp_path / "out", "verbose": 0}
     own = {"landmark_distance_obs": "own"}

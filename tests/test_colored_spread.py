@@ -14,8 +14,8 @@ from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
 
 from sb3_mapd.envs import colored_spread_v0
 from sb3_mapd.envs.colored_spread_v0 import ColoredSpreadEnv
-from sb3_mapd.envs.scenarios import SCENARIOS, observation_permutations, parse_scenario
 from sb3_mapd.envs.make import make_vec_env
+from sb3_mapd.envs.scenarios import SCENARIOS, observation_permutations, parse_scenario
 
 TOLERANCE = 1e-6
 

@@ -20,8 +20,8 @@ from sb3_mapd.cli import main
 from sb3_mapd.commands.record import record_episode
 from sb3_mapd.envs import colored_spread_v0
 from sb3_mapd.envs.scenarios import observation_permutations
+from sb3_mapd.experiments.zoo import build_run_config, parse_overrides
 from sb3_mapd.mapd.standalone import collect_observations
-from sb3_mapd.zoo import build_run_config, parse_overrides
 
 # three colors (agents 0-1, 2, 3) at hand-picked positions: the distances below are worked out on paper
 AGENT_POS = [[0.0, 0.0], [1.0, 1.0], [3.0, 0.0], [0.0, -2.0]]

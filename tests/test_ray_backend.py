@@ -11,7 +11,7 @@ import ray  # the ray extra, part of dev (what make test installs)
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_mapd.experiments import load_records, method_slug, run_comparison, run_one
-from sb3_mapd.zoo import ConfigError
+from sb3_mapd.experiments.zoo import ConfigError
 
 METHODS = ["nps[n_envs=1,batch_size=750,n_epochs=1]", "fps[n_envs=1,batch_size=750,n_epochs=1]"]
 COMMON = {"seeds": 1, "timesteps": 750, "jobs": 2, "eval_episodes": 1, "verbose": 0}

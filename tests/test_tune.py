@@ -17,7 +17,7 @@ from sb3_mapd.envs.make import make_vec_env
 from sb3_mapd.experiments import SearchSpace, TrialEvalCallback, run_one
 from sb3_mapd.experiments.references import ReturnScale
 from sb3_mapd.experiments.tune import tune
-from sb3_mapd.zoo import CONFIG_DIR, ConfigError, build_run_config
+from sb3_mapd.experiments.zoo import CONFIG_DIR, ConfigError, build_run_config
 
 #: One env copy of 15 agents: a rollout is 750 timesteps, so 2250 timesteps are three rollouts.
 PARAMS = {"n_envs": 1, "batch_size": 750, "n_epochs": 1}

@@ -42,7 +42,7 @@ def test_the_wheel_ships_the_zoo_configs(installed: Path, tmp_path: Path):
     assert configs == sorted(p.name for p in (ROOT / "zoo_configs").glob("*.yml"))
     for name in configs:  # the shipped files are the checkout's, not a second copy that can drift
         assert (installed / "sb3_mapd" / "zoo_configs" / name).read_text() == (ROOT / "zoo_configs" / name).read_text()
-    probe = "import sb3_mapd, sb3_mapd.zoo as z; print(sb3_mapd.__file__); print(z.CONFIG_DIR)"
+    probe = "import sb3_mapd, sb3_mapd.experiments.zoo as z; print(sb3_mapd.__file__); print(z.CONFIG_DIR)"
     env = {**os.environ, "PYTHONPATH": str(installed)}
     out = subprocess.run([sys.executable, "-c", probe], cwd=tmp_path, env=env, capture_output=True, text=True, check=True)
     module_file, config_dir = out.stdout.split()

@@ -5,8 +5,8 @@ from pathlib import Path
 import pytest
 from torch import nn
 
-import sb3_mapd.zoo as zoo
-from sb3_mapd.zoo import ALGOS, CONFIG_DIR, ConfigError, build_run_config, parse_overrides, parse_policy_kwargs
+import sb3_mapd.experiments.zoo as zoo
+from sb3_mapd.experiments.zoo import ALGOS, CONFIG_DIR, ConfigError, build_run_config, parse_overrides, parse_policy_kwargs
 
 
 def write_config(tmp_path: Path, text: str) -> Path:
@@ -151,7 +151,10 @@ def test_policy_kwargs_that_would_run_code_are_refused(tmp_path, text):
     [
         ("os.system: {command: 'touch MARKER'}", "only callbacks of sb3_mapd"),
         ('builtins.exec: {source: \'open("MARKER", "w")\'}', "only callbacks of sb3_mapd"),
-        ("sb3_mapd.zoo.read_hyperparams: {path: MARKER, env: x}", "is not a stable_baselines3 BaseCallback subclass"),
+        (
+            "sb3_mapd.experiments.zoo.read_hyperparams: {path: MARKER, env: x}",
+            "is not a stable_baselines3 BaseCallback subclass",
+        ),
         ("stable_baselines3.common.callbacks.EveryNTimesteps: {n_steps: 0}", "EveryNTimesteps"),
     ],
 )
@@ -222,18 +225,18 @@ def test_budgets_scale_with_the_number_of_agents(algo):
 
 @pytest.mark.parametrize("algo", ALGOS)
 def test_a_scenario_without_an_entry_takes_its_familys_default_and_says_so(algo, caplog, tmp_path):
-    with caplog.at_level("WARNING", logger="sb3_mapd.zoo"):
+    with caplog.at_level("WARNING", logger="sb3_mapd.experiments.zoo"):
         config = build_run_config(algo, "24a_4c")
     assert config.entry == "default" and config.n_timesteps == 3_200_000  # 2e6 x 24 / 15
     assert caplog.messages == [
         f"{algo}.yml has no entry for 24a_4c: using its 'default' entry (3200000 timesteps for 24 agents)"
     ]
     caplog.clear()
-    with caplog.at_level("WARNING", logger="sb3_mapd.zoo"):
+    with caplog.at_level("WARNING", logger="sb3_mapd.experiments.zoo"):
         smax = build_run_config(algo, "smax:2s3z")
     assert smax.entry == "smax_default" and smax.n_timesteps == 2_000_000 * 5 and len(caplog.messages) == 1
     caplog.clear()
-    with caplog.at_level("WARNING", logger="sb3_mapd.zoo"):
+    with caplog.at_level("WARNING", logger="sb3_mapd.experiments.zoo"):
         assert build_run_config(algo, "15a_3c").entry == "15a_3c"
         assert build_run_config(algo, "15a_3c_hetero").entry == "15a_3c"
     assert caplog.messages == []

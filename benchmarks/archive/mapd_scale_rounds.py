@@ -42,8 +42,8 @@ def run_scenario(
     import torch as th
 
     from sb3_mapd import MAPDCallback, MultiAgentPPO, make_vec_env
+    from sb3_mapd.experiments.zoo import ConfigError, build_run_config
     from sb3_mapd.mapd import CVAEConfig, MAPDConfig
-    from sb3_mapd.zoo import ConfigError, build_run_config
 
     th.set_num_threads(1)
     try:

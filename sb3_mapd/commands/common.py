@@ -1,7 +1,7 @@
 """Helpers shared by the subcommands of ``python -m sb3_mapd``: the ``--env-kwargs`` option, output folder checks,
 loading a saved model, and the errors and exit codes the command line reports.
 
-Every check raises :class:`~sb3_mapd.zoo.ConfigError` with one line naming the option and the bad value, which the
+Every check raises :class:`~sb3_mapd.experiments.zoo.ConfigError` with one line naming the option and the bad value, which the
 command line prints without a traceback (exit code 2).
 """
 
@@ -18,9 +18,9 @@ from sb3_mapd.common.validation import checked_writable_folder
 from sb3_mapd.envs import colored_spread_v0, smax_v0
 from sb3_mapd.envs.jax_runtime import MissingSMAXDependencyError
 from sb3_mapd.envs.make import check_env_name
+from sb3_mapd.experiments.zoo import ConfigError, parse_overrides
 from sb3_mapd.policies.policy import MultiAgentPolicy
 from sb3_mapd.ppo import MultiAgentPPO
-from sb3_mapd.zoo import ConfigError, parse_overrides
 
 #: Exit code after Ctrl-C (128 + SIGINT), as shells report it.
 EXIT_INTERRUPTED = 130

@@ -14,7 +14,7 @@ from pathlib import Path
 from sb3_mapd.commands.common import add_env_kwargs_argument, checked_env_kwargs, writable_folder
 from sb3_mapd.envs.make import env_folder_name
 from sb3_mapd.experiments import DEFAULT_METHODS, check_comparison, run_comparison
-from sb3_mapd.zoo import ALGOS, ConfigError
+from sb3_mapd.experiments.zoo import ALGOS, ConfigError
 
 DEFAULT_ENV = "15a_3c"
 

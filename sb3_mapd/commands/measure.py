@@ -23,10 +23,10 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 
 from sb3_mapd.commands.common import add_env_kwargs_argument, checked_env_kwargs, load_model, writable_folder
 from sb3_mapd.envs.make import check_env_name
+from sb3_mapd.experiments.zoo import ConfigError
 from sb3_mapd.mapd.plots import cluster_agents, plot_dendrogram, plot_distance_heatmap
 from sb3_mapd.mapd.standalone import collect_observations, measure_trained
 from sb3_mapd.ppo import MultiAgentPPO
-from sb3_mapd.zoo import ConfigError
 
 DEFAULT_STEPS = 100
 DEFAULT_ENV = "15a_3c"

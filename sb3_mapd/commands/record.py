@@ -24,8 +24,8 @@ from sb3_mapd.commands.common import add_env_kwargs_argument, checked_env_kwargs
 from sb3_mapd.envs import colored_spread_v0
 from sb3_mapd.envs.scenarios import parse_scenario
 from sb3_mapd.envs.smax_v0 import is_smax_name
+from sb3_mapd.experiments.zoo import ConfigError
 from sb3_mapd.ppo import MultiAgentPPO
-from sb3_mapd.zoo import ConfigError
 
 DEFAULT_ENV = "15a_3c"
 DEFAULT_STEPS = 50

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 
 from sb3_mapd.experiments.results_page import ResultsPageError, add_arguments, run
-from sb3_mapd.zoo import ConfigError
+from sb3_mapd.experiments.zoo import ConfigError
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:

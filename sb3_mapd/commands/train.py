@@ -4,7 +4,7 @@ Every input is checked before training starts (scenario, config, overrides, outp
 goes to ``<log-folder>/<algo>/<env>_s<seed>``, or ``..._1``, ``..._2`` when that folder already holds a model (rl-zoo's
 convention; ``--overwrite`` reuses it). Ctrl-C saves the model and the MADPS state reached so far and exits 130.
 ``--save-freq`` writes checkpoints (every that many timesteps, as every interval and budget of the package:
-:mod:`sb3_mapd.schedule`); ``--trained-agent`` continues a saved run, MADPS schedule included (the
+:mod:`sb3_mapd.common.schedule`); ``--trained-agent`` continues a saved run, MADPS schedule included (the
 ``madps_state.npz`` written next to its model). ``--env-kwargs KEY:VALUE`` sets env options on top of the config's
 ``env_kwargs`` (e.g. ``landmark_distance_obs:own``, or ``max_steps:150`` on a SMAX map); ``measure`` and ``record``
 take the same option, so that they build the env a model was trained on.
@@ -34,12 +34,12 @@ from sb3_mapd.commands.common import (
     one_line,
     writable_folder,
 )
+from sb3_mapd.common.schedule import callback_calls
 from sb3_mapd.envs.make import check_env_name, env_folder_name, make_vec_env, scenario_needs_padding
 from sb3_mapd.experiments.evaluation import evaluate_multi_agent
+from sb3_mapd.experiments.zoo import ALGOS, ConfigError, RunConfig, build_run_config, parse_overrides
 from sb3_mapd.madps.callback import MADPSCallback
 from sb3_mapd.ppo import MultiAgentPPO, NonFiniteTrainingError
-from sb3_mapd.schedule import callback_calls
-from sb3_mapd.zoo import ALGOS, ConfigError, RunConfig, build_run_config, parse_overrides
 
 DEFAULT_ALGO = "madps"
 DEFAULT_ENV = "15a_3c"

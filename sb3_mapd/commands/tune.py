@@ -13,7 +13,7 @@ import re
 
 from sb3_mapd.commands.common import EXIT_INTERRUPTED
 from sb3_mapd.experiments.tune import OBJECTIVES, PRUNERS, SAMPLERS, TUNED_ALGO, TuneResult, tune
-from sb3_mapd.zoo import ConfigError, parse_overrides
+from sb3_mapd.experiments.zoo import ConfigError, parse_overrides
 
 DEFAULT_ENV = "15a_3c"
 #: API argument -> command-line option, for error messages.

@@ -20,7 +20,7 @@ from sb3_mapd.envs.make import check_env_name, env_folder_name, make_vec_env
 from sb3_mapd.experiments.report import write_scenario_report
 from sb3_mapd.experiments.runs import RunCache, run_one
 from sb3_mapd.experiments.specs import build_config, parse_method
-from sb3_mapd.zoo import ConfigError
+from sb3_mapd.experiments.zoo import ConfigError
 
 #: Where the runs of a comparison execute.
 BACKENDS = ("local", "ray")

@@ -24,8 +24,8 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_mapd.experiments.machine import machine_description
 from sb3_mapd.experiments.specs import build_config, method_slug, parse_method
+from sb3_mapd.experiments.zoo import ConfigError
 from sb3_mapd.mapd.callback import type_pair_statistics
-from sb3_mapd.zoo import ConfigError
 
 #: Decimals kept of the distance matrices in a run record.
 MATRIX_DECIMALS = 4

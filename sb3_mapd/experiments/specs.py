@@ -17,10 +17,7 @@ from typing import Any
 
 import yaml
 
-from sb3_mapd.madps.callback import MADPSCallback
-from sb3_mapd.mapd.cvae import CVAEConfig
-from sb3_mapd.mapd.measure import MAPDConfig
-from sb3_mapd.zoo import (
+from sb3_mapd.experiments.zoo import (
     MODEL_KEYS,
     ConfigError,
     RunConfig,
@@ -28,6 +25,9 @@ from sb3_mapd.zoo import (
     config_path,
     read_hyperparams,
 )
+from sb3_mapd.madps.callback import MADPSCallback
+from sb3_mapd.mapd.cvae import CVAEConfig
+from sb3_mapd.mapd.measure import MAPDConfig
 
 #: Keys of a spec that go to :class:`sb3_mapd.MADPSCallback`.
 CALLBACK_KEYS = (

@@ -42,8 +42,8 @@ from sb3_mapd.experiments.search_space import SearchSpace, callback_kwargs
 from sb3_mapd.experiments.specs import build_config, format_method, madps_config_kwargs, parse_method
 from sb3_mapd.experiments.trial_eval import TrialEvalCallback
 from sb3_mapd.experiments.tune_report import write_study
+from sb3_mapd.experiments.zoo import MODEL_KEYS, ConfigError
 from sb3_mapd.ppo import NonFiniteTrainingError
-from sb3_mapd.zoo import MODEL_KEYS, ConfigError
 
 #: The algo whose settings a study searches.
 TUNED_ALGO = "madps"

@@ -10,7 +10,7 @@ copy per SePS cluster; on a model built with ``sharing="madps"`` (shallow shared
 that is the paper's start within SePS's clusters. ``start="seps"`` sets every layer group to the clusters,
 ``start="model"`` keeps whatever the model starts with (``"madps"``, the paper's start, ``"nps"``, ``"fps"``, ...).
 
-**Rounds.** Every ``round_freq`` timesteps (SB3's ``num_timesteps``; :mod:`sb3_mapd.schedule`) a *round* measures
+**Rounds.** Every ``round_freq`` timesteps (SB3's ``num_timesteps``; :mod:`sb3_mapd.common.schedule`) a *round* measures
 MAPD on the window of the callback's :class:`sb3_mapd.MAPDCallback` and applies the fusion / division rule of
 :func:`sb3_mapd.madps.apply_sharing_rule` to the shallow and deep groups of ``model.policy.sharing``: a shared shallow
 copy is divided when two of its agents are farther apart than ``epsilon2`` (the leaver's new copy starts from the
@@ -45,13 +45,13 @@ import numpy as np
 from matplotlib.figure import Figure
 from stable_baselines3.common.callbacks import BaseCallback
 
+from sb3_mapd.common.schedule import per_agent_timesteps
 from sb3_mapd.common.validation import checked_choice, checked_int
 from sb3_mapd.madps.plots import plot_sharing_timeline
 from sb3_mapd.madps.rule import RuleName, SharingOperation, SharingThresholds, apply_sharing_rule, checked_rule
 from sb3_mapd.madps.settings import SETTINGS, START_GROUPS, MADPSSetting, StartName
 from sb3_mapd.mapd.callback import MAPDCallback
 from sb3_mapd.ppo import MultiAgentPPO
-from sb3_mapd.schedule import per_agent_timesteps
 from sb3_mapd.seps.callback import SePSCallback
 
 #: The interval of a MAPD callback that measures only when a round asks.

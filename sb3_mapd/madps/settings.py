@@ -2,7 +2,7 @@
 
 These numbers are written here only: ``MADPSCallback()`` takes every default from :data:`SETTINGS` and
 ``zoo_configs/madps.yml`` names the callback without arguments. Intervals are written in steps of every agent and
-become ``× N`` timesteps when the callback meets its model (:mod:`sb3_mapd.schedule`), so one setting gives every
+become ``× N`` timesteps when the callback meets its model (:mod:`sb3_mapd.common.schedule`), so one setting gives every
 agent the same experience between rounds at 15 as at 30 agents.
 
 **validated** (the defaults): ε1 = 1.5 (ε2 = 3.0, ε0 = 1.5) under the ``"clusters"`` rule, started from the paper's

@@ -13,7 +13,7 @@ the rollout buffer at ``_on_rollout_end``) lets the window span several rollouts
 current one.
 
 **Measurement.** At the end of the first rollout after every ``measure_freq`` timesteps (SB3's ``num_timesteps``; by
-default 100,000 steps of every agent, i.e. 100,000 × N timesteps, see :mod:`sb3_mapd.schedule`), the pooled set
+default 100,000 steps of every agent, i.e. 100,000 × N timesteps, see :mod:`sb3_mapd.common.schedule`), the pooled set
 ``O'`` (every slot's observations in the window, a seeded random subset of ``n_samples`` of them) is fed to every
 agent's policy, one CVAE is fitted and the ``N × N`` matrix computed (:func:`~sb3_mapd.mapd.measure_policy_distance`);
 in customized mode the CVAE learns ``(π_i(a|o_i^t), o_i^t) → c_i^{t+1}`` on each slot's own pairs of the window
@@ -49,6 +49,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import Figure, TensorBoardOutputFormat
 
+from sb3_mapd.common.schedule import per_agent_timesteps
 from sb3_mapd.common.validation import checked_int
 from sb3_mapd.mapd.customized import FeatureFn, InfoFeature
 from sb3_mapd.mapd.cvae import CVAEConfig
@@ -58,7 +59,6 @@ from sb3_mapd.mapd.policy_features import own_agent_features
 from sb3_mapd.mapd.tensors import as_tensor
 from sb3_mapd.mapd.window import Window, measure_window
 from sb3_mapd.ppo import MultiAgentPPO
-from sb3_mapd.schedule import per_agent_timesteps
 
 #: Default measurement interval in steps of every agent (``measure_freq=None`` is this × N timesteps), of the order of
 #: the paper's MADPS round (2000 A2C updates of 8 × 5 env steps = 80,000 env steps): 1.5M timesteps at N = 15. A

@@ -7,14 +7,14 @@ other key passed on to :class:`sb3_mapd.MultiAgentPPO`. Write floats as ``0.001`
 PyYAML reads a bare ``1e-3`` as a string.
 
 **Budgets** are timesteps (SB3's ``num_timesteps``: one per agent slot per env step), as every interval of the
-callbacks (:mod:`sb3_mapd.schedule`). One more key, ``budget_agents``, makes the budget scale with the number of
+callbacks (:mod:`sb3_mapd.common.schedule`). One more key, ``budget_agents``, makes the budget scale with the number of
 agents: an entry with ``n_timesteps: 2e6`` and ``budget_agents: 15`` trains ``2e6 × N / 15`` timesteps on a scenario of
 ``N`` agents (4e6 at 30); ``budget_agents: 1`` makes ``n_timesteps`` a number of steps of every agent. A budget given
 explicitly (``--n-timesteps``, ``overrides``) is used as it is.
 
 **Entries.** A scenario's own entry, else (``…_hetero``) that of its base scenario, else its family's default entry:
 ``default`` for a colored spread scenario (e.g. ``24a_4c``), ``smax_default`` for a SMAX map; a one-line warning
-of the ``sb3_mapd.zoo`` logger says which entry is used.
+of the ``sb3_mapd.experiments.zoo`` logger says which entry is used.
 """
 
 from __future__ import annotations
