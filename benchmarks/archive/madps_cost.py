@@ -19,7 +19,7 @@ per core (``--jobs 2``), give a side-by-side pair.
 On a machine whose two cores are not equally fast (a virtual machine's need not be), a side-by-side pair measures the
 cores as well. ``--cpus 0 1`` pins the methods to the cores in order; the pair run again with ``--cpus 1 0`` puts each
 method on the other core, and the two runs of one method (the same training, bit for bit) give the difference between
-the cores (``benchmarks/speed_pairs.py``).
+the cores (``benchmarks/learn_speed.py`` does that for the speed table).
 
 Usage::
 
