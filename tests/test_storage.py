@@ -1,39 +1,38 @@
-"""Layers that hold only the copies in use: shapes, moves, kept values, saving and loading."""
+"""Layers that hold only the copies in use: shapes, moves, kept values, loading another assignment.
+
+Saving and loading is checked in test_save_load.py.
+"""
 
 import contextlib
+from collections.abc import Callable
 
 import numpy as np
 import pytest
 import torch as th
 
-from sb3_mapd import MultiAgentPPO, make_vec_env
-from sb3_mapd.policies.storage import every_copy_optimizer_state
-
-SMALL = {"n_steps": 8, "batch_size": 96, "n_epochs": 2}
+from sb3_mapd import MultiAgentPPO
 
 
-def small_model(sharing="fps", **policy_kwargs) -> MultiAgentPPO:
-    return MultiAgentPPO(
-        "MultiAgentPolicy",
-        make_vec_env("6a_2c", n_envs=2, seed=0),
-        sharing=sharing,
-        init="different",
-        seed=0,
-        policy_kwargs=policy_kwargs,
-        **SMALL,
-    )
+@pytest.fixture
+def stored_model(small_model) -> Callable[..., MultiAgentPPO]:
+    """``stored_model(sharing, **policy_kwargs)``: a small model on 6a_2c whose copies start different."""
+
+    def make(sharing: str = "fps", **policy_kwargs) -> MultiAgentPPO:
+        return small_model(sharing, init="different", policy_kwargs=policy_kwargs)
+
+    return make
 
 
 def stored_rows(model: MultiAgentPPO) -> dict[str, list[int]]:
     return {name: [p.shape[0] for p in group.storage.parameters] for name, group in model.policy.groups.items()}
 
 
-def test_every_layer_holds_the_copies_in_use():
-    model = small_model("fps")
+def test_every_layer_holds_the_copies_in_use(stored_model):
+    model = stored_model("fps")
     assert stored_rows(model) == {"shallow": [1, 1, 1, 1], "deep": [1, 1, 1, 1], "critic": [1] * 6}
     head = model.policy.groups["deep"].nets["head"]  # 64 -> 5 actions
     assert head.stored_only and head.weight.shape[0] == 1
-    nps = small_model("nps")
+    nps = stored_model("nps")
     assert stored_rows(nps) == {"shallow": [6, 6, 6, 6], "deep": [6, 6, 6, 6], "critic": [6] * 6}
     # the state dict has every copy, whatever is stored
     assert model.policy.state_dict().keys() == nps.policy.state_dict().keys()
@@ -45,9 +44,9 @@ def test_every_layer_holds_the_copies_in_use():
     assert all(any(p is q for q in params) for p in model.policy.parameters())
 
 
-def test_a_copy_no_agent_uses_is_frozen_whatever_the_optimizer():
+def test_a_copy_no_agent_uses_is_frozen_whatever_the_optimizer(stored_model):
     """With weight decay an optimizer would move a copy that has a zero gradient; a copy not stored is not stepped."""
-    model = small_model("fps", optimizer_class=th.optim.AdamW, optimizer_kwargs={"weight_decay": 0.1})
+    model = stored_model("fps", optimizer_class=th.optim.AdamW, optimizer_kwargs={"weight_decay": 0.1})
     before = model.policy.state_dict()["groups.shallow.nets.body.layers.0.weight"].clone()  # [6, in, out]
     model.learn(96)
     after = model.policy.state_dict()["groups.shallow.nets.body.layers.0.weight"]
@@ -55,8 +54,8 @@ def test_a_copy_no_agent_uses_is_frozen_whatever_the_optimizer():
     assert th.equal(after[1:], before[1:])
 
 
-def test_a_copy_let_go_keeps_its_values_and_comes_back_with_them():
-    model = small_model("nps")
+def test_a_copy_let_go_keeps_its_values_and_comes_back_with_them(stored_model):
+    model = stored_model("nps")
     model.learn(96)
     policy, sharing = model.policy, model.policy.sharing
     layer = policy.groups["shallow"].nets["body"].layers[0]
@@ -76,8 +75,8 @@ def test_a_copy_let_go_keeps_its_values_and_comes_back_with_them():
     assert th.all(state["exp_avg"][[1, 2, 4, 5]] == 0) and th.any(state["exp_avg"][3] != 0)
 
 
-def test_a_division_copies_the_values_and_moments_into_a_new_row():
-    model = small_model("fps")
+def test_a_division_copies_the_values_and_moments_into_a_new_row(stored_model):
+    model = stored_model("fps")
     model.learn(96)
     policy = model.policy
     layer = policy.groups["shallow"].nets["body"].layers[1]
@@ -92,26 +91,8 @@ def test_a_division_copies_the_values_and_moments_into_a_new_row():
     model.learn(96, reset_num_timesteps=False)  # trains on the new rows
 
 
-def test_saved_and_loaded_models_restore_the_stored_copies(tmp_path):
-    model = small_model("fps")
-    model.learn(96)
-    model.policy.sharing.set_assignment("shallow", [0, 0, 2, 2, 2, 0])
-    model.learn(96, reset_num_timesteps=False)
-    model.save(tmp_path / "model.zip")
-    loaded = MultiAgentPPO.load(tmp_path / "model.zip", env=make_vec_env("6a_2c", n_envs=2, seed=0))
-    assert stored_rows(loaded) == stored_rows(model)
-    for name, value in model.policy.state_dict().items():
-        assert th.equal(loaded.policy.state_dict()[name], value), name
-    groups = [[g.storage for g in m.policy.groups.values()] for m in (model, loaded)]
-    mine, theirs = (every_copy_optimizer_state(m.policy.optimizer, s) for m, s in zip((model, loaded), groups))
-    for index, entries in mine["state"].items():
-        for key, value in entries.items():
-            assert th.equal(theirs["state"][index][key], value), (index, key)
-    loaded.learn(96, reset_num_timesteps=False)
-
-
-def test_an_assignment_written_in_place_is_stored_before_the_next_forward():
-    model = small_model("fps")
+def test_an_assignment_written_in_place_is_stored_before_the_next_forward(stored_model):
+    model = stored_model("fps")
     group = model.policy.groups["deep"]
     group.assignment[3:] = 4  # not through policy.sharing
     obs = th.as_tensor(model.env.reset(), dtype=th.float32)  # [12, D]
@@ -122,18 +103,18 @@ def test_an_assignment_written_in_place_is_stored_before_the_next_forward():
         group.storage.rows_of(th.tensor([2]))
 
 
-def test_a_load_with_another_assignment_moves_the_rows():
-    source = small_model("nps")
+def test_a_load_with_another_assignment_moves_the_rows(stored_model):
+    source = stored_model("nps")
     source.learn(96)
-    target = small_model("fps")
+    target = stored_model("fps")
     target.policy.load_state_dict(source.policy.state_dict())
     assert stored_rows(target) == stored_rows(source)
     assert np.array_equal(target.policy.sharing.shallow, np.arange(6))
 
 
-def test_a_block_of_changes_moves_the_rows_once_with_the_same_result():
+def test_a_block_of_changes_moves_the_rows_once_with_the_same_result(stored_model):
     def changed(block: bool) -> MultiAgentPPO:
-        model = small_model("nps")
+        model = stored_model("nps")
         model.learn(96)
         sharing = model.policy.sharing
         versions = {name: group.storage.version for name, group in model.policy.groups.items()}
@@ -154,9 +135,9 @@ def test_a_block_of_changes_moves_the_rows_once_with_the_same_result():
     one.learn(96, reset_num_timesteps=False)
 
 
-def test_a_division_inside_a_rollout_is_seen_by_the_kept_gathers():
+def test_a_division_inside_a_rollout_is_seen_by_the_kept_gathers(stored_model):
     """Within a rollout the layers keep their gathers; a change of the values (a division's copy) must drop them."""
-    model = small_model("nps")
+    model = stored_model("nps")
     model.learn(96)
     policy = model.policy
     obs = th.as_tensor(model.env.reset(), dtype=th.float32)  # [12, D]
