@@ -31,8 +31,7 @@ from sb3_mapd.seps import SePSCallback, SePSConfig
 from sb3_mapd.seps.callback import random_available_actions
 
 N_AGENTS, N_ACTIONS, OBS_DIM = 6, 5, 8
-SMALL = {"n_steps": 16, "batch_size": 96, "n_epochs": 2}
-ROLLOUT = 16 * 2 * N_AGENTS  # agent-steps of one rollout with n_envs=2
+ROLLOUT = 8 * 2 * N_AGENTS  # agent-steps of one rollout of small_ppo with n_envs=2
 FAST = MAPDConfig(cvae=CVAEConfig(epochs=2))
 
 
@@ -115,9 +114,9 @@ def audit(venv) -> tuple[int, int, int]:
 # ---------------------------------------------------------------------------------------------- rollouts
 
 
-def test_no_unavailable_action_is_ever_sampled():
+def test_no_unavailable_action_is_ever_sampled(small_ppo):
     venv = masked_env()
-    model = MultiAgentPPO("MultiAgentPolicy", venv, seed=0, **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", venv, seed=0, **small_ppo)
     model.learn(6 * ROLLOUT)
     assert model.action_masking is True and model.rollout_buffer.stores_action_masks
     checked, violations, masked_out = audit(venv)
@@ -126,14 +125,14 @@ def test_no_unavailable_action_is_ever_sampled():
     assert violations == 0
     actions, _ = model.predict(venv.reset(), action_masks=venv.get_action_masks())
     stored = model.rollout_buffer.action_masks  # [T * S, A] flattened by the last update
-    assert stored.shape == (16 * 12, N_ACTIONS) and not stored.all()
+    assert stored.shape == (model.n_steps * 12, N_ACTIONS) and not stored.all()
 
 
-def test_seps_pretraining_acts_only_among_the_available_actions():
+def test_seps_pretraining_acts_only_among_the_available_actions(small_ppo):
     """SePS's random-action phase draws from each slot's available actions (an env such as SMAX refuses the others)."""
     venv = masked_env()
     seps = SePSCallback(pretrain_steps=40, config=SePSConfig(n_clusters=2, epochs=1))
-    model = MultiAgentPPO("MultiAgentPolicy", venv, seed=0, sharing="fps", **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", venv, seed=0, sharing="fps", **small_ppo)
     model.learn(ROLLOUT, callback=seps)
     checked, violations, masked_out = audit(venv)
     assert checked >= 40 * 12 + ROLLOUT and masked_out > checked // 2  # pretraining steps checked against real masks
@@ -149,20 +148,20 @@ def test_random_available_actions_are_uniform_over_the_available_ones():
     assert 0.45 < share < 0.55 and set(actions[1::2].tolist()) == {3}
 
 
-def test_a_model_that_ignores_masks_samples_unavailable_actions():
+def test_a_model_that_ignores_masks_samples_unavailable_actions(small_ppo):
     """The audit can fail: with use_masking=False on the same env it finds unavailable actions."""
     venv = masked_env()
-    model = MultiAgentPPO("MultiAgentPolicy", venv, seed=0, use_masking=False, **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", venv, seed=0, use_masking=False, **small_ppo)
     model.learn(2 * ROLLOUT)
     assert model.action_masking is False and not model.rollout_buffer.stores_action_masks
     _, violations, _ = audit(venv)
     assert violations > 0
 
 
-def test_updates_evaluate_the_stored_actions_under_the_stored_masks():
+def test_updates_evaluate_the_stored_actions_under_the_stored_masks(small_ppo):
     """With learning rate 0 the update sees the rollout's own policy: a ratio of 1 for every row only if the stored
     actions are evaluated under the masks they were sampled under."""
-    model = MultiAgentPPO("MultiAgentPolicy", masked_env(), seed=0, learning_rate=0.0, **{**SMALL, "n_epochs": 1})
+    model = MultiAgentPPO("MultiAgentPolicy", masked_env(), seed=0, learning_rate=0.0, **{**small_ppo, "n_epochs": 1})
     model.learn(ROLLOUT)
     logged = model.logger.name_to_value  # the last update's statistics
     assert logged["train/clip_fraction"] == 0.0
@@ -272,10 +271,10 @@ def test_all_ones_masks_give_the_unmasked_log_probs_and_entropy():
     th.testing.assert_close(policy.agent_features(obs, action_masks=ones), policy.agent_features(obs), rtol=0, atol=1e-6)
 
 
-def test_seeded_learn_with_all_ones_masks_matches_learn_without_masks():
+def test_seeded_learn_with_all_ones_masks_matches_learn_without_masks(small_ppo):
     params = {}
     for mode in ("all", None):
-        model = MultiAgentPPO("MultiAgentPolicy", masked_env(mode), seed=3, **SMALL)
+        model = MultiAgentPPO("MultiAgentPolicy", masked_env(mode), seed=3, **small_ppo)
         model.learn(3 * ROLLOUT)
         assert model.action_masking is (mode == "all")
         params[mode] = {k: v.clone() for k, v in model.policy.state_dict().items()}
@@ -286,9 +285,9 @@ def test_seeded_learn_with_all_ones_masks_matches_learn_without_masks():
 # ---------------------------------------------------------------------------------------------- predict, save / load
 
 
-def test_predict_with_and_without_masks():
+def test_predict_with_and_without_masks(small_ppo):
     venv = masked_env()
-    model = MultiAgentPPO("MultiAgentPolicy", venv, seed=0, **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", venv, seed=0, **small_ppo)
     obs = venv.reset()  # [12, D]
     only = np.arange(12) % N_ACTIONS  # one allowed action per row
     one_hot = np.eye(N_ACTIONS, dtype=bool)[only]  # [12, A]
@@ -318,16 +317,16 @@ def test_predict_with_and_without_masks():
         (np.eye(12, 5, dtype=bool), "action_masks row 5 allows no action"),
     ],
 )
-def test_predict_rejects_bad_masks(masks, message):
+def test_predict_rejects_bad_masks(masks, message, small_ppo):
     venv = masked_env()
-    model = MultiAgentPPO("MultiAgentPolicy", venv, seed=0, **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", venv, seed=0, **small_ppo)
     with pytest.raises(ValueError, match=message):
         model.predict(venv.reset(), action_masks=masks)
 
 
-def test_save_load_round_trip_of_a_masked_model(tmp_path):
+def test_save_load_round_trip_of_a_masked_model(tmp_path, small_ppo):
     venv = masked_env()
-    model = MultiAgentPPO("MultiAgentPolicy", venv, seed=0, **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", venv, seed=0, **small_ppo)
     model.learn(2 * ROLLOUT)
     model.save(tmp_path / "masked.zip")
     obs, masks = venv.reset(), venv.get_action_masks()
@@ -348,14 +347,14 @@ def test_save_load_round_trip_of_a_masked_model(tmp_path):
     assert audit(other)[1] == 0
 
 
-def test_evaluation_acts_under_the_masks():
-    model = MultiAgentPPO("MultiAgentPolicy", masked_env(), seed=0, **SMALL)
+def test_evaluation_acts_under_the_masks(small_ppo):
+    model = MultiAgentPPO("MultiAgentPolicy", masked_env(), seed=0, **small_ppo)
     for deterministic in (True, False):
         eval_env = masked_env(seed=7)
         evaluate_multi_agent(model, eval_env, n_episodes=2, deterministic=deterministic)
         checked, violations, _ = audit(eval_env)
         assert checked >= 50 * N_AGENTS and violations == 0
-    ignoring = MultiAgentPPO("MultiAgentPolicy", masked_env(), seed=0, use_masking=False, **SMALL)
+    ignoring = MultiAgentPPO("MultiAgentPolicy", masked_env(), seed=0, use_masking=False, **small_ppo)
     eval_env = masked_env(seed=7)
     evaluate_multi_agent(ignoring, eval_env, n_episodes=2, deterministic=False)
     assert audit(eval_env)[1] > 0
@@ -364,24 +363,26 @@ def test_evaluation_acts_under_the_masks():
 # ---------------------------------------------------------------------------------------------- bad settings
 
 
-def test_bad_mask_settings_fail_at_construction_or_setup():
+def test_bad_mask_settings_fail_at_construction_or_setup(small_ppo):
     with pytest.raises(ValueError, match="use_masking='yes': expected None"):
         MultiAgentPPO("MultiAgentPolicy", masked_env(), use_masking="yes")
     with pytest.raises(ValueError, match="use_masking=True but the action space is Box"):
         MultiAgentPPO("MultiAgentPolicy", masked_env(continuous_actions=True), use_masking=True)
     with pytest.raises(ValueError, match="reports no action masks"):
-        MultiAgentPPO("MultiAgentPolicy", masked_env(None), use_masking=True, **SMALL).learn(ROLLOUT)
+        MultiAgentPPO("MultiAgentPolicy", masked_env(None), use_masking=True, **small_ppo).learn(ROLLOUT)
     with pytest.raises(ValueError, match="reports no action masks"):
-        MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), use_masking=True, **SMALL).learn(ROLLOUT)
+        MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), use_masking=True, **small_ppo).learn(
+            ROLLOUT
+        )
     with pytest.raises(ValueError, match="the env reports action masks but the action space is Box"):
-        MultiAgentPPO("MultiAgentPolicy", masked_env(continuous_actions=True), **SMALL).learn(ROLLOUT)
+        MultiAgentPPO("MultiAgentPolicy", masked_env(continuous_actions=True), **small_ppo).learn(ROLLOUT)
     policy = small_policy(spaces.Box(-1, 1, (2,)))
     with pytest.raises(ValueError, match="masks need a Discrete action space"):
         policy.predict(np.zeros((3, OBS_DIM), dtype=np.float32), action_masks=np.ones((3, 2), dtype=bool))
     with pytest.raises(ValueError, match="masks need a Discrete action space"):
         policy.agent_features(np.zeros((3, OBS_DIM), dtype=np.float32), action_masks=np.ones((3, 2), dtype=bool))
     # continuous actions without masks still train as before
-    MultiAgentPPO("MultiAgentPolicy", masked_env(continuous_actions=True), use_masking=False, **SMALL).learn(ROLLOUT)
+    MultiAgentPPO("MultiAgentPolicy", masked_env(continuous_actions=True), use_masking=False, **small_ppo).learn(ROLLOUT)
 
 
 # ---------------------------------------------------------------------------------------------- MAPD with masks
@@ -415,9 +416,9 @@ class MaskSpy(BaseCallback):
         return True
 
 
-def test_mapd_callback_keeps_each_observations_mask_and_measures_on_a_masked_env(monkeypatch):
+def test_mapd_callback_keeps_each_observations_mask_and_measures_on_a_masked_env(monkeypatch, small_ppo):
     venv = masked_env()
-    model = MultiAgentPPO("MultiAgentPolicy", venv, seed=0, **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", venv, seed=0, **{**small_ppo, "n_steps": 16})  # 2 rollouts wrap the window
     spy = MaskSpy()
     normal = MAPDCallback(measure_freq=16 * N_AGENTS, window=20, n_samples=100, config=FAST)
     custom = MAPDCallback(measure_freq=16 * N_AGENTS, window=20, config=FAST, customized="landmark_distances", prefix="mapd_c")
@@ -429,7 +430,7 @@ def test_mapd_callback_keeps_each_observations_mask_and_measures_on_a_masked_env
         return agent_features(obs, action_masks=action_masks)
 
     monkeypatch.setattr(model.policy, "agent_features", spy_features)
-    model.learn(2 * ROLLOUT, callback=[spy, normal, custom])
+    model.learn(2 * 16 * venv.num_envs, callback=[spy, normal, custom])
     assert len(normal.history) == 2 and len(custom.history) == 2
     for record in normal.history + custom.history:
         assert np.isfinite(record.matrix).all() and record.matrix.shape == (N_AGENTS, N_AGENTS)
@@ -447,8 +448,8 @@ def test_mapd_callback_keeps_each_observations_mask_and_measures_on_a_masked_env
     assert len(restored.history) == 3
 
 
-def test_standalone_measurement_keeps_the_masks_of_the_rollout():
-    model = MultiAgentPPO("MultiAgentPolicy", masked_env(), seed=0, **SMALL)
+def test_standalone_measurement_keeps_the_masks_of_the_rollout(small_ppo):
+    model = MultiAgentPPO("MultiAgentPolicy", masked_env(), seed=0, **small_ppo)
     rollout = collect_observations(model, lambda: MaskedSpread("random"), steps=10, n_envs=2, seed=1)
     assert rollout.masks.shape == (10, 12, N_ACTIONS) and not rollout.masks.all()
     expected = np.stack([observation_mask(o) for o in rollout.pooled_obs]).astype(bool)
