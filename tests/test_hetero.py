@@ -32,9 +32,8 @@ SCENARIO = "6a_3c_hetero"  # agents 0-1 observe 6 entries, 2-3 ten, 4-5 thirteen
 SHAPES = [(6,), (6,), (10,), (10,), (13,), (13,)]
 PADDED = (13,)
 TYPES = [0, 0, 1, 1, 2, 2]
-SMALL = {"n_steps": 16, "batch_size": 96, "n_epochs": 1}
 FAST = MAPDConfig(cvae=CVAEConfig(epochs=2))
-ROLLOUT = 16 * 2 * 6  # agent-steps per rollout: n_steps x n_envs x N
+ROLLOUT = 8 * 2 * 6  # agent-steps per rollout of small_ppo: n_steps x n_envs x N
 
 
 def hetero_env(**kwargs: Any) -> Any:
@@ -42,10 +41,10 @@ def hetero_env(**kwargs: Any) -> Any:
 
 
 @pytest.fixture(scope="module")
-def trained() -> tuple[MultiAgentPPO, MAPDCallback]:
+def trained(small_ppo) -> tuple[MultiAgentPPO, MAPDCallback]:
     """A short NPS run on the padded hetero env, with a MAPD callback measuring once."""
     th.set_num_threads(1)
-    model = MultiAgentPPO("MultiAgentPolicy", hetero_env(), sharing="nps", seed=0, **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", hetero_env(), sharing="nps", seed=0, **small_ppo)
     callback = MAPDCallback(measure_freq=ROLLOUT, window=20, n_samples=120, config=FAST)
     model.learn(3 * ROLLOUT, callback=callback)
     return model, callback
@@ -229,13 +228,13 @@ def test_save_and_load_keep_the_record(trained: tuple[MultiAgentPPO, MAPDCallbac
     with_env.learn(ROLLOUT)  # trains on after the load
 
 
-def test_a_model_refuses_an_env_padded_differently(trained: tuple[MultiAgentPPO, MAPDCallback]) -> None:
+def test_a_model_refuses_an_env_padded_differently(trained: tuple[MultiAgentPPO, MAPDCallback], small_ppo) -> None:
     model, _ = trained
     other = make_vec_env("6a_3c", n_envs=2, pad=True)
     with pytest.raises(ValueError, match=r"observation_shapes=\[\[6\], \[6\], \[10\].*records no padding"):
         model.set_env(other)
     with pytest.raises(ValueError, match="records no padding"):
-        MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_3c", n_envs=1), observation_shapes=SHAPES, **SMALL)
+        MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_3c", n_envs=1), observation_shapes=SHAPES, **small_ppo)
 
 
 @pytest.mark.parametrize(
