@@ -1,19 +1,22 @@
 """Invariants the public API keeps: the critic mirror, integer arguments, bounded scenario sizes."""
 
+import functools
+from collections.abc import Callable
+
 import numpy as np
 import pytest
 
 from sb3_mapd import MultiAgentPPO, make_vec_env
 from sb3_mapd.envs.scenarios import MAX_AGENTS, parse_scenario
 
-SMALL = {"n_steps": 8, "batch_size": 48, "n_epochs": 1}
+
+@pytest.fixture
+def model(small_model) -> Callable[..., MultiAgentPPO]:
+    """``model(**kwargs)``: a small FPS model on one copy of 6a_2c."""
+    return functools.partial(small_model, "fps", n_envs=1)
 
 
-def model(**kwargs) -> MultiAgentPPO:
-    return MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=1), sharing="fps", **{**SMALL, **kwargs})
-
-
-def test_the_critic_that_follows_the_deep_group_refuses_direct_changes():
+def test_the_critic_that_follows_the_deep_group_refuses_direct_changes(model):
     sharing = model().policy.sharing
     for call in (lambda: sharing.divide("critic", 0), lambda: sharing.fuse("critic", 1, 0)):
         with pytest.raises(ValueError, match="group 'critic' follows 'deep' and moves with it"):
@@ -24,7 +27,7 @@ def test_the_critic_that_follows_the_deep_group_refuses_direct_changes():
     assert sharing.deep.tolist() == sharing.critic.tolist() == [0, 0, 0, 0, 0, 1]
 
 
-def test_an_independent_critic_can_be_changed_directly():
+def test_an_independent_critic_can_be_changed_directly(model):
     sharing = model(policy_kwargs={"critic_follows": None}).policy.sharing
     sharing.divide("critic", 0)
     assert sharing.critic.tolist() == [1, 0, 0, 0, 0, 0] and sharing.deep.tolist() == [0] * 6
@@ -40,12 +43,12 @@ def test_an_independent_critic_can_be_changed_directly():
         (lambda s: s.divide("shallow", 6), "agent=6 out of range"),
     ],
 )
-def test_sharing_refuses_non_integer_agents_and_copies(call, message):
+def test_sharing_refuses_non_integer_agents_and_copies(call, message, model):
     with pytest.raises(ValueError, match=message):
         call(model().policy.sharing)
 
 
-def test_predict_refuses_float_agent_ids():
+def test_predict_refuses_float_agent_ids(model):
     m = model()
     obs = np.zeros((1, m.observation_space.shape[0]), dtype=np.float32)
     with pytest.raises(ValueError, match=r"agent_ids=\[1.7\]: expected integer agent indices"):
