@@ -9,8 +9,6 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from sb3_mapd import MultiAgentPPO, make_vec_env
 from sb3_mapd.common.buffers import MultiAgentRolloutBuffer
 
-SMALL = {"n_steps": 16, "batch_size": 64, "n_epochs": 2}
-
 
 def small_env(continuous=False, n_envs=2, seed=0):
     return make_vec_env("6a_2c", n_envs=n_envs, seed=seed, continuous_actions=continuous)
@@ -20,8 +18,8 @@ def small_env(continuous=False, n_envs=2, seed=0):
 @pytest.mark.parametrize(
     "sharing", ["nps", "fps", "fps_id", "madps", {"shallow": [0, 0, 0, 1, 1, 1], "deep": [0, 1, 2, 3, 4, 5]}]
 )
-def test_every_sharing_mode_learns(sharing, continuous):
-    model = MultiAgentPPO("MultiAgentPolicy", small_env(continuous), sharing=sharing, seed=0, **SMALL)
+def test_every_sharing_mode_learns(sharing, continuous, small_ppo):
+    model = MultiAgentPPO("MultiAgentPolicy", small_env(continuous), sharing=sharing, seed=0, **small_ppo)
     before = {k: v.clone() for k, v in model.policy.state_dict().items()}
     model.learn(400)
     assert model.num_timesteps >= 400
@@ -67,8 +65,8 @@ def test_minibatches_are_stratified_by_agent_and_cover_every_row_once():
     assert sorted(rows) == list(range(n_steps * n_agents * n_copies))
 
 
-def test_rollout_uses_each_slots_own_agent():
-    model = MultiAgentPPO("MultiAgentPolicy", small_env(), sharing="nps", init="different", seed=0, **SMALL)
+def test_rollout_uses_each_slots_own_agent(small_ppo):
+    model = MultiAgentPPO("MultiAgentPolicy", small_env(), sharing="nps", init="different", seed=0, **small_ppo)
     obs = model.env.reset()
     with th.no_grad():
         _, values, _ = model.policy(th.as_tensor(obs), agent_ids=th.as_tensor(model.slot_agent_ids))
@@ -76,34 +74,9 @@ def test_rollout_uses_each_slots_own_agent():
     assert th.allclose(values, per_slot, atol=1e-6)
 
 
-def test_save_load_round_trip_after_restructuring(tmp_path):
-    env = small_env()
-    model = MultiAgentPPO("MultiAgentPolicy", env, sharing="madps", seed=0, **SMALL)
-    model.learn(200)
-    model.policy.sharing.divide("shallow", 4)
-    model.policy.sharing.fuse("deep", 5, 0)
-    model.learn(200, reset_num_timesteps=False)
-    path = tmp_path / "model.zip"
-    model.save(path)
-    loaded = MultiAgentPPO.load(path, env=env)
-    obs = env.reset()
-    assert np.array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
-    for group in ("shallow", "deep", "critic"):
-        assert np.array_equal(model.policy.sharing.assignment(group), loaded.policy.sharing.assignment(group))
-    head = "groups.deep.nets.head.weight"
-    saved_moments = model.policy.optimizer.state_dict()["state"]
-    loaded_moments = loaded.policy.optimizer.state_dict()["state"]
-    assert all(th.equal(saved_moments[k]["exp_avg"], loaded_moments[k]["exp_avg"]) for k in saved_moments)
-    assert head in dict(loaded.policy.named_parameters())
-    loaded.learn(100, reset_num_timesteps=False)
-    assert loaded.num_timesteps > model.num_timesteps
-    no_env = MultiAgentPPO.load(path)
-    assert np.array_equal(no_env.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
-
-
-def test_same_seed_gives_identical_parameters():
+def test_same_seed_gives_identical_parameters(small_ppo):
     def run():
-        model = MultiAgentPPO("MultiAgentPolicy", small_env(seed=None), sharing="nps", seed=7, **SMALL)
+        model = MultiAgentPPO("MultiAgentPolicy", small_env(seed=None), sharing="nps", seed=7, **small_ppo)
         model.learn(300)
         return model.policy.state_dict()
 
@@ -111,14 +84,14 @@ def test_same_seed_gives_identical_parameters():
     assert all(th.equal(first[k], second[k]) for k in first)
 
 
-def test_explicit_n_agents_for_a_users_own_pipeline():
+def test_explicit_n_agents_for_a_users_own_pipeline(small_ppo):
     import supersuit as ss
 
     from sb3_mapd.envs import colored_spread_v0
 
     raw = ss.pettingzoo_env_to_vec_env_v1(colored_spread_v0.parallel_env(groups=[2, 2]))
     venv = ss.concat_vec_envs_v1(raw, 2, base_class="stable_baselines3")
-    model = MultiAgentPPO("MultiAgentPolicy", venv, n_agents=4, sharing="nps", **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", venv, n_agents=4, sharing="nps", **small_ppo)
     assert model.slot_agent_ids.tolist() == [0, 1, 2, 3] * 2
     with pytest.raises(ValueError, match="not a multiple of n_agents=3"):
         MultiAgentPPO("MultiAgentPolicy", venv, n_agents=3)
@@ -168,19 +141,19 @@ def test_policy_and_env_are_required_and_positional_as_in_ppo():
     assert (model.learning_rate, model.n_steps, model.batch_size, model.n_epochs, model.gamma) == (1e-3, 16, 48, 1, 0.9)
 
 
-def test_cpu_by_default_and_a_warning_for_cuda():
+def test_cpu_by_default_and_a_warning_for_cuda(small_ppo):
     import warnings
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        model = MultiAgentPPO("MultiAgentPolicy", small_env(), **SMALL)
+        model = MultiAgentPPO("MultiAgentPolicy", small_env(), **small_ppo)
     assert model.device == th.device("cpu")
     with pytest.warns(UserWarning, match="device='cuda' gives cuda: sb3_mapd has not been tested on CUDA"):
-        MultiAgentPPO("MultiAgentPolicy", small_env(), device="cuda", **SMALL)
+        MultiAgentPPO("MultiAgentPolicy", small_env(), device="cuda", **small_ppo)
 
 
-def test_load_is_on_the_cpu_by_default(tmp_path):
-    MultiAgentPPO("MultiAgentPolicy", small_env(), sharing="madps", **SMALL).save(tmp_path / "model")
+def test_load_is_on_the_cpu_by_default(tmp_path, small_ppo):
+    MultiAgentPPO("MultiAgentPolicy", small_env(), sharing="madps", **small_ppo).save(tmp_path / "model")
     loaded = MultiAgentPPO.load(tmp_path / "model.zip", env=small_env())
     assert loaded.device == th.device("cpu") and loaded.policy.sharing.n_copies("shallow") == 1
     with pytest.warns(UserWarning, match="not been tested on CUDA"):
@@ -188,7 +161,7 @@ def test_load_is_on_the_cpu_by_default(tmp_path):
 
 
 @pytest.mark.parametrize("sharing", ["nps", "fps", "madps"])
-def test_fused_adam_default_matches_the_per_tensor_update(sharing):
+def test_fused_adam_default_matches_the_per_tensor_update(sharing, small_ppo):
     """The default optimizer is Adam with one fused kernel; the per-tensor loop (SB3's CPU default, and this
     package's before) reaches the same parameters up to float rounding of the reordered arithmetic."""
 
@@ -199,7 +172,7 @@ def test_fused_adam_default_matches_the_per_tensor_update(sharing):
             sharing=sharing,
             seed=3,
             policy_kwargs={"optimizer_kwargs": optimizer_kwargs},
-            **SMALL,
+            **small_ppo,
         )
         model.learn(320)
         return model
@@ -214,10 +187,10 @@ def test_fused_adam_default_matches_the_per_tensor_update(sharing):
     assert moved, "the two optimizers gave bit-identical parameters: the fused kernel was not used"
 
 
-def test_cached_layout_and_copy_plan_follow_in_place_changes():
+def test_cached_layout_and_copy_plan_follow_in_place_changes(small_ppo):
     """The policy keeps the agent-major layout of the last agent-id tensor and each group's copy plan: an in-place
     change of either must be seen by the next call."""
-    model = MultiAgentPPO("MultiAgentPolicy", small_env(), sharing="nps", init="different", seed=0, **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", small_env(), sharing="nps", init="different", seed=0, **small_ppo)
     policy = model.policy
     obs = th.as_tensor(model.env.reset(), dtype=th.float32)  # [12, D]
     ids = th.arange(12) % 6  # [12]

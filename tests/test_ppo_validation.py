@@ -11,8 +11,6 @@ from stable_baselines3.common.vec_env import VecEnvWrapper
 from sb3_mapd import MultiAgentPPO, make_vec_env
 from sb3_mapd.ppo import NonFiniteTrainingError
 
-SMALL = {"n_steps": 8, "batch_size": 48, "n_epochs": 1}
-
 
 @pytest.mark.parametrize(
     "kwargs, message",
@@ -42,9 +40,9 @@ SMALL = {"n_steps": 8, "batch_size": 48, "n_epochs": 1}
         ({"normalize_advantage": "yes"}, "normalize_advantage='yes'"),
     ],
 )
-def test_bad_hyperparameters_raise_at_construction(kwargs, message):
+def test_bad_hyperparameters_raise_at_construction(kwargs, message, small_ppo):
     with pytest.raises(ValueError, match=message):
-        MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=1), **{**SMALL, **kwargs})
+        MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=1), **{**small_ppo, "batch_size": 48, **kwargs})
 
 
 def test_schedules_and_defaults_are_accepted():
@@ -55,14 +53,14 @@ def test_schedules_and_defaults_are_accepted():
 
 
 @pytest.mark.parametrize("total", [-5, 0, 1.5, True, "100"])
-def test_learn_refuses_a_budget_that_is_not_a_positive_integer(total):
-    model = MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=1), **SMALL)
+def test_learn_refuses_a_budget_that_is_not_a_positive_integer(total, small_ppo):
+    model = MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=1), **{**small_ppo, "batch_size": 48})
     with pytest.raises(ValueError, match="total_timesteps="):
         model.learn(total)
 
 
-def test_a_float_budget_with_an_integer_value_is_accepted():
-    model = MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=1), **SMALL)
+def test_a_float_budget_with_an_integer_value_is_accepted(small_ppo):
+    model = MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=1), **{**small_ppo, "batch_size": 48})
     model.learn(4.8e1)
     assert model.num_timesteps == 48
 
@@ -94,9 +92,9 @@ class ScaledRewards(VecEnvWrapper):
         return obs, rewards * self.scale, dones, infos
 
 
-def test_a_non_finite_loss_stops_training_before_the_parameters_change():
+def test_a_non_finite_loss_stops_training_before_the_parameters_change(small_ppo):
     env = ScaledRewards(make_vec_env("6a_2c", n_envs=1), 1e20)
-    model = MultiAgentPPO("MultiAgentPolicy", env, n_agents=6, **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", env, n_agents=6, **{**small_ppo, "batch_size": 48})
     before = {k: v.clone() for k, v in model.policy.state_dict().items()}
     with pytest.raises(NonFiniteTrainingError, match=r"update 1 \(epoch 1\) at 48 timesteps: the value loss is inf"):
         model.learn(48)

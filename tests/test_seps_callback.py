@@ -8,11 +8,9 @@ from sb3_mapd import MADPSCallback, MultiAgentPPO, SePSCallback, make_vec_env
 from sb3_mapd.mapd import CVAEConfig, MAPDConfig
 from sb3_mapd.seps import SePSConfig
 
-SMALL = {"n_steps": 8, "batch_size": 96, "n_epochs": 1}
 
-
-def test_clusters_are_set_before_training_and_kept_on_later_learn_calls():
-    model = MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=4, seed=0), sharing="fps", seed=0, **SMALL)
+def test_clusters_are_set_before_training_and_kept_on_later_learn_calls(small_ppo):
+    model = MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=4, seed=0), sharing="fps", seed=0, **small_ppo)
     callback = SePSCallback(pretrain_steps=100, config={"n_clusters": 2})
     assert callback.clusters is None
     model.learn(200, callback=callback)
@@ -25,8 +23,8 @@ def test_clusters_are_set_before_training_and_kept_on_later_learn_calls():
     assert model.policy.sharing.deep.tolist() == [0, 0, 0, 1, 1, 2]  # no second pretraining on later learn() calls
 
 
-def test_madps_after_seps_starts_from_the_clusters():
-    model = MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), sharing="fps", seed=0, **SMALL)
+def test_madps_after_seps_starts_from_the_clusters(small_ppo):
+    model = MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), sharing="fps", seed=0, **small_ppo)
     seps = SePSCallback(pretrain_steps=50, config=SePSConfig(n_clusters=2))
     fast = {"window": 8, "n_samples": 64, "config": MAPDConfig(cvae=CVAEConfig(epochs=1))}
     madps = MADPSCallback(epsilon1=1e-6, start="model", round_freq=96, warmup_timesteps=0, backoff=1, mapd_kwargs=fast)
@@ -38,22 +36,23 @@ def test_madps_after_seps_starts_from_the_clusters():
     np.testing.assert_array_equal(first.matrix[same], 0.0)
 
 
-def test_bad_input_is_refused_before_training():
+def test_bad_input_is_refused_before_training(small_ppo):
     with pytest.raises(ValueError, match="pretrain_steps=0: expected a positive integer"):
         SePSCallback(pretrain_steps=0)
     with pytest.raises(ValueError, match="unexpected keyword argument 'clusters'"):
         SePSCallback(config={"clusters": 2})
     with pytest.raises(ValueError, match="K=7 with N=6"):
-        MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=1), sharing="fps", **{**SMALL, "batch_size": 48}).learn(
+        one_copy = make_vec_env("6a_2c", n_envs=1)
+        MultiAgentPPO("MultiAgentPolicy", one_copy, sharing="fps", **{**small_ppo, "batch_size": 48}).learn(
             96, callback=SePSCallback(config={"n_clusters": 7})
         )
     with pytest.raises(TypeError, match="needs a sb3_mapd.MultiAgentPPO model"):
         PPO("MlpPolicy", make_vec_env("6a_2c", n_envs=1), n_steps=16, batch_size=48).learn(16, callback=SePSCallback())
 
 
-def test_groups_left_out_keep_the_models_start():
+def test_groups_left_out_keep_the_models_start(small_ppo):
     # the paper's start within SePS's clusters: one shallow copy per cluster, one deep (and critic) copy per agent
-    model = MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), sharing="madps", seed=0, **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), sharing="madps", seed=0, **small_ppo)
     callback = SePSCallback(pretrain_steps=50, config={"n_clusters": 2}, groups=["shallow"])
     model.learn(96, callback=callback)
     sharing = model.policy.sharing
@@ -63,9 +62,9 @@ def test_groups_left_out_keep_the_models_start():
     assert callback.describe()["groups"] == ["shallow"]
 
 
-def test_the_critic_takes_the_clusters_only_when_it_follows_no_group():
+def test_the_critic_takes_the_clusters_only_when_it_follows_no_group(small_ppo):
     env = make_vec_env("6a_2c", n_envs=2, seed=0)
-    kwargs = {"policy_kwargs": {"critic_follows": None}, "seed": 0, **SMALL}
+    kwargs = {"policy_kwargs": {"critic_follows": None}, "seed": 0, **small_ppo}
     model = MultiAgentPPO("MultiAgentPolicy", env, sharing="nps", **kwargs)
     model.learn(96, callback=SePSCallback(pretrain_steps=50, config={"n_clusters": 2}, groups=("deep", "critic")))
     sharing = model.policy.sharing
@@ -86,16 +85,16 @@ def test_bad_groups_are_refused_at_construction(groups, message):
         SePSCallback(groups=groups)
 
 
-def test_a_critic_listed_without_the_group_it_follows_is_refused_before_training():
-    model = MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), sharing="madps", seed=0, **SMALL)
+def test_a_critic_listed_without_the_group_it_follows_is_refused_before_training(small_ppo):
+    model = MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), sharing="madps", seed=0, **small_ppo)
     callback = SePSCallback(pretrain_steps=50, config={"n_clusters": 2}, groups=["shallow", "critic"])
     with pytest.raises(ValueError, match="the critic follows the 'deep' group, which groups leaves out"):
         model.learn(96, callback=callback)
     assert callback.clusters is None and model.num_timesteps == 0  # refused before the pretraining phase
 
 
-def test_save_load_keeps_the_settings_and_the_clusters(tmp_path):
-    model = MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), sharing="fps", seed=0, **SMALL)
+def test_save_load_keeps_the_settings_and_the_clusters(tmp_path, small_ppo):
+    model = MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), sharing="fps", seed=0, **small_ppo)
     callback = SePSCallback(pretrain_steps=50, config={"n_clusters": 2}, groups=["shallow", "deep"])
     assert SePSCallback.load(callback.save(tmp_path / "fresh")).clusters is None
     model.learn(96, callback=callback)
