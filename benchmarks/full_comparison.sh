@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The sharing comparison of RESULTS.md, "Sharing methods compared (§6)": the six colored spread scenarios x {NPS, FPS,
-# FPS-id, SePS, MADPS} at the zoo configs' budgets (2M agent-steps with 15 agents, 4M with 30), 10 seeds for SePS and
+# FPS-id, SePS, MADPS} at the zoo configs' budgets (2M timesteps with 15 agents, 4M with 30), 10 seeds for SePS and
 # MADPS and 5 for the others on the 15-agent scenarios (6 and 3 on the 30-agent ones), and the MADPS variants of its
 # table (other starts on 15a_3c, the paper's rule and SePS's clusters in every group on 15a_3c and 30a_5c_super).
 # Two runs at a time, one torch thread each. Finished runs are cached under $OUT/<scenario>/runs: run this again to
@@ -24,11 +24,11 @@ for scenario in 30a_3c 30a_5c 30a_5c_super 30a_3c_shuffle; do
     run --scenarios "$scenario" --seeds 3 --methods "${BASE[@]}"
     run --scenarios "$scenario" --seeds 6 --methods "${CONFIG[@]}"
 done
-# the variants: the paper's rule and SePS's clusters in every group; on 15a_3c also the paper's start, independent
-# copies and full sharing (every start the paper allows)
-run --scenarios 15a_3c --seeds 5 --methods "madps[rule=paper]" "madps[sharing=seps]"
-run --scenarios 30a_5c_super --seeds 3 --methods "madps[rule=paper]" "madps[sharing=seps]"
-run --scenarios 15a_3c --seeds 3 --methods "madps[sharing=madps]" "madps[sharing=nps]" "madps[sharing=fps]"
+# the variants: the paper's rule and SePS's clusters in every group; on 15a_3c also the paper's start (the model's
+# sharing: madps), independent copies and full sharing (every start the paper allows), each from the model's start
+run --scenarios 15a_3c --seeds 5 --methods "madps[rule=paper]" "madps[start=seps]"
+run --scenarios 30a_5c_super --seeds 3 --methods "madps[rule=paper]" "madps[start=seps]"
+run --scenarios 15a_3c --seeds 3 --methods "madps[start=model]" "madps[start=model,sharing=nps]" "madps[start=model,sharing=fps]"
 run --report --scenarios "${SIX[@]}" --methods "${BASE[@]}" "${CONFIG[@]}"
 run --summary --scenarios "${SIX[@]}" --methods "${BASE[@]}" "${CONFIG[@]}"
 "$PYTHON" -m sb3_mapd results
