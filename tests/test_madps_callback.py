@@ -1,5 +1,7 @@
 """MADPSCallback on MultiAgentPPO: the settings, the start, rounds restructure the policy, history and plots, bad input."""
 
+from collections.abc import Mapping
+
 import numpy as np
 import pytest
 import torch as th
@@ -9,7 +11,6 @@ from sb3_mapd import MADPSCallback, MAPDCallback, MultiAgentPPO, make_vec_env
 from sb3_mapd.madps import PAPER, VALIDATED
 from sb3_mapd.mapd import CVAEConfig, MAPDConfig
 
-SMALL = {"n_steps": 8, "batch_size": 96, "n_epochs": 1}
 ROLLOUT = 8 * 12  # timesteps of one rollout: 8 steps x 2 copies x 6 agents
 FAST_MAPD = {"window": 8, "n_samples": 64, "config": MAPDConfig(cvae=CVAEConfig(epochs=2))}
 
@@ -19,10 +20,10 @@ def quick(**kwargs) -> MADPSCallback:
     return MADPSCallback(**{"start": "model", "round_freq": ROLLOUT, "warmup_timesteps": 0, "backoff": 1, **kwargs})
 
 
-def two_identical_groups_model() -> MultiAgentPPO:
+def two_identical_groups_model(small_ppo: Mapping[str, int]) -> MultiAgentPPO:
     """Shallow shared; deep copies 0-2 identical to copy 0 and 3-5 identical to copy 3; learning frozen (lr 0)."""
     env = make_vec_env("6a_2c", n_envs=2, seed=0)
-    model = MultiAgentPPO("MultiAgentPolicy", env, sharing="madps", init="different", learning_rate=0.0, seed=0, **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", env, sharing="madps", init="different", learning_rate=0.0, seed=0, **small_ppo)
     deep = model.policy.groups["deep"]
     with th.no_grad():
         for parameter in deep.parameters():
@@ -32,8 +33,8 @@ def two_identical_groups_model() -> MultiAgentPPO:
     return model
 
 
-def test_rounds_fuse_agents_with_identical_policies_and_keep_the_groups_apart():
-    model = two_identical_groups_model()
+def test_rounds_fuse_agents_with_identical_policies_and_keep_the_groups_apart(small_ppo):
+    model = two_identical_groups_model(small_ppo)
     callback = quick(epsilon1=0.02, epsilon0=0.01, mapd_kwargs=FAST_MAPD)
     model.learn(ROLLOUT * 12, callback=callback)
     assert len(callback.history) >= 3
@@ -47,8 +48,8 @@ def test_rounds_fuse_agents_with_identical_policies_and_keep_the_groups_apart():
     assert first.matrix.shape == (6, 6) and first.operations
 
 
-def test_a_large_distance_divides_a_shared_shallow_copy():
-    model = two_identical_groups_model()
+def test_a_large_distance_divides_a_shared_shallow_copy(small_ppo):
+    model = two_identical_groups_model(small_ppo)
     callback = quick(epsilon1=1e-4, mapd_kwargs=FAST_MAPD)  # every cross-type pair is > 2e-4
     model.learn(ROLLOUT * 4, callback=callback)
     assert model.policy.sharing.n_copies("shallow") >= 2
@@ -56,8 +57,8 @@ def test_a_large_distance_divides_a_shared_shallow_copy():
     assert divisions and all(op.group == "shallow" for op in divisions)
 
 
-def test_history_save_plot_and_save_load_after_restructuring(tmp_path):
-    model = two_identical_groups_model()
+def test_history_save_plot_and_save_load_after_restructuring(tmp_path, small_ppo):
+    model = two_identical_groups_model(small_ppo)
     callback = quick(epsilon1=0.02, epsilon0=0.01, mapd_kwargs=FAST_MAPD)
     model.learn(ROLLOUT * 6, callback=callback)
     path = callback.save(tmp_path / "madps")
@@ -76,12 +77,12 @@ def test_history_save_plot_and_save_load_after_restructuring(tmp_path):
     assert np.array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
 
 
-def test_an_external_mapd_callback_is_driven_by_madps_wherever_it_is_listed():
+def test_an_external_mapd_callback_is_driven_by_madps_wherever_it_is_listed(small_ppo):
     """A MAPDCallback given to MADPS measures on its own schedule too; listed in learn() before MADPS, after it, or not
     at all, every step is recorded once and the run is the same."""
     runs = {}
     for placement in ("before", "after", "absent"):
-        model = two_identical_groups_model()
+        model = two_identical_groups_model(small_ppo)
         mapd = MAPDCallback(measure_freq=ROLLOUT, **FAST_MAPD)
         madps = quick(epsilon1=0.02, epsilon0=0.01, mapd=mapd)
         callbacks = {"before": [mapd, madps], "after": [madps, mapd], "absent": [madps]}[placement]
@@ -95,8 +96,8 @@ def test_an_external_mapd_callback_is_driven_by_madps_wherever_it_is_listed():
         np.testing.assert_array_equal(runs[placement][2], runs["before"][2])
 
 
-def test_warmup_delays_the_first_round():
-    model = two_identical_groups_model()
+def test_warmup_delays_the_first_round(small_ppo):
+    model = two_identical_groups_model(small_ppo)
     callback = quick(epsilon1=0.02, warmup_timesteps=ROLLOUT * 5, mapd_kwargs=FAST_MAPD)
     model.learn(ROLLOUT * 8, callback=callback)
     assert callback.history and callback.history[0].timestep >= ROLLOUT * 5
@@ -136,10 +137,10 @@ def test_mapd_settings_can_come_from_a_zoo_style_mapping():
         MAPDCallback(config={"cvae": {"epoch": 3}})
 
 
-def _chunked_run(chunks: int, rule: str = "layerwise") -> tuple[MultiAgentPPO, MADPSCallback]:
+def _chunked_run(small_ppo: Mapping[str, int], chunks: int, rule: str = "layerwise") -> tuple[MultiAgentPPO, MADPSCallback]:
     """Six rollouts of training as ``chunks`` calls of ``learn(reset_num_timesteps=False)``, a round every rollout."""
     model = MultiAgentPPO(
-        "MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), sharing="nps", init="different", seed=0, **SMALL
+        "MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), sharing="nps", init="different", seed=0, **small_ppo
     )
     callback = quick(epsilon1=0.3, rule=rule, mapd_kwargs=FAST_MAPD)
     for _ in range(chunks):
@@ -147,11 +148,11 @@ def _chunked_run(chunks: int, rule: str = "layerwise") -> tuple[MultiAgentPPO, M
     return model, callback
 
 
-def test_chunked_learn_gives_the_rounds_assignments_and_parameters_of_one_learn():
-    whole_model, whole = _chunked_run(1)
+def test_chunked_learn_gives_the_rounds_assignments_and_parameters_of_one_learn(small_ppo):
+    whole_model, whole = _chunked_run(small_ppo, 1)
     assert len(whole.history) == 5  # a round at the start of rollouts 2-6
     for chunks in (2, 6):
-        model, callback = _chunked_run(chunks)
+        model, callback = _chunked_run(small_ppo, chunks)
         assert [r.timestep for r in callback.history] == [r.timestep for r in whole.history]
         for mine, theirs in zip(callback.history, whole.history):
             np.testing.assert_array_equal(mine.shallow, theirs.shallow)
@@ -161,8 +162,8 @@ def test_chunked_learn_gives_the_rounds_assignments_and_parameters_of_one_learn(
             assert th.equal(mine, theirs), name
 
 
-def test_a_reset_learn_restarts_the_schedule():
-    model, callback = _chunked_run(1)
+def test_a_reset_learn_restarts_the_schedule(small_ppo):
+    model, callback = _chunked_run(small_ppo, 1)
     model.learn(ROLLOUT * 2, callback=callback)  # reset_num_timesteps=True: num_timesteps starts again at 0
     assert [r.timestep for r in callback.history][-1] == ROLLOUT  # a round at the start of the second rollout
 
@@ -176,11 +177,11 @@ def test_epsilon0_default_follows_the_rule():
         MADPSCallback(rule="fast")
 
 
-def test_default_intervals_scale_with_the_number_of_agents_once_the_model_is_known():
+def test_default_intervals_scale_with_the_number_of_agents_once_the_model_is_known(small_ppo):
     """round_freq=None is the setting's steps of every agent x N timesteps: the same rounds per agent at 6 and 4 agents;
     a value given in timesteps is used as it is."""
     for scenario, n_agents in (("6a_2c", 6), ("4a_2c", 4)):
-        model = MultiAgentPPO("MultiAgentPolicy", make_vec_env(scenario, n_envs=2, seed=0), **{**SMALL, "batch_size": 32})
+        model = MultiAgentPPO("MultiAgentPolicy", make_vec_env(scenario, n_envs=2, seed=0), **{**small_ppo, "batch_size": 32})
         callback = MADPSCallback(start="model")
         callback.init_callback(model)
         assert callback.interval_timesteps == {
@@ -217,10 +218,10 @@ def test_the_defaults_are_the_validated_setting_and_the_papers_is_one_option_awa
     assert MADPSCallback(start="seps").seps.groups == ("shallow", "deep", "critic")
 
 
-def test_the_start_runs_sepss_pretraining_once_and_keeps_the_other_groups():
+def test_the_start_runs_sepss_pretraining_once_and_keeps_the_other_groups(small_ppo):
     """start='seps_shallow' on sharing='madps': one shallow copy per SePS cluster, the deep group one copy per agent;
     a further learn() runs no second pretraining."""
-    model = MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), sharing="madps", seed=0, **SMALL)
+    model = MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), sharing="madps", seed=0, **small_ppo)
     callback = MADPSCallback(
         round_freq=ROLLOUT, warmup_timesteps=10**9, mapd_kwargs=FAST_MAPD, seps_kwargs={"pretrain_steps": 20}
     )
@@ -236,8 +237,8 @@ def test_the_start_runs_sepss_pretraining_once_and_keeps_the_other_groups():
     np.testing.assert_array_equal(model.policy.sharing.shallow, shallow)
 
 
-def test_backoff_grows_the_interval_while_rounds_change_nothing():
-    model = two_identical_groups_model()  # learning frozen: once fused, the distances stay and rounds change nothing
+def test_backoff_grows_the_interval_while_rounds_change_nothing(small_ppo):
+    model = two_identical_groups_model(small_ppo)  # learning frozen: once fused, the distances stay and rounds change nothing
     callback = quick(epsilon1=0.02, epsilon0=0.01, backoff=2, max_round_freq=4 * ROLLOUT, mapd_kwargs=FAST_MAPD)
     model.learn(ROLLOUT * 16, callback=callback)
     gaps = np.diff([r.timestep for r in callback.history]) // ROLLOUT  # rollouts between rounds
@@ -254,10 +255,10 @@ def test_backoff_grows_the_interval_while_rounds_change_nothing():
         MADPSCallback(round_freq=20, max_round_freq=10)
 
 
-def test_save_load_continues_the_schedule_history_window_and_thresholds(tmp_path):
-    whole_model, whole = _chunked_run(1)  # six rollouts, a round at the start of rollouts 2-6
+def test_save_load_continues_the_schedule_history_window_and_thresholds(tmp_path, small_ppo):
+    whole_model, whole = _chunked_run(small_ppo, 1)  # six rollouts, a round at the start of rollouts 2-6
     model = MultiAgentPPO(
-        "MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), sharing="nps", init="different", seed=0, **SMALL
+        "MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), sharing="nps", init="different", seed=0, **small_ppo
     )
     callback = quick(epsilon1=0.3, mapd_kwargs=FAST_MAPD)
     model.learn(ROLLOUT * 3, callback=callback)
@@ -284,8 +285,8 @@ def test_save_load_continues_the_schedule_history_window_and_thresholds(tmp_path
         MADPSCallback.load(tmp_path / "other.npz")
 
 
-def test_save_load_keeps_the_starts_clusters_so_a_resumed_run_does_not_pretrain_again(tmp_path):
-    model = MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), sharing="madps", seed=0, **SMALL)
+def test_save_load_keeps_the_starts_clusters_so_a_resumed_run_does_not_pretrain_again(tmp_path, small_ppo):
+    model = MultiAgentPPO("MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), sharing="madps", seed=0, **small_ppo)
     callback = MADPSCallback(round_freq=ROLLOUT, mapd_kwargs=FAST_MAPD, seps_kwargs={"pretrain_steps": 20})
     model.learn(ROLLOUT, callback=callback)
     resumed = MADPSCallback.load(callback.save(tmp_path / "madps"))
