@@ -42,7 +42,7 @@ def small_ppo() -> Mapping[str, int]:
 
 @pytest.fixture(scope="session")
 def small_model(small_ppo: Mapping[str, int]) -> Callable[..., Any]:
-    """A factory of tiny models: ``small_model(sharing="fps", scenario="6a_2c", n_envs=2, seed=0, **kwargs)``.
+    """A factory of tiny models: ``small_model(sharing="nps", scenario="6a_2c", n_envs=2, seed=0, **kwargs)``.
 
     The batch is one whole rollout (``n_steps`` times the env's slots) unless ``batch_size`` is given; the other
     keyword arguments go to :class:`~sb3_mapd.MultiAgentPPO` (``env_kwargs`` to :func:`~sb3_mapd.make_vec_env`).
@@ -50,7 +50,7 @@ def small_model(small_ppo: Mapping[str, int]) -> Callable[..., Any]:
     from sb3_mapd import MultiAgentPPO, make_vec_env
 
     def make(
-        sharing: Any = "fps",
+        sharing: Any = "nps",
         scenario: str = "6a_2c",
         n_envs: int = 2,
         seed: int | None = 0,
@@ -58,7 +58,8 @@ def small_model(small_ppo: Mapping[str, int]) -> Callable[..., Any]:
         **kwargs: Any,
     ) -> MultiAgentPPO:
         env = make_vec_env(scenario, n_envs=n_envs, seed=seed, **(env_kwargs or {}))
-        hyperparameters = {**small_ppo, "batch_size": small_ppo["n_steps"] * env.num_envs, **kwargs}
+        n_steps = kwargs.get("n_steps", small_ppo["n_steps"])
+        hyperparameters = {**small_ppo, "batch_size": n_steps * env.num_envs, **kwargs}
         return MultiAgentPPO("MultiAgentPolicy", env, sharing=sharing, seed=seed, **hyperparameters)
 
     return make

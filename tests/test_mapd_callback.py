@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from pathlib import Path
 
 import gymnasium as gym
@@ -11,7 +13,7 @@ import torch as th
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from sb3_mapd import MultiAgentPPO, make_vec_env
+from sb3_mapd import MultiAgentPPO
 from sb3_mapd.cli import main
 from sb3_mapd.mapd import CVAEConfig, MAPDConfig, cluster_agents
 from sb3_mapd.mapd.callback import MAPDCallback, type_means
@@ -20,7 +22,6 @@ from sb3_mapd.mapd.standalone import collect_observations, measure_trained
 
 SCENARIO = "6a_2c"
 TYPES = [0, 0, 0, 1, 1, 1]
-SMALL = {"n_steps": 16, "batch_size": 96, "n_epochs": 1}
 FAST = MAPDConfig(cvae=CVAEConfig(epochs=2))
 ROLLOUT = 16 * 2 * 6  # timesteps per rollout: n_steps x n_envs x N
 
@@ -33,16 +34,18 @@ def one_thread():
     th.set_num_threads(threads)
 
 
-def small_model(**kwargs) -> MultiAgentPPO:
-    return MultiAgentPPO("MultiAgentPolicy", make_vec_env(SCENARIO, n_envs=2, seed=0), seed=0, **{**SMALL, **kwargs})
+@pytest.fixture(scope="module")
+def mapd_model(small_model) -> Callable[..., MultiAgentPPO]:
+    """``mapd_model(**kwargs)``: a small model on 6a_2c with rollouts of 16 steps (four of them fill the window of 60)."""
+    return functools.partial(small_model, scenario=SCENARIO, n_steps=16)
 
 
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory):
+def trained(tmp_path_factory, mapd_model):
     """One short run with a normal and a customized callback, logging to TensorBoard."""
     th.set_num_threads(1)
     log_dir = tmp_path_factory.mktemp("tb")
-    model = small_model(tensorboard_log=str(log_dir))
+    model = mapd_model(tensorboard_log=str(log_dir))
     normal = MAPDCallback(measure_freq=ROLLOUT, window=20, n_samples=120, config=FAST, log_pairs=True)
     custom = MAPDCallback(
         measure_freq=ROLLOUT,
@@ -107,14 +110,14 @@ def test_save_load_round_trips_the_callback_and_writes_the_history_as_csv(traine
         MAPDCallback.load(tmp_path / "other.npz")
 
 
-def test_the_default_interval_scales_with_the_number_of_agents():
+def test_the_default_interval_scales_with_the_number_of_agents(mapd_model):
     from sb3_mapd.mapd.callback import DEFAULT_MEASURE_STEPS_PER_AGENT
 
     callback = MAPDCallback()
-    callback.init_callback(small_model())
+    callback.init_callback(mapd_model())
     assert callback._measure_freq == DEFAULT_MEASURE_STEPS_PER_AGENT * 6
     given = MAPDCallback(measure_freq=500)
-    given.init_callback(small_model())
+    given.init_callback(mapd_model())
     assert given._measure_freq == 500
 
 
@@ -157,10 +160,10 @@ def test_info_feature_selects_entries():
         InfoFeature("landmark_distances", feature_index=2).read(infos, agents)
 
 
-def test_callback_separates_two_groups_of_policies():
+def test_callback_separates_two_groups_of_policies(mapd_model):
     """Group 0 shares one deep copy, group 1 another, with head biases towards different actions."""
     sharing = {"shallow": [0] * 6, "deep": [0, 0, 0, 1, 1, 1]}
-    model = small_model(sharing=sharing, learning_rate=0.0)
+    model = mapd_model(sharing=sharing, learning_rate=0.0)
     head = model.policy.groups["deep"].nets["head"]
     with th.no_grad():
         head.bias[0, 1] += 3.0  # copy 0 (agents 0-2) prefers action 1
@@ -194,11 +197,11 @@ def test_bad_arguments_raise(kwargs, message):
         MAPDCallback(**kwargs)
 
 
-def test_callback_rejects_other_models_and_wrong_types():
+def test_callback_rejects_other_models_and_wrong_types(mapd_model):
     with pytest.raises(TypeError, match="needs a sb3_mapd.MultiAgentPPO model, got PPO"):
         PPO("MlpPolicy", "CartPole-v1", n_steps=16, batch_size=16).learn(16, callback=MAPDCallback())
     with pytest.raises(ValueError, match="expected one type per agent"):
-        small_model().learn(ROLLOUT, callback=MAPDCallback(types=[0, 1]))
+        mapd_model().learn(ROLLOUT, callback=MAPDCallback(types=[0, 1]))
     with pytest.raises(ValueError, match="window is empty"):
         MAPDCallback().measure()
 
@@ -239,8 +242,8 @@ def test_standalone_measures_a_list_of_sb3_models():
 # ------------------------------------------------------------------------------------------------- measure command
 
 
-def test_measure_command_writes_plots_and_matrix(tmp_path, capsys):
-    model = small_model()
+def test_measure_command_writes_plots_and_matrix(tmp_path, capsys, mapd_model):
+    model = mapd_model()
     model.learn(ROLLOUT)
     model.save(tmp_path / "model.zip")
     out = tmp_path / "out" / "distances.png"
