@@ -7,7 +7,7 @@ BIN := $(VENV)/bin
 BASE_STAMP := $(VENV)/.installed-base
 DEV_STAMP := $(VENV)/.installed-dev
 
-.PHONY: install train test lint format clean
+.PHONY: install train test test-all lint format clean
 
 $(BASE_STAMP): setup.cfg pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -27,8 +27,15 @@ install: $(DEV_STAMP)
 train: $(BASE_STAMP)
 	$(BIN)/python -m sb3_mapd train
 
+# the unit and integration tests (under 3 minutes on 2 cores); test-all adds the end-to-end tests marked slow
+# (notebooks, wheel, Ray, tune, SMAX training). Both run on two processes, each test module on one of them.
+PYTEST := $(BIN)/python -m pytest -q -n 2 --dist loadscope
+
 test: $(DEV_STAMP)
-	$(BIN)/python -m pytest -q
+	$(PYTEST) -m "not benchmark and not slow"
+
+test-all: $(DEV_STAMP)
+	$(PYTEST) -m "not benchmark"
 
 lint: $(DEV_STAMP)
 	$(BIN)/ruff check sb3_mapd tests benchmarks

@@ -487,6 +487,7 @@ class MaskAudit(VecEnvWrapper):
         return self.venv.step_wait()
 
 
+@pytest.mark.slow
 @pytest.mark.smax
 def test_smax_3m_masked_training_never_takes_an_unavailable_action():
     venv = MaskAudit(make_vec_env("smax:3m", n_envs=4, seed=0, max_steps=15))

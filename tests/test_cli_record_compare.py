@@ -93,6 +93,7 @@ def test_record_rejects_missing_and_foreign_files(tmp_path: Path, capsys: pytest
     assert not (tmp_path / "run.gif").exists()
 
 
+@pytest.mark.slow
 def test_compare_writes_its_table_and_resumes_from_the_cache(tmp_path: Path):
     out, runs = tmp_path / "out", tmp_path / "runs"
     argv = ["compare", "--env", "15a_3c", "--methods", *TINY_METHODS, "--seeds", "1", "--n-timesteps", "750"]

@@ -299,6 +299,7 @@ def test_train_command_pads_a_hetero_scenario(tmp_path: Path) -> None:
     assert model.observation_shapes == SHAPES
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["nps", "madps"])
 def test_a_comparison_on_a_hetero_scenario_of_the_zoo_configs_pads_on_its_own(algo: str, tmp_path: Path) -> None:
     from sb3_mapd.experiments import run_comparison

@@ -3,12 +3,14 @@
 import time
 
 import numpy as np
+import pytest
 import torch as th
 
 from sb3_mapd import MADPSCallback, MultiAgentPPO, make_vec_env
 from sb3_mapd.mapd import CVAEConfig, MAPDConfig
 
 
+@pytest.mark.slow
 def test_mapd_one_madps_round_and_save_load_at_120_agents(tmp_path):
     env = make_vec_env("120a_6c", n_envs=1, seed=0)
     model = MultiAgentPPO(

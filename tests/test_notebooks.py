@@ -201,6 +201,7 @@ def test_committed_notebook_holds_the_outputs_of_its_current_cells(name: str):
     assert path.stat().st_size < MAX_NOTEBOOK_BYTES, f"{name} is {path.stat().st_size:,} bytes: shrink its figures"
 
 
+@pytest.mark.slow  # end to end; make test-all
 @pytest.mark.parametrize("name", NAMES, ids=lambda name: name[:2])
 def test_notebook_runs_at_its_defaults_and_its_statements_hold(name: str, tmp_path: Path):
     notebook = builder.execute(builder.build(name), tmp_path)  # raises CellExecutionError with the failing cell

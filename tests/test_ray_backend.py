@@ -13,6 +13,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from sb3_mapd.experiments import load_records, method_slug, run_comparison, run_one
 from sb3_mapd.experiments.zoo import ConfigError
 
+pytestmark = pytest.mark.slow  # starts a local Ray: make test-all
 METHODS = ["nps[n_envs=1,batch_size=750,n_epochs=1]", "fps[n_envs=1,batch_size=750,n_epochs=1]"]
 COMMON = {"seeds": 1, "timesteps": 750, "jobs": 2, "eval_episodes": 1, "verbose": 0}
 

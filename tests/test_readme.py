@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_mapd import MAPDCallback, MultiAgentPPO, make_vec_env
@@ -20,6 +21,7 @@ def quick_start() -> str:
     return match.group(1)
 
 
+@pytest.mark.slow
 def test_the_quick_start_trains_the_validated_madps_setting_in_a_fresh_interpreter():
     """The quick start as printed, in a fresh interpreter, with only the budget shortened to one rollout (6000
     timesteps) and fewer evaluation episodes: the model, the callback and the evaluation are the README's own."""

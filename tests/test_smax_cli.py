@@ -61,6 +61,7 @@ def trained(tmp_path_factory: pytest.TempPathFactory) -> dict:
     return {"code": code, "root": root, "built": built}
 
 
+@pytest.mark.slow
 @pytest.mark.smax
 def test_train_saves_the_model_and_a_summary_with_the_win_rate(trained, capsys):
     assert trained["code"] == 0
@@ -75,6 +76,7 @@ def test_train_saves_the_model_and_a_summary_with_the_win_rate(trained, capsys):
     assert all(b["max_steps"] == MAX_STEPS and b["n_envs"] == N_ENVS for b in trained["built"])
 
 
+@pytest.mark.slow
 @pytest.mark.smax
 def test_measure_a_model_trained_on_smax(trained, tmp_path, capsys):
     model = trained["root"] / "nps" / "smax_3m_s0" / "model.zip"
@@ -110,6 +112,7 @@ def test_colored_spread_evaluations_report_no_win_rate():
     assert result.episode_wins is None and result.win_rate is None
 
 
+@pytest.mark.slow
 @pytest.mark.smax
 def test_compare_two_methods_on_smax_records_the_win_rate(tmp_path):
     out, runs = tmp_path / "out", tmp_path / "runs"

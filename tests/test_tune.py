@@ -42,6 +42,7 @@ def study(tmp_path_factory: pytest.TempPathFactory):
     return result, out
 
 
+@pytest.mark.slow
 def test_a_study_runs_its_trials_and_reports_the_best_one(study):
     result, out = study
     trials = result.study.trials
@@ -62,6 +63,7 @@ def test_a_study_runs_its_trials_and_reports_the_best_one(study):
     assert document["best"]["number"] == result.best_number and document["references"]["15a_3c"] == dict(scale.references)
 
 
+@pytest.mark.slow
 def test_the_best_setting_is_a_zoo_config_callback_entry_that_trains_with_it(study, tmp_path: Path):
     result, out = study
     snippet = yaml.safe_load((out / "best.yml").read_text())
@@ -81,6 +83,7 @@ def test_the_best_setting_is_a_zoo_config_callback_entry_that_trains_with_it(stu
     }
 
 
+@pytest.mark.slow
 def test_the_cli_continues_a_study_in_the_same_storage(tmp_path: Path, capsys):
     storage = f"sqlite:///{tmp_path / 'study.db'}"
     argv = ["tune", "--algo", "madps", "--env", "15a_3c", "--storage", storage, "--study-name", "cli", "--out", str(tmp_path)]
@@ -110,6 +113,7 @@ def test_a_pruned_trial_stops_at_its_first_evaluation(tmp_path: Path):
     assert [row["state"] for row in csv.DictReader((tmp_path / "trials.csv").open())] == ["PRUNED", "PRUNED"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("objective, aggregate", [("worst", min), ("mean", lambda v: sum(v) / len(v))])
 def test_several_scenarios_make_one_objective(tmp_path: Path, objective, aggregate):
     envs = ["15a_3c", "15a_3c_shuffle"]
@@ -122,6 +126,7 @@ def test_several_scenarios_make_one_objective(tmp_path: Path, objective, aggrega
     assert trial.intermediate_values[2] == pytest.approx(normalised[0])
 
 
+@pytest.mark.slow
 def test_intermediate_evaluations_report_to_the_trial_and_leave_the_training_unchanged(tmp_path: Path):
     spec = "madps[n_envs=1,batch_size=750,n_epochs=1,round_freq=750,warmup_timesteps=0,cvae_steps=50]"
     plain = run_one(spec, "15a_3c", 0, 2250, 1, str(tmp_path))
