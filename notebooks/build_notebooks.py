@@ -44,13 +44,13 @@ BENCHMARK_METHODS = ("nps", "fps", "fps_id", "seps", "madps")
 # ---------------------------------------------------------------------------------------------------------- shared cells
 
 BUDGET_NOTE = """\
-**Budget.** Training lasts `STEPS` = {default:,} agent-steps (one agent-step is one agent acting once, so one step of \
-the 15-agent env counts 15): {seconds} of training on one CPU core. That is enough for the paper's picture to \
+**Budget.** Training lasts `STEPS` = {default:,} timesteps (SB3's `num_timesteps`: one per agent slot per env step, \
+so one step of the 15-agent env counts 15): {seconds} of training on one CPU core. That is enough for the paper's picture to \
 appear, and the test suite runs this notebook at this default and checks every statement the text makes about the \
 results against the numbers printed in the last cell. To watch the early phase instead, start Jupyter with another \
-budget, e.g. `{variable}=90000 jupyter lab` (on `15a_3c` BENCHMARKS.md measured every distance below 0.2 at \
-114,000 agent-steps and the colors clearly apart at 228,000); the text's statements are then no longer \
-guaranteed."""
+budget, e.g. `{variable}=90000 jupyter lab` (on `15a_3c` the [lab notebook](../docs/lab_notebook.md), "MAPD \
+distance scale over training", measured every distance below 0.2 at 114,000 timesteps and the colors clearly apart at \
+228,000); the text's statements are then no longer guaranteed."""
 
 SETUP = """\
 import json
@@ -65,7 +65,7 @@ plt.rcParams["figure.dpi"] = 72  # modest figures (the notebook is stored with i
 
 STEPS = int(os.environ.get("SB3_MAPD_NOTEBOOK_STEPS", "{default}"))
 SCENARIO = "15a_3c"
-print(f"training budget: {{STEPS:,}} agent-steps per run on {{SCENARIO}}")"""
+print(f"training budget: {{STEPS:,}} timesteps per run on {{SCENARIO}}")"""
 
 SHOW_ENV = """\
 from sb3_mapd.envs import colored_spread_v0
@@ -92,7 +92,7 @@ model = MultiAgentPPO(config.policy, vec_env, seed=0, **config.model_kwargs)
 print("sharing:", config.model_kwargs["sharing"], "| initialisation:", config.model_kwargs["init"])
 start = time.perf_counter()
 model.learn(config.n_timesteps)
-print(f"trained for {model.num_timesteps:,} agent-steps in {time.perf_counter() - start:.0f} s")"""
+print(f"trained for {model.num_timesteps:,} timesteps in {time.perf_counter() - start:.0f} s")"""
 
 SUMMARY_NOTE = """\
 ## The numbers behind the text
@@ -152,7 +152,7 @@ finds the colors again. It compares MAPD with two simpler metrics, and ends with
 differ, compared in a padded common space.
 
 """
-            + BUDGET_NOTE.format(default=default, seconds="10–20 s", variable=STEPS_VARIABLE)
+            + BUDGET_NOTE.format(default=default, seconds="10–30 s", variable=STEPS_VARIABLE)
         ),
         new_code_cell(_steps_default(default)),
         new_markdown_cell(
@@ -213,7 +213,7 @@ different landmarks)."""
             """\
 from sb3_mapd.mapd import cluster_agents, plot_dendrogram, plot_distance_heatmap
 
-plot_distance_heatmap(matrix, types=types, title=f"MAPD after {STEPS:,} agent-steps")"""
+plot_distance_heatmap(matrix, types=types, title=f"MAPD after {STEPS:,} timesteps")"""
         ),
         new_markdown_cell(
             """\
@@ -318,7 +318,8 @@ The padded comparison finds the colors as the shared space does: every different
 every same-color pair, the mean different-color distance is more than twice the same-color one, and clustering \
 recovers the three colors exactly. Part of a different-color distance here can come from the spaces themselves: \
 every agent is evaluated on the pooled observations of all colors, so it also reads observations in a layout it \
-never trained on (BENCHMARKS.md has this case study at 1.5M agent-steps).
+never trained on (the [lab notebook](../docs/lab_notebook.md), "MAPD across observation spaces", has this case \
+study at 1.5M timesteps).
 
 ## What to take away
 
@@ -373,7 +374,7 @@ plain MAPD: heading for landmark No. 1 or not is part of what makes the colors' 
 agent has the same goal in this respect, so the paper finds all distances very small (below 0.01).
 
 """
-            + BUDGET_NOTE.format(default=default, seconds="10–20 s", variable=STEPS_VARIABLE)
+            + BUDGET_NOTE.format(default=default, seconds="10–30 s", variable=STEPS_VARIABLE)
         ),
         new_code_cell(_steps_default(default)),
         new_code_cell(SHOW_ENV),
@@ -469,7 +470,7 @@ own_landmark = MAPDCallback(
 model.learn(2 * rollout_size, callback=own_landmark, reset_num_timesteps=False)
 for record in own_landmark.history:
     print(
-        f"at {record.timestep:,} agent-steps: same color {record.same_type_mean:.4f}, "
+        f"at {record.timestep:,} timesteps: same color {record.same_type_mean:.4f}, "
         f"different color {record.cross_type_mean:.4f}"
     )"""
         ),
@@ -521,12 +522,12 @@ paper sets `ε2 = 2·ε1`, leaving a single hyperparameter. Fusion and division 
 different landmarks), sharing with an agent index (FPS-id) gets close to 0 but never triggers the gathering bonus, \
 independent networks (NPS) are mediocre, and MADPS, with one hyperparameter for all scenarios, does best.
 
-A comparison of five sharing methods needs several seeds at the full budget of 2M agent-steps per run: 25 runs of \
+A comparison of five sharing methods needs several seeds at the full budget of 2M timesteps per run: 25 runs of \
 2–4 minutes each, half an hour on two cores, far more than a tutorial should take. So this notebook does two things:
 
 1. it **loads the comparison committed in the repository** (`benchmarks/results/sharing/15a_3c/`: 5 methods × 5 \
-seeds × 2M agent-steps, 10 seeds for SePS and MADPS, the learning curves and every MADPS round) and plots it;
-2. it **trains one short MADPS run live** (324,000 agent-steps, well under a minute) with a schedule shortened for \
+seeds × 2M timesteps, 10 seeds for SePS and MADPS, the learning curves and every MADPS round) and plots it;
+2. it **trains one short MADPS run live** (324,000 timesteps, well under a minute) with a schedule shortened for \
 the demo, and shows how its sharing structure forms."""
         ),
         new_code_cell(
@@ -571,10 +572,14 @@ print(f"read {BENCHMARK}/: methods {list(table)}")"""
 ## Learning curves: five methods, 5 or 10 seeds each
 
 Made by `bash benchmarks/full_comparison.sh` (which calls `benchmarks/compare_sharing.py`, the script behind \
-`sb3-mapd compare`), each method with the hyperparameters of its `zoo_configs/<algo>.yml`; BENCHMARKS.md gives the \
-dates, commits and machine. Below, the mean training return per agent over the seeds (a moving average over \
-60,000 agent-steps; the band spans the seeds), and the final deterministic evaluation: the interquartile mean over \
-seeds (IQM) with its 95% bootstrap interval."""
+`sb3-mapd compare`), each method with the hyperparameters of its `zoo_configs/<algo>.yml`. [RESULTS.md](../RESULTS.md) \
+shows this comparison ("Colored spread, the same comparison on another CPU") with its code commits and the command \
+that remakes it; the [lab notebook](../docs/lab_notebook.md) gives the dates and the machine. Below, the mean training \
+return per agent over the seeds (a moving average over 60,000 timesteps; the band spans the seeds), and the final \
+deterministic evaluation: the interquartile mean over seeds (IQM) with its 95% bootstrap interval. The records keep \
+the method spec they ran under; the table prints today's spelling of the MADPS variants, in which a start other than \
+the config's is named with `start=` (the record `madps[sharing=nps]` is today's `madps[start=model,sharing=nps]`, \
+`madps[sharing=seps]` is `madps[start=seps]`)."""
         ),
         new_code_cell(
             """\
@@ -597,21 +602,31 @@ for method in METHODS:
     returns = np.stack([smooth(values[:length]) for _, values in curves])  # [seeds, T]
     line = ax.plot(timesteps, returns.mean(axis=0), label=labels[method])[0]
     ax.fill_between(timesteps, returns.min(axis=0), returns.max(axis=0), color=line.get_color(), alpha=0.15)
-ax.set_xlabel("agent-steps")
+ax.set_xlabel("timesteps")
 ax.set_ylabel("mean episode return per agent")
 ax.set_title(f"{SCENARIO}: 5 seeds per method, 10 for SePS and MADPS (committed benchmark)")
 ax.grid(alpha=0.3)
 ax.legend(loc="lower right")
 plt.show()
 
-print(f"{'method':30s} {'final IQM':>9s}  95% interval      P(MADPS > method)  shallow/deep copies per seed")
+# the records keep the spec they ran under; today's spelling names a start other than the config's with start=
+current_spec = {
+    "madps[sharing=seps]": "madps[start=seps]",
+    "madps[sharing=seps,rule=paper]": "madps[start=seps,rule=paper]",
+    "madps[sharing=nps]": "madps[start=model,sharing=nps]",
+    "madps[sharing=nps,rule=paper]": "madps[start=model,sharing=nps,rule=paper]",
+    "madps[sharing=madps,rule=layerwise]": "madps[start=model,rule=layerwise]",
+    "madps[sharing=fps]": "madps[start=model,sharing=fps]",
+}
+print(f"{'method':42s} {'final IQM':>9s}  95% interval      P(MADPS > method)  shallow/deep copies per seed")
 for method in table:
     row = table[method]
     low, high = row["iqm_ci95"]
     better = row.get("focus_improvement")
     improvement = "" if better is None else f"{better[0]:.2f} [{better[1]:.2f}, {better[2]:.2f}]"
     copies = ", ".join(f"{shallow}/{deep}" for shallow, deep in row["copies_per_seed"])
-    print(f"{method:30s} {row['iqm']:9.1f}  [{low:6.1f}, {high:6.1f}]  {improvement:17s}  {copies}")"""
+    name = current_spec.get(method, method)
+    print(f"{name:42s} {row['iqm']:9.1f}  [{low:6.1f}, {high:6.1f}]  {improvement:17s}  {copies}")"""
         ),
         new_markdown_cell(
             """\
@@ -622,29 +637,28 @@ positive values mean the gathering bonus is being earned):
 entirely below theirs).
 * **FPS-id** (the shared network plus a one-hot agent index) does not get close to 0 here: it ends near NPS, far \
 above FPS and below SePS and MADPS.
-* **MADPS ends on top**: above SePS and far above the other three, and it beats NPS, FPS and FPS-id in every \
-bootstrap sample (P(MADPS > method) = 1). MADPS starts from the paper's start within SePS's clusters (the zoo \
-config's `sharing: seps_shallow`: the shallow group on SePS's clusters, the deep and critic groups one copy per \
-agent) and its first rounds fuse the deep copies of each color. The interval of P(MADPS > SePS) still reaches down to \
-0.5: ten seeds do not settle the order of the two. The table also lists the MADPS variants of the benchmark. With the \
-paper's rule from the same start (`madps[rule=paper]`, 5 seeds) MADPS ends level with the config (the interval of \
-P(MADPS > variant) contains 0.5). From \
-SePS's clusters in every group (`madps[sharing=seps]`, the start of the earlier config), with the paper's rule \
-(`madps[sharing=seps,rule=paper]`), from independent copies (`madps[sharing=nps]`) and from them with the paper's \
-rule, MADPS also ends with the colors, each time below the config (P(MADPS > variant) above 0.5 for each). From the \
-paper's start (shallow group shared, deep groups independent; 3 seeds, run with the layerwise rule, which the \
-config's clusters rule decides otherwise there: `madps[sharing=madps,rule=layerwise]`) MADPS also finds the colors \
-but ends lower still, and from full sharing it never divides: one shared network has no distance to measure, so it \
-stays FPS.
+* **MADPS ends on top**: above SePS and far above the other three, and it beats NPS, FPS and FPS-id in every bootstrap sample \
+(P(MADPS > method) = 1). MADPS starts from the paper's start within SePS's clusters (the zoo config's `sharing: madps` with \
+`MADPSCallback()`'s default `start="seps_shallow"`: the shallow group on SePS's clusters, the deep and critic groups one copy \
+per agent) and its first rounds fuse the deep copies of each color. The interval of P(MADPS > SePS) still reaches down to \
+0.5: ten seeds do not settle the order of the two. The table also lists the MADPS variants of the benchmark. With the paper's \
+rule from the same start (`madps[rule=paper]`, 5 seeds) MADPS ends level with the config (the interval of P(MADPS > variant) \
+contains 0.5). From SePS's clusters in every group (`madps[start=seps]`, the start of the earlier config), with the paper's \
+rule (`madps[start=seps,rule=paper]`), from independent copies (`madps[start=model,sharing=nps]`) and from them with the \
+paper's rule, MADPS also ends with the colors, each time below the config (P(MADPS > variant) above 0.5 for each). From the \
+paper's start (shallow group shared, deep groups independent; 3 seeds, run with the layerwise rule, which the config's \
+clusters rule decides otherwise there: `madps[start=model,rule=layerwise]`) MADPS also finds the colors but ends lower still, \
+and from full sharing it never divides: one shared network has no distance to measure, so it stays FPS.
 
 ## How MADPS found the groups in the committed runs
 
 To watch MADPS find the groups by itself, the timeline below is of the comparison's MADPS from independent copies \
-(`madps[sharing=nps]`, seed 0; the zoo config's own runs start within SePS's clusters, summarised after it). The zoo \
-config waits 25,000 env steps (375,000 agent-steps with 15 agents) before its first round, then holds a round every \
-12,500 env steps, backing off when a round changes nothing. Each column is a round; in the top two panels rows are \
-agents and each color is one network copy: agents drawn in the same color share that copy after the round. White \
-lines separate the agent colors of the task. The bottom panel is the mean MAPD distance the round saw."""
+(`madps[start=model,sharing=nps]`, seed 0; the zoo config's own runs start within SePS's clusters, summarised after it). The \
+validated setting waits 375,000 timesteps with 15 agents (`warmup_timesteps`: 25,000 steps of every agent) before its first \
+round, then holds a round every 187,500 timesteps (`round_freq`: 12,500 steps of every agent), backing off when a round \
+changes nothing (the interval doubles, up to `max_round_freq`). Each column is a round; in the top two panels rows are agents \
+and each color is one network copy: agents drawn in the same color share that copy after the round. White lines separate the \
+agent colors of the task. The bottom panel is the mean MAPD distance the round saw."""
         ),
         new_code_cell(
             """\
@@ -679,7 +693,8 @@ def summarise(run: dict) -> dict:
     }
 
 
-independent = json.loads((benchmark / "runs" / "madps_sharingnps_s0.json").read_text())  # madps[sharing=nps], seed 0
+# madps[start=model,sharing=nps], seed 0: recorded under the spec it ran under, madps[sharing=nps]
+independent = json.loads((benchmark / "runs" / "madps_sharingnps_s0.json").read_text())
 rounds = independent["madps"]["rounds"]
 display(
     plot_sharing_timeline(
@@ -694,7 +709,7 @@ display(
 result = summarise(independent)
 print(
     f"from independent copies, seed 0: {result['rounds']} rounds, shallow and deep copies exactly the colors from the "
-    f"round at {result['color_wise_after']:,} agent-steps on; changes per round {result['changes']}"
+    f"round at {result['color_wise_after']:,} timesteps on; changes per round {result['changes']}"
 )
 committed = {
     seed: summarise(json.loads((benchmark / "runs" / f"madps_s{seed}.json").read_text())) for seed in table["madps"]["seeds"]
@@ -702,7 +717,7 @@ committed = {
 for seed, result in committed.items():  # the zoo config's runs, from the paper's start within SePS's clusters
     print(
         f"seed {seed}: {result['rounds']} rounds, changes per round {result['changes']}, shallow and deep copies exactly "
-        f"the colors from the round at {result['color_wise_after']:,} agent-steps on; most copies holding two colors in "
+        f"the colors from the round at {result['color_wise_after']:,} timesteps on; most copies holding two colors in "
         f"any round: {result['max_mixed_copies']}; MAPD took {100 * result['mapd_share']:.1f}% of the training time"
     )"""
         ),
@@ -715,18 +730,21 @@ shallow clusters back onto it), the second completes the colors, and no later ro
 and the deep group end split exactly by color (three copies each), and no copy ever held agents of two colors. Since \
 the agents of one SePS cluster keep their own deep copies until those rounds, MAPD between them is not 0, so a \
 cluster holding two colors can still be taken apart: on one 30-agent seed of the benchmark SePS put an agent with \
-another color, and the first round moved it onto the copy of its own color (BENCHMARKS.md).
+another color, and the first round moved it onto the copy of its own color (the \
+[lab notebook](../docs/lab_notebook.md)).
 
 ## One MADPS run, live
 
-The same `MADPSCallback` with the zoo config's thresholds and MAPD settings, started from independent copies (so \
-that there is something to find), and a schedule **shortened for this demo**: the first round at 16,000 env steps \
-instead of 25,000 and one every 1,600 instead of 12,500, in a run of \
-324,000 agent-steps (21,600 env steps) instead of 2M. On `15a_3c` the colors are visible in MAPD from about \
-15,000 env steps on (BENCHMARKS.md, "MAPD distance scale over training"); the zoo config waits longer because the \
-five-color scenarios separate later, and a round that comes before the colors have separated fuses across colors, \
-a fusion that can persist: agents fused early train one copy and stay alike. Keep the zoo config's warmup in real \
-use."""
+`MADPSCallback()` without arguments is the validated setting of `zoo_configs/madps.yml`, its start included \
+(`MADPSCallback.paper()` is the paper's setting). Here it keeps that setting's thresholds and MAPD settings but starts \
+from independent copies (`start="model"` on a model built with `sharing="nps"`, so that there is something to find), \
+with a schedule **shortened for this demo**: the first round after `warmup_timesteps=240_000` instead of 375,000 and \
+one every `round_freq=24_000` instead of 187,500 (16,000 and 1,600 steps of every agent instead of 25,000 and \
+12,500), in a run of 324,000 timesteps instead of 2M. On `15a_3c` the colors are visible in MAPD from about \
+228,000 timesteps on (the [lab notebook](../docs/lab_notebook.md), "MAPD distance scale over training"); the \
+validated setting waits longer because the five-color scenarios separate later, and a round that comes before the \
+colors have separated fuses across colors, a fusion that can persist: agents fused early train one copy and stay \
+alike. Keep the validated warmup in real use."""
         ),
         new_code_cell(
             """\
@@ -740,7 +758,7 @@ config = build_run_config("madps", SCENARIO, overrides={"n_timesteps": 324_000, 
 env = make_vec_env(SCENARIO, n_envs=config.n_envs, seed=0)
 madps = MADPSCallback(  # the validated setting (the config's), but its start and a schedule shortened for the demo
     start="model",
-    warmup_timesteps=16_000 * env.n_agents,  # the setting's: 25,000 steps of every agent, then a round every 12,500
+    warmup_timesteps=16_000 * env.n_agents,  # 240,000; the setting's: 25,000 steps of every agent, then every 12,500
     round_freq=1_600 * env.n_agents,
 )
 thresholds = madps.thresholds
@@ -766,7 +784,7 @@ from sb3_mapd.mapd import plot_distance_heatmap
 types = madps.mapd.types.tolist()
 display(madps.plot())  # the agent colors are read from the env
 first = madps.history[0]
-display(plot_distance_heatmap(first.matrix, types=types, title=f"MAPD at the first round ({first.timestep:,} agent-steps)"))
+display(plot_distance_heatmap(first.matrix, types=types, title=f"MAPD at the first round ({first.timestep:,} timesteps)"))
 for record in madps.history:
     kinds = [operation.kind for operation in record.operations]
     print(
@@ -848,7 +866,7 @@ of the PettingZoo env while the other agents stand still. Nothing is shared betw
 its color: only its reward (the distance to its own landmark) differs. Which models learned the same job? MAPD \
 answers from the policies alone.
 
-**Budget.** 20,000 steps of PPO per model, 6 models: about half a minute in all on one CPU core. The test suite runs the \
+**Budget.** 20,000 timesteps of PPO per model, 6 models: under a minute in all on one CPU core. The test suite runs the \
 notebook as it is and checks what the text says against the numbers of the last cell."""
         ),
         new_code_cell(
