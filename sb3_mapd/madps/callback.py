@@ -45,6 +45,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from stable_baselines3.common.callbacks import BaseCallback
 
+from sb3_mapd.common.files import StateFileError, array_entry, atomic_savez, int_entry, json_entry, read_npz
 from sb3_mapd.common.schedule import per_agent_timesteps
 from sb3_mapd.common.validation import checked_choice, checked_int
 from sb3_mapd.madps.plots import plot_sharing_timeline
@@ -165,8 +166,14 @@ class MADPSCallback(BaseCallback):
         self.seps = None if groups is None else SePSCallback(**(seps_kwargs or {}), groups=groups, verbose=verbose)
         self.history: list[MADPSRecord] = []
         self._last_round = 0
+        self._n_agents: int | None = None  # the model's N, once met (or that of the loaded state)
         # in timesteps, resolved for the model's N in _init_callback
         self._round_freq = self._warmup = self._max_round_freq = self.interval = 0
+
+    @property
+    def seps_clusters_kept(self) -> bool:
+        """:return: whether the start has run (its clusters are kept: a further ``learn`` runs no second start)"""
+        return self.seps is not None and self.seps.clusters is not None
 
     @property
     def interval_timesteps(self) -> dict[str, int]:
@@ -191,6 +198,9 @@ class MADPSCallback(BaseCallback):
                 "the per-agent layer groups of MultiAgentPolicy"
             )
         values, n_agents = SETTINGS[self.setting], int(self.model.n_agents)
+        if self._n_agents is not None and self._n_agents != n_agents and (self.history or self.seps_clusters_kept):
+            raise ValueError(f"this MADPSCallback holds the state of {self._n_agents} agents, but the model has {n_agents}")
+        self._n_agents = n_agents
         self._round_freq = per_agent_timesteps("round_freq", self.round_freq, values.round_steps, n_agents)
         self._warmup = values.warmup_steps * n_agents if self.warmup_timesteps is None else self.warmup_timesteps
         if self.max_round_freq is not None:
@@ -287,19 +297,27 @@ class MADPSCallback(BaseCallback):
     def save(self, path: str | Path) -> Path:
         """Write everything needed to continue training with the same schedule to ``<path>.npz`` (no pickles).
 
-        The archive holds the settings (``settings``, JSON), the rounds (``timesteps [R]``, ``matrices [R, N, N]``,
-        ``shallow [R, N]``, ``deep [R, N]``, ``changes [R]``, ``operations``), the current interval, the MAPD
-        callback (settings, window and measurements under ``mapd_*``) and the start's clusters (``seps_*``).
+        The archive holds the settings (``settings``, JSON), the number of agents (``n_agents``), the rounds
+        (``timesteps [R]``, ``matrices [R, N, N]``, ``shallow [R, N]``, ``deep [R, N]``, ``changes [R]``,
+        ``operations``), the current interval, the MAPD callback (settings, window and measurements under ``mapd_*``)
+        and the start's clusters (``seps_*``). The file is written to a temporary file of the same folder and renamed
+        into place: it is whole or absent.
 
         :param path: output path (``.npz`` added if missing)
         :return: the file written
+        :raises ValueError: before the callback has met a model (at the start of ``learn``) or been loaded: there is no
+            schedule to save yet
         """
-        path = Path(path)
-        path = path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
-        path.parent.mkdir(parents=True, exist_ok=True)
+        path = _npz_path(path)
+        if self._n_agents is None:
+            raise ValueError(
+                f"cannot save the MADPSCallback to {str(path)!r}: it has not met a model yet (its schedule starts with "
+                "learn(); save it during or after training)"
+            )
         operations = [[list(op) for op in r.operations] for r in self.history]  # the rule's operations hold plain ints
         arrays = {
             "settings": np.asarray(json.dumps(self.settings())),
+            "n_agents": np.asarray(self._n_agents, dtype=np.int64),
             "last_round": np.asarray(self._last_round, dtype=np.int64),
             "interval": np.asarray(self.interval, dtype=np.int64),
             "operations": np.asarray(json.dumps(operations)),
@@ -309,43 +327,75 @@ class MADPSCallback(BaseCallback):
         }
         if self.seps is not None and self.seps.clusters is not None:
             arrays["seps_clusters"] = self.seps.clusters
-        np.savez_compressed(path, **arrays)
-        return path
+        return atomic_savez(path, compressed=True, **arrays)
 
     @classmethod
-    def load(cls, path: str | Path, **mapd_overrides: Any) -> MADPSCallback:
+    def load(cls, path: str | Path, n_agents: int | None = None, **mapd_overrides: Any) -> MADPSCallback:
         """The callback written by :meth:`save`: same settings, rounds, interval, MAPD window and start's clusters.
 
+        Every entry is checked (types, shapes, ranges, the agents of every round against ``n_agents``) before
+        anything is built, so that a damaged or foreign file fails here, with one line, and not inside ``learn``.
+
         :param path: the ``.npz`` file (or its path without suffix)
+        :param n_agents: the agents of the model the callback will drive; ``None`` skips that check (it is made
+            again when training starts)
         :param mapd_overrides: arguments of the MAPD callback to use instead of the saved ones (a function it was
             given, ``features_fn=`` or ``customized=``, must be given again)
         :return: the callback, to pass to ``learn(..., reset_num_timesteps=False)`` of the loaded model
-        :raises ValueError: if the file is not a MADPSCallback file
+        :raises StateFileError: (a ``ValueError``) naming the file and what is wrong with it
         """
-        path = Path(path)
-        path = path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
-        with np.load(path, allow_pickle=False) as data:
-            state = {key: data[key] for key in data.files}
-        if "settings" not in state or "last_round" not in state or "mapd_settings" not in state:
-            raise ValueError(f"{str(path)!r} is not a MADPSCallback file (written by MADPSCallback.save)")
+        path = _npz_path(path)
+        state = read_npz(path, KIND)
+        if "last_round" not in state or "mapd_settings" not in state:
+            raise StateFileError(f"{str(path)!r} is not a MADPSCallback file (written by MADPSCallback.save)")
+        settings = json_entry(state, "settings", path, KIND, dict)
+        operations = json_entry(state, "operations", path, KIND, list)
+        last_round = int_entry(state, "last_round", path, 0)
+        interval = int_entry(state, "interval", path, 1)
+        timesteps = array_entry(state, "timesteps", path, "iu", (None,))
+        rounds = timesteps.shape[0]
+        saved_n = int_entry(state, "n_agents", path, 1, default=0) or None  # files of earlier versions have none
+        if saved_n is None and rounds:
+            saved_n = int(state["matrices"].shape[-1]) if "matrices" in state else None
+        if n_agents is not None and saved_n is not None and saved_n != n_agents:
+            raise StateFileError(f"{str(path)!r} holds the MADPS state of {saved_n} agents, but the model has {n_agents}")
+        n = saved_n if saved_n is not None else 0
+        matrices = array_entry(state, "matrices", path, "f", (rounds, n, n))
+        assignments = {group: array_entry(state, group, path, "iu", (rounds, n)) for group in ("shallow", "deep")}
+        if (timesteps < 0).any() or (np.diff(timesteps) < 0).any():
+            raise StateFileError(f"{str(path)!r}: the rounds' timesteps {timesteps.tolist()} must be >= 0 and in order")
+        if not np.isfinite(matrices).all() or (matrices < 0).any():
+            raise StateFileError(f"{str(path)!r}: the rounds' distance matrices must hold finite distances >= 0")
+        for group, values in assignments.items():
+            if ((values < 0) | (values >= max(n, 1))).any():
+                raise StateFileError(f"{str(path)!r}: the {group} assignments must name copies 0 to {n - 1}")
+        history_operations = _checked_operations(operations, rounds, n, path)
+        try:
+            mapd = MAPDCallback(**{**json_entry(state, "mapd_settings", path, KIND, dict), **mapd_overrides})
+        except (TypeError, ValueError) as error:
+            raise StateFileError(f"{str(path)!r}: its MAPD settings are refused: {_one_line(error)}") from None
         mapd_state = {k[len("mapd_") :]: v for k, v in state.items() if k.startswith("mapd_") and k != "mapd_settings"}
-        mapd = MAPDCallback(**{**json.loads(str(state["mapd_settings"])), **mapd_overrides})
-        mapd.restore_state(mapd_state)
-        callback = cls(**json.loads(str(state["settings"])), mapd=mapd)
+        mapd.restore_state(mapd_state, source=f"{str(path)!r} (mapd_*)", n_agents=saved_n)
+        try:
+            callback = cls(**settings, mapd=mapd)
+        except (TypeError, ValueError) as error:
+            raise StateFileError(f"{str(path)!r}: its settings are refused: {_one_line(error)}") from None
         if callback.seps is not None and "seps_clusters" in state:
-            callback.seps.clusters = np.asarray(state["seps_clusters"], dtype=np.int64)  # the start ran: not again
-        callback._last_round = int(state["last_round"])
-        callback.interval = int(state["interval"])
-        operations = json.loads(str(state["operations"]))
-        columns = (state["timesteps"], state["matrices"], state["shallow"], state["deep"], operations)
+            clusters = array_entry(state, "seps_clusters", path, "iu", (saved_n,))
+            if ((clusters < 0) | (clusters >= clusters.shape[0])).any():
+                raise StateFileError(f"{str(path)!r}: seps_clusters={clusters.tolist()}: expected clusters 0 to N - 1")
+            callback.seps.clusters = clusters.astype(np.int64)  # the start ran: not again
+        callback._n_agents = saved_n
+        callback._last_round = last_round
+        callback.interval = interval
         callback.history = [
-            MADPSRecord(int(t), np.asarray(m), np.asarray(sh), np.asarray(dp), tuple(SharingOperation(*op) for op in ops))
-            for t, m, sh, dp, ops in zip(*columns)
+            MADPSRecord(int(t), np.asarray(m, dtype=np.float64), sh.astype(np.int64), dp.astype(np.int64), ops)
+            for t, m, sh, dp, ops in zip(timesteps, matrices, assignments["shallow"], assignments["deep"], history_operations)
         ]
         return callback
 
     def _history_arrays(self) -> dict[str, np.ndarray]:
-        n = self.history[0].matrix.shape[0] if self.history else (self.model.n_agents if self.model is not None else 0)
+        n = self.history[0].matrix.shape[0] if self.history else (self._n_agents or 0)
         rounds = len(self.history)
         return {
             "timesteps": np.asarray([r.timestep for r in self.history], dtype=np.int64),
@@ -366,3 +416,40 @@ class MADPSCallback(BaseCallback):
             [r.mean_distance for r in self.history],
             types=self.mapd.types if types is None else types,
         )
+
+
+#: What :meth:`MADPSCallback.load` calls the file in its errors.
+KIND = "MADPSCallback state"
+
+
+def _npz_path(path: str | Path) -> Path:
+    path = Path(path)
+    return path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
+
+
+def _one_line(error: BaseException) -> str:
+    return " ".join(str(error).split())[:300]
+
+
+def _checked_operations(operations: list, rounds: int, n_agents: int, path: Path) -> list[tuple[SharingOperation, ...]]:
+    """The rounds' operations of a state file as :class:`SharingOperation` tuples, each checked.
+
+    :raises StateFileError: if there is not one list per round, or an operation is not ``[kind, group, agent, copy]``
+        with a known kind and group, an agent below ``n_agents`` and a copy >= 0
+    """
+    if len(operations) != rounds or not all(isinstance(ops, list) for ops in operations):
+        raise StateFileError(f"{str(path)!r}: 'operations' must hold one list per round ({rounds}), got {len(operations)}")
+    result = []
+    for ops in operations:
+        checked = []
+        for op in ops:
+            valid = isinstance(op, list) and len(op) == 4 and op[0] in ("divide", "fuse") and op[1] in ("shallow", "deep")
+            valid = valid and all(isinstance(v, int) and not isinstance(v, bool) for v in op[2:]) and op[3] >= 0
+            if not valid or not 0 <= op[2] < n_agents:
+                text = json.dumps(op)[:80]
+                raise StateFileError(
+                    f"{str(path)!r}: operation {text} is not [divide|fuse, shallow|deep, agent < {n_agents}, copy >= 0]"
+                )
+            checked.append(SharingOperation(*op))
+        result.append(tuple(checked))
+    return result

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import csv
 import inspect
+import io
 import json
 import time
 from collections.abc import Callable, Sequence
@@ -49,6 +50,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import Figure, TensorBoardOutputFormat
 
+from sb3_mapd.common.files import StateFileError, array_entry, atomic_savez, atomic_write_text, int_entry, json_entry, read_npz
 from sb3_mapd.common.schedule import per_agent_timesteps
 from sb3_mapd.common.validation import checked_int
 from sb3_mapd.mapd.customized import FeatureFn, InfoFeature
@@ -410,6 +412,8 @@ class MAPDCallback(BaseCallback):
             "rng_state": np.asarray(json.dumps(self._rng.bit_generator.state)),
             **self._history_arrays(),
         }
+        if getattr(self, "n_agents", None) is not None:
+            state["n_agents"] = np.asarray(self.n_agents, dtype=np.int64)
         if getattr(self, "_window_model", None) is not None:
             state["window_obs"], state["window_valid"] = self._obs, self._valid
             if self._custom is not None:
@@ -418,22 +422,68 @@ class MAPDCallback(BaseCallback):
                 state["window_masks"] = self._masks
         return state
 
-    def restore_state(self, state: dict[str, np.ndarray]) -> None:
+    def restore_state(
+        self, state: dict[str, np.ndarray], source: str = "MAPDCallback state", n_agents: int | None = None
+    ) -> None:
         """Restore :meth:`state_arrays`' arrays; the window is used at the next ``learn`` if its shape fits the model.
 
-        :raises ValueError: when a required entry is missing.
+        Every entry is checked first (types, shapes, ranges, the window against ``window``, the history's agents
+        against ``n_agents``); nothing is changed when one is wrong.
+
+        :param state: the arrays
+        :param source: where they come from (a file), named in the errors
+        :param n_agents: the agents the history must have; ``None``: any (the same for every measurement)
+        :raises StateFileError: (a ``ValueError``) naming ``source`` and the first bad entry
         """
         missing = [key for key in ("last_measure_timestep", "pos", "count", "rng_state", "timesteps") if key not in state]
         if missing:
-            raise ValueError(f"MAPDCallback state lacks {missing}")
-        self._last_measure_timestep = int(state["last_measure_timestep"])
-        self._last_step_timestep = int(state.get("last_step_timestep", -1))
-        self._rng.bit_generator.state = json.loads(str(state["rng_state"]))
-        self.history = self._records_from(state)
+            raise StateFileError(f"{source}: MAPDCallback state lacks {missing}")
+        last_measure = int_entry(state, "last_measure_timestep", source, 0)
+        last_step = int_entry(state, "last_step_timestep", source, -1, default=-1)
+        pos, count = int_entry(state, "pos", source, 0), int_entry(state, "count", source, 0)
+        if pos >= self.window or count > self.window:
+            raise StateFileError(
+                f"{source}: pos={pos}, count={count}: expected pos < window={self.window} and count <= window"
+            )
+        rng_state = json_entry(state, "rng_state", source, "MAPDCallback state", dict)
+        history = self._checked_history(state, source, n_agents)
+        window = {}
+        if "window_obs" in state:
+            obs = array_entry(state, "window_obs", source, "f", (self.window, None, None))  # [W, S, D]
+            slots = obs.shape[1]
+            window["window_obs"] = obs.astype(np.float32)
+            window["window_valid"] = array_entry(state, "window_valid", source, "b", (self.window, slots))  # [W, S]
+            if "window_custom" in state:
+                window["window_custom"] = array_entry(state, "window_custom", source, "f", (self.window, slots, None))
+            if "window_masks" in state:
+                window["window_masks"] = array_entry(state, "window_masks", source, "b", (self.window, slots, None))
+            if not np.isfinite(obs).all():
+                raise StateFileError(f"{source}: the window's observations must be finite")
+        generator = np.random.default_rng(self.seed)
+        try:
+            generator.bit_generator.state = rng_state
+        except (TypeError, ValueError, KeyError) as error:
+            raise StateFileError(f"{source}: rng_state is not a state of numpy's generator: {error}") from None
+        self._last_measure_timestep, self._last_step_timestep = last_measure, last_step
+        self._rng = generator
+        self.history = history
         self._window_model = None
         self._pending_window = None
-        if "window_obs" in state:
-            self._pending_window = {k: np.asarray(state[k]) for k in state if k.startswith("window_") or k in ("pos", "count")}
+        if window:
+            self._pending_window = {**window, "pos": np.asarray(pos), "count": np.asarray(count)}
+
+    def _checked_history(self, state: dict[str, np.ndarray], source: str, n_agents: int | None) -> list[MAPDRecord]:
+        timesteps = array_entry(state, "timesteps", source, "iu", (None,))
+        rounds = timesteps.shape[0]
+        n = n_agents if n_agents is not None else (int(state["matrices"].shape[-1]) if "matrices" in state else 0)
+        matrices = array_entry(state, "matrices", source, "f", (rounds, n, n))
+        if (timesteps < 0).any() or (np.diff(timesteps) < 0).any():
+            raise StateFileError(f"{source}: the measurements' timesteps must be >= 0 and in order")
+        if not np.isfinite(matrices).all() or (matrices < 0).any():
+            raise StateFileError(f"{source}: the measured distance matrices must hold finite distances >= 0")
+        for key in ("mean_distance", "same_type_mean", "cross_type_mean", "seconds"):
+            array_entry(state, key, source, "f", (rounds,))
+        return self._records_from(state)
 
     def _history_arrays(self) -> dict[str, np.ndarray]:
         n = self.history[0].matrix.shape[0] if self.history else getattr(self, "n_agents", 0)
@@ -475,37 +525,46 @@ class MAPDCallback(BaseCallback):
             base = base.with_suffix("")
         base.parent.mkdir(parents=True, exist_ok=True)
         npz_path, csv_path = base.with_name(base.name + ".npz"), base.with_name(base.name + ".csv")
-        np.savez(npz_path, settings=np.asarray(json.dumps(self.settings())), **self.state_arrays())
-        with open(csv_path, "w", newline="") as handle:
-            writer = csv.writer(handle)
-            writer.writerow(["timestep", "agent_i", "agent_j", "distance"])
-            for record in self.history:
-                for (i, j), value in np.ndenumerate(record.matrix):
-                    writer.writerow([record.timestep, i, j, f"{value:.10g}"])
+        atomic_savez(npz_path, settings=np.asarray(json.dumps(self.settings())), **self.state_arrays())
+        text = io.StringIO(newline="")
+        writer = csv.writer(text)
+        writer.writerow(["timestep", "agent_i", "agent_j", "distance"])
+        for record in self.history:
+            for (i, j), value in np.ndenumerate(record.matrix):
+                writer.writerow([record.timestep, i, j, f"{value:.10g}"])
+        atomic_write_text(csv_path, text.getvalue())
         return npz_path
 
     @classmethod
-    def load(cls, path: str | Path, **overrides: Any) -> MAPDCallback:
+    def load(cls, path: str | Path, n_agents: int | None = None, **overrides: Any) -> MAPDCallback:
         """The callback written by :meth:`save`: same settings, schedule, window and history (``.history``).
 
         :param path: the ``.npz`` file (or its path without suffix)
+        :param n_agents: the agents of the model the callback will measure; ``None`` skips that check
         :param overrides: constructor arguments to use instead of the saved ones; a function the saved callback had
             (``customized``, ``features_fn``) must be given here
         :return: the callback, to pass to ``learn(..., reset_num_timesteps=False)`` of the loaded model
-        :raises ValueError: if the file is not a MAPDCallback file, or a saved function is not given again
+        :raises StateFileError: (a ``ValueError``) if the file is missing, damaged or not a MAPDCallback file, holds
+            another number of agents than ``n_agents``, or a saved function is not given again
         """
         path = Path(path)
         path = path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
-        with np.load(path, allow_pickle=False) as data:
-            state = {key: data[key] for key in data.files}
+        state = read_npz(path, "MAPDCallback state")
         if "settings" not in state or "last_measure_timestep" not in state:
-            raise ValueError(f"{str(path)!r} is not a MAPDCallback file (written by MAPDCallback.save)")
-        settings = {**json.loads(str(state.pop("settings"))), **overrides}
+            raise StateFileError(f"{str(path)!r} is not a MAPDCallback file (written by MAPDCallback.save)")
+        settings = {**json_entry(state, "settings", path, "MAPDCallback state", dict), **overrides}
+        state.pop("settings")
+        saved_n = int_entry(state, "n_agents", path, 1, default=0) or None
+        if n_agents is not None and saved_n is not None and saved_n != n_agents:
+            raise StateFileError(f"{str(path)!r} holds the MAPD state of {saved_n} agents, but the model has {n_agents}")
         for name in ("customized", "features_fn"):
             if settings.get(name) == FUNCTION:
-                raise ValueError(f"the saved MAPDCallback used a function as {name}: pass it again, load(path, {name}=fn)")
-        callback = cls(**settings)
-        callback.restore_state(state)
+                raise StateFileError(f"the saved MAPDCallback used a function as {name}: pass it again, load(path, {name}=fn)")
+        try:
+            callback = cls(**settings)
+        except (TypeError, ValueError) as error:
+            raise StateFileError(f"{str(path)!r}: its settings are refused: {' '.join(str(error).split())[:300]}") from None
+        callback.restore_state(state, source=repr(str(path)), n_agents=saved_n or n_agents)
         return callback
 
 

@@ -30,6 +30,7 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 
+from sb3_mapd.common.files import StateFileError, array_entry, atomic_savez, json_entry, read_npz
 from sb3_mapd.common.masking import reported_action_masks, vec_env_action_masks
 from sb3_mapd.common.validation import checked_int
 from sb3_mapd.policies.sharing import GROUP_NAMES
@@ -82,6 +83,11 @@ class SePSCallback(BaseCallback):
                 "layer groups of MultiAgentPolicy"
             )
         self.config.check_n_agents(self.model.n_agents)
+        if self.clusters is not None and self.clusters.shape != (self.model.n_agents,):
+            raise ValueError(
+                f"this SePSCallback holds the clusters of {self.clusters.shape[0]} agents, "
+                f"but the model has {self.model.n_agents}"
+            )
         follows = self.model.policy.critic_follows
         if "critic" in self.groups and follows is not None and follows not in self.groups:
             raise ValueError(
@@ -163,25 +169,35 @@ class SePSCallback(BaseCallback):
         path = path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
         path.parent.mkdir(parents=True, exist_ok=True)
         clusters = {} if self.clusters is None else {"clusters": self.clusters}
-        np.savez(path, settings=np.asarray(json.dumps(self.settings())), **clusters)
-        return path
+        return atomic_savez(path, settings=np.asarray(json.dumps(self.settings())), **clusters)
 
     @classmethod
-    def load(cls, path: str | Path) -> SePSCallback:
+    def load(cls, path: str | Path, n_agents: int | None = None) -> SePSCallback:
         """The callback written by :meth:`save`; with its clusters it runs no second pretraining.
 
         :param path: the ``.npz`` file (or its path without suffix)
+        :param n_agents: the agents of the model the callback will drive; ``None`` skips that check
         :return: the callback
-        :raises ValueError: if the file is not a SePSCallback file
+        :raises StateFileError: (a ``ValueError``) if the file is missing, damaged or not a SePSCallback file, or its
+            clusters are not one cluster index (0 to N - 1) per agent of ``n_agents``
         """
         path = Path(path)
         path = path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
-        with np.load(path, allow_pickle=False) as data:
-            state = {key: data[key] for key in data.files}
+        state = read_npz(path, "SePSCallback state")
         if "settings" not in state:
-            raise ValueError(f"{str(path)!r} is not a SePSCallback file (written by SePSCallback.save)")
-        callback = cls(**json.loads(str(state["settings"])))
-        callback.clusters = None if "clusters" not in state else np.asarray(state["clusters"], dtype=np.int64)
+            raise StateFileError(f"{str(path)!r} is not a SePSCallback file (written by SePSCallback.save)")
+        settings = json_entry(state, "settings", path, "SePSCallback state", dict)
+        try:
+            callback = cls(**settings)
+        except (TypeError, ValueError) as error:
+            raise StateFileError(f"{str(path)!r}: its settings are refused: {' '.join(str(error).split())[:300]}") from None
+        if "clusters" in state:
+            clusters = array_entry(state, "clusters", path, "iu", (n_agents,))
+            if clusters.shape[0] == 0 or ((clusters < 0) | (clusters >= clusters.shape[0])).any():
+                raise StateFileError(
+                    f"{str(path)!r}: clusters={clusters.tolist()[:20]}: expected one cluster 0 to N - 1 per agent"
+                )
+            callback.clusters = clusters.astype(np.int64)
         return callback
 
 
