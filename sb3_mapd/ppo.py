@@ -36,6 +36,13 @@ from torch.nn import functional as F
 
 from sb3_mapd.common.buffers import MultiAgentRolloutBuffer
 from sb3_mapd.common.masking import check_action_masks, reported_action_masks, vec_env_action_masks
+from sb3_mapd.common.safe_load import (
+    ModelArchive,
+    ModelFileError,
+    check_torch_entries,
+    read_model_archive,
+    safe_custom_objects,
+)
 from sb3_mapd.common.validation import checked_float, checked_int
 from sb3_mapd.envs.slots import find_multi_agent_vec_env
 from sb3_mapd.policies.policy import MultiAgentPolicy, SharingSpec, initial_assignments
@@ -145,6 +152,27 @@ def warn_untested_device(device: th.device | str) -> None:
             UserWarning,
             stacklevel=3,
         )
+
+
+def check_multi_agent_archive(archive: ModelArchive, custom_objects: dict[str, Any] | None = None) -> None:
+    """Check, from the JSON of a model file, that it is a saved :class:`MultiAgentPPO`.
+
+    :param archive: the model file, read without unpickling
+    :param custom_objects: objects the caller replaces (a given ``policy_class`` is not checked)
+    :raises ModelFileError: naming what the file is instead (e.g. a single-agent SB3 model)
+    """
+    module, name = archive.policy_origin()
+    policy = f"{module}.{name}" if module and name else module or "not recorded"
+    n_agents = archive.data.get("n_agents")
+    if module == "sb3_mapd.policies.policy" or "policy_class" in (custom_objects or {}):
+        if isinstance(n_agents, int) and not isinstance(n_agents, bool) and n_agents > 0:
+            return
+        raise ModelFileError(f"{archive.name} is not a saved MultiAgentPPO: it records n_agents={n_agents!r}")
+    hint = " (a single-agent SB3 model: load it with its own algorithm, e.g. stable_baselines3.PPO.load)"
+    raise ModelFileError(
+        f"{archive.name} is not a saved MultiAgentPPO: its policy is {policy}, not sb3_mapd's MultiAgentPolicy"
+        f"{hint if isinstance(module, str) and module.startswith('stable_baselines3') else ''}"
+    )
 
 
 class NonFiniteTrainingError(RuntimeError):
@@ -296,21 +324,38 @@ class MultiAgentPPO(PPO):
         custom_objects: dict[str, Any] | None = None,
         print_system_info: bool = False,
         force_reset: bool = True,
+        *,
+        safe: bool = True,
         **kwargs: Any,
     ) -> MultiAgentPPO:
-        """SB3's ``load``, on the CPU by default (SB3's default, ``"auto"``, picks a GPU when one is present).
+        """SB3's ``load``, on the CPU by default, and by default without unpickling anything from the file.
+
+        SB3 stores spaces, schedules, the policy class and numpy arrays in the ``data`` entry as pickles, which run any
+        code a crafted file names. A safe load (the default) rebuilds them from their readable parts and the env
+        (:mod:`sb3_mapd.common.safe_load`) and reads the parameters as plain tensors; a file with a pickled entry it
+        cannot rebuild is refused with one line. What a safe load does not restore: the last observations (the next
+        ``learn`` resets the env) and the rolling episode statistics.
 
         :param path: the saved model (``model.zip``)
         :param env: the env to continue on (``None``: predict only)
         :param device: ``"cpu"`` (default); asking for CUDA warns, see :func:`warn_untested_device`
-        :param custom_objects: objects to replace on load, as in SB3
+        :param custom_objects: objects to replace on load, as in SB3 (used as given, also by a safe load)
         :param print_system_info: print the saved and the current system's versions
         :param force_reset: reset the env before the next ``learn``
+        :param safe: ``False`` loads as SB3 does, unpickling the file's objects: load only files you trust
         :param kwargs: attributes to set on the loaded model, as in SB3
         :return: the model
+        :raises ModelFileError: if the file is missing, not a complete zip file, or not a saved ``MultiAgentPPO``
+            (e.g. a single-agent SB3 model)
+        :raises UnsafeModelFileError: if a safe load would have to unpickle an entry of the file
         """
+        archive = read_model_archive(path)
+        check_multi_agent_archive(archive, custom_objects)
+        if safe:
+            check_torch_entries(archive)
+            custom_objects = safe_custom_objects(archive, [MultiAgentPolicy], env, custom_objects)
         return super().load(
-            path,
+            archive.buffer(),
             env=env,
             device=device,
             custom_objects=custom_objects,

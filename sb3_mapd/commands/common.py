@@ -8,18 +8,16 @@ command line prints without a traceback (exit code 2).
 from __future__ import annotations
 
 import argparse
-import json
-import zipfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from sb3_mapd.common.safe_load import ModelFileError
 from sb3_mapd.common.validation import checked_writable_folder
 from sb3_mapd.envs import colored_spread_v0, smax_v0
 from sb3_mapd.envs.jax_runtime import MissingSMAXDependencyError
 from sb3_mapd.envs.make import check_env_name
 from sb3_mapd.experiments.zoo import ConfigError, parse_overrides
-from sb3_mapd.policies.policy import MultiAgentPolicy
 from sb3_mapd.ppo import MultiAgentPPO
 
 #: Exit code after Ctrl-C (128 + SIGINT), as shells report it.
@@ -105,33 +103,33 @@ def writable_folder(path: str | Path, option: str) -> Path:
         raise ConfigError(str(error)) from None
 
 
-def load_model(path: str | Path) -> MultiAgentPPO:
+def add_unsafe_load_argument(parser: argparse.ArgumentParser) -> None:
+    """Add ``--unsafe-load``: load model files as SB3 does, unpickling their objects (only for files you trust).
+
+    :param parser: the parser of a subcommand that loads a model file
+    """
+    parser.add_argument(
+        "--unsafe-load",
+        action="store_true",
+        help="load model files as SB3 does, unpickling the objects they hold (a crafted file runs code): only for files "
+        "you trust; by default nothing is unpickled",
+    )
+
+
+def load_model(path: str | Path, unsafe: bool = False) -> MultiAgentPPO:
     """Load a saved :class:`~sb3_mapd.MultiAgentPPO`, with one-line errors for the user.
 
-    The file is first checked without unpickling anything: its ``data`` entry (JSON) must name sb3_mapd's
-    ``MultiAgentPolicy``. Loading it then unpickles parts of it, as every SB3 model load does: load only files you
-    trust.
+    By default nothing in the file is unpickled (:meth:`MultiAgentPPO.load` with ``safe=True``): a file with a pickled
+    entry that cannot be rebuilt from its readable parts is refused.
 
     :param path: the ``.zip`` file
+    :param unsafe: load as SB3 does, unpickling the file's objects (``--unsafe-load``): only for files you trust
     :return: the model
-    :raises ConfigError: if the file is missing, unreadable, or not a saved sb3_mapd model
+    :raises ConfigError: if the file is missing, unreadable, not a saved sb3_mapd model, or refused by the safe load
     """
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"model file {str(path)!r} does not exist")
     try:
-        with zipfile.ZipFile(path) as archive:
-            data = json.loads(archive.read("data"))
-    except (zipfile.BadZipFile, KeyError, ValueError, OSError, EOFError) as error:
-        raise ConfigError(f"{str(path)!r} is not a saved sb3_mapd model: {' '.join(str(error).split())}") from None
-    policy_class = data.get("policy_class") if isinstance(data, dict) else None
-    module = policy_class.get("__module__") if isinstance(policy_class, dict) else None
-    if module != MultiAgentPolicy.__module__ or "agent_features" not in policy_class:
-        origin = f"comes from {module}" if isinstance(module, str) else "is not recorded"
-        raise ConfigError(
-            f"{str(path)!r} is not a saved sb3_mapd model (its policy {origin}, not sb3_mapd's MultiAgentPolicy)"
-        )
-    try:
-        return MultiAgentPPO.load(path, device="cpu")
+        return MultiAgentPPO.load(Path(path), device="cpu", safe=not unsafe)
+    except ModelFileError as error:
+        raise ConfigError(one_line(error)) from None
     except Exception as error:  # noqa: BLE001 - a corrupt archive fails in many ways; the user gets one line
-        raise ConfigError(f"cannot load {str(path)!r} as a MultiAgentPPO: {type(error).__name__}: {error}") from None
+        raise ConfigError(f"cannot load {str(path)!r} as a MultiAgentPPO: {type(error).__name__}: {one_line(error)}") from None

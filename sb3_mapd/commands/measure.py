@@ -21,7 +21,15 @@ import torch as th
 from stable_baselines3 import A2C, PPO
 from stable_baselines3.common.base_class import BaseAlgorithm
 
-from sb3_mapd.commands.common import add_env_kwargs_argument, checked_env_kwargs, load_model, writable_folder
+from sb3_mapd.commands.common import (
+    add_env_kwargs_argument,
+    add_unsafe_load_argument,
+    checked_env_kwargs,
+    load_model,
+    one_line,
+    writable_folder,
+)
+from sb3_mapd.common.safe_load import ModelFileError, load_sb3_model
 from sb3_mapd.envs.make import check_env_name
 from sb3_mapd.experiments.zoo import ConfigError
 from sb3_mapd.mapd.plots import cluster_agents, plot_dendrogram, plot_distance_heatmap
@@ -59,23 +67,29 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (small MLPs run fastest on one)")
     add_env_kwargs_argument(parser)
+    add_unsafe_load_argument(parser)
     parser.set_defaults(run=run)
 
 
-def load_sb3_models(paths: list[str], algo: str) -> list[BaseAlgorithm]:
+def load_sb3_models(paths: list[str], algo: str, unsafe: bool = False) -> list[BaseAlgorithm]:
     """Load separately trained single-agent SB3 models, one per agent, with one-line errors for the user.
+
+    By default nothing in the files is unpickled (:func:`~sb3_mapd.common.safe_load.load_sb3_model`).
 
     :param paths: the ``.zip`` files, in agent order
     :param algo: a key of :data:`SB3_ALGOS`
+    :param unsafe: load as SB3 does, unpickling the files' objects (``--unsafe-load``): only for files you trust
     :return: the models
-    :raises ConfigError: if a file is missing or does not load as that algorithm
+    :raises ConfigError: if a file is missing, is refused by the safe load, or does not load as that algorithm
     """
     models = []
     for i, path in enumerate(Path(p) for p in paths):
         if not path.is_file():
             raise ConfigError(f"model file {str(path)!r} (agent {i}) does not exist")
         try:
-            models.append(SB3_ALGOS[algo].load(path, device="cpu"))
+            models.append(load_sb3_model(SB3_ALGOS[algo], path, device="cpu", safe=not unsafe))
+        except ModelFileError as error:
+            raise ConfigError(f"agent {i}: {one_line(error)}") from None
         except Exception as error:  # noqa: BLE001 - a corrupt archive fails in many ways; the user gets one line
             raise ConfigError(
                 f"cannot load {str(path)!r} (agent {i}) as an SB3 {algo.upper()} model: {type(error).__name__}: {error}"
@@ -108,7 +122,10 @@ def run(args: argparse.Namespace) -> int:
     _check_args(args)
     env_kwargs = checked_env_kwargs(args.env_kwargs, args.env)
     th.set_num_threads(args.threads)
-    model = load_model(args.model[0]) if len(args.model) == 1 else load_sb3_models(args.model, args.algo)
+    if len(args.model) == 1:
+        model = load_model(args.model[0], unsafe=args.unsafe_load)
+    else:
+        model = load_sb3_models(args.model, args.algo, unsafe=args.unsafe_load)
     try:
         rollout = collect_observations(
             model,

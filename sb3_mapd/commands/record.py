@@ -20,7 +20,13 @@ import torch as th
 from gymnasium import spaces
 from PIL import Image, ImageDraw, ImageFont
 
-from sb3_mapd.commands.common import add_env_kwargs_argument, checked_env_kwargs, load_model, writable_folder
+from sb3_mapd.commands.common import (
+    add_env_kwargs_argument,
+    add_unsafe_load_argument,
+    checked_env_kwargs,
+    load_model,
+    writable_folder,
+)
 from sb3_mapd.envs import colored_spread_v0
 from sb3_mapd.envs.scenarios import parse_scenario
 from sb3_mapd.envs.smax_v0 import is_smax_name
@@ -45,6 +51,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--deterministic", action="store_true", help="act greedily instead of sampling")
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (small MLPs run fastest on one)")
     add_env_kwargs_argument(parser)
+    add_unsafe_load_argument(parser)
     parser.set_defaults(run=run)
 
 
@@ -154,7 +161,7 @@ def run(args: argparse.Namespace) -> int:
     _check_args(args)
     env_kwargs = checked_env_kwargs(args.env_kwargs, args.env, reserved=RECORD_SETS)
     th.set_num_threads(args.threads)
-    model = load_model(args.model)
+    model = load_model(args.model, unsafe=args.unsafe_load)
     try:
         frames, mean_returns = record_episode(model, args.env, args.steps, args.seed, args.deterministic, env_kwargs)
     except ValueError as error:
