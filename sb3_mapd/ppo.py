@@ -167,10 +167,10 @@ def check_multi_agent_archive(archive: ModelArchive, custom_objects: dict[str, A
     if module == "sb3_mapd.policies.policy" or "policy_class" in (custom_objects or {}):
         if isinstance(n_agents, int) and not isinstance(n_agents, bool) and n_agents > 0:
             return
-        raise ModelFileError(f"{archive.name} is not a saved MultiAgentPPO: it records n_agents={n_agents!r}")
+        raise ModelFileError(f"{archive.name} is not a saved sb3_mapd model: it records n_agents={n_agents!r}")
     hint = " (a single-agent SB3 model: load it with its own algorithm, e.g. stable_baselines3.PPO.load)"
     raise ModelFileError(
-        f"{archive.name} is not a saved MultiAgentPPO: its policy is {policy}, not sb3_mapd's MultiAgentPolicy"
+        f"{archive.name} is not a saved sb3_mapd model: its policy is {policy}, not sb3_mapd's MultiAgentPolicy"
         f"{hint if isinstance(module, str) and module.startswith('stable_baselines3') else ''}"
     )
 
@@ -349,7 +349,7 @@ class MultiAgentPPO(PPO):
             (e.g. a single-agent SB3 model)
         :raises UnsafeModelFileError: if a safe load would have to unpickle an entry of the file
         """
-        archive = read_model_archive(path)
+        archive = read_model_archive(path, kind="sb3_mapd model")
         check_multi_agent_archive(archive, custom_objects)
         if safe:
             check_torch_entries(archive)

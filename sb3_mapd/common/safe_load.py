@@ -105,10 +105,11 @@ class ModelArchive:
         return module, match.group(1) if match else None
 
 
-def read_model_archive(path: str | Path | io.BufferedIOBase) -> ModelArchive:
+def read_model_archive(path: str | Path | io.BufferedIOBase, kind: str = "SB3 model") -> ModelArchive:
     """Read a saved model's zip file and parse its ``data`` entry, unpickling nothing.
 
     :param path: the ``.zip`` file, or an open binary file
+    :param kind: what the file should be, for the errors (``"... is not a saved <kind>"``)
     :return: the archive
     :raises ModelFileError: if the file is missing, not a (complete) zip file, or has no ``data`` JSON object
     """
@@ -127,18 +128,18 @@ def read_model_archive(path: str | Path | io.BufferedIOBase) -> ModelArchive:
         with zipfile.ZipFile(io.BytesIO(raw)) as archive:
             names = tuple(archive.namelist())
             if "data" not in names:
-                raise ModelFileError(f"{name} is not a saved SB3 model: it has no 'data' entry (entries: {list(names)[:8]})")
+                raise ModelFileError(f"{name} is not a saved {kind}: it has no 'data' entry (entries: {list(names)[:8]})")
             data = json.loads(archive.read("data"))
     except ModelFileError:
         raise
     except (zipfile.BadZipFile, zipfile.LargeZipFile, EOFError, OSError) as error:
-        raise ModelFileError(f"{name} is not a complete zip file (truncated or not a saved model): {error}") from None
-    except (ValueError, RecursionError) as error:  # json's and unicode's errors are ValueErrors
-        raise ModelFileError(f"{name} is not a saved SB3 model: its 'data' entry is not JSON ({error})") from None
-    if not isinstance(data, dict):
         raise ModelFileError(
-            f"{name} is not a saved SB3 model: its 'data' entry is a JSON {type(data).__name__}, not an object"
-        )
+            f"{name} is not a saved {kind}: not a complete zip file (truncated, or another kind of file): {error}"
+        ) from None
+    except (ValueError, RecursionError) as error:  # json's and unicode's errors are ValueErrors
+        raise ModelFileError(f"{name} is not a saved {kind}: its 'data' entry is not JSON ({error})") from None
+    if not isinstance(data, dict):
+        raise ModelFileError(f"{name} is not a saved {kind}: its 'data' entry is a JSON {type(data).__name__}, not an object")
     return ModelArchive(name=name, raw=raw, data=data, names=names)
 
 
@@ -165,8 +166,8 @@ def check_torch_entries(archive: ModelArchive, expected_variables: Iterable[str]
             except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, zipfile.BadZipFile) as error:
                 first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
                 raise UnsafeModelFileError(
-                    f"{archive.name}: its {entry!r} is not a plain tensor file (torch refused it without running code: "
-                    f"{first[:200]}); {_UNSAFE_HINT}"
+                    f"cannot load {archive.name}: its {entry!r} is not a plain tensor file (torch refused it without "
+                    f"running code: {first[:200]}); {_UNSAFE_HINT}"
                 ) from None
             if entry == "pytorch_variables.pth" and content is not None:
                 names = set(content) if isinstance(content, dict) else None
