@@ -1,11 +1,16 @@
 """``python -m sb3_mapd train``: train one sharing method on one scenario from its zoo config.
 
-Every input is checked before training starts (scenario, config, overrides, output folders' writability). A run
-goes to ``<log-folder>/<algo>/<env>_s<seed>``, or ``..._1``, ``..._2`` when that folder already holds a model (rl-zoo's
-convention; ``--overwrite`` reuses it). Ctrl-C saves the model and the MADPS state reached so far and exits 130.
+Every input is checked before training starts (scenario, config, overrides, output folders' writability, the
+state files of ``--trained-agent``). A run reserves ``<log-folder>/<algo>/<env>_s<seed>``, or ``..._1``, ``..._2``
+when that folder exists (rl-zoo's naming; created with ``os.mkdir``, so two runs started at once get two folders;
+``--overwrite`` reuses it): :mod:`sb3_mapd.commands.run_files`. Ctrl-C (SIGINT) and SIGTERM (``timeout``, Slurm,
+Kubernetes, systemd) end training at the next env step, save the model and the callbacks' state reached so far and
+exit 130, resp. 143 (:mod:`sb3_mapd.commands.signals`). Every file is written whole or not at all; when the run folder
+cannot be written the model goes to a fallback folder, which the one-line message names.
 ``--save-freq`` writes checkpoints (every that many timesteps, as every interval and budget of the package:
-:mod:`sb3_mapd.common.schedule`); ``--trained-agent`` continues a saved run, MADPS schedule included (the
-``madps_state.npz`` written next to its model). ``--env-kwargs KEY:VALUE`` sets env options on top of the config's
+:mod:`sb3_mapd.common.schedule`), each with the MADPS / MAPD / SePS state beside it; ``--trained-agent`` of the
+run's model or of any checkpoint continues the run, schedule included, as the uninterrupted run would (with the
+``--algo`` it was trained with: another is refused). ``--env-kwargs KEY:VALUE`` sets env options on top of the config's
 ``env_kwargs`` (e.g. ``landmark_distance_obs:own``, or ``max_steps:150`` on a SMAX map); ``measure`` and ``record``
 take the same option, so that they build the env a model was trained on.
 
@@ -18,15 +23,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.callbacks import CheckpointCallback
 
 from sb3_mapd.commands.common import (
-    EXIT_INTERRUPTED,
     TrainingError,
     add_env_kwargs_argument,
     checked_env_kwargs,
@@ -34,35 +38,43 @@ from sb3_mapd.commands.common import (
     one_line,
     writable_folder,
 )
-from sb3_mapd.common.schedule import callback_calls
+from sb3_mapd.commands.run_files import (
+    MODEL_FILE,
+    RunCheckpoints,
+    RunInfo,
+    SaveError,
+    check_final_names,
+    continued_callbacks,
+    reserve_run_folder,
+    save_with_fallback,
+    state_paths,
+    stateful_callbacks,
+)
+from sb3_mapd.commands.signals import Interrupted, StopOnSignal
+from sb3_mapd.common.files import atomic_write_text
 from sb3_mapd.envs.make import check_env_name, env_folder_name, make_vec_env, scenario_needs_padding
 from sb3_mapd.experiments.evaluation import evaluate_multi_agent
 from sb3_mapd.experiments.zoo import ALGOS, ConfigError, RunConfig, build_run_config, parse_overrides
-from sb3_mapd.madps.callback import MADPSCallback
 from sb3_mapd.ppo import MultiAgentPPO, NonFiniteTrainingError
 
 DEFAULT_ALGO = "madps"
 DEFAULT_ENV = "15a_3c"
 #: The MADPS state written next to a run's model.
-MADPS_STATE = "madps_state.npz"
+MADPS_STATE = state_paths(Path(MODEL_FILE))["madps"].name
+#: Exit code after a save to the fallback folder (the run folder could not be written).
+EXIT_SAVED_ELSEWHERE = 1
 
 
-def _continued_model(args: argparse.Namespace, env, config: RunConfig) -> MultiAgentPPO:
-    """The model of ``--trained-agent`` on the new env, with the MADPS callback of the config replaced by the state
-    saved next to the model (when there is one)."""
+def _report(line: str) -> None:
+    print(f"sb3-mapd train: {line}", file=sys.stderr)
+
+
+def _continued_model(args: argparse.Namespace, env) -> MultiAgentPPO:
+    """The model of ``--trained-agent`` on the new env."""
     model = load_model(args.trained_agent)
     model.set_env(env)
     model.tensorboard_log = args.tensorboard_log or None
-    state = Path(args.trained_agent).with_name(MADPS_STATE)
-    if state.is_file():
-        config.callbacks = [cb for cb in config.callbacks if not isinstance(cb, MADPSCallback)]
-        config.callbacks.append(MADPSCallback.load(state))
     return model
-
-
-def _save_callback_state(callbacks: list, run_dir: Path) -> Path | None:
-    madps = next((cb for cb in callbacks if isinstance(cb, MADPSCallback)), None)
-    return None if madps is None else madps.save(run_dir / MADPS_STATE)
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -88,17 +100,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--save-freq", type=int, default=None, help="write a checkpoint every this many timesteps")
     parser.add_argument("--trained-agent", default=None, help="continue training this saved model (model.zip)")
     parser.set_defaults(run=run)
-
-
-def run_folder(log_folder: Path, algo: str, env: str, seed: int, overwrite: bool) -> Path:
-    """``<log>/<algo>/<env>_s<seed>``, or the first ``_1``, ``_2``, ... that holds no model (unless ``overwrite``)."""
-    base = log_folder / algo / f"{env_folder_name(env)}_s{seed}"
-    if overwrite or not (base / "model.zip").exists():
-        return base
-    index = 1
-    while (base.with_name(f"{base.name}_{index}") / "model.zip").exists():
-        index += 1
-    return base.with_name(f"{base.name}_{index}")
 
 
 def _check_args(args: argparse.Namespace) -> None:
@@ -128,12 +129,19 @@ def run(args: argparse.Namespace) -> int:
         writable_folder(args.tensorboard_log, "--tensorboard-log")
     th.set_num_threads(args.threads)
 
+    pad = scenario_needs_padding(args.env)  # a _hetero scenario trains in the padded space O_P
     try:
-        pad = scenario_needs_padding(args.env)  # a _hetero scenario trains in the padded space O_P
         env = make_vec_env(args.env, n_envs=config.n_envs, seed=args.seed, pad=pad, **config.env_kwargs)
-        if args.trained_agent is not None:
-            model = _continued_model(args, env, config)
-        else:
+    except (TypeError, ValueError) as error:
+        raise ConfigError(f"cannot build the run: {one_line(error)}") from None
+    if args.trained_agent is not None:  # the callbacks' state first: a damaged file fails before the model loads
+        trained = Path(args.trained_agent)
+        config.callbacks, loaded = continued_callbacks(trained, args.algo, config.callbacks, int(env.n_agents))
+        model = _continued_model(args, env)
+        if loaded:
+            print(f"continuing {trained} at {model.num_timesteps} timesteps with {', '.join(p.name for p in loaded)}")
+    else:
+        try:
             model = MultiAgentPPO(
                 config.policy,
                 env,
@@ -142,39 +150,68 @@ def run(args: argparse.Namespace) -> int:
                 tensorboard_log=args.tensorboard_log or None,
                 **config.model_kwargs,
             )
-    except (TypeError, ValueError) as error:
-        raise ConfigError(f"cannot build the run: {one_line(error)}") from None
-    run_dir = writable_folder(run_folder(log_folder, args.algo, args.env, args.seed, args.overwrite), "run folder")
-    callbacks = list(config.callbacks)
+        except (TypeError, ValueError) as error:
+            raise ConfigError(f"cannot build the run: {one_line(error)}") from None
+    try:
+        run_dir = reserve_run_folder(log_folder, args.algo, args.env, args.seed, args.overwrite)
+    except OSError as error:
+        raise ConfigError(
+            f"--log-folder={args.log_folder!r}: cannot create the run folder: {error.strerror or error}"
+        ) from None
+    run_dir = writable_folder(run_dir, "run folder")
+    check_final_names(run_dir)
+    info = RunInfo(args.algo, args.env, args.seed)
+    stateful = stateful_callbacks(config.callbacks)
+    stop = StopOnSignal()
+    callbacks = [*config.callbacks]
     if args.save_freq is not None:
-        checkpoints = run_dir / "checkpoints"
-        save_calls = callback_calls(args.save_freq, env.num_envs)  # SB3's save_freq counts calls, one per vec-env step
-        callbacks.append(CheckpointCallback(save_calls, str(checkpoints), name_prefix="model"))
+        callbacks.append(RunCheckpoints(args.save_freq, run_dir / "checkpoints", stateful, info, _report))
+    callbacks.append(stop)
     print(
         f"training {args.algo} on {args.env}: {config.n_timesteps} timesteps, {config.n_envs} copies x {env.n_agents} agents"
-        f" -> {run_dir}"
+        f" -> {run_dir}",
+        flush=True,
     )
-    model_path = run_dir / "model.zip"
-    start = time.perf_counter()
-    try:
-        model.learn(
-            config.n_timesteps,
-            callback=callbacks or None,
-            progress_bar=not args.no_progress_bar,
-            tb_log_name=f"{args.algo}_{env_folder_name(args.env)}_s{args.seed}",
-            reset_num_timesteps=args.trained_agent is None,
-        )
-    except KeyboardInterrupt:
-        model.save(model_path)
-        state = _save_callback_state(callbacks, run_dir)
-        print(f"\ninterrupted at {model.num_timesteps} timesteps: saved {model_path}" + (f" and {state}" if state else ""))
-        return EXIT_INTERRUPTED
-    except NonFiniteTrainingError as error:
-        raise TrainingError(str(error)) from None
-    train_seconds = time.perf_counter() - start
-    model.save(model_path)
-    _save_callback_state(callbacks, run_dir)
+    with stop.installed():
+        start = time.perf_counter()
+        try:
+            model.learn(
+                config.n_timesteps,
+                callback=callbacks,
+                progress_bar=not args.no_progress_bar,
+                tb_log_name=f"{args.algo}_{env_folder_name(args.env)}_s{args.seed}",
+                reset_num_timesteps=args.trained_agent is None,
+            )
+        except Interrupted:
+            pass  # a second signal: save what there is
+        except NonFiniteTrainingError as error:
+            raise TrainingError(str(error)) from None
+        train_seconds = time.perf_counter() - start
+        stop.graceful = False  # from here on a signal interrupts at once: the model is saved first
+        with stop.deferred():
+            try:
+                written, elsewhere = save_with_fallback(model, stateful, run_dir / MODEL_FILE, info, _report)
+            except SaveError as error:
+                raise TrainingError(str(error)) from None
+        if stop.received is not None:
+            saved = " and ".join(str(path) for path in written if path.suffix != ".json")
+            print(f"\ninterrupted at {model.num_timesteps} timesteps ({stop.name}): saved {saved}")
+            return stop.exit_code
+        try:
+            summary, per_agent = _evaluate(args, config, model, pad, train_seconds, written[0])
+        except Interrupted:
+            print(f"\ninterrupted ({stop.name}) during the evaluation: the model is saved as {written[0]}")
+            return stop.exit_code
+    with stop.deferred():
+        atomic_write_text(written[0].parent / "summary.json", json.dumps(summary, indent=2))
+    _print_summary(summary, per_agent)
+    return EXIT_SAVED_ELSEWHERE if elsewhere else 0
 
+
+def _evaluate(
+    args: argparse.Namespace, config: RunConfig, model: MultiAgentPPO, pad: bool, train_seconds: float, model_path: Path
+) -> tuple[dict, np.ndarray]:
+    """The final evaluation and the run's summary (``summary.json``), naming the model file that was written."""
     eval_env = make_vec_env(args.env, n_envs=config.n_envs, seed=args.seed + 10_000, pad=pad, **config.env_kwargs)
     result = evaluate_multi_agent(model, eval_env, n_episodes=args.eval_episodes)
     sharing = model.policy.sharing
@@ -185,7 +222,7 @@ def run(args: argparse.Namespace) -> int:
         "env_kwargs": config.env_kwargs,
         "n_timesteps": int(model.num_timesteps),
         "train_seconds": round(train_seconds, 1),
-        "agent_steps_per_second": round(model.num_timesteps / train_seconds, 1),
+        "agent_steps_per_second": round(model.num_timesteps / max(train_seconds, 1e-9), 1),
         "eval_episodes": int(result.episode_returns.shape[0]),
         "eval_mean_return": round(result.mean, 3),
         "eval_std_return": round(result.std, 3),
@@ -194,9 +231,7 @@ def run(args: argparse.Namespace) -> int:
         "model": str(model_path),
         "tensorboard": str(Path(model.logger.dir)) if args.tensorboard_log and model.logger.dir else None,
     }
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
-    _print_summary(summary, result.per_agent)
-    return 0
+    return summary, result.per_agent
 
 
 def _print_summary(summary: dict, per_agent: np.ndarray) -> None:
