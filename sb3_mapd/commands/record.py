@@ -28,7 +28,7 @@ from sb3_mapd.commands.common import (
     writable_folder,
 )
 from sb3_mapd.envs import colored_spread_v0
-from sb3_mapd.envs.scenarios import parse_scenario
+from sb3_mapd.envs.scenarios import HETERO_SUFFIX, parse_scenario
 from sb3_mapd.envs.smax_v0 import is_smax_name
 from sb3_mapd.experiments.zoo import ConfigError
 from sb3_mapd.ppo import MultiAgentPPO
@@ -77,6 +77,42 @@ def _check_args(args: argparse.Namespace) -> None:
     writable_folder(Path(args.out).parent, "--out folder")
 
 
+def check_observation_shapes(
+    model: MultiAgentPPO, env: Any, env_name: str, env_kwargs: Mapping[str, Any] | None = None
+) -> None:
+    """Check that every agent of ``env`` observes what the model's agent of the same index was trained on.
+
+    A model trained on agents whose observations differ (a ``…_hetero`` scenario, in the padded space ``O_P``)
+    records every agent's true shape (:attr:`~sb3_mapd.MultiAgentPPO.observation_shapes`); a model of one shared space
+    expects it from every agent.
+
+    :param model: the model
+    :param env: the PettingZoo parallel env
+    :param env_name: its scenario name, for the error
+    :param env_kwargs: the env options given, for the hint of the error
+    :raises ValueError: naming the first agent whose shape differs, and what differs
+    """
+    padded = tuple(model.observation_space.shape)
+    shapes = [tuple(env.observation_space(agent).shape) for agent in env.possible_agents]
+    if model.observation_shapes is not None:
+        expected, what = [tuple(shape) for shape in model.observation_shapes], "the true observation shapes"
+    else:
+        expected, what = [padded] * len(shapes), "one observation shape"
+    if shapes == expected:
+        return
+    agent = next(i for i, (got, want) in enumerate(zip(shapes, expected)) if got != want)
+    if model.observation_shapes is not None and len(set(shapes)) == 1:
+        hint = f" (the model was trained on agents of different observation sizes, e.g. a {HETERO_SUFFIX} scenario)"
+    elif model.observation_shapes is None and len(set(shapes)) > 1:
+        hint = f" (the env's agents observe different sizes, e.g. a {HETERO_SUFFIX} scenario; the model was not)"
+    else:
+        hint = "" if env_kwargs else " (pass the env options the model was trained with, --env-kwargs)"
+    raise ValueError(
+        f"the env {env_name!r} gives agent {agent} observations of shape {shapes[agent]}, the model was trained on "
+        f"{what} {expected[agent]} for it{hint}"
+    )
+
+
 def record_episode(
     model: MultiAgentPPO,
     env_name: str,
@@ -105,20 +141,17 @@ def record_episode(
         n_agents = env.max_num_agents
         if n_agents != model.n_agents:
             raise ValueError(f"the env {env_name!r} has {n_agents} agents but the model has {model.n_agents}")
-        obs_size = env.observation_space(env.possible_agents[0]).shape
-        if obs_size != model.observation_space.shape:
-            hint = "" if env_kwargs else " (pass the env options the model was trained with, --env-kwargs)"
-            raise ValueError(
-                f"the env {env_name!r} gives observations of shape {obs_size}, the model expects "
-                f"{model.observation_space.shape}{hint}"
-            )
+        check_observation_shapes(model, env, env_name, env_kwargs)
         agent_ids = np.arange(n_agents)  # [N]
         observations, _ = env.reset(seed=seed)
         frames = [env.render()]
         returns = np.zeros(n_agents)  # [N]
         mean_returns = np.zeros(steps)  # [T]
         for t in range(steps):
-            obs_rows = np.stack([observations[agent] for agent in env.agents])  # [N, D]
+            # every agent's observation in the model's space: its padded space O_P for agents of different sizes
+            obs_rows = np.stack(
+                [model.policy.padded_observation(observations[agent], i) for i, agent in enumerate(env.agents)]
+            )  # [N, D]
             actions, _ = model.predict(obs_rows, deterministic=deterministic, agent_ids=agent_ids)  # [N, ...]
             observations, rewards, _, _, _ = env.step(dict(zip(env.agents, actions)))
             returns += np.array([rewards[agent] for agent in env.possible_agents])

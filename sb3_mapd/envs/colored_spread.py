@@ -276,12 +276,13 @@ class ColoredSpreadEnv(ParallelEnv[AgentID, np.ndarray, Action]):
 
         ``options`` may set the starting state: ``"agent_pos"`` ``[N, 2]``, ``"agent_vel"`` ``[N, 2]`` and
         ``"landmark_pos"`` ``[L, 2]`` replace the random draws (which are still made, so the generator
-        advances as in any reset). Other keys are ignored.
+        advances as in any reset); every entry lies within ``±MAX_START_COORDINATE`` (1e6). Other keys are ignored.
 
         :param seed: seed of the new episode and of all following episodes until the next seed
         :param options: optional starting state, see above
         :return: observations and infos of all agents
-        :raises ValueError: if a starting-state option has the wrong shape or non-finite values
+        :raises ValueError: if a starting-state option has the wrong shape, or an entry that is not finite or exceeds
+            :data:`MAX_START_COORDINATE` in absolute value
         """
         if seed is not None:
             self._rng, _ = seeding.np_random(seed)
@@ -537,6 +538,10 @@ def checked_landmark_distance_obs(value: Any, n_landmarks: int) -> str | int | N
 
 STARTING_STATE_KEYS = ("agent_pos", "agent_vel", "landmark_pos")
 """The ``reset`` options that set the starting state."""
+#: Largest absolute coordinate of a starting position or velocity given as a ``reset`` option. Random starts lie within
+#: 3; beyond this bound offsets, distances and their squares would lose all precision in float32 observations (and
+#: overflow to ``inf`` far before float64's limit).
+MAX_START_COORDINATE = 1e6
 
 
 def starting_state_from_options(options: dict[str, Any] | None, n_agents: int, n_landmarks: int) -> dict[str, np.ndarray]:
@@ -547,7 +552,8 @@ def starting_state_from_options(options: dict[str, Any] | None, n_agents: int, n
     :param n_landmarks: number of landmarks ``L``
     :return: float64 copies of the given entries among ``agent_pos`` ``[N, 2]``, ``agent_vel`` ``[N, 2]``,
         ``landmark_pos`` ``[L, 2]``
-    :raises ValueError: on a wrong shape or non-finite values
+    :raises ValueError: on a wrong shape, or an entry that is not finite or exceeds :data:`MAX_START_COORDINATE` in
+        absolute value
     """
     if not options:
         return {}
@@ -556,11 +562,21 @@ def starting_state_from_options(options: dict[str, Any] | None, n_agents: int, n
     for key in STARTING_STATE_KEYS:
         if key not in options:
             continue
-        value = np.array(options[key], dtype=np.float64)
-        if value.shape != expected_shapes[key] or not np.isfinite(value).all():
+        try:
+            value = np.array(options[key], dtype=np.float64)
+        except (TypeError, ValueError, OverflowError):
             raise ValueError(
-                f"reset option {key!r} must be a finite array of shape {expected_shapes[key]}, "
-                f"got shape {value.shape}: {options[key]!r}"
+                f"reset option {key!r} must be an array of numbers of shape {expected_shapes[key]}, got "
+                f"{type(options[key]).__name__} {repr(options[key])[:80]}"
+            ) from None
+        if value.shape != expected_shapes[key]:
+            raise ValueError(f"reset option {key!r} must be an array of shape {expected_shapes[key]}, got shape {value.shape}")
+        bad = np.flatnonzero(~(np.abs(value) <= MAX_START_COORDINATE))  # NaN and inf fail the comparison too
+        if bad.size:
+            row, column = divmod(int(bad[0]), 2)
+            raise ValueError(
+                f"reset option {key!r}[{row}, {column}] = {float(value[row, column])!r}: expected a finite number within "
+                f"+-{MAX_START_COORDINATE:g} (MAX_START_COORDINATE)"
             )
         start[key] = value
     return start

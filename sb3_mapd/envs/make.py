@@ -107,7 +107,8 @@ def make_vec_env(
         (``"smax:3s5z_vs_3s6z"``; needs ``pip install sb3_mapd[smax]``), a ``ParallelEnv`` or a factory returning one
         (called with ``env_kwargs``).
     :param n_envs: number of env copies; the vec env has ``n_envs * n_agents`` slots.
-    :param seed: base seed; copy ``c`` is reset with ``seed + c``. ``None`` seeds copies from fresh entropy.
+    :param seed: base seed, a non-negative integer; copy ``c`` is reset with ``seed + c``. ``None`` seeds copies
+        from fresh entropy.
     :param num_cpus: worker processes for SuperSuit (0 or 1: all copies in this process).
     :param pad: pad heterogeneous observation and action spaces to a common space (as SuperSuit's
         ``pad_observations_v0`` and ``pad_action_space_v0`` do: zeros appended at the end), the paper's padded space
@@ -125,6 +126,8 @@ def make_vec_env(
     """
     n_envs = checked_int("n_envs", n_envs)
     num_cpus = checked_int("num_cpus", num_cpus, minimum=0)
+    if seed is not None:
+        seed = checked_int("seed", seed, minimum=0)
     if backend not in BACKENDS:
         raise ValueError(f"backend={backend!r}: expected one of {', '.join(BACKENDS)}")
     is_smax = is_smax_name(scenario_or_env_fn)

@@ -140,7 +140,7 @@ def check_n_agents(n_agents: int, name: str) -> None:
     if n_agents > MAX_AGENTS:
         raise ValueError(
             f"scenario {name!r} has {n_agents} agents: at most {MAX_AGENTS} are supported (each step builds N x N "
-            f"agent matrices per env copy; {n_agents} agents would need {n_agents**2 * 8 / 2**30:.1f} GiB per matrix)"
+            f"agent matrices per env copy; {n_agents} agents would need {n_agents**2 * 8 / 2**20:,.0f} MiB per matrix)"
         )
 
 

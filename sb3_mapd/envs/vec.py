@@ -106,6 +106,35 @@ class MultiAgentVecEnv(MultiAgentSlots, VecEnvWrapper):
         self._has_reset = True
         return observations
 
+    def step_async(self, actions: np.ndarray) -> None:
+        """Check the actions, one per slot, before SuperSuit copies them into its buffers.
+
+        :param actions: ``[S]`` (or ``[S, 1]``) integers for a ``Discrete`` action space, ``[S, *shape]`` for a ``Box``
+        :raises ValueError: on a wrong shape, a non-integer discrete action or one outside ``[0, n)``
+        """
+        array = np.asarray(actions)
+        space = self.action_space
+        slots = f"{self.num_envs} slots (env copies x agents = {self.n_copies} x {self.n_agents})"
+        if isinstance(space, spaces.Discrete):
+            if array.shape not in ((self.num_envs,), (self.num_envs, 1)) or array.dtype.kind not in "iu":
+                raise ValueError(
+                    f"actions of shape {array.shape} and dtype {array.dtype}: expected {self.num_envs} integers, one "
+                    f"per slot of the {slots}"
+                )
+            bad = np.flatnonzero((array.reshape(-1) < space.start) | (array.reshape(-1) >= space.start + space.n))
+            if bad.size:
+                slot = int(bad[0])
+                raise ValueError(
+                    f"action {array.reshape(-1)[slot]} in slot {slot}: expected an integer in "
+                    f"[{space.start}, {space.start + space.n - 1}]"
+                )
+        elif array.shape != (self.num_envs, *space.shape):
+            raise ValueError(
+                f"actions of shape {array.shape}: expected {(self.num_envs, *space.shape)}, one action of shape "
+                f"{space.shape} per slot of the {slots}"
+            )
+        self.venv.step_async(array)
+
     def step_wait(self) -> VecEnvStepReturn:
         observations, rewards, terminations, truncations, infos = self._gym_venv.step_wait()
         terminations = np.asarray(terminations, dtype=bool)  # [S]

@@ -26,7 +26,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from sb3_mapd.common.validation import checked_int
+from sb3_mapd.common.validation import checked_float, checked_int
 from sb3_mapd.mapd.tensors import as_tensor, check_finite, validate_probabilities
 
 #: Reconstruction losses accepted by :class:`CVAEConfig`.
@@ -88,10 +88,13 @@ class CVAEConfig:
             if value is None and name in ("steps", "epochs"):
                 continue
             setattr(self, name, checked_int(f"CVAEConfig.{name}", value))
-        if not self.lr > 0:
-            raise ValueError(f"CVAEConfig.lr must be positive, got {self.lr!r}")
-        if not self.kl_weight >= 0:
-            raise ValueError(f"CVAEConfig.kl_weight must be non-negative, got {self.kl_weight!r}")
+        for name, positive in (("lr", True), ("kl_weight", False)):
+            value = getattr(self, name)
+            try:
+                setattr(self, name, checked_float(f"CVAEConfig.{name}", value, 0.0, exclusive_minimum=positive))
+            except ValueError:
+                expected = "positive" if positive else "non-negative"
+                raise ValueError(f"CVAEConfig.{name} must be {expected} and finite, got {value!r}") from None
 
     def to_dict(self) -> dict:
         """:return: the configuration as a plain dictionary"""

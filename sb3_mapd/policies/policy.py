@@ -500,9 +500,10 @@ class MultiAgentPolicy(ActorCriticPolicy):
         :param agent_ids: agent index of each row (``[B]``) or one int for all rows: act as that agent.
         :param action_masks: available actions of each row, bool (or 0/1 integers) ``[B, A]`` (``[A]`` with one
             unbatched observation), e.g. ``env.get_action_masks()``; ``None`` samples from all actions.
-        :return: actions and the (unused) state.
-        :raises ValueError: for masks of a wrong shape or dtype, masks with values other than 0/1, a row that allows no
-            action, or masks with a continuous action space
+        :return: actions and the (unused) state; for 0 rows, an empty array of actions ``[0, *action_shape]`` (``[0]``
+            for discrete actions), whatever the action space.
+        :raises ValueError: for observations holding NaN or infinite values, masks of a wrong shape or dtype, masks with
+            values other than 0/1, a row that allows no action, or masks with a continuous action space
         """
         self.set_training_mode(False)
         if self.observation_shapes is not None:
@@ -510,6 +511,18 @@ class MultiAgentPolicy(ActorCriticPolicy):
         obs_tensor, vectorized = self.obs_to_tensor(observation)
         if not vectorized and agent_ids is None:
             raise ValueError("one unbatched observation needs agent_ids: the agent to act as")
+        if vectorized and obs_tensor.shape[0] == 0:
+            return np.zeros((0, *self.action_space.shape), dtype=self.action_space.dtype), state
+        finite = th.isfinite(obs_tensor).reshape(obs_tensor.shape[0], -1).all(dim=1)  # [B]
+        if not bool(finite.all()):
+            row = int((~finite).nonzero()[0, 0])
+            values = obs_tensor[row].reshape(-1)
+            column = int((~th.isfinite(values)).nonzero()[0, 0])
+            where = f"row {row}, entry {column}" if vectorized else f"entry {column}"
+            raise ValueError(
+                f"observation {where} is {float(values[column])}: expected finite values (NaN or infinite observations "
+                "give no action distribution)"
+            )
         masks = self._checked_user_masks(action_masks, obs_tensor.shape[0])
         with th.no_grad():
             actions = self._predict(obs_tensor, deterministic=deterministic, agent_ids=agent_ids, action_masks=masks)
