@@ -9,6 +9,7 @@ arguments, it runs only what is missing.
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
@@ -17,8 +18,9 @@ from typing import Any
 
 from sb3_mapd.common.validation import checked_choice, checked_int
 from sb3_mapd.envs.make import check_env_name, env_folder_name, make_vec_env
+from sb3_mapd.experiments.bounded import shown
 from sb3_mapd.experiments.report import write_scenario_report
-from sb3_mapd.experiments.runs import RunCache, run_one
+from sb3_mapd.experiments.runs import RunCache, read_record, run_one
 from sb3_mapd.experiments.specs import build_config, parse_method
 from sb3_mapd.experiments.zoo import ConfigError
 
@@ -48,7 +50,7 @@ def check_comparison(
         raise ConfigError(str(error)) from None
     if env_kwargs:
         if not isinstance(env_kwargs, Mapping):
-            raise ConfigError(f"env_kwargs={env_kwargs!r}: expected a mapping of env options")
+            raise ConfigError(f"env_kwargs={shown(env_kwargs)}: expected a mapping of env options")
         try:
             make_vec_env(scenario, n_envs=1, seed=0, monitor=False, **env_kwargs).close()
         except (ValueError, TypeError) as error:
@@ -62,7 +64,7 @@ def check_comparison(
             algo, overrides = parse_method(method)
             build_config(algo, overrides, scenario, timesteps)
         except (ValueError, TypeError) as error:
-            raise ConfigError(f"method {method!r} on {scenario}: {error}") from None
+            raise ConfigError(f"method {shown(method)} on {scenario}: {error}") from None
 
 
 def run_comparison(
@@ -102,7 +104,9 @@ def run_comparison(
     :param address: with ``backend="ray"``: the cluster to join (``"auto"`` for a running one); ``None`` starts a local
         Ray with ``jobs`` CPUs.
     :param env_kwargs: env options of every run (e.g. ``{"landmark_distance_obs": "own"}``), on top of each zoo config's
-        ``env_kwargs``. A cache folder holds runs of one set of options: ``out`` with runs of other options is refused.
+        ``env_kwargs``. A cache folder holds runs of one scenario and one set of options: ``out`` with runs of another
+        scenario or other options is refused. A cached run is used only if its scenario, env options, method, budget,
+        seed and evaluation episodes all match; a damaged cache file is named in a warning and its run is run again.
     :return: the run records, in method then seed order.
     """
     seeds = checked_int("seeds", seeds)
@@ -117,16 +121,22 @@ def run_comparison(
     env_kwargs = dict(env_kwargs or {})
     out = Path(out) if out is not None else Path("runs") / "compare" / env_folder_name(scenario)
     cache = RunCache(out / "runs")
-    cache.check_env_kwargs(env_kwargs)
+    cache.check_folder(scenario, env_kwargs)
     records: list[dict[str, Any]] = []
     todo: list[tuple[str, int]] = []
     for seed in range(first_seed, first_seed + seeds):
         for method in methods:
-            stored = None if rerun else cache.get(method, seed, timesteps, eval_episodes)
+            stored = None
+            if not rerun:
+                stored = cache.get(method, seed, timesteps, eval_episodes, scenario=scenario, env_kwargs=env_kwargs)
             if stored is not None:
                 records.append(stored)
             else:
                 todo.append((method, seed))
+    rewritten = {cache.path(method, seed) for method, seed in todo}
+    for path, reason in cache.damaged.items():
+        then = "its run is run again and the file replaced" if path in rewritten else "the file is left out of the report"
+        print(f"warning: {reason}: {then}", file=sys.stderr, flush=True)
     if verbose and records:
         print(f"{len(records)} runs read from {cache.folder}, {len(todo)} to run", flush=True)
     arguments = [(method, scenario, seed, timesteps, eval_episodes, str(runs_dir), (), env_kwargs) for method, seed in todo]
@@ -144,7 +154,11 @@ def run_comparison(
     records.sort(key=lambda r: (methods.index(r["method"]), r["seed"]))
     # the report covers every run cached for the scenario, so an invocation with other methods adds to the table
     have = {(r["method"], r["seed"]) for r in records}
-    cached = [r for r in load_records(out) if r.get("budget") == timesteps and (r["method"], r["seed"]) not in have]
+    cached = [
+        r
+        for r in cache.records()
+        if r["budget"] == timesteps and r["eval_episodes_requested"] == eval_episodes and (r["method"], r["seed"]) not in have
+    ]
     others = sorted({r["method"] for r in cached} - set(methods))
     report = records + [r for r in cached if r["method"] in others]
     table = write_scenario_report(report, methods + others, scenario, out, focus)
@@ -210,8 +224,8 @@ def _run_on_ray(arguments: list[tuple], jobs: int, address: str | None) -> Itera
 
 
 def load_records(out: str | Path) -> list[dict[str, Any]]:
-    """Every cached run record under ``<out>/runs``."""
-    import json
+    """Every cached run record under ``<out>/runs``.
 
-    folder = Path(out) / "runs"
-    return [json.loads(path.read_text()) for path in sorted(folder.glob("*.json"))]
+    :raises DamagedRecordError: naming the first file that is not a run record, and what is wrong with it.
+    """
+    return [read_record(path) for path in sorted((Path(out) / "runs").glob("*.json"))]

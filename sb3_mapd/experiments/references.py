@@ -90,7 +90,7 @@ def measure_scale(
     references = {}
     for algo in REFERENCE_ALGOS:
         spec = reference_spec(algo, params)
-        record = cache.get(spec, seed, timesteps, eval_episodes)
+        record = cache.get(spec, seed, timesteps, eval_episodes, scenario=scenario)
         if record is None:
             if verbose:
                 print(f"reference run {spec} on {scenario}: {timesteps} agent-steps, seed {seed}", flush=True)

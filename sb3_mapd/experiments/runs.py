@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
+from sb3_mapd.experiments.bounded import shown
 from sb3_mapd.experiments.machine import machine_description
 from sb3_mapd.experiments.specs import build_config, method_slug, parse_method
 from sb3_mapd.experiments.zoo import ConfigError
@@ -218,57 +219,162 @@ def mixed_copies(assignment: np.ndarray, types: np.ndarray) -> int:
     return int(sum(len(np.unique(types[assignment == copy])) > 1 for copy in np.unique(assignment)))
 
 
+#: The fields of a record that define its run: a cached record is used only if every one matches the request.
+DEFINING_FIELDS = ("scenario", "env_kwargs", "method", "budget", "seed", "eval_episodes_requested")
+#: The fields every record holds, with their types, for a report to be written from it.
+REQUIRED_FIELDS: dict[str, tuple[type, ...]] = {
+    "method": (str,),
+    "scenario": (str,),
+    "seed": (int,),
+    "eval_episodes_requested": (int,),
+    "n_timesteps": (int,),
+    "eval_mean_return": (int, float),
+    "agent_steps_per_cpu_second": (int, float),
+    "curve": (list,),
+    "copies": (dict,),
+}
+
+
+class DamagedRecordError(ConfigError):
+    """A cached run record that cannot be used (not JSON, not an object, a field missing or of the wrong type);
+    the message names the file and what is wrong, in one line."""
+
+
+def read_record(path: str | Path) -> dict[str, Any]:
+    """The run record in a cache file, checked for the fields a report reads.
+
+    :param path: the file.
+    :return: the record, its curve rows as tuples.
+    :raises DamagedRecordError: naming the file and the first thing wrong with it.
+    """
+    path = Path(path)
+    try:
+        record = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as error:
+        reason = error.strerror if isinstance(error, OSError) and error.strerror else " ".join(str(error).split())
+        raise DamagedRecordError(f"run record {path} cannot be read as JSON: {shown(reason)}") from None
+    except RecursionError:
+        raise DamagedRecordError(f"run record {path} nests too deeply to be read") from None
+    if not isinstance(record, dict):
+        raise DamagedRecordError(f"run record {path} holds a JSON {type(record).__name__}, not an object")
+    for key, types in REQUIRED_FIELDS.items():
+        if key not in record:
+            raise DamagedRecordError(f"run record {path} lacks the field {key!r}")
+        value = record[key]
+        if isinstance(value, bool) or not isinstance(value, types):
+            expected = " or ".join(t.__name__ for t in types)
+            raise DamagedRecordError(f"run record {path}: {key}={shown(value)}, expected {expected}")
+    budget = record.get("budget", None)
+    if "budget" not in record or not (budget is None or (isinstance(budget, int) and not isinstance(budget, bool))):
+        raise DamagedRecordError(f"run record {path}: budget={shown(budget)}, expected an int or null")
+    if not isinstance(record.get("env_kwargs") or {}, dict):
+        raise DamagedRecordError(f"run record {path}: env_kwargs={shown(record['env_kwargs'])}, expected an object")
+    if not all(isinstance(row, list) and len(row) == 4 for row in record["curve"]):
+        raise DamagedRecordError(f"run record {path}: curve rows must be [timesteps, seconds, return, episodes]")
+    record["curve"] = [tuple(row) for row in record["curve"]]
+    return record
+
+
+def record_key(record: Mapping[str, Any]) -> dict[str, Any]:
+    """:return: the :data:`DEFINING_FIELDS` of a record (``env_kwargs`` absent, in records written before the option:
+    no options)."""
+    return {key: (record.get(key) or {}) if key == "env_kwargs" else record.get(key) for key in DEFINING_FIELDS}
+
+
 class RunCache:
     """Finished run records of one scenario, one JSON file per (method, seed) in a folder.
 
-    A record is reused when its budget and evaluation episodes match the request (:meth:`get`); records made with other
-    env options (``env_kwargs``, absent in records written before the option: no options) are refused by
-    :meth:`check_env_kwargs`, so that one folder never mixes two envs. Files are written to a temporary
-    name and renamed, so a killed process never leaves a half-written record.
+    A record is reused only if every field that defines its run (:data:`DEFINING_FIELDS`: scenario, env options,
+    method, budget, seed, evaluation episodes) matches the request (:meth:`get`). A folder holds the runs of one
+    scenario and one set of env options: :meth:`check_folder` refuses a folder with records of another scenario or
+    other options (``env_kwargs``, absent in records written before the option: no options), so that one report never
+    mixes two envs. A damaged file (:class:`DamagedRecordError`) counts as missing: its run is run again and the file
+    replaced; :attr:`damaged` names each one found, with what is wrong. Files are written to a temporary name and
+    renamed, so a killed process never leaves a half-written record.
 
     :param folder: the folder of the records.
     """
 
     def __init__(self, folder: str | Path) -> None:
         self.folder = Path(folder)
+        #: Damaged files met so far -> what is wrong with each (one line).
+        self.damaged: dict[Path, str] = {}
 
     def path(self, spec: str, seed: int) -> Path:
         """:return: the file of a (method, seed) record."""
         return self.folder / f"{method_slug(spec)}_s{seed}.json"
 
-    def get(self, spec: str, seed: int, budget: int | None, eval_episodes: int) -> dict[str, Any] | None:
-        """:return: the stored record of a run with this budget and evaluation, or ``None``."""
+    def _read(self, path: Path) -> dict[str, Any] | None:
+        """The record in ``path``, or ``None`` (noted in :attr:`damaged`) if the file is damaged."""
+        try:
+            return read_record(path)
+        except DamagedRecordError as error:
+            self.damaged[path] = str(error)
+            return None
+
+    def get(
+        self,
+        spec: str,
+        seed: int,
+        budget: int | None,
+        eval_episodes: int,
+        *,
+        scenario: str,
+        env_kwargs: Mapping[str, Any] | None = None,
+    ) -> dict[str, Any] | None:
+        """:return: the stored record of exactly this run, or ``None`` (no file, a damaged one, or a record of a run
+        that differs in any of :data:`DEFINING_FIELDS`)."""
         path = self.path(spec, seed)
         if not path.is_file():
             return None
-        record = json.loads(path.read_text())
-        if record.get("method") != spec or record.get("budget") != budget:
+        record = self._read(path)
+        wanted = {
+            "scenario": scenario,
+            "env_kwargs": dict(env_kwargs or {}),
+            "method": spec,
+            "budget": budget,
+            "seed": seed,
+            "eval_episodes_requested": eval_episodes,
+        }
+        if record is None or record_key(record) != wanted:
             return None
-        if record.get("eval_episodes_requested") != eval_episodes:
-            return None
-        record["curve"] = [tuple(row) for row in record["curve"]]
         return record
 
-    def check_env_kwargs(self, env_kwargs: Mapping[str, Any] | None) -> None:
-        """Refuse a folder whose records were made with other env options than ``env_kwargs``.
+    def records(self) -> list[dict[str, Any]]:
+        """:return: every record in the folder that is not damaged (the damaged ones noted in :attr:`damaged`)."""
+        records = (self._read(path) for path in sorted(self.folder.glob("*.json")))
+        return [record for record in records if record is not None]
 
-        :raises ConfigError: naming the first such record, its options and the requested ones.
+    def check_folder(self, scenario: str, env_kwargs: Mapping[str, Any] | None) -> None:
+        """Refuse a folder whose records are of another scenario, or were made with other env options.
+
+        :raises ConfigError: naming the first such record, its scenario or options and the requested ones.
         """
         wanted = dict(env_kwargs or {})
         for path in sorted(self.folder.glob("*.json")):
-            stored = json.loads(path.read_text()).get("env_kwargs") or {}
+            record = self._read(path)
+            if record is None:
+                continue
+            if record["scenario"] != scenario:
+                raise ConfigError(
+                    f"{path} holds a run on {shown(record['scenario'])}, not {scenario!r}: give each scenario its own "
+                    "output folder"
+                )
+            stored = record.get("env_kwargs") or {}
             if stored != wanted:
                 raise ConfigError(
-                    f"{path} was made with env_kwargs {stored}, not {wanted}: give this comparison another output folder"
+                    f"{path} was made with env_kwargs {shown(stored)}, not {shown(wanted)}: give this comparison another "
+                    "output folder"
                 )
 
     def put(self, record: dict[str, Any]) -> Path:
-        """Store a record (atomically). :return: its file."""
+        """Store a record (atomically), replacing a damaged or outdated file of the same run. :return: its file."""
         self.folder.mkdir(parents=True, exist_ok=True)
         path = self.path(record["method"], record["seed"])
         temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
         temporary.write_text(json.dumps(record, allow_nan=False, default=_json_default))
         os.replace(temporary, path)
+        self.damaged.pop(path, None)
         return path
 
 
