@@ -277,7 +277,12 @@ def main() -> int:
     sys.path.insert(0, str(next(iter(trees.values()))))
     from sb3_mapd.experiments.machine import machine_description
 
-    command = "python benchmarks/learn_speed.py " + " ".join(sys.argv[1:])
+    # the checkouts are named by their commits, not by where they lie on this machine
+    words = [
+        next((f"<checkout of {code}>" for code, tree in trees.items() if Path(word).resolve() == tree), word)
+        for word in sys.argv[1:]
+    ]
+    command = "python benchmarks/learn_speed.py " + " ".join(words)
     summary = {
         "command": command.strip(),
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
