@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import signal
+import threading
 from collections.abc import Iterator
 from types import FrameType
 
@@ -71,7 +72,14 @@ class StopOnSignal(BaseCallback):
 
     @contextlib.contextmanager
     def installed(self) -> Iterator[StopOnSignal]:
-        """Handle SIGINT and SIGTERM within the block; the previous handlers are restored after it."""
+        """Handle SIGINT and SIGTERM within the block; the previous handlers are restored after it.
+
+        Only the main thread can handle signals: in another thread (a run started from a thread pool) the block
+        changes nothing and the signals keep their handlers.
+        """
+        if threading.current_thread() is not threading.main_thread():
+            yield self
+            return
         previous = {signum: signal.getsignal(signum) for signum in STOP_SIGNALS}
         for signum in STOP_SIGNALS:
             signal.signal(signum, self._handle)
