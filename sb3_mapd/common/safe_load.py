@@ -164,10 +164,10 @@ def check_torch_entries(archive: ModelArchive, expected_variables: Iterable[str]
                 with zipped.open(entry) as file:
                     content = th.load(file, map_location="cpu", weights_only=True)
             except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, zipfile.BadZipFile) as error:
-                first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+                first = _torch_reason(error)
                 raise UnsafeModelFileError(
                     f"cannot load {archive.name}: its {entry!r} is not a plain tensor file (torch refused it without "
-                    f"running code: {first[:200]}); {_UNSAFE_HINT}"
+                    f"running code: {first}); {_UNSAFE_HINT}"
                 ) from None
             if entry == "pytorch_variables.pth" and content is not None:
                 names = set(content) if isinstance(content, dict) else None
@@ -176,6 +176,16 @@ def check_torch_entries(archive: ModelArchive, expected_variables: Iterable[str]
                     raise UnsafeModelFileError(
                         f"{archive.name}: its 'pytorch_variables.pth' holds {got}, expected {sorted(allowed)}"
                     )
+
+
+def _torch_reason(error: BaseException) -> str:
+    """The informative part of torch's refusal (``Unsupported global: GLOBAL io.open ...``), on one short line."""
+    text = str(error)
+    match = re.search(r"Unsupported global: GLOBAL [\w.]+|Unsupported operand \d+", text)
+    if match is not None:
+        return match.group(0)
+    lines = [line.strip() for line in text.splitlines() if line.strip()]
+    return (lines[0] if lines else type(error).__name__)[:200]
 
 
 def _refuse(archive: ModelArchive, key: str, entry: Mapping[str, Any], why: str) -> UnsafeModelFileError:
