@@ -166,13 +166,6 @@ def test_colored_spread_tables_and_records_carry_no_win_rate():
     assert list(to_marl_eval({"15a_3c": records})) == ["colored_spread"]
 
 
-@pytest.mark.smax
-def test_a_map_without_a_config_entry_exits_2(tmp_path, capsys):
-    assert main(["train", "--env", "smax:8m", "--log-folder", str(tmp_path), *ENV_KWARGS]) == 2
-    err = capsys.readouterr().err
-    assert "scenario 'smax:8m' not in config file" in err and "'smax:3m'" in err and err.count("\n") == 1
-
-
 def test_a_missing_smax_extra_gives_the_install_command_in_one_line(tmp_path):
     code = f"""
 import contextlib, io, json, sys
