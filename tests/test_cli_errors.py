@@ -34,6 +34,11 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     (root / "system.yml").write_text(system)
     (root / "a_file").write_text("a file, not a folder")
     shutil.copy(model, root / "copy.zip")
+    (root / "madps_run").mkdir()  # a model with a (damaged) MADPS state beside it
+    shutil.copy(model, root / "madps_run" / "model.zip")
+    (root / "madps_run" / "madps_state.npz").write_bytes(b"not an archive")
+    (root / "madps.yml").write_text("6a_2c:\n  n_envs: 1\n  n_timesteps: 96\n  callback:\n    - sb3_mapd.MADPSCallback\n")
+    (root / "overwritten" / "nps" / "15a_3c_s0" / "model.zip").mkdir(parents=True)  # a folder where the model goes
     return {
         "model": model,
         "garbage": garbage,
@@ -44,6 +49,9 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         "list": root / "list.yml",
         "system": root / "system.yml",
         "file": root / "a_file",
+        "madps_model": root / "madps_run" / "model.zip",
+        "madps_conf": root / "madps.yml",
+        "overwritten": root / "overwritten",
     }
 
 
@@ -85,6 +93,13 @@ CASES: list[tuple[str, list[str], str]] = [
     ("save-freq", ["train", "--save-freq", "0"], "--save-freq=0"),
     ("trained agent missing", ["train", "--trained-agent", "{root}/none.zip"], "no such model file"),
     ("trained agent not a model", train("--trained-agent", "{notes}"), "is not a saved sb3_mapd model"),
+    ("trained agent of another algo", train("--trained-agent", "{madps_model}"), "was trained with --algo madps"),
+    (
+        "trained agent damaged state",
+        ["train", "--algo", "madps", "--env", "6a_2c", "--conf", "{madps_conf}", "--trained-agent", "{madps_model}", *TINY],
+        "is not a readable MADPSCallback state file",
+    ),
+    ("model.zip is a folder", train("--log-folder", "{overwritten}", "--overwrite"), "holds a folder named 'model.zip'"),
     ("log folder is a file", train("--log-folder", "{file}/runs"), "--log-folder="),
     ("tensorboard folder is a file", train("--tensorboard-log", "{file}/tb"), "--tensorboard-log="),
     ("measure missing", ["measure", "{root}/none.zip"], "does not exist"),
