@@ -40,7 +40,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--methods", nargs="+", default=list(DEFAULT_METHODS))
     parser.add_argument("--seeds", type=int, default=3, help="runs per method")
     parser.add_argument("--first-seed", type=int, default=0)
-    parser.add_argument("--timesteps", type=int, default=None, help="agent-steps per run (default: the zoo config's)")
+    parser.add_argument(
+        "--timesteps",
+        type=int,
+        default=None,
+        help="timesteps per run (default: the zoo config's)",
+    )
     parser.add_argument("--jobs", type=int, default=2, help="runs in parallel (one torch thread each)")
     parser.add_argument("--eval-episodes", type=int, default=32)
     parser.add_argument("--out", default="benchmarks/results/sharing")

@@ -120,15 +120,19 @@ COMPARISONS: tuple[Comparison, ...] = (
         scenarios=("smax:3m", "smax:3s5z_vs_3s6z"),
         methods=("nps", "fps", "fps_id", "seps", "madps", "madps[sharing=nps]", "madps[sharing=seps]"),
         command=(
-            f"{_COMPARE} --scenarios smax:3m --seeds 3 --methods nps madps 'madps[sharing=nps]' 'madps[sharing=seps]' "
+            f"{_COMPARE} --scenarios smax:3m --seeds 3 --methods nps madps 'madps[start=model,sharing=nps]' "
+            "'madps[start=seps]' "
             "--timesteps 1500000 --jobs 2 --out benchmarks/results/smax_sharing\n"
             f"{_COMPARE} --scenarios smax:3s5z_vs_3s6z --seeds 3 --methods nps fps fps_id seps madps "
-            "'madps[sharing=nps]' 'madps[sharing=seps]' --timesteps 1024000 --jobs 2 --out benchmarks/results/smax_sharing\n"
+            "'madps[start=model,sharing=nps]' 'madps[start=seps]' --timesteps 1024000 --jobs 2 "
+            "--out benchmarks/results/smax_sharing\n"
             f"{_COMPARE} --report --scenarios smax:3m smax:3s5z_vs_3s6z --methods nps fps fps_id seps madps "
             "--out benchmarks/results/smax_sharing"
         ),
         note=(
-            "What exists is small: 3 seeds per method on two maps, at a CPU budget far below the 10M env steps SMAC "
+            "The records name the two variants by their earlier specs, madps[sharing=nps] and madps[sharing=seps] "
+            "(today madps[start=model,sharing=nps] and madps[start=seps]). What exists is small: 3 seeds per method on "
+            "two maps, at a CPU budget far below the 10M env steps SMAC "
             "papers train, with MAPPO's SMAC hyper-parameters, not tuned here. Score: the final deterministic "
             "evaluation return per agent; win rate: the fraction of the 32 evaluation episodes won."
         ),
