@@ -17,9 +17,9 @@ import pytest
 
 from sb3_mapd import MADPSCallback, MultiAgentPPO
 from sb3_mapd.cli import main
-from sb3_mapd.commands import run_files
 from sb3_mapd.commands.common import load_model
-from sb3_mapd.commands.run_files import reserve_run_folder
+from sb3_mapd.runs import folder as run_files
+from sb3_mapd.runs.folder import reserve_run_folder
 
 PARAMS = ["--params", "n_envs:1", "n_steps:16", "batch_size:48", "n_epochs:1"]
 MADPS_CONF = (

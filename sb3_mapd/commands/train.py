@@ -3,9 +3,9 @@
 Every input is checked before training starts (scenario, config, overrides, output folders' writability, the
 state files of ``--trained-agent``). A run reserves ``<log-folder>/<algo>/<env>_s<seed>``, or ``..._1``, ``..._2``
 when that folder exists (rl-zoo's naming; created with ``os.mkdir``, so two runs started at once get two folders;
-``--overwrite`` reuses it): :mod:`sb3_mapd.commands.run_files`. Ctrl-C (SIGINT) and SIGTERM (``timeout``, Slurm,
+``--overwrite`` reuses it): :mod:`sb3_mapd.runs.folder`. Ctrl-C (SIGINT) and SIGTERM (``timeout``, Slurm,
 Kubernetes, systemd) end training at the next env step, save the model and the callbacks' state reached so far and
-exit 130, resp. 143 (:mod:`sb3_mapd.commands.signals`). Every file is written whole or not at all; when the run folder
+exit 130, resp. 143 (:mod:`sb3_mapd.runs.signals`). Every file is written whole or not at all; when the run folder
 cannot be written the model goes to a fallback folder, which the one-line message names.
 ``--save-freq`` writes checkpoints (every that many timesteps, as every interval and budget of the package:
 :mod:`sb3_mapd.common.schedule`), each with the MADPS / MAPD / SePS state beside it; ``--trained-agent`` of the
@@ -38,7 +38,12 @@ from sb3_mapd.commands.common import (
     one_line,
     writable_folder,
 )
-from sb3_mapd.commands.run_files import (
+from sb3_mapd.common.files import atomic_write_text
+from sb3_mapd.envs.make import check_env_name, env_folder_name, make_vec_env, scenario_needs_padding
+from sb3_mapd.experiments.evaluation import evaluate_multi_agent
+from sb3_mapd.experiments.zoo import ALGOS, ConfigError, RunConfig, build_run_config, parse_overrides
+from sb3_mapd.ppo import MultiAgentPPO, NonFiniteTrainingError
+from sb3_mapd.runs.folder import (
     MODEL_FILE,
     RunCheckpoints,
     RunInfo,
@@ -50,12 +55,7 @@ from sb3_mapd.commands.run_files import (
     state_paths,
     stateful_callbacks,
 )
-from sb3_mapd.commands.signals import Interrupted, StopOnSignal
-from sb3_mapd.common.files import atomic_write_text
-from sb3_mapd.envs.make import check_env_name, env_folder_name, make_vec_env, scenario_needs_padding
-from sb3_mapd.experiments.evaluation import evaluate_multi_agent
-from sb3_mapd.experiments.zoo import ALGOS, ConfigError, RunConfig, build_run_config, parse_overrides
-from sb3_mapd.ppo import MultiAgentPPO, NonFiniteTrainingError
+from sb3_mapd.runs.signals import Interrupted, StopOnSignal
 
 DEFAULT_ALGO = "madps"
 DEFAULT_ENV = "15a_3c"
