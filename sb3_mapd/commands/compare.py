@@ -14,6 +14,8 @@ from pathlib import Path
 from sb3_mapd.commands.common import add_env_kwargs_argument, checked_env_kwargs, writable_folder
 from sb3_mapd.envs.make import env_folder_name
 from sb3_mapd.experiments import DEFAULT_METHODS, check_comparison, run_comparison
+from sb3_mapd.experiments.bounded import shown
+from sb3_mapd.experiments.compare import check_ray_address
 from sb3_mapd.experiments.zoo import ALGOS, ConfigError
 
 DEFAULT_ENV = "15a_3c"
@@ -57,10 +59,17 @@ def _check_args(args: argparse.Namespace) -> None:
     for method in args.methods:
         algo = method.split("[", 1)[0]
         if algo not in ALGOS:
-            raise ConfigError(f"unknown method {method!r}: expected one of {', '.join(ALGOS)}, optionally with [key=value]")
+            raise ConfigError(
+                f"unknown method {shown(method)}: expected one of {', '.join(ALGOS)}, optionally with [key=value]"
+            )
     check_comparison(args.env, args.methods, args.n_timesteps)
     # builds the env once: a SMAX map without the smax extra, or a bad env option, fails here in one line
     args.env_kwargs = checked_env_kwargs(args.env_kwargs, args.env)
+    if args.backend == "ray":
+        try:
+            check_ray_address(args.address)  # before any run: Ray itself retries a dead address for minutes
+        except ConfigError as error:
+            raise ConfigError(str(error).replace("address=", "--address ", 1)) from None
     if args.out is not None:
         writable_folder(args.out, "--out")
     writable_folder(args.runs, "--runs")

@@ -9,6 +9,7 @@ arguments, it runs only what is missing.
 
 from __future__ import annotations
 
+import os
 import sys
 from collections.abc import Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -31,6 +32,10 @@ RAY_RETRIES = 2
 #: Submissions of a run, beyond its first, after its task was cancelled or its worker died past Ray's own retries;
 #: records are stored once per run whatever the attempts.
 RAY_RESUBMITS = 2
+
+#: Seconds to wait for a Ray cluster's address to accept a connection before giving up (Ray itself retries for
+#: minutes).
+RAY_CONNECT_TIMEOUT = 10.0
 
 #: Methods of the paper's comparison (§6).
 DEFAULT_METHODS = ("nps", "fps", "fps_id", "seps", "madps")
@@ -117,6 +122,8 @@ def run_comparison(
         timesteps = checked_int("timesteps", timesteps)
     methods = list(methods)
     checked_choice("backend", backend, BACKENDS)
+    if backend == "ray":
+        check_ray_address(address)
     check_comparison(scenario, methods, timesteps, env_kwargs)
     env_kwargs = dict(env_kwargs or {})
     out = Path(out) if out is not None else Path("runs") / "compare" / env_folder_name(scenario)
@@ -167,6 +174,54 @@ def run_comparison(
     return records
 
 
+def check_ray_address(address: str | None, timeout: float = RAY_CONNECT_TIMEOUT) -> None:
+    """Check that something accepts a connection at a Ray cluster's address within ``timeout`` seconds.
+
+    ``None`` (a local Ray is started) passes; ``"auto"`` is checked at the address it stands for (``RAY_ADDRESS``
+    or the cluster last started on this machine) when there is one. A port that accepts connections but is no Ray
+    cluster is left to Ray's own error.
+
+    :param address: ``host:port``, ``ray://host:port``, ``"auto"`` or ``None``.
+    :param timeout: seconds to wait for the connection.
+    :raises ConfigError: on an address that is not ``host:port``, or where nothing answers in time.
+    """
+    import socket
+
+    if address is None:
+        return
+    if not isinstance(address, str):
+        raise ConfigError(f"address={shown(address)}: expected host:port, ray://host:port or 'auto'")
+    target = address
+    if address == "auto":
+        target = os.environ.get("RAY_ADDRESS") or _last_ray_address()
+        if target is None or target == "auto":
+            return  # Ray says at once that no cluster is running
+    host, sep, port = target.removeprefix("ray://").rpartition(":")
+    host = host.strip("[]")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ConfigError(f"address={shown(target)}: expected host:port, ray://host:port or 'auto'")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout).close()
+    except OSError as error:
+        reason = "timed out" if isinstance(error, TimeoutError) else (error.strerror or type(error).__name__)
+        raise ConfigError(
+            f"address={shown(target)}: no Ray cluster answers there within {timeout:g} s ({reason}); start one with "
+            "'ray start --head' or give the address of a running one"
+        ) from None
+
+
+def _last_ray_address() -> str | None:
+    """The address of the Ray cluster last started on this machine (what ``address="auto"`` joins), or ``None``."""
+    try:
+        from ray._private.services import canonicalize_bootstrap_address
+    except ImportError:
+        return None
+    try:
+        return canonicalize_bootstrap_address("auto")
+    except (ValueError, ConnectionError, OSError):
+        return None
+
+
 def _run_locally(arguments: list[tuple], jobs: int) -> Iterator[dict[str, Any]]:
     """Run records as they finish, from a pool of spawned processes."""
     if not arguments:
@@ -192,6 +247,8 @@ def _run_on_ray(arguments: list[tuple], jobs: int, address: str | None) -> Itera
         raise ConfigError("the ray backend needs Ray: pip install 'sb3_mapd[ray]'") from None
     stopped = (TaskCancelledError, WorkerCrashedError, NodeDiedError, ObjectLostError)
     started = not ray.is_initialized()
+    if started:
+        check_ray_address(address)  # Ray retries a dead address for minutes
     if started:
         local = {"num_cpus": jobs, "object_store_memory": 200 * 2**20} if address is None else {}
         ray.init(address=address, include_dashboard=False, log_to_driver=False, **local)

@@ -19,6 +19,7 @@ from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING, Any
 
 from sb3_mapd.common.validation import checked_float, checked_int
+from sb3_mapd.experiments.bounded import shown
 
 if TYPE_CHECKING:
     import optuna
@@ -30,7 +31,7 @@ THRESHOLD_DIGITS = 4
 def _range(name: str, value: Any, minimum: float) -> tuple[float, float]:
     """``(low, high)`` of finite numbers with ``minimum <= low <= high``."""
     if not isinstance(value, tuple | list) or len(value) != 2:
-        raise ValueError(f"SearchSpace.{name}={value!r}: expected a (low, high) pair")
+        raise ValueError(f"SearchSpace.{name}={shown(value)}: expected a (low, high) pair")
     low = checked_float(f"SearchSpace.{name} low", value[0], minimum=minimum, exclusive_minimum=minimum == 0)
     high = checked_float(f"SearchSpace.{name} high", value[1], minimum=low)
     return low, high
@@ -39,10 +40,10 @@ def _range(name: str, value: Any, minimum: float) -> tuple[float, float]:
 def _choices(name: str, value: Any, check) -> tuple:
     """A non-empty tuple of distinct values, each passed through ``check``."""
     if not isinstance(value, tuple | list) or not value:
-        raise ValueError(f"SearchSpace.{name}={value!r}: expected a non-empty tuple of choices")
+        raise ValueError(f"SearchSpace.{name}={shown(value)}: expected a non-empty tuple of choices")
     checked = tuple(check(f"SearchSpace.{name} choice", item) for item in value)
     if len(set(checked)) != len(checked):
-        raise ValueError(f"SearchSpace.{name}={value!r}: a choice is listed twice")
+        raise ValueError(f"SearchSpace.{name}={shown(value)}: a choice is listed twice")
     return checked
 
 

@@ -17,6 +17,7 @@ from typing import Any
 
 import yaml
 
+from sb3_mapd.experiments.bounded import InputBoundError, load_yaml, shown
 from sb3_mapd.experiments.zoo import (
     MODEL_KEYS,
     ConfigError,
@@ -57,16 +58,18 @@ def parse_method(spec: str) -> tuple[str, dict[str, Any]]:
     """
     match = re.fullmatch(r"(?P<algo>[a-z_]+)(\[(?P<body>[^\]]*)\])?", spec)
     if match is None:
-        raise ConfigError(f"method {spec!r}: expected algo or algo[key=value,...]")
+        raise ConfigError(f"method {shown(spec)}: expected algo or algo[key=value,...]")
     overrides: dict[str, Any] = {}
     for item in filter(None, (match["body"] or "").split(",")):
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
-            raise ConfigError(f"method {spec!r}: entry {item!r} is not key=value")
+            raise ConfigError(f"method {shown(spec)}: entry {shown(item)} is not key=value")
         try:
-            overrides[key.strip()] = yaml.safe_load(value)
+            overrides[key.strip()] = load_yaml(value, f"method {shown(spec)}: value of {shown(key.strip())}")
+        except InputBoundError as error:
+            raise ConfigError(str(error)) from None
         except yaml.YAMLError:
-            raise ConfigError(f"method {spec!r}: value {value!r} is not valid YAML") from None
+            raise ConfigError(f"method {shown(spec)}: value {shown(value)} is not valid YAML") from None
     return match["algo"], overrides
 
 
@@ -83,7 +86,7 @@ def format_method(algo: str, overrides: dict[str, Any]) -> str:
         text = _spec_value(value)
         if text is None or parse_method(f"{algo}[{key}={text}]") != (algo, {key: value}):
             raise ConfigError(
-                f"{key}={value!r}: a method spec holds numbers, booleans or strings that YAML reads back as themselves, "
+                f"{key}={shown(value)}: a method spec holds numbers, booleans or strings that YAML reads back as themselves, "
                 "without , [ ] or ="
             )
         items.append(f"{key}={text}")

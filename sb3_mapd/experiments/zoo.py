@@ -15,6 +15,10 @@ explicitly (``--n-timesteps``, ``overrides``) is used as it is.
 **Entries.** A scenario's own entry, else (``…_hetero``) that of its base scenario, else its family's default entry:
 ``default`` for a colored spread scenario (e.g. ``24a_4c``), ``smax_default`` for a SMAX map; a one-line warning
 of the ``sb3_mapd.experiments.zoo`` logger says which entry is used.
+
+**Bounds.** A config file over 1 MiB is refused unread, and so is a document whose anchors and aliases expand past
+100,000 values (:mod:`sb3_mapd.experiments.bounded`); merge keys (``<<: *default``) and shared entries within that
+bound read as usual. The same holds for the YAML values of ``--params`` / ``--env-kwargs`` and of method specs.
 """
 
 from __future__ import annotations
@@ -38,6 +42,7 @@ from torch import nn
 from sb3_mapd.common.validation import checked_int
 from sb3_mapd.envs.scenarios import HETERO_SUFFIX, parse_scenario
 from sb3_mapd.envs.smax import is_smax_name, parse_smax_name
+from sb3_mapd.experiments.bounded import InputBoundError, load_yaml, read_config_text, shown
 from sb3_mapd.policies.policy import SHARING_MODES
 from sb3_mapd.seps.callback import SePSCallback
 
@@ -119,7 +124,7 @@ class RunConfig:
 def config_path(algo: str, conf: str | Path | None = None) -> Path:
     """The YAML file for ``algo``: ``conf`` if given, else ``zoo_configs/<algo>.yml``."""
     if algo not in ALGOS:
-        raise ConfigError(f"unknown algo {algo!r}: expected one of {list(ALGOS)}")
+        raise ConfigError(f"unknown algo {shown(algo)}: expected one of {list(ALGOS)}")
     path = Path(conf) if conf is not None else CONFIG_DIR / f"{algo}.yml"
     if not path.is_file():
         raise ConfigError(f"config file {str(path)!r} does not exist")
@@ -150,9 +155,12 @@ def config_entry(content: Mapping[str, Any], env: str, path: Path) -> str:
     if key not in content:
         key = SMAX_DEFAULT_ENTRY if is_smax_name(env) else DEFAULT_ENTRY
     if key not in content:
-        raise ConfigError(f"scenario {env!r} not in config file {str(path)!r}, nor a {key!r} entry; it has {sorted(content)}")
+        raise ConfigError(
+            f"scenario {shown(env)} not in config file {str(path)!r}, nor a {shown(key)} entry; "
+            f"it has {shown(sorted(content))}"
+        )
     if not isinstance(content[key], Mapping):
-        raise ConfigError(f"hyperparameters of {key!r} in {str(path)!r} must be a mapping, got {content[key]!r}")
+        raise ConfigError(f"hyperparameters of {shown(key)} in {str(path)!r} must be a mapping, got {shown(content[key])}")
     return key
 
 
@@ -174,7 +182,9 @@ def scenario_n_agents(env: str) -> int:
 def _read_config(path: Path) -> Mapping[str, Any]:
     """The content of a config file: scenario names -> hyperparameters."""
     try:
-        content = yaml.safe_load(path.read_text(encoding="utf-8"))
+        content = load_yaml(read_config_text(path), f"config file {str(path)!r}")
+    except InputBoundError as error:
+        raise ConfigError(str(error)) from None
     except yaml.YAMLError as error:
         raise ConfigError(f"config file {str(path)!r} is not valid YAML: {' '.join(str(error).split())}") from None
     except UnicodeDecodeError as error:
@@ -200,11 +210,13 @@ def parse_overrides(items: list[str] | None, option: str = "--params") -> dict[s
     for item in items or []:
         key, sep, value = item.partition(":")
         if not sep or not key:
-            raise ConfigError(f"{option} entry {item!r}: expected key:value")
+            raise ConfigError(f"{option} entry {shown(item)}: expected key:value")
         try:
-            overrides[key] = yaml.safe_load(value)
+            overrides[key] = load_yaml(value, f"{option} entry {shown(key)}")
+        except InputBoundError as error:
+            raise ConfigError(str(error)) from None
         except yaml.YAMLError as error:
-            raise ConfigError(f"{option} entry {item!r}: value is not valid YAML ({error})") from None
+            raise ConfigError(f"{option} entry {shown(item)}: value is not valid YAML ({error})") from None
     return overrides
 
 
@@ -213,18 +225,18 @@ def _number(key: str, value: Any) -> Any:
         return value
     if isinstance(value, str) and value.startswith("lin_"):
         if key not in SCHEDULE_KEYS:
-            raise ConfigError(f"{key}={value!r}: linear schedules apply only to {list(SCHEDULE_KEYS)}")
+            raise ConfigError(f"{key}={shown(value)}: linear schedules apply only to {list(SCHEDULE_KEYS)}")
         try:
             return LinearSchedule(float(value[len("lin_") :]), 0.0, 1.0)  # progress_remaining 1 -> 0
         except ValueError:
-            raise ConfigError(f"{key}={value!r}: expected lin_<number>, e.g. lin_0.0003") from None
+            raise ConfigError(f"{key}={shown(value)}: expected lin_<number>, e.g. lin_0.0003") from None
     if isinstance(value, str):
         try:
             return float(value)  # PyYAML reads 1e-3 as a string
         except ValueError:
-            raise ConfigError(f"{key}={value!r}: expected a number") from None
+            raise ConfigError(f"{key}={shown(value)}: expected a number") from None
     if value is not None and (isinstance(value, bool) or not isinstance(value, int | float)):
-        raise ConfigError(f"{key}={value!r}: expected a number")
+        raise ConfigError(f"{key}={shown(value)}: expected a number")
     return value
 
 
@@ -242,10 +254,10 @@ def parse_policy_kwargs(text: str) -> dict[str, Any]:
     try:
         tree = ast.parse(text, mode="eval")
     except SyntaxError as error:
-        raise ConfigError(f"policy_kwargs={text!r} is not a valid expression: {error.msg}") from None
+        raise ConfigError(f"policy_kwargs={shown(text)} is not a valid expression: {error.msg}") from None
     kwargs = _literal(tree.body, text)
     if not isinstance(kwargs, dict):
-        raise ConfigError(f"policy_kwargs={text!r}: expected a dict")
+        raise ConfigError(f"policy_kwargs={shown(text)}: expected a dict")
     return kwargs
 
 
@@ -272,8 +284,8 @@ def _literal(node: ast.AST, text: str) -> Any:
             if resolved is not None:
                 return resolved
     raise ConfigError(
-        f"policy_kwargs={text!r}: {ast.unparse(node)!r} is not accepted; expected dict(...), lists, numbers, strings, "
-        "nn.<Module> or th.optim.<Optimizer> names"
+        f"policy_kwargs={shown(text)}: {shown(ast.unparse(node))} is not accepted; expected dict(...), lists, numbers, "
+        "strings, nn.<Module> or th.optim.<Optimizer> names"
     )
 
 
@@ -306,12 +318,12 @@ def _policy_kwargs(value: Any) -> dict[str, Any]:
     elif isinstance(value, str):
         kwargs = parse_policy_kwargs(value)  # rl-zoo's convention: "dict(shallow_arch=[64, 64])"
     else:
-        raise ConfigError(f"policy_kwargs={value!r}: expected a mapping or a 'dict(...)' string")
+        raise ConfigError(f"policy_kwargs={shown(value)}: expected a mapping or a 'dict(...)' string")
     if isinstance(kwargs.get("activation_fn"), str):
         name = kwargs["activation_fn"]
         resolved = _allowed_name(f"nn.{name}")
         if resolved is None:
-            raise ConfigError(f"policy_kwargs activation_fn={name!r} is not a torch.nn module")
+            raise ConfigError(f"policy_kwargs activation_fn={shown(name)} is not a torch.nn module")
         kwargs["activation_fn"] = resolved
     return kwargs
 
@@ -330,23 +342,23 @@ def _callbacks(value: Any) -> list[BaseCallback]:
             path, kwargs = next(iter(entry.items()))
             kwargs = dict(kwargs or {})
         else:
-            raise ConfigError(f"callback entry {entry!r}: expected 'module.Class' or {{'module.Class': {{kwargs}}}}")
+            raise ConfigError(f"callback entry {shown(entry)}: expected 'module.Class' or {{'module.Class': {{kwargs}}}}")
         module_name, _, class_name = str(path).rpartition(".")
         if not any(module_name == prefix or module_name.startswith(prefix + ".") for prefix in CALLBACK_MODULES):
             raise ConfigError(
-                f"callback {path!r}: only callbacks of {', '.join(CALLBACK_MODULES)} may be named in a config (no code "
+                f"callback {shown(path)}: only callbacks of {', '.join(CALLBACK_MODULES)} may be named in a config (no code "
                 "from elsewhere runs from a config file); pass your own callback from Python"
             )
         try:
             cls = getattr(importlib.import_module(module_name), class_name)
         except (ImportError, AttributeError, ValueError):
-            raise ConfigError(f"callback {path!r} cannot be imported") from None
+            raise ConfigError(f"callback {shown(path)} cannot be imported") from None
         if not (isinstance(cls, type) and issubclass(cls, BaseCallback)):
-            raise ConfigError(f"callback {path!r} is not a stable_baselines3 BaseCallback subclass")
+            raise ConfigError(f"callback {shown(path)} is not a stable_baselines3 BaseCallback subclass")
         try:
             callbacks.append(cls(**kwargs))
         except (TypeError, ValueError) as error:
-            raise ConfigError(f"callback {path!r} with {kwargs}: {error}") from None
+            raise ConfigError(f"callback {shown(path)} with {shown(kwargs)}: {error}") from None
     return callbacks
 
 
@@ -382,10 +394,12 @@ def build_run_config(
     budget_agents = params.pop(BUDGET_AGENTS_KEY, None)
     unknown = sorted(set(params) - set(RUNNER_KEYS) - set(MODEL_KEYS))
     if unknown:
-        raise ConfigError(f"unknown hyperparameter key(s) {unknown}; expected keys among {sorted(RUNNER_KEYS + MODEL_KEYS)}")
+        raise ConfigError(
+            f"unknown hyperparameter key(s) {shown(unknown)}; expected keys among {sorted(RUNNER_KEYS + MODEL_KEYS)}"
+        )
     for key in ("n_envs", "n_timesteps"):
         if key not in params:
-            raise ConfigError(f"hyperparameters of {env!r} lack {key!r}")
+            raise ConfigError(f"hyperparameters of {shown(env)} lack {shown(key)}")
     n_envs, n_timesteps = (_whole_number(key, _number(key, params.pop(key))) for key in ("n_envs", "n_timesteps"))
     if budget_agents is not None and "n_timesteps" not in (overrides or {}):
         n_timesteps = round(n_timesteps * scenario_n_agents(env) / _whole_number(BUDGET_AGENTS_KEY, budget_agents))
@@ -400,7 +414,7 @@ def build_run_config(
         )
     env_kwargs = params.pop("env_kwargs", None) or {}
     if not isinstance(env_kwargs, Mapping):
-        raise ConfigError(f"env_kwargs={env_kwargs!r}: expected a mapping")
+        raise ConfigError(f"env_kwargs={shown(env_kwargs)}: expected a mapping")
     callbacks = _callbacks(params.pop("callback")) if params.get("callback") else []
     params.pop("callback", None)
     policy = params.pop("policy", "MultiAgentPolicy")
@@ -415,9 +429,9 @@ def build_run_config(
     sharing = model_kwargs["sharing"]
     if isinstance(sharing, str) and sharing in ("seps", "seps_shallow"):
         raise ConfigError(
-            f"sharing={sharing!r}: SePS's clusters are a start of MADPS, set by its callback: use sharing: madps and "
+            f"sharing={shown(sharing)}: SePS's clusters are a start of MADPS, set by its callback: use sharing: madps and "
             f"callback: [sb3_mapd.MADPSCallback: {{start: {sharing}}}] (or sharing: fps and sb3_mapd.SePSCallback for SePS)"
         )
     if isinstance(sharing, str) and sharing not in SHARING_MODES:
-        raise ConfigError(f"sharing={sharing!r}: expected one of {list(SHARING_MODES)} or a mapping of assignment arrays")
+        raise ConfigError(f"sharing={shown(sharing)}: expected one of {list(SHARING_MODES)} or a mapping of assignment arrays")
     return RunConfig(n_envs, n_timesteps, dict(env_kwargs), model_kwargs, callbacks, policy, entry)
