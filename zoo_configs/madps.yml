@@ -36,42 +36,43 @@ default: &default
 30a_5c_super: *default
 30a_3c_shuffle: *default
 
-# SMAX maps (JaxMARL's StarCraft micromanagement, `--env smax:<map>`, pip install sb3_mapd[smax]). The hyper-parameters
-# are those of MAPPO on SMAC (Yu et al. 2022, "The Surprising Effectiveness of PPO in Cooperative Multi-Agent Games",
-# and the SMAC scripts of its code, marlbenchmark/on-policy), not tuned here: learning rate 5e-4, gamma 0.99,
-# gae_lambda 0.95, clip 0.2, entropy 0.01, value-loss coefficient 1, gradient norm 10, 64-unit layers, 5 epochs
-# (MAPPO's value on the hard maps; one value for all maps here) on one minibatch, the whole rollout (batch_size =
-# n_envs x n_steps x agents), and 3200 env steps per update (MAPPO: 8 envs x 400 steps; here 32 copies x 100 steps, as
-# the batched JAX env makes copies cheap). SMAX's own time limit (max_steps 100) is kept.
-# Budget: SMAC papers train 10M env steps (80M timesteps on 3s5z_vs_3s6z). For a CPU these configs train 2M env
-# steps (budget_agents 1: n_timesteps 2M x the number of agents); 3m is usually solved well within that in the SMAC
-# literature, the hard maps 3s5z_vs_3s6z and 6h_vs_8z are not expected to reach the literature's win rates. Pass --n-timesteps for more.
+# SMAX maps (JaxMARL's StarCraft micromanagement, `--env smax:<map>`, pip install sb3_mapd[smax]). One setting for
+# every SMAX map, after JaxMARL's IPPO on SMAX (baselines/IPPO/config/ippo_rnn_smax.yaml: lr 0.004 annealed linearly
+# to 0, clip 0.05, entropy 0.01, value-loss coefficient 0.5, gradient norm 0.25, gamma 0.99, gae_lambda 0.95,
+# 4 epochs x 4 minibatches, 128-unit layers) with an MLP of two 128-unit layers instead of its GRU, and 32 copies x
+# 128 steps per update (4096 env steps; JaxMARL: 128 x 128). The minibatch is a quarter of the rollout, so each map's
+# entry below sets batch_size = n_envs x n_steps x agents / 4 and nothing else. SMAX's own time limit (max_steps 100)
+# is kept. Budget: 2M env steps (budget_agents 1: n_timesteps 2M x the number of agents); SMAC papers train 10M.
+# Pass --n-timesteps for more; the learning rate anneals to 0 over whatever budget the run is given.
 # MADPS: the start and the callback of `default` above, unchanged (one setting for every scenario and map).
 smax_default: &smax_default
   n_envs: 32
   n_timesteps: !!float 2e6
   budget_agents: 1
   policy: MultiAgentPolicy
-  n_steps: 100
-  n_epochs: 5
-  learning_rate: 0.0005
+  n_steps: 128
+  n_epochs: 4
+  learning_rate: lin_0.004
   gamma: 0.99
   gae_lambda: 0.95
   ent_coef: 0.01
-  vf_coef: 1.0
-  max_grad_norm: 10.0
-  clip_range: 0.2
+  vf_coef: 0.5
+  max_grad_norm: 0.25
+  clip_range: 0.05
   init: identical
   sharing: madps  # the start of MADPS, as on the spread scenarios
   callback: *madps_callback
-  policy_kwargs: "dict(shallow_arch=[64, 64], deep_arch=[64], critic_arch=[64, 64])"
+  policy_kwargs: "dict(shallow_arch=[128], deep_arch=[128], critic_arch=[128, 128])"
 
 "smax:3m":  # 3 marines vs 3 marines
   <<: *smax_default
-  batch_size: 9600
+  batch_size: 3072
+"smax:2s3z":  # 2 stalkers and 3 zealots vs the same
+  <<: *smax_default
+  batch_size: 5120
 "smax:3s5z_vs_3s6z":  # 3 stalkers and 5 zealots vs 3 stalkers and 6 zealots
   <<: *smax_default
-  batch_size: 25600
+  batch_size: 8192
 "smax:6h_vs_8z":  # 6 hydralisks vs 8 zealots
   <<: *smax_default
-  batch_size: 19200
+  batch_size: 6144
