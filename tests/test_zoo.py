@@ -51,16 +51,14 @@ def test_shipped_configs_cover_the_smax_maps_with_one_setting(algo):
     for env, n_agents in SMAX_AGENTS.items():
         config = build_run_config(algo, env)
         kwargs = config.model_kwargs
-        assert config.n_envs == 32 and kwargs["n_steps"] == 100  # 3200 env steps per update, as MAPPO's 8 x 400
-        assert kwargs["batch_size"] == config.n_envs * kwargs["n_steps"] * n_agents  # one minibatch: the whole rollout
+        assert config.n_envs == 32 and kwargs["n_steps"] == 128  # 4096 env steps per update
+        assert 4 * kwargs["batch_size"] == config.n_envs * kwargs["n_steps"] * n_agents  # 4 minibatches, as JaxMARL's IPPO
         assert config.n_timesteps == 2_000_000 * n_agents  # 2M env steps, as the comment says
-        assert (kwargs["learning_rate"], kwargs["gamma"], kwargs["gae_lambda"], kwargs["clip_range"]) == (
-            5e-4,
-            0.99,
-            0.95,
-            0.2,
-        )
-        assert kwargs["n_epochs"] == 5 and config.env_kwargs == {}
+        lr = kwargs["learning_rate"]  # 0.004 annealed linearly to 0 over the budget
+        assert (lr(1.0), lr(0.5), lr(0.0)) == pytest.approx((0.004, 0.002, 0.0))
+        assert (kwargs["gamma"], kwargs["gae_lambda"], kwargs["clip_range"]) == (0.99, 0.95, 0.05)
+        assert (kwargs["vf_coef"], kwargs["max_grad_norm"], kwargs["ent_coef"]) == (0.5, 0.25, 0.01)
+        assert kwargs["n_epochs"] == 4 and config.env_kwargs == {}
         # the sharing method's callbacks are those of the colored spread scenarios: one setting for everything
         spread = build_run_config(algo, "15a_3c")
         assert kwargs["sharing"] == spread.model_kwargs["sharing"]

@@ -34,9 +34,10 @@ default: &default
 # every SMAX map, after JaxMARL's IPPO on SMAX (baselines/IPPO/config/ippo_rnn_smax.yaml: lr 0.004 annealed linearly
 # to 0, clip 0.05, entropy 0.01, value-loss coefficient 0.5, gradient norm 0.25, gamma 0.99, gae_lambda 0.95,
 # 4 epochs x 4 minibatches, 128-unit layers) with an MLP of two 128-unit layers instead of its GRU, and 32 copies x
-# 128 steps per update (4096 env steps; JaxMARL: 128 x 128). The minibatch is a quarter of the rollout, so each map's
-# entry below sets batch_size = n_envs x n_steps x agents / 4 and nothing else. SMAX's own time limit (max_steps 100)
-# is kept. Budget: 2M env steps (budget_agents 1: n_timesteps 2M x the number of agents); SMAC papers train 10M.
+# 128 steps per update (4096 env steps; JaxMARL: 128 x 128). The minibatch is a quarter of the rollout: batch_size =
+# n_envs x n_steps x agents / 4, the only key of each map's entry below (smax_default's 5120 is that of 5 agents, as
+# on 2s3z, for maps without an entry). SMAX's own time limit (max_steps 100) is kept. Budget: 2M env steps
+# (budget_agents 1: n_timesteps 2M x the number of agents); SMAC papers train 10M.
 # Pass --n-timesteps for more; the learning rate anneals to 0 over whatever budget the run is given.
 # SePS: the callback of `default` above, unchanged.
 smax_default: &smax_default
@@ -53,6 +54,7 @@ smax_default: &smax_default
   vf_coef: 0.5
   max_grad_norm: 0.25
   clip_range: 0.05
+  batch_size: 5120
   init: identical
   sharing: fps  # the start: one copy, replaced by the SePS clusters before the first update
   callback: *seps_callback
@@ -61,9 +63,6 @@ smax_default: &smax_default
 "smax:3m":  # 3 marines vs 3 marines
   <<: *smax_default
   batch_size: 3072
-"smax:2s3z":  # 2 stalkers and 3 zealots vs the same
-  <<: *smax_default
-  batch_size: 5120
 "smax:3s5z_vs_3s6z":  # 3 stalkers and 5 zealots vs 3 stalkers and 6 zealots
   <<: *smax_default
   batch_size: 8192
