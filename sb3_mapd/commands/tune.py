@@ -2,17 +2,22 @@
 
 A thin layer over :func:`sb3_mapd.experiments.tune.tune`: every argument is checked there before any training, and
 a bad one exits with code 2 and a line naming the option. Prints the best trial and where its zoo config snippet
-(``best.yml``) and the table of trials (``trials.csv`` / ``trials.json``) went. Ctrl-C stops the running trial (the
-outputs are written for the finished ones) and exits 130.
+(``best.yml``) and the table of trials (``trials.csv`` / ``trials.json``) went. Ctrl-C (SIGINT) or SIGTERM (``timeout``,
+Slurm, Kubernetes) ends the running trial as failed, writes the outputs for every trial, says so in one line and exits
+130 or 143; a further signal while the outputs are written is ignored, so that they are never cut short.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import re
+import signal
+import threading
+from collections.abc import Iterator
+from types import FrameType
 
-from sb3_mapd.commands.common import EXIT_INTERRUPTED
-from sb3_mapd.experiments.tune import OBJECTIVES, PRUNERS, SAMPLERS, TUNED_ALGO, TuneResult, tune
+from sb3_mapd.experiments.tune import OBJECTIVES, PRUNERS, SAMPLERS, TUNED_ALGO, TuneInterrupted, TuneResult, tune
 from sb3_mapd.experiments.zoo import ConfigError, parse_overrides
 
 DEFAULT_ENV = "15a_3c"
@@ -75,34 +80,71 @@ def _with_option_names(error: ConfigError) -> ConfigError:
     return ConfigError(message)
 
 
+@contextlib.contextmanager
+def _signals_interrupt() -> Iterator[None]:
+    """Within the block, the first SIGINT or SIGTERM raises :class:`TuneInterrupted` (Optuna then marks the running
+    trial failed); later ones are ignored while the outputs are written. The previous handlers are restored after."""
+    received: list[int] = []
+
+    def handle(signum: int, frame: FrameType | None) -> None:
+        if not received:
+            received.append(signum)
+            raise TuneInterrupted(signum)
+
+    if threading.current_thread() is not threading.main_thread():  # only the main thread may set handlers
+        yield
+        return
+    previous = {signum: signal.getsignal(signum) for signum in (signal.SIGINT, signal.SIGTERM)}
+    for signum in previous:
+        signal.signal(signum, handle)
+    try:
+        yield
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+
+
 def run(args: argparse.Namespace) -> int:
     try:
-        result = tune(
-            args.envs or [DEFAULT_ENV],
-            args.n_trials,
-            algo=args.algo,
-            storage=args.storage,
-            study_name=args.study_name,
-            n_timesteps=args.n_timesteps,
-            seed=args.seed,
-            eval_episodes=args.eval_episodes,
-            n_evaluations=args.n_evaluations,
-            objective=args.objective,
-            pruner=args.pruner,
-            sampler=args.sampler,
-            sampler_seed=args.sampler_seed,
-            out=args.out,
-            params=parse_overrides(args.params),
-            verbose=args.verbose,
-        )
+        with _signals_interrupt():
+            result = _tune(args)
     except ConfigError as error:
         raise _with_option_names(error) from None
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as error:
+        signum = getattr(error, "signum", signal.SIGINT)
+        trial = getattr(error, "trial", None)
+        out = getattr(error, "out", None) or args.out or "runs/tune/<study>"
+        failed = f"trial {trial} marked failed; " if trial is not None else ""
         resume = "; the same command continues the study" if args.storage else ""
-        print(f"\ninterrupted: the finished trials are in {args.out or 'runs/tune/<study>'}/trials.csv{resume}")
-        return EXIT_INTERRUPTED
+        newline = "\n" if signum == signal.SIGINT else ""  # past the terminal's ^C
+        print(
+            f"{newline}interrupted by {signal.Signals(signum).name}: {failed}the finished trials are in "
+            f"{out}/trials.csv{resume}"
+        )
+        return 128 + int(signum)
     _print_result(result)
     return 0
+
+
+def _tune(args: argparse.Namespace) -> TuneResult:
+    return tune(
+        args.envs or [DEFAULT_ENV],
+        args.n_trials,
+        algo=args.algo,
+        storage=args.storage,
+        study_name=args.study_name,
+        n_timesteps=args.n_timesteps,
+        seed=args.seed,
+        eval_episodes=args.eval_episodes,
+        n_evaluations=args.n_evaluations,
+        objective=args.objective,
+        pruner=args.pruner,
+        sampler=args.sampler,
+        sampler_seed=args.sampler_seed,
+        out=args.out,
+        params=parse_overrides(args.params),
+        verbose=args.verbose,
+    )
 
 
 def _print_result(result: TuneResult) -> None:

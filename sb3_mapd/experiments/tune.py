@@ -15,6 +15,11 @@ created with is refused. The reference returns are stored with the study, so lat
 scale of the first call that measured them. The study's outputs go to ``out``: ``best.yml`` (the best setting as the
 kwargs of a zoo config's ``sb3_mapd.MADPSCallback`` entry), ``trials.csv`` / ``trials.json`` (every trial),
 ``references/`` (the reference runs) and ``trials/`` (each trial's run files).
+
+**Trials that did not finish.** SIGINT or SIGTERM (``sb3-mapd tune`` handles both) ends the running trial as failed
+(``FAIL`` in the study and in ``trials.csv``) and writes the outputs. A trial whose process was killed outright
+(SIGKILL, a lost machine) is marked failed by the next call on the same study: at once when it ran on this machine
+(its process no longer exists), else once its heartbeat in the storage is :data:`STALE_SECONDS` old.
 """
 
 from __future__ import annotations
@@ -23,8 +28,13 @@ import contextlib
 import functools
 import inspect
 import json
+import logging
+import os
 import re
+import signal
+import socket
 import statistics
+import warnings
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,6 +46,7 @@ from stable_baselines3 import PPO
 
 from sb3_mapd.common.validation import checked_choice, checked_int, checked_writable_folder
 from sb3_mapd.envs.scenarios import parse_scenario
+from sb3_mapd.experiments.bounded import shown
 from sb3_mapd.experiments.references import REFERENCE_ALGOS, ReturnScale, measure_scale, reference_spec
 from sb3_mapd.experiments.runs import EVAL_SEED_OFFSET, run_one
 from sb3_mapd.experiments.search_space import SearchSpace, callback_kwargs
@@ -58,6 +69,25 @@ N_STARTUP_TRIALS = 5
 #: Model settings that ``params`` may override, for the trials and the reference runs alike.
 PARAM_KEYS = tuple(sorted((set(MODEL_KEYS) | {"n_envs"}) - {"sharing", "policy_kwargs"}))
 _STUDY_NAME = re.compile(r"[A-Za-z0-9_.+-]{1,200}")
+#: Seconds between the heartbeats a running trial writes to an RDB storage.
+HEARTBEAT_SECONDS = 60
+#: Seconds without a heartbeat after which a running trial of another machine counts as abandoned.
+STALE_SECONDS = 5 * HEARTBEAT_SECONDS
+#: The user attribute of a trial that names the process running it: ``{"host": ..., "pid": ...}``.
+PROCESS_ATTR = "process"
+
+
+class TuneInterrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM ended :func:`tune`: the running trial (if any) is marked failed and the outputs are written.
+
+    :param signum: the signal (``signal.SIGINT`` for a plain ``KeyboardInterrupt``).
+    :param trial: number of the trial that was running, or ``None``.
+    :param out: the folder of the outputs, or ``None`` if the arguments were not checked yet.
+    """
+
+    def __init__(self, signum: int = signal.SIGINT, trial: int | None = None, out: Path | None = None) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum, self.trial, self.out = int(signum), trial, out
 
 
 def import_optuna() -> ModuleType:
@@ -135,21 +165,21 @@ def _checked_storage(storage: Any) -> str | None:
         return None
     expected = "a database URL: sqlite:///FILE, postgresql://USER@HOST/DB or mysql://USER@HOST/DB"
     if not isinstance(storage, str):
-        raise ConfigError(f"storage={storage!r}: expected {expected}")
+        raise ConfigError(f"storage={shown(storage)}: expected {expected}")
     from sqlalchemy.engine import make_url
     from sqlalchemy.exc import ArgumentError
 
     try:
         url = make_url(storage)
     except ArgumentError:
-        raise ConfigError(f"storage={storage!r}: expected {expected}") from None
+        raise ConfigError(f"storage={shown(storage)}: expected {expected}") from None
     if url.get_backend_name() not in STORAGE_DIALECTS:
-        raise ConfigError(f"storage={storage!r}: unknown database {url.get_backend_name()!r}; expected {expected}")
+        raise ConfigError(f"storage={shown(storage)}: unknown database {shown(url.get_backend_name())}; expected {expected}")
     if url.get_backend_name() == "sqlite" and url.database not in (None, "", ":memory:"):
         try:
             checked_writable_folder("folder", Path(url.database).parent)
         except ValueError as error:
-            raise ConfigError(f"storage={storage!r}: the database's {error}") from None
+            raise ConfigError(f"storage={shown(storage)}: the database's {error}") from None
     return storage
 
 
@@ -157,7 +187,7 @@ def _checked_params(params: Mapping[str, Any] | None) -> dict[str, Any]:
     if params is None:
         return {}
     if not isinstance(params, Mapping):
-        raise ConfigError(f"params={params!r}: expected a mapping of model settings")
+        raise ConfigError(f"params={shown(params)}: expected a mapping of model settings")
     unknown = sorted(set(params) - set(PARAM_KEYS))
     if unknown:
         raise ConfigError(
@@ -192,10 +222,10 @@ def check_tune(
     """
     try:
         if algo != TUNED_ALGO:
-            raise ConfigError(f"algo={algo!r}: expected {TUNED_ALGO!r} (the search space covers MADPS's settings)")
+            raise ConfigError(f"algo={shown(algo)}: expected {TUNED_ALGO!r} (the search space covers MADPS's settings)")
         envs = (envs,) if isinstance(envs, str) else envs
         if not isinstance(envs, Sequence) or not envs or not all(isinstance(env, str) for env in envs):
-            raise ConfigError(f"envs={envs!r}: expected one or more scenario names")
+            raise ConfigError(f"envs={shown(envs)}: expected one or more scenario names")
         if len(set(envs)) != len(envs):
             raise ConfigError(f"envs={list(envs)}: a scenario is listed twice")
         n_trials = checked_int("n_trials", n_trials)
@@ -210,7 +240,7 @@ def check_tune(
         if space is None:
             space = SearchSpace()
         elif not isinstance(space, SearchSpace):
-            raise ConfigError(f"space={space!r}: expected a SearchSpace or None")
+            raise ConfigError(f"space={shown(space)}: expected a SearchSpace or None")
     except ConfigError:
         raise
     except ValueError as error:
@@ -219,7 +249,7 @@ def check_tune(
     if study_name is None:
         study_name = f"{TUNED_ALGO}_{'+'.join(envs)}"
     elif not isinstance(study_name, str) or not _STUDY_NAME.fullmatch(study_name):
-        raise ConfigError(f"study_name={study_name!r}: expected 1 to 200 letters, digits or _ . + -")
+        raise ConfigError(f"study_name={shown(study_name)}: expected 1 to 200 letters, digits or _ . + -")
     timesteps, eval_envs, base = {}, {}, {}
     for env in envs:
         try:
@@ -269,7 +299,7 @@ def _checked_strategy(name: str, value: Any, choices: tuple[str, ...], base: typ
     if isinstance(value, base):
         return value
     if not isinstance(value, str) or value not in choices:
-        raise ConfigError(f"{name}={value!r}: expected one of {list(choices)} or an optuna {base.__name__}")
+        raise ConfigError(f"{name}={shown(value)}: expected one of {list(choices)} or an optuna {base.__name__}")
     return value
 
 
@@ -298,31 +328,82 @@ def _open_study(optuna, request: TuneRequest):
     from sqlalchemy.exc import SQLAlchemyError  # a dependency of optuna
 
     try:
-        study = optuna.create_study(
-            storage=request.storage, study_name=request.study_name, direction="maximize", load_if_exists=True
-        )
+        storage = None
+        if request.storage is not None:
+            with warnings.catch_warnings():  # the heartbeat is an experimental argument of Optuna's
+                warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+                storage = optuna.storages.RDBStorage(
+                    request.storage, heartbeat_interval=HEARTBEAT_SECONDS, grace_period=STALE_SECONDS
+                )
+        study = optuna.create_study(storage=storage, study_name=request.study_name, direction="maximize", load_if_exists=True)
     except (SQLAlchemyError, optuna.exceptions.OptunaError, ImportError) as error:  # no driver, no server, no access
-        raise ConfigError(f"storage={request.storage!r}: cannot open the study: {' '.join(str(error).split())}") from None
+        raise ConfigError(f"storage={shown(request.storage)}: cannot open the study: {' '.join(str(error).split())}") from None
     if study.direction != optuna.study.StudyDirection.MAXIMIZE:
-        raise ConfigError(f"study {request.study_name!r} in {request.storage} minimises; expected a study that maximises")
+        raise ConfigError(f"study {shown(request.study_name)} in {request.storage} minimises; expected a study that maximises")
     current, stored = request.settings(), study.user_attrs.get("settings")
     if stored is None:
         if study.trials:
             raise ConfigError(
-                f"study {request.study_name!r} in {request.storage} has trials but was not made by sb3_mapd's tune: "
+                f"study {shown(request.study_name)} in {request.storage} has trials but was not made by sb3_mapd's tune: "
                 "pass another study name"
             )
         study.set_user_attr("settings", current)
     elif stored != current:
         keys = [key for key in current if stored.get(key) != current[key]]
         raise ConfigError(
-            f"study {request.study_name!r} in {request.storage} was created with "
-            + ", ".join(f"{key}={stored.get(key)!r}" for key in keys)
+            f"study {shown(request.study_name)} in {request.storage} was created with "
+            + ", ".join(f"{key}={shown(stored.get(key))}" for key in keys)
             + "; this call has "
-            + ", ".join(f"{key}={current[key]!r}" for key in keys)
+            + ", ".join(f"{key}={shown(current[key])}" for key in keys)
             + ": use the study's settings or another study name"
         )
     return study
+
+
+def _process_alive(pid: Any) -> bool:
+    """Whether a process of this machine with id ``pid`` exists (not this one: a new call runs no trial yet)."""
+    if not isinstance(pid, int) or isinstance(pid, bool) or pid <= 0 or pid == os.getpid():
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
+
+
+def fail_abandoned_trials(optuna, study) -> list[int]:
+    """Mark failed every trial left ``RUNNING`` by a process that ended.
+
+    A trial that ran on this machine is abandoned when its process (:data:`PROCESS_ATTR`) no longer exists; a trial of
+    another machine when its heartbeat is :data:`STALE_SECONDS` old (Optuna's ``fail_stale_trials``, on an RDB storage).
+    Trials of live processes, here or elsewhere, are left running.
+
+    :param optuna: the optuna module.
+    :param study: the study.
+    :return: the numbers of the trials marked failed, in order.
+    """
+    running = optuna.trial.TrialState.RUNNING
+    before = [trial.number for trial in study.get_trials(deepcopy=False, states=(running,))]
+    host = socket.gethostname()
+    for trial in study.get_trials(deepcopy=False, states=(running,)):
+        owner = trial.user_attrs.get(PROCESS_ATTR)
+        if isinstance(owner, dict) and owner.get("host") == host and not _process_alive(owner.get("pid")):
+            study.tell(trial.number, state=optuna.trial.TrialState.FAIL, skip_if_finished=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        optuna.storages.fail_stale_trials(study)
+    states = {trial.number: trial.state for trial in study.get_trials(deepcopy=False)}
+    return [number for number in before if states[number] == optuna.trial.TrialState.FAIL]
+
+
+class _NoInterruptTraceback(logging.Filter):
+    """Drops Optuna's "Trial N failed" record (with its traceback) of a trial ended by SIGINT / SIGTERM: the caller
+    reports the interruption in one line."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not (record.exc_info and isinstance(record.exc_info[1], KeyboardInterrupt))
 
 
 def _scales(study, request: TuneRequest, verbose: int) -> dict[str, ReturnScale]:
@@ -353,6 +434,7 @@ def _objective(trial, request: TuneRequest, scales: dict[str, ReturnScale]) -> f
     """Train one setting on every scenario in turn; report after every evaluation; return the aggregate."""
     from sb3_mapd.envs.make import make_vec_env
 
+    trial.set_user_attr(PROCESS_ATTR, {"host": socket.gethostname(), "pid": os.getpid()})
     settings = request.space.sample(trial, request.base)
     spec = format_method(TUNED_ALGO, {**request.params, **settings})
     trial.set_user_attr("settings", settings)
@@ -463,6 +545,9 @@ def tune(
     )
     with _optuna_verbosity(optuna, verbose):
         study = _open_study(optuna, request)
+        abandoned = fail_abandoned_trials(optuna, study)
+        if abandoned and verbose:
+            print(f"trial(s) {abandoned} were left running by a process that ended: marked failed", flush=True)
         if isinstance(pruner, str):
             warmup = request.n_evaluations // 3
             pruner = optuna.pruners.NopPruner() if pruner == "none" else optuna.pruners.MedianPruner(N_STARTUP_TRIALS, warmup)
@@ -476,15 +561,31 @@ def tune(
             else:
                 sampler = optuna.samplers.RandomSampler(seed=seed_of_call)
         study.pruner, study.sampler = pruner, sampler
-        scales = _scales(study, request, verbose)
         try:
-            study.optimize(
-                lambda trial: _objective(trial, request, scales),
-                n_trials=request.n_trials,
-                catch=(NonFiniteTrainingError,),
-            )
+            scales = _scales(study, request, verbose)
+        except KeyboardInterrupt as error:
+            raise TuneInterrupted(getattr(error, "signum", signal.SIGINT), None, request.out) from None
+        running: list[int] = []  # the number of the trial in progress
+
+        def objective(trial) -> float:
+            running[:] = [trial.number]
+            return _objective(trial, request, scales)
+
+        optuna_log = logging.getLogger("optuna.study._optimize")
+        quiet = _NoInterruptTraceback()
+        optuna_log.addFilter(quiet)
+        try:
+            study.optimize(objective, n_trials=request.n_trials, catch=(NonFiniteTrainingError,))
+        except KeyboardInterrupt as error:
+            signum = getattr(error, "signum", signal.SIGINT)
+            interrupted = TuneInterrupted(signum, running[0] if running else None, request.out)
+        else:
+            interrupted = None
         finally:
+            optuna_log.removeFilter(quiet)
             best, files = write_study(study, request.envs, scales, request.base, request.out, request.settings())
+        if interrupted is not None:
+            raise interrupted from None
     if best is None:
         return TuneResult(study, None, None, None, scales, files)
     best_kwargs = callback_kwargs(best.user_attrs["settings"], request.base)
