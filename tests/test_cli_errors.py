@@ -30,6 +30,7 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     (root / "latin1.yml").write_bytes("6a_2c:\n  n_envs: 2  # caf\xe9\n".encode("latin-1"))
     (root / "broken.yml").write_text("6a_2c: [1, 2\n")
     (root / "list.yml").write_text("- 1\n- 2\n")
+    (root / "one_entry.yml").write_text("15a_3c:\n  n_envs: 1\n")  # neither 6a_2c nor a default entry
     system = "6a_2c:\n  n_envs: 1\n  n_timesteps: 96\n  callback:\n    - os.system: {command: touch X}\n"
     (root / "system.yml").write_text(system)
     (root / "a_file").write_text("a file, not a folder")
@@ -47,6 +48,7 @@ def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         "latin1": root / "latin1.yml",
         "broken": root / "broken.yml",
         "list": root / "list.yml",
+        "one_entry": root / "one_entry.yml",
         "system": root / "system.yml",
         "file": root / "a_file",
         "madps_model": root / "madps_run" / "model.zip",
@@ -64,7 +66,7 @@ CASES: list[tuple[str, list[str], str]] = [
     ("env name", ["train", "--env", "banana"], "unknown scenario 'banana'"),
     ("env too large", ["train", "--env", "100000a_1c"], "at most 2048 are supported"),
     ("env colors > agents", ["train", "--env", "3a_5c"], "invalid scenario '3a_5c'"),
-    ("env not in config", ["train", "--env", "6a_2c"], "scenario '6a_2c' not in config file"),
+    ("env not in config", ["train", "--env", "6a_2c", "--conf", "{one_entry}"], "scenario '6a_2c' not in config file"),
     ("conf missing", ["train", "--conf", "{root}/missing.yml"], "does not exist"),
     ("conf not utf-8", ["train", "--env", "6a_2c", "--conf", "{latin1}"], "is not UTF-8 text"),
     ("conf not yaml", ["train", "--env", "6a_2c", "--conf", "{broken}"], "is not valid YAML"),

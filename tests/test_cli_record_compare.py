@@ -117,7 +117,7 @@ def test_compare_writes_its_table_and_resumes_from_the_cache(tmp_path: Path):
         (["--methods", "nps", "nps"], "listed twice"),
         (["--methods", "madps[bogus=1]"], "unknown override key"),
         (["--methods", "nps[oops]"], "is not key=value"),
-        (["--env", "6a_2c"], "scenario '6a_2c' not in config file"),
+        (["--env", "3a_5c"], "invalid scenario '3a_5c'"),
         (["--env", "bad"], "unknown scenario 'bad'"),
         (["--seeds", "0"], "--seeds=0: expected a positive integer"),
         (["--n-timesteps", "-5"], "--n-timesteps=-5"),

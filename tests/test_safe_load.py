@@ -8,6 +8,7 @@ once, so that these tests can fail).
 from __future__ import annotations
 
 import base64
+import contextlib
 import io
 import json
 import pickle
@@ -179,6 +180,17 @@ def test_train_trained_agent_runs_no_payload(saved: Path, tmp_path: Path, capsys
     assert "evil" in capsys.readouterr().err
     assert not marker.exists()
     assert not list(tmp_path.rglob("model.zip"))
+
+
+def test_train_unsafe_load_is_sb3s_own_load(saved: Path, tmp_path: Path):
+    """``train --unsafe-load`` reaches SB3's loader: the crafted entry is unpickled (what the flag warns about)."""
+    marker = tmp_path / "marker"
+    path = craft(saved, tmp_path / "crafted.zip", edit_data=new_entry(marker))
+    argv = ["train", "--algo", "nps", "--env", "6a_2c", "--trained-agent", str(path), "--unsafe-load"]
+    argv += ["--log-folder", str(tmp_path / "runs"), "--n-timesteps", "48", "--eval-episodes", "1", "--no-progress-bar"]
+    with contextlib.suppress(Exception):  # the unpickled entry (an open file) need not survive the rest of the run
+        main([*argv, "--tensorboard-log", ""])
+    assert marker.exists()
 
 
 @pytest.fixture(scope="module")

@@ -12,6 +12,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from stable_baselines3.common.vec_env import VecEnv
+
 from sb3_mapd.common.safe_load import ModelFileError
 from sb3_mapd.common.validation import checked_writable_folder
 from sb3_mapd.envs import colored_spread_v0, smax_v0
@@ -116,7 +118,7 @@ def add_unsafe_load_argument(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def load_model(path: str | Path, unsafe: bool = False) -> MultiAgentPPO:
+def load_model(path: str | Path, unsafe: bool = False, env: VecEnv | None = None) -> MultiAgentPPO:
     """Load a saved :class:`~sb3_mapd.MultiAgentPPO`, with one-line errors for the user.
 
     By default nothing in the file is unpickled (:meth:`MultiAgentPPO.load` with ``safe=True``): a file with a pickled
@@ -124,11 +126,12 @@ def load_model(path: str | Path, unsafe: bool = False) -> MultiAgentPPO:
 
     :param path: the ``.zip`` file
     :param unsafe: load as SB3 does, unpickling the file's objects (``--unsafe-load``): only for files you trust
+    :param env: the env to continue training on (any number of env copies), or ``None``
     :return: the model
     :raises ConfigError: if the file is missing, unreadable, not a saved sb3_mapd model, or refused by the safe load
     """
     try:
-        return MultiAgentPPO.load(Path(path), device="cpu", safe=not unsafe)
+        return MultiAgentPPO.load(Path(path), env=env, device="cpu", safe=not unsafe)
     except ModelFileError as error:
         raise ConfigError(one_line(error)) from None
     except Exception as error:  # noqa: BLE001 - a corrupt archive fails in many ways; the user gets one line

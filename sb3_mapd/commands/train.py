@@ -33,6 +33,7 @@ import torch as th
 from sb3_mapd.commands.common import (
     TrainingError,
     add_env_kwargs_argument,
+    add_unsafe_load_argument,
     checked_env_kwargs,
     load_model,
     one_line,
@@ -71,8 +72,7 @@ def _report(line: str) -> None:
 
 def _continued_model(args: argparse.Namespace, env) -> MultiAgentPPO:
     """The model of ``--trained-agent`` on the new env."""
-    model = load_model(args.trained_agent)
-    model.set_env(env)
+    model = load_model(args.trained_agent, unsafe=args.unsafe_load, env=env)
     model.tensorboard_log = args.tensorboard_log or None
     return model
 
@@ -99,6 +99,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--overwrite", action="store_true", help="reuse the run folder even if it holds a model")
     parser.add_argument("--save-freq", type=int, default=None, help="write a checkpoint every this many timesteps")
     parser.add_argument("--trained-agent", default=None, help="continue training this saved model (model.zip)")
+    add_unsafe_load_argument(parser)
     parser.set_defaults(run=run)
 
 
