@@ -178,7 +178,10 @@ def train_command(tree: Path, algo: str, scenario: str, seed: int, folder: Path)
 
 
 def train_pair(tree: Path, scenario: str, seed: int, cpus: tuple[int, int]) -> dict[str, float]:
-    """FPS on ``cpus[0]`` and MADPS on ``cpus[1]``, started together; :return: each one's training seconds."""
+    """FPS on ``cpus[0]`` and MADPS on ``cpus[1]``, started together.
+
+    :return: each one's training seconds (``"fps"``, ``"madps"``) and agent-steps per second (``"fps_steps_per_s"``, ...).
+    """
     folder = Path(tempfile.mkdtemp(prefix="learn_speed_"))
     env = {**os.environ, "PYTHONPATH": str(tree), "OMP_NUM_THREADS": "1"}
     processes = {}
@@ -191,8 +194,9 @@ def train_pair(tree: Path, scenario: str, seed: int, cpus: tuple[int, int]) -> d
             _, stderr = process.communicate()
             if process.returncode != 0:
                 raise RuntimeError(f"train --algo {algo} --env {scenario} on {tree} failed:\n{stderr.decode()[-3000:]}")
-            summaries = list((folder / algo).rglob("summary.json"))
-            seconds[algo] = float(json.loads(summaries[0].read_text())["train_seconds"])
+            summary = json.loads(next((folder / algo).rglob("summary.json")).read_text())
+            seconds[algo] = float(summary["train_seconds"])
+            seconds[f"{algo}_steps_per_s"] = float(summary["agent_steps_per_second"])
         return seconds
     finally:
         shutil.rmtree(folder, ignore_errors=True)
@@ -209,8 +213,8 @@ def run_pairs(trees: dict[str, Path], scenarios: list[str], seeds: list[int], cp
                 for placement in (cpus, cpus[::-1]):
                     result = train_pair(tree, scenario, seed, placement)
                     placements.append(result["fps"] / result["madps"])
-                    for algo, value in result.items():
-                        seconds.setdefault((code, scenario, algo), []).append(value)
+                    for key, value in result.items():
+                        seconds.setdefault((code, scenario, key), []).append(value)
                 ratio = math.sqrt(placements[0] * placements[1])
                 pair_ratios.setdefault((code, scenario), []).append(ratio)
                 print(
@@ -219,9 +223,8 @@ def run_pairs(trees: dict[str, Path], scenarios: list[str], seeds: list[int], cp
                 )
     rows = []
     for (code, scenario), ratios in pair_ratios.items():
-        steps = {}
-        for algo in ("fps", "madps"):
-            steps[algo] = statistics.median(seconds[(code, scenario, algo)])
+        steps = {key: statistics.median(seconds[(code, scenario, key)]) for key in ("fps", "madps")}
+        speed = {key: statistics.median(seconds[(code, scenario, f"{key}_steps_per_s")]) for key in ("fps", "madps")}
         rows.append(
             {
                 "scenario": scenario,
@@ -232,6 +235,8 @@ def run_pairs(trees: dict[str, Path], scenarios: list[str], seeds: list[int], cp
                 "ratio_median": round(statistics.median(ratios), 3),
                 "ratio_min": round(min(ratios), 3),
                 "ratio_max": round(max(ratios), 3),
+                "method_steps_per_s_median": round(speed["madps"], 1),
+                "baseline_steps_per_s_median": round(speed["fps"], 1),
                 "method_seconds_median": round(steps["madps"], 1),
                 "baseline_seconds_median": round(steps["fps"], 1),
                 "target": TARGETS[("madps", "fps")],

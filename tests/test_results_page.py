@@ -90,13 +90,13 @@ def test_the_speed_table_comes_from_the_speed_summary_only(copy: Path):
         "date": "2027-01-05 10:00 UTC",
         "commit": "0123456789abcdef",
         "machine": {"cpu": "Some CPU", "torch": "2.13.0"},
-        "rows": [_speed_row(), _speed_row(scenario="30a_5c_super", ratio_median=0.84)],
+        "rows": [_speed_row(code="89abcde"), _speed_row(scenario="30a_5c_super", ratio_median=0.84)],
     }
     speed.write_text(json.dumps(summary))
     section = render(copy).split("## Training speed")[1].split("## MAPD")[0]
     assert "has not been measured" not in section
-    assert "| `15a_3c` | madps / fps | 4 | 0.87× (0.81–0.93×) | 15,012 | 17,255 | 0.85×: met |" in section
-    assert "| `30a_5c_super` | madps / fps | 4 | 0.84× (0.81–0.93×) | 15,012 | 17,255 | 0.85×: not met |" in section
+    assert "| `15a_3c` | madps / fps | `89abcde` | 4 | 0.87× (0.81–0.93×) | 15,012 | 17,255 | 0.85×: met |" in section
+    assert "| `30a_5c_super` | madps / fps |  | 4 | 0.84× (0.81–0.93×) | 15,012 | 17,255 | 0.85×: not met |" in section
     assert "`0123456`" in section and "Some CPU" in section and "python benchmarks/speed.py --pairs 4" in section
     del summary["rows"][1]["ratio_median"]
     speed.write_text(json.dumps(summary))

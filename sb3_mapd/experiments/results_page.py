@@ -464,6 +464,7 @@ def speed_section(root: Path) -> list[str]:
             [
                 f"`{row['scenario']}`",
                 f"{row['method']} / {row['baseline']}",
+                f"`{row['code']}`" if "code" in row else "",
                 f"{row['pairs']}",
                 f"{row['ratio_median']:.2f}× ({row['ratio_min']:.2f}–{row['ratio_max']:.2f}×)",
                 f"{row['method_steps_per_s_median']:,.0f}",
@@ -474,6 +475,7 @@ def speed_section(root: Path) -> list[str]:
     header = [
         "scenario",
         "method / baseline",
+        "code",
         "side-by-side pairs",
         "speed ratio, median (min–max)",
         "method agent-steps/s (median)",
@@ -484,7 +486,7 @@ def speed_section(root: Path) -> list[str]:
         *lines,
         f"Measured {data['date']}.",
         "",
-        *_table(header, table, numeric_from=2),
+        *_table(header, table, numeric_from=3),
         "",
         *_provenance([SPEED_SUMMARY], f"`{str(data['commit'])[:7]}`", str(data["machine"]["cpu"]), data["command"]),
     ]
