@@ -230,6 +230,8 @@ def main() -> int:
         tree_text, colon, params_text = rest.partition(":")
         if sep and tree_text and Path(tree_text).resolve() in trees:
             word = f"{label}=<checkout of {trees[Path(tree_text).resolve()]}>{colon}{params_text}"
+        elif words and words[-1] == "--out" and Path(word).resolve().is_relative_to(ROOT):
+            word = str(Path(word).resolve().relative_to(ROOT))
         words.append(word)
     summary = {
         "command": ("python benchmarks/smax_speed.py " + " ".join(words)).strip(),
