@@ -275,7 +275,10 @@ def test_measure_and_record_build_the_env_the_model_was_trained_on(own_model: Pa
         (["train", "--env-kwargs", "bogus:1"], "unexpected keyword argument 'bogus'"),
         (["measure", "{model}", "--env", "6a_2c"], r"the model expects (9,) (landmark_distance_obs adds one entry"),
         (["measure", "{model}", "--env", "6a_2c", "--env-kwargs", "landmark_distance_obs:2"], "landmark_distance_obs=2"),
-        (["record", "{model}", "--env", "6a_2c"], "the model expects (9,) (pass the env options the model was trained with"),
+        (
+            ["record", "{model}", "--env", "6a_2c"],
+            "the model was trained on one observation shape (9,) for it (pass the env options the model was trained with",
+        ),
         (["record", "{model}", "--env-kwargs", "max_cycles:3"], "max_cycles is set by --steps"),
     ],
 )

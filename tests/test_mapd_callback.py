@@ -282,4 +282,4 @@ def test_measure_command_rejects_files_that_are_not_sb3_mapd_models(tmp_path, ca
     assert main(["measure", str(tmp_path / "notes.zip")]) == 2
     assert "is not a saved sb3_mapd model" in capsys.readouterr().err
     assert main(["measure", str(tmp_path / "plain.zip")]) == 2
-    assert "its policy comes from stable_baselines3.common.policies" in capsys.readouterr().err
+    assert "a single-agent SB3 model: load it with its own algorithm" in capsys.readouterr().err

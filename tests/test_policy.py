@@ -191,7 +191,7 @@ def test_fps_id_appends_a_one_hot_id_so_agents_differ_on_the_same_observation():
     assert th.allclose(same[0], same[1])
 
 
-@pytest.mark.parametrize("init, equal", [("identical", True), ("same", True), ("different", False)])
+@pytest.mark.parametrize("init, equal", [("identical", True), ("different", False)])
 def test_init_identical_gives_identical_independent_copies(init, equal):
     policy = make_policy("nps", init=init)
     weight = policy.groups["shallow"].nets["body"].layers[0].weight
