@@ -136,6 +136,7 @@ def test_compare_bad_arguments_exit_2_before_any_run(
     assert "comparing" not in captured.out and not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow
 def test_a_comparison_with_other_methods_adds_to_the_scenario_table(tmp_path: Path):
     from sb3_mapd.experiments import run_comparison
 
@@ -146,6 +147,7 @@ def test_a_comparison_with_other_methods_adds_to_the_scenario_table(tmp_path: Pa
     assert f"| {TINY_METHODS[0]} |" in table and f"| {TINY_METHODS[1]} |" in table
 
 
+@pytest.mark.slow
 def test_a_comparison_with_env_options_trains_on_that_env_and_keeps_its_folder_to_it(tmp_path: Path):
     from sb3_mapd.experiments import run_comparison
     from sb3_mapd.experiments.specs import method_slug
@@ -192,6 +194,7 @@ def test_marl_eval_json_has_the_documented_layout(tmp_path: Path):
             assert steps == sorted(steps) and all(len(run[k]["return"]) == 1 for k in keys[:-1])
 
 
+@pytest.mark.slow
 def test_the_summary_aggregates_scenarios_with_different_numbers_of_seeds(tmp_path: Path):
     import json
 

@@ -79,6 +79,7 @@ def test_a_rerun_does_not_overwrite_the_model_and_overwrite_does(tmp_path):
     assert sorted(p.parent.name for p in (tmp_path / "runs" / "nps").glob("*/model.zip")) == folders
 
 
+@pytest.mark.slow
 def test_save_freq_writes_checkpoints_and_trained_agent_continues_the_madps_schedule(tmp_path):
     conf = write_config(
         tmp_path,

@@ -65,6 +65,7 @@ def test_a_float_budget_with_an_integer_value_is_accepted(small_ppo):
     assert model.num_timesteps == 48
 
 
+@pytest.mark.slow
 def test_python_dash_o_still_refuses_a_bad_batch_size():
     code = (
         "from sb3_mapd import MultiAgentPPO, make_vec_env\n"

@@ -90,6 +90,7 @@ def test_measure_a_model_trained_on_smax(trained, tmp_path, capsys):
     assert f"MAPD of 3 agents on {MAP}: {10 * N_ENVS * 3} pooled observations" in printed
 
 
+@pytest.mark.slow
 @pytest.mark.smax
 def test_the_evaluation_win_rate_counts_the_won_episodes():
     env = make_vec_env(MAP, n_envs=N_ENVS, seed=0, max_steps=MAX_STEPS)

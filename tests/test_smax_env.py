@@ -41,6 +41,7 @@ def small_env() -> smax_v0.SMAXParallelEnv:
 # ---------------------------------------------------------------------------------------------- the parallel env
 
 
+@pytest.mark.slow
 @pytest.mark.smax
 @pytest.mark.parametrize("map_name", ["3m", "3s5z_vs_3s6z", "6h_vs_8z"])
 def test_parallel_api_test_passes_without_warnings(map_name):
@@ -204,6 +205,7 @@ def test_bad_actions_name_the_agent(small_env):
 # ---------------------------------------------------------------------------------------------- the vector envs
 
 
+@pytest.mark.slow
 @pytest.mark.smax
 def test_batched_env_matches_supersuit_across_episode_ends():
     n_envs = 3
