@@ -61,6 +61,7 @@ def test_parallel_api_test_passes_without_warnings(map_name):
     assert env.state().shape == env.state_space.shape == (12 * (n_allies + n_enemies),)
 
 
+@pytest.mark.slow
 @pytest.mark.smax
 def test_aec_envs_pass_the_api_test_and_assert_out_of_range_actions():
     from pettingzoo.test import api_test
@@ -75,6 +76,7 @@ def test_aec_envs_pass_the_api_test_and_assert_out_of_range_actions():
         wrapped.step(wrapped.action_space(wrapped.agent_selection).n)  # one past the last action
 
 
+@pytest.mark.slow
 @pytest.mark.smax
 def test_unit_types_and_agent_types():
     env = smax_v0.parallel_env(**{**SMALL, "map_name": "3s5z_vs_3s6z"})
@@ -264,6 +266,7 @@ def test_batched_env_seeding_layout_and_attributes():
         venv.env_method("render")
 
 
+@pytest.mark.slow
 @pytest.mark.smax
 def test_maskable_ppo_learns_on_both_vector_envs():
     from sb3_contrib import MaskablePPO
