@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 from sb3_mapd.common.validation import checked_float, checked_int
 from sb3_mapd.experiments.bounded import shown
+from sb3_mapd.experiments.specs import CALLBACK_KEYS
 
 if TYPE_CHECKING:
     import optuna
@@ -146,17 +147,7 @@ def callback_kwargs(settings: Mapping[str, Any], base: Mapping[str, Any]) -> dic
     :param base: the MADPS callback kwargs of the zoo config.
     :return: the kwargs, in the key order of ``zoo_configs/madps.yml``.
     """
-    order = (
-        "epsilon1",
-        "epsilon2",
-        "epsilon0",
-        "rule",
-        "start",
-        "round_freq",
-        "warmup_timesteps",
-        "backoff",
-        "max_round_freq",
-    )
+    order = tuple(key for key in CALLBACK_KEYS if key != "setting")
     merged = {**base, **{key: value for key, value in settings.items() if key != "cvae_steps"}}
     kwargs = {key: merged[key] for key in order if key in merged}
     kwargs.update({key: value for key, value in merged.items() if key not in kwargs and key != "mapd_kwargs"})
