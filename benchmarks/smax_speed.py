@@ -1,5 +1,5 @@
-"""Training throughput on SMAX: the SMAX line of RESULTS.md's "Training speed" section
-(``benchmarks/results/smax_speed/summary.json``).
+"""Training throughput on SMAX (``benchmarks/results/smax_speed/summary.json``), the record that the lab notebook's
+SMAX learner section quotes; RESULTS.md's "Training speed" section does not show SMAX yet.
 
 Agent-steps per second of :class:`sb3_mapd.MultiAgentPPO` training (``learn()``: rollouts on the batched JAX vector
 env and the PPO updates) on one SMAX map, for two or more *sides*, measured side by side: every side is one worker
