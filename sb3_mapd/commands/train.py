@@ -168,12 +168,12 @@ def run(args: argparse.Namespace) -> int:
     if args.save_freq is not None:
         callbacks.append(RunCheckpoints(args.save_freq, run_dir / "checkpoints", stateful, info, _report))
     callbacks.append(stop)
-    print(
-        f"training {args.algo} on {args.env}: {config.n_timesteps} timesteps, {config.n_envs} copies x {env.n_agents} agents"
-        f" -> {run_dir}",
-        flush=True,
-    )
-    with stop.installed():
+    with stop.installed():  # before the line that announces training: a signal from then on saves the run
+        print(
+            f"training {args.algo} on {args.env}: {config.n_timesteps} timesteps, {config.n_envs} copies x {env.n_agents} "
+            f"agents -> {run_dir}",
+            flush=True,
+        )
         start = time.perf_counter()
         try:
             model.learn(
