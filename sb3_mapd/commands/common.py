@@ -15,7 +15,7 @@ from typing import Any
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_mapd.common.safe_load import ModelFileError
-from sb3_mapd.common.validation import checked_writable_folder
+from sb3_mapd.common.validation import checked_writable_folder, one_line
 from sb3_mapd.envs import colored_spread_v0, smax_v0
 from sb3_mapd.envs.jax_runtime import MissingSMAXDependencyError
 from sb3_mapd.envs.make import check_env_name
@@ -28,11 +28,6 @@ EXIT_INTERRUPTED = 130
 
 class TrainingError(RuntimeError):
     """Training stopped on its own (a non-finite loss): reported in one line with exit code 1."""
-
-
-def one_line(error: BaseException) -> str:
-    """The message of ``error`` on one line (the command line prints one line per error)."""
-    return " ".join(str(error).split())
 
 
 def add_env_kwargs_argument(parser: argparse.ArgumentParser) -> None:

@@ -18,6 +18,8 @@ from typing import IO, Any
 
 import numpy as np
 
+from sb3_mapd.common.validation import one_line
+
 
 class StateFileError(ValueError):
     """A state or history file that cannot be used: the one-line message names the file and what is wrong."""
@@ -99,7 +101,9 @@ def read_npz(path: str | Path, kind: str) -> dict[str, np.ndarray]:
                 raise ValueError("a single array, not a .npz archive")
             return {key: data[key] for key in data.files}
     except Exception as error:  # noqa: BLE001 - numpy, zipfile and zlib each fail their own way on damaged bytes
-        raise StateFileError(f"{str(path)!r} is not a readable {kind} file: {_one_line(error)}") from None
+        raise StateFileError(
+            f"{str(path)!r} is not a readable {kind} file: {type(error).__name__}: {one_line(error, 300)}"
+        ) from None
 
 
 def json_entry(state: dict[str, np.ndarray], key: str, path: str | Path, kind: str, expected: type | tuple[type, ...]) -> Any:
@@ -121,7 +125,9 @@ def json_entry(state: dict[str, np.ndarray], key: str, path: str | Path, kind: s
     try:
         parsed = json.loads(str(value))
     except ValueError as error:
-        raise StateFileError(f"{str(path)!r}: entry {key!r} is not valid JSON: {_one_line(error)}") from None
+        raise StateFileError(
+            f"{str(path)!r}: entry {key!r} is not valid JSON: {type(error).__name__}: {one_line(error, 300)}"
+        ) from None
     if not isinstance(parsed, expected):
         raise StateFileError(
             f"{str(path)!r}: entry {key!r} must hold a JSON {_type_names(expected)}, got {type(parsed).__name__}"
@@ -185,7 +191,3 @@ def _type_names(expected: type | tuple[type, ...]) -> str:
     types = expected if isinstance(expected, tuple) else (expected,)
     names = {dict: "object", list: "array", str: "string", int: "integer", float: "number"}
     return " or ".join(names.get(t, t.__name__) for t in types)
-
-
-def _one_line(error: BaseException) -> str:
-    return f"{type(error).__name__}: " + " ".join(str(error).split())[:300]

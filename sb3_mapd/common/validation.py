@@ -94,3 +94,12 @@ def checked_writable_folder(name: str, path: str | Path) -> Path:
     except OSError as error:
         raise ValueError(f"{name}={str(path)!r} is not a writable folder: {error.strerror or error}") from None
     return folder
+
+
+def one_line(error: BaseException, limit: int | None = None) -> str:
+    """The message of ``error`` on one line (the command line prints one line per error).
+
+    :param limit: at most this many characters (``None``: all of it)
+    """
+    text = " ".join(str(error).split())
+    return text if limit is None else text[:limit]

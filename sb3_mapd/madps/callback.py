@@ -47,7 +47,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_mapd.common.files import StateFileError, array_entry, atomic_savez, int_entry, json_entry, read_npz
 from sb3_mapd.common.schedule import per_agent_timesteps
-from sb3_mapd.common.validation import checked_choice, checked_int
+from sb3_mapd.common.validation import checked_choice, checked_int, one_line
 from sb3_mapd.madps.plots import plot_sharing_timeline
 from sb3_mapd.madps.rule import RuleName, SharingOperation, SharingThresholds, apply_sharing_rule, checked_rule
 from sb3_mapd.madps.settings import SETTINGS, START_GROUPS, MADPSSetting, StartName
@@ -373,13 +373,13 @@ class MADPSCallback(BaseCallback):
         try:
             mapd = MAPDCallback(**{**json_entry(state, "mapd_settings", path, KIND, dict), **mapd_overrides})
         except (TypeError, ValueError) as error:
-            raise StateFileError(f"{str(path)!r}: its MAPD settings are refused: {_one_line(error)}") from None
+            raise StateFileError(f"{str(path)!r}: its MAPD settings are refused: {one_line(error, 300)}") from None
         mapd_state = {k[len("mapd_") :]: v for k, v in state.items() if k.startswith("mapd_") and k != "mapd_settings"}
         mapd.restore_state(mapd_state, source=f"{str(path)!r} (mapd_*)", n_agents=saved_n)
         try:
             callback = cls(**settings, mapd=mapd)
         except (TypeError, ValueError) as error:
-            raise StateFileError(f"{str(path)!r}: its settings are refused: {_one_line(error)}") from None
+            raise StateFileError(f"{str(path)!r}: its settings are refused: {one_line(error, 300)}") from None
         if callback.seps is not None and "seps_clusters" in state:
             clusters = array_entry(state, "seps_clusters", path, "iu", (saved_n,))
             if ((clusters < 0) | (clusters >= clusters.shape[0])).any():
@@ -425,10 +425,6 @@ KIND = "MADPSCallback state"
 def _npz_path(path: str | Path) -> Path:
     path = Path(path)
     return path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
-
-
-def _one_line(error: BaseException) -> str:
-    return " ".join(str(error).split())[:300]
 
 
 def _checked_operations(operations: list, rounds: int, n_agents: int, path: Path) -> list[tuple[SharingOperation, ...]]:
