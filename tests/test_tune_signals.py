@@ -68,8 +68,19 @@ def test_a_stale_heartbeat_marks_a_trial_of_another_machine_failed(tmp_path: Pat
     assert fail_abandoned_trials(optuna, study) == [0]
 
 
+#: Timesteps of a trial that a signal must meet still training (1,000 rollouts; the trial ends with the signal).
+LONG_TRIAL = ["--n-timesteps", "750000"]
+#: Timesteps of the trial killed in the middle: 40 rollouts, so that it is still running when the kill comes, and its
+#: first report (a third of them) comes soon enough for the next start to prune its own trial there.
+KILLED_TIMESTEPS = 30000
+
+
 def _start_tune(tmp_path: Path, *extra: str) -> subprocess.Popen:
+    """``tune`` in a subprocess, its study made beforehand with the return scale of 15a_3c stored, so that the long
+    trial starts at once instead of after the reference runs (which would run at the same long budget)."""
     storage = f"sqlite:///{tmp_path / 'study.db'}"
+    study = optuna.create_study(storage=storage, study_name="s", direction="maximize")
+    study.set_user_attr("references/15a_3c", {"nps": -264.8, "fps": -328.2})
     argv = ["tune", "--env", "15a_3c", "--n-trials", "1", "--storage", storage, "--study-name", "s", "--out", str(tmp_path)]
     return subprocess.Popen(
         [sys.executable, "-m", "sb3_mapd", *argv, *ARGS, *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
@@ -96,7 +107,7 @@ def _wait_for_running_trial(tmp_path: Path, process: subprocess.Popen, timeout: 
 @pytest.mark.slow
 @pytest.mark.parametrize("signum, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)], ids=["SIGTERM", "SIGINT"])
 def test_a_signal_ends_the_running_trial_as_failed_in_one_line(tmp_path: Path, signum: int, code: int):
-    process = _start_tune(tmp_path, "--verbose", "0")
+    process = _start_tune(tmp_path, "--verbose", "0", *LONG_TRIAL)
     _wait_for_running_trial(tmp_path, process)
     process.send_signal(signum)
     out, err = process.communicate(timeout=120)
@@ -120,7 +131,7 @@ class _AlwaysPrune(optuna.pruners.BasePruner):
 
 @pytest.mark.slow
 def test_a_killed_trial_is_marked_failed_by_the_next_start(tmp_path: Path, capsys):
-    process = _start_tune(tmp_path, "--verbose", "0")
+    process = _start_tune(tmp_path, "--verbose", "0", "--n-timesteps", str(KILLED_TIMESTEPS))
     _wait_for_running_trial(tmp_path, process)
     os.kill(process.pid, signal.SIGKILL)  # nothing runs on the way out
     process.communicate(timeout=60)
@@ -128,8 +139,8 @@ def test_a_killed_trial_is_marked_failed_by_the_next_start(tmp_path: Path, capsy
     assert [t.state for t in optuna.load_study(study_name="s", storage=storage).trials] == [TrialState.RUNNING]
     params = {"n_envs": 1, "batch_size": 750, "n_epochs": 1}
     result = tune(
-        "15a_3c", 1, storage=storage, study_name="s", out=tmp_path, n_timesteps=2250, eval_episodes=1, n_evaluations=3,
-        params=params, sampler="random", pruner=_AlwaysPrune(), verbose=1,
+        "15a_3c", 1, storage=storage, study_name="s", out=tmp_path, n_timesteps=KILLED_TIMESTEPS, eval_episodes=1,
+        n_evaluations=3, params=params, sampler="random", pruner=_AlwaysPrune(), verbose=1,
     )  # fmt: skip
     assert "trial(s) [0] were left running by a process that ended: marked failed" in capsys.readouterr().out
     assert [t.state for t in result.study.trials] == [TrialState.FAIL, TrialState.PRUNED]
