@@ -16,11 +16,12 @@ from sb3_mapd.commands.common import load_model
 from sb3_mapd.common.files import StateFileError
 
 #: 48 timesteps per rollout (8 steps x 6 agents); rounds every rollout, backing off to 192 once nothing changes; a
-#: threshold no distance reaches fuses every agent in the first round (the same structure however the data fall).
+#: threshold no distance reaches fuses every agent in the first round (the same structure however the data fall), with
+#: no wait for movement.
 CONF = (
     "6a_2c:\n  n_envs: 1\n  n_timesteps: 480\n  sharing: nps\n  init: different\n  callback:\n"
     "    - sb3_mapd.MADPSCallback: {epsilon1: 1000, start: model, round_freq: 48, warmup_timesteps: 0, backoff: 2,\n"
-    "        max_round_freq: 192, mapd_kwargs: {window: 8, n_samples: 32, config: {cvae: {steps: 20}}}}\n"
+    "        max_round_freq: 192, min_movement: 0, mapd_kwargs: {window: 8, n_samples: 32, config: {cvae: {steps: 20}}}}\n"
 )
 PARAMS = ["--params", "n_steps:8", "batch_size:48", "n_epochs:1"]
 

@@ -16,8 +16,10 @@ FAST_MAPD = {"window": 8, "n_samples": 64, "config": MAPDConfig(cvae=CVAEConfig(
 
 
 def quick(**kwargs) -> MADPSCallback:
-    """MADPS from the model's own start, a round at every rollout from the first on (unless told otherwise)."""
-    return MADPSCallback(**{"start": "model", "round_freq": ROLLOUT, "warmup_timesteps": 0, "backoff": 1, **kwargs})
+    """MADPS from the model's own start, a round at every rollout from the first on, without waiting for movement
+    (unless told otherwise)."""
+    settings = {"start": "model", "round_freq": ROLLOUT, "warmup_timesteps": 0, "backoff": 1, "min_movement": 0}
+    return MADPSCallback(**{**settings, **kwargs})
 
 
 def two_identical_groups_model(small_ppo: Mapping[str, int]) -> MultiAgentPPO:

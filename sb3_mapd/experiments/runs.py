@@ -185,6 +185,9 @@ def run_one(
             "n_samples": madps.mapd.n_samples,
             "cvae": madps.mapd.config.cvae.to_dict(),
             "mapd_seconds": float(sum(r.seconds for r in madps.mapd.history)),
+            "min_movement": madps.min_movement,
+            "moved_at": madps.moved_at,
+            "movement": [{"timestep": t, "env_steps": t // model.n_agents, "mean_movement": m} for t, m in madps.movement],
             "rounds": [
                 {
                     "timestep": r.timestep,

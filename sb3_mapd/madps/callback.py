@@ -25,6 +25,12 @@ same rounds at the same timesteps as one call, and the MAPD window carries over 
 and returns to ``round_freq`` after a round that changes something: once the sharing has settled, measurements, the
 cost of a round, become rare, and a change of the distances is still answered.
 
+**Waiting for movement.** A due round first checks that the policies have moved far enough from the untrained
+policy for a distance below ε1 to mean something: until the agents' mean MAPD from it reaches ``min_movement``
+(ε1 / 2 in the validated setting: two agents can be ε1 apart only once they have moved that far,
+:mod:`sb3_mapd.madps.movement`), the round changes nothing and the interval backs off as after a round without
+change. Once reached, the check is not made again. The checks are kept in :attr:`MADPSCallback.movement`.
+
 **Timing.** A round runs at the start of a rollout, so the policy never changes in the middle of the data PPO
 trains on: the rollout after a round is collected and trained with the new structure. The distance matrix is
 measured right then on the MAPD window (the last ``window`` steps of every slot), with the current policy.
@@ -47,7 +53,8 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_mapd.common.files import StateFileError, array_entry, atomic_savez, int_entry, json_entry, read_npz
 from sb3_mapd.common.schedule import per_agent_timesteps
-from sb3_mapd.common.validation import checked_choice, checked_int, one_line
+from sb3_mapd.common.validation import checked_choice, checked_float, checked_int, one_line
+from sb3_mapd.madps.movement import policy_movement
 from sb3_mapd.madps.plots import plot_sharing_timeline
 from sb3_mapd.madps.rule import RuleName, SharingOperation, SharingThresholds, apply_sharing_rule, checked_rule
 from sb3_mapd.madps.settings import SETTINGS, START_GROUPS, MADPSSetting, StartName
@@ -106,6 +113,9 @@ class MADPSCallback(BaseCallback):
     :param backoff: factor (>= 1) by which the interval grows after a round without change; 1 keeps it fixed.
     :param max_round_freq: largest interval reached by backing off, in timesteps (>= ``round_freq``); ``None``: the
         setting's (steps of every agent × N, or ``8 * round_freq``).
+    :param min_movement: the agents' mean MAPD from the untrained policy that a round waits for before it applies the
+        rule (>= 0; 0: no wait, no check); ``None``: the setting's fraction of ``epsilon1`` (validated: ``epsilon1 / 2``,
+        paper: 0).
     :param mapd: a :class:`sb3_mapd.MAPDCallback` to measure with (the callback drives it); ``None`` builds one from
         the setting's window and pooled-set size and ``mapd_kwargs``, measuring only for the rounds.
     :param mapd_kwargs: arguments of the callback's own MAPD callback (``window``, ``n_samples``, ``config``, ...).
@@ -127,6 +137,7 @@ class MADPSCallback(BaseCallback):
         warmup_timesteps: int | None = None,
         backoff: float | None = None,
         max_round_freq: int | None = None,
+        min_movement: float | None = None,
         mapd: MAPDCallback | None = None,
         mapd_kwargs: dict[str, Any] | None = None,
         seps_kwargs: dict[str, Any] | None = None,
@@ -149,6 +160,9 @@ class MADPSCallback(BaseCallback):
             raise ValueError(f"backoff={backoff!r}: expected a finite number >= 1 (1 keeps the interval fixed)")
         self.backoff = float(backoff)
         self.max_round_freq = None if max_round_freq is None else checked_int("max_round_freq", max_round_freq)
+        if min_movement is None:
+            min_movement = values.movement_fraction * self.thresholds.epsilon1
+        self.min_movement = checked_float("min_movement", min_movement, 0.0)
         if self.max_round_freq is not None and self.round_freq is not None and self.max_round_freq < self.round_freq:
             raise ValueError(f"max_round_freq={self.max_round_freq}: expected an integer >= round_freq={self.round_freq}")
         if mapd is not None and not isinstance(mapd, MAPDCallback):
@@ -165,6 +179,10 @@ class MADPSCallback(BaseCallback):
         groups = START_GROUPS[self.start]
         self.seps = None if groups is None else SePSCallback(**(seps_kwargs or {}), groups=groups, verbose=verbose)
         self.history: list[MADPSRecord] = []
+        #: The movement checks so far: ``(timestep, the agents' mean MAPD from the untrained policy)``.
+        self.movement: list[tuple[int, float]] = []
+        #: The timestep from which rounds apply the rule (``None``: still waiting for movement).
+        self.moved_at: int | None = 0 if self.min_movement == 0 else None
         self._last_round = 0
         self._n_agents: int | None = None  # the model's N, once met (or that of the loaded state)
         # in timesteps, resolved for the model's N in _init_callback
@@ -233,7 +251,29 @@ class MADPSCallback(BaseCallback):
     def _on_rollout_start(self) -> None:
         now = int(self.num_timesteps)
         if now - self._last_round >= self.interval and now >= self._warmup and self.mapd.n_stored > 0:
+            if self.moved_at is None and not self.check_movement():
+                self._last_round = now  # the round waits: it changes nothing, and the interval backs off
+                self.interval = min(int(self.interval * self.backoff), self._max_round_freq)
+                return
             self.run_round()
+
+    # -- the wait for movement
+    def check_movement(self) -> bool:
+        """Measure how far the agents have moved from the untrained policy; record and log it.
+
+        :return: whether the mean movement has reached ``min_movement`` (then rounds apply the rule from now on)
+        """
+        now = int(self.num_timesteps)
+        movement = float(policy_movement(self.mapd, self.model.policy, seed=len(self.movement)).mean())
+        self.movement.append((now, movement))
+        if movement >= self.min_movement:
+            self.moved_at = now
+        self.logger.record("madps/movement", movement)
+        if self.verbose >= 1:
+            state = "rounds apply the rule from now on" if self.moved_at is not None else "the round waits"
+            needed = f"{self.min_movement:g} needed"
+            print(f"MADPS at {now}: mean movement from the untrained policy {movement:.4f} ({needed}): {state}")
+        return self.moved_at is not None
 
     def _on_rollout_end(self) -> None:
         self.mapd.update_locals(self.locals)
@@ -286,7 +326,16 @@ class MADPSCallback(BaseCallback):
             **{name: getattr(self.thresholds, name) for name in ("epsilon1", "epsilon2", "epsilon0")},
             **{
                 name: getattr(self, name)
-                for name in ("rule", "start", "round_freq", "warmup_timesteps", "backoff", "max_round_freq", "setting")
+                for name in (
+                    "rule",
+                    "start",
+                    "round_freq",
+                    "warmup_timesteps",
+                    "backoff",
+                    "max_round_freq",
+                    "min_movement",
+                    "setting",
+                )
             },
             "seps_kwargs": None
             if self.seps is None
@@ -321,6 +370,9 @@ class MADPSCallback(BaseCallback):
             "last_round": np.asarray(self._last_round, dtype=np.int64),
             "interval": np.asarray(self.interval, dtype=np.int64),
             "operations": np.asarray(json.dumps(operations)),
+            "movement_timesteps": np.asarray([t for t, _ in self.movement], dtype=np.int64),
+            "movement_means": np.asarray([m for _, m in self.movement], dtype=np.float64),
+            "moved_at": np.asarray(-1 if self.moved_at is None else self.moved_at, dtype=np.int64),
             **self._history_arrays(),
             "mapd_settings": np.asarray(json.dumps(self.mapd.settings())),
             **{f"mapd_{key}": value for key, value in self.mapd.state_arrays().items()},
@@ -392,6 +444,8 @@ class MADPSCallback(BaseCallback):
             MADPSRecord(int(t), np.asarray(m, dtype=np.float64), sh.astype(np.int64), dp.astype(np.int64), ops)
             for t, m, sh, dp, ops in zip(timesteps, matrices, assignments["shallow"], assignments["deep"], history_operations)
         ]
+        callback.movement, moved_at = _checked_movement(state, path, callback.history)
+        callback.moved_at = 0 if callback.min_movement == 0 else moved_at
         return callback
 
     def _history_arrays(self) -> dict[str, np.ndarray]:
@@ -425,6 +479,26 @@ KIND = "MADPSCallback state"
 def _npz_path(path: str | Path) -> Path:
     path = Path(path)
     return path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
+
+
+def _checked_movement(
+    state: dict[str, np.ndarray], path: Path, history: list[MADPSRecord]
+) -> tuple[list[tuple[int, float]], int | None]:
+    """The movement checks and ``moved_at`` of a state file, checked (a file of an earlier version, which has none,
+    counts as moved at its first round if it has one).
+
+    :raises StateFileError: for checks of unequal lengths, negative or unordered timesteps, or distances that are not
+        finite and >= 0, or ``moved_at`` below -1
+    """
+    if "moved_at" not in state:
+        return [], history[0].timestep if history else None
+    timesteps = array_entry(state, "movement_timesteps", path, "iu", (None,))
+    means = array_entry(state, "movement_means", path, "f", (timesteps.shape[0],))
+    moved_at = int_entry(state, "moved_at", path, -1)
+    if (timesteps < 0).any() or (np.diff(timesteps) < 0).any() or not np.isfinite(means).all() or (means < 0).any():
+        raise StateFileError(f"{str(path)!r}: the movement checks must have timesteps >= 0 in order and finite distances >= 0")
+    checks = [(int(t), float(m)) for t, m in zip(timesteps, means)]
+    return checks, None if moved_at == -1 else moved_at
 
 
 def _checked_operations(operations: list, rounds: int, n_agents: int, path: Path) -> list[tuple[SharingOperation, ...]]:

@@ -10,12 +10,15 @@ start within SePS's clusters (``start="seps_shallow"``: one shallow copy per clu
 random-action steps of every env slot before the first update, one deep and critic copy per agent, on a model built
 with ``sharing="madps"``). A round every 12,500 steps of every agent (187,500 timesteps at 15 agents) after 25,000
 (375,000 timesteps); the interval doubles after each round that changes nothing, up to 50,000, and returns to 12,500
-after a change. MAPD on the last 100 steps of every slot, 1000 pooled observations. The decisions behind these
+after a change. MAPD on the last 100 steps of every slot, 1000 pooled observations. A due round waits (and counts as
+a round that changes nothing) until the agents' mean MAPD from the untrained policy is at least ε1 / 2 = 0.75, the
+least movement at which two agents could be ε1 apart (:mod:`sb3_mapd.madps.movement`). The decisions behind these
 values (the start, the rule, the thresholds) are in ``docs/decisions.md``.
 
 **paper**: ε1 = 0.5 (ε2 = 1.0, ε0 = 0.25) under the paper's rule (one change per agent per round over both layer
 groups), from the model's own start (the paper's: ``sharing="madps"``, shallow shared, deep independent), a round
-every 15,000 steps of every agent from the start, MAPD on the last 100 steps of every slot, 500 pooled observations.
+every 15,000 steps of every agent from the start, MAPD on the last 100 steps of every slot, 500 pooled observations,
+no wait for movement.
 """
 
 from __future__ import annotations
@@ -51,6 +54,8 @@ class MADPSSetting:
         interval).
     :param window: steps of every slot in the MAPD window.
     :param n_samples: pooled observations of a measurement.
+    :param movement_fraction: a round applies the rule only once the agents' mean MAPD from the untrained policy is
+        at least this × ε1 (:mod:`sb3_mapd.madps.movement`; 0: no wait).
     """
 
     epsilon1: float
@@ -62,6 +67,7 @@ class MADPSSetting:
     max_round_steps: int | None
     window: int
     n_samples: int
+    movement_fraction: float
 
 
 #: The setting of ``MADPSCallback()`` and of ``zoo_configs/madps.yml``.
@@ -75,6 +81,7 @@ VALIDATED = MADPSSetting(
     max_round_steps=50_000,
     window=100,
     n_samples=1000,
+    movement_fraction=0.5,
 )
 #: The paper's setting (``MADPSCallback.paper()``).
 PAPER = MADPSSetting(
@@ -87,6 +94,7 @@ PAPER = MADPSSetting(
     max_round_steps=None,
     window=100,
     n_samples=500,
+    movement_fraction=0.0,
 )
 #: The named settings, ``MADPSCallback(setting=name)``.
 SETTINGS: dict[str, MADPSSetting] = {"validated": VALIDATED, "paper": PAPER}

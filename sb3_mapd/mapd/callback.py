@@ -326,6 +326,22 @@ class MAPDCallback(BaseCallback):
             return self._agent_features(obs, masks)[th.as_tensor(agents), th.arange(obs.shape[0])]  # [K, P]
         return own_agent_features(self.model.policy, obs, agents, masks)
 
+    def stored_window(self, customized: bool | None = None) -> Window:
+        """The steps stored so far, as the :class:`~sb3_mapd.mapd.window.Window` a measurement reads (views, no copies).
+
+        :param customized: whether to include the customized features and their validity (``None``: in customized mode)
+        :return: the window of the last ``min(window, steps seen)`` steps of every slot
+        """
+        count = self._count
+        customized = self.feature is not None if customized is None else customized
+        return Window(
+            self._obs[:count],  # [W', S, D]
+            self.slot_agents,
+            self._custom[:count] if customized else None,  # [W', S, C]
+            self._valid[:count] if customized else None,  # [W', S]
+            masks=None if self._masks is None else self._masks[:count],  # [W', S, A]
+        )
+
     def measure(self) -> MAPDResult:
         """Measure now on the current window, record the result in :attr:`history` and log it.
 
@@ -335,15 +351,7 @@ class MAPDCallback(BaseCallback):
         if self._count == 0:
             raise ValueError("the window is empty: MAPDCallback.measure needs at least one recorded step")
         start = time.perf_counter()
-        count = self._count
-        customized = self.feature is not None
-        window = Window(
-            self._obs[:count],  # [W', S, D]
-            self.slot_agents,
-            self._custom[:count] if customized else None,  # [W', S, C]
-            self._valid[:count] if customized else None,  # [W', S]
-            masks=None if self._masks is None else self._masks[:count],  # [W', S, A]
-        )
+        window = self.stored_window()
         result, _ = measure_window(window, self._agent_features, self._own_features, self.config, self.n_samples, self._rng)
         seconds = time.perf_counter() - start
         same, cross = type_means(result.matrix, self.types)

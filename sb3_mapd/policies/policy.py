@@ -638,3 +638,26 @@ class MultiAgentPolicy(ActorCriticPolicy):
             if log_std is None:
                 return th.softmax(out, dim=-1)
             return th.cat([out, log_std.exp().expand_as(out)], dim=-1)
+
+    def untrained_features(self, n_obs: int, action_masks: MaskLike | None = None) -> th.Tensor:
+        """The policy features of a policy that has learned nothing (an actor head whose output is 0), the reference
+        from which MADPS measures how far the agents' policies have moved.
+
+        Discrete actions: the uniform distribution over the available actions; continuous: mean 0 and the standard
+        deviation ``exp(log_std_init)``. SB3's action head starts close to this (its last layer is initialised with
+        gain 0.01).
+
+        :param n_obs: ``M``, the number of pooled observations
+        :param action_masks: available actions at each observation, bool ``[M, A]``, or ``None``
+        :return: ``[1, M, P]`` features laid out as those of :meth:`agent_features`
+        :raises ValueError: for masks of a wrong shape or dtype, or masks with a continuous action space
+        """
+        masks = self._masks_for(action_masks, n_obs)  # [M, A]
+        if self.masked_action_dist is None:  # continuous
+            action_dim = int(self.action_space.shape[0])
+            mean = th.zeros((1, n_obs, action_dim), device=self.device)  # [1, M, A]
+            return th.cat([mean, th.full_like(mean, math.exp(self.log_std_init))], dim=-1)  # [1, M, 2A]
+        if masks is None:
+            masks = th.ones((n_obs, self.masked_action_dist.action_dim), dtype=th.bool, device=self.device)  # [M, A]
+        available = masks.float()  # [M, A]
+        return (available / available.sum(dim=-1, keepdim=True).clamp(min=1.0)).unsqueeze(0)  # [1, M, A]
