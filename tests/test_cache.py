@@ -54,7 +54,7 @@ def runs(monkeypatch: pytest.MonkeyPatch) -> list[tuple]:
     asked: list[tuple] = []
 
     def run_locally(arguments: list[tuple], jobs: int):
-        for method, scenario, seed, timesteps, eval_episodes, _runs_dir, _callbacks, env_kwargs in arguments:
+        for method, scenario, seed, timesteps, eval_episodes, _runs_dir, _callbacks, env_kwargs, _resume in arguments:
             asked.append((method, scenario, seed))
             yield fake_record(
                 method, scenario, seed, timesteps, eval_episodes_requested=eval_episodes, env_kwargs=env_kwargs, commit="new"

@@ -18,7 +18,9 @@ def test_mapd_one_madps_round_and_save_load_at_120_agents(tmp_path):
     )
     mapd = {"window": 8, "n_samples": 500, "config": MAPDConfig(cvae=CVAEConfig(steps=300))}
     # every pair fuses: the rule's worst case
-    callback = MADPSCallback(epsilon1=1e9, start="model", round_freq=960, warmup_timesteps=0, backoff=1, mapd_kwargs=mapd)
+    callback = MADPSCallback(
+        epsilon1=1e9, start="model", round_freq=960, warmup_timesteps=0, backoff=1, min_movement=0, mapd_kwargs=mapd
+    )
     start = time.perf_counter()
     model.learn(960 * 2, callback=callback)
     assert time.perf_counter() - start < 120

@@ -67,8 +67,11 @@ def _killed_once(
     runs_dir: str,
     callbacks: tuple = (),
     env_kwargs: dict | None = None,
+    resume: bool = False,
 ) -> dict:
-    """``run_one``, whose first attempt at the first method's run dies half-way through its training."""
+    """``run_one``, whose first attempt at the first method's run dies half-way through its training. It runs without
+    resume points (``resume`` is not passed on), so that the run again is the run of the local backend, float for
+    float."""
     marker = Path(runs_dir) / f"killed_{method_slug(spec)}_s{seed}"
     if spec == METHODS[0] and not marker.exists():
         marker.parent.mkdir(parents=True, exist_ok=True)

@@ -23,8 +23,9 @@ from sb3_mapd.experiments.zoo import CONFIG_DIR, ConfigError, build_run_config
 PARAMS = {"n_envs": 1, "batch_size": 750, "n_epochs": 1}
 CLI_PARAMS = ["--params", "n_envs:1", "batch_size:750", "n_epochs:1"]
 TINY = {"n_timesteps": 2250, "eval_episodes": 1, "n_evaluations": 3, "params": PARAMS, "verbose": 0}
-#: Rounds every 750 timesteps (one rollout) with a small CVAE, so that the drawn thresholds act during the run.
-SPACE = SearchSpace(round_freq=(750, 1500), warmup_timesteps=(0, 750), cvae_steps=(50, 100))
+#: Rounds every 750 timesteps (one rollout) with a small CVAE and no wait for movement, so that the drawn thresholds
+#: act during the run.
+SPACE = SearchSpace(round_freq=(750, 1500), warmup_timesteps=(0, 750), cvae_steps=(50, 100), movement_factor=(0.0,))
 
 
 class _AlwaysPrune(optuna.pruners.BasePruner):

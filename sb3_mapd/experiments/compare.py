@@ -101,7 +101,8 @@ def run_comparison(
     :param out: folder of the report and of the run cache (``<out>/runs``); default ``runs/compare/<scenario>`` (a SMAX
         map's ``:`` written ``_``).
     :param runs_dir: folder of the models and raw per-run files.
-    :param rerun: ignore cached records and run everything again.
+    :param rerun: ignore cached records and resume points and run everything again (otherwise a run killed in the
+        middle continues from its last resume point, :mod:`sb3_mapd.experiments.resume`).
     :param focus: the method whose probability of improvement is reported (default: the first MADPS spec).
     :param verbose: 1 prints a line per finished run and the table.
     :param backend: ``"local"`` (a process pool of ``jobs`` processes) or ``"ray"`` (one Ray task per run with one CPU;
@@ -146,7 +147,10 @@ def run_comparison(
         print(f"warning: {reason}: {then}", file=sys.stderr, flush=True)
     if verbose and records:
         print(f"{len(records)} runs read from {cache.folder}, {len(todo)} to run", flush=True)
-    arguments = [(method, scenario, seed, timesteps, eval_episodes, str(runs_dir), (), env_kwargs) for method, seed in todo]
+    # every run writes resume points and continues from its last one (not with rerun: then every run starts again)
+    arguments = [
+        (method, scenario, seed, timesteps, eval_episodes, str(runs_dir), (), env_kwargs, not rerun) for method, seed in todo
+    ]
     finished = _run_on_ray(arguments, jobs, address) if backend == "ray" else _run_locally(arguments, jobs)
     for record in finished:
         cache.put(record)

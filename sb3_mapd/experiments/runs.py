@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import subprocess
 import time
 from collections.abc import Mapping, Sequence
@@ -42,16 +43,22 @@ class ReturnMonitor(BaseCallback):
     won, episodes)`` per rollout, the training win rate.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, seconds_before: float = 0.0) -> None:
+        """:param seconds_before: wall seconds of training before this ``learn`` (a resumed run's), added to ``rows``"""
         super().__init__()
         self.rows: list[tuple[int, float, float, int]] = []
         self.win_rows: list[tuple[int, float, int]] = []
+        self.seconds_before = seconds_before
         self._returns: list[float] = []
         self._wins: list[bool] = []
-        self._start = 0.0
+        self._start = time.perf_counter()
 
     def _on_training_start(self) -> None:
         self._start = time.perf_counter()
+
+    def elapsed(self) -> float:
+        """:return: wall seconds of training, those before this ``learn`` included"""
+        return self.seconds_before + time.perf_counter() - self._start
 
     def _on_step(self) -> bool:
         for info in self.locals["infos"]:
@@ -64,8 +71,7 @@ class ReturnMonitor(BaseCallback):
 
     def _on_rollout_end(self) -> None:
         if self._returns:
-            elapsed = time.perf_counter() - self._start
-            self.rows.append((int(self.num_timesteps), elapsed, float(np.mean(self._returns)), len(self._returns)))
+            self.rows.append((int(self.num_timesteps), self.elapsed(), float(np.mean(self._returns)), len(self._returns)))
             self._returns = []
         if self._wins:
             self.win_rows.append((int(self.num_timesteps), float(np.mean(self._wins)), len(self._wins)))
@@ -99,6 +105,7 @@ def run_one(
     runs_dir: str,
     callbacks: Sequence[BaseCallback] = (),
     env_kwargs: Mapping[str, Any] | None = None,
+    resume: bool = False,
 ) -> dict[str, Any]:
     """Train, evaluate and record one run, in the calling process (with one torch thread).
 
@@ -112,12 +119,15 @@ def run_one(
         trial); they do not enter the record.
     :param env_kwargs: env options on top of the zoo config's ``env_kwargs`` (e.g. ``{"landmark_distance_obs": "own"}``),
         used for training and evaluation and stored in the record.
+    :param resume: write resume points while training and continue from the last one of the same run if the run
+        folder holds one (:mod:`sb3_mapd.experiments.resume`); the record then names them in ``resumed_at``.
     :return: the run's record.
     """
     import torch as th
 
     from sb3_mapd.envs.make import env_folder_name, make_vec_env, scenario_needs_padding
     from sb3_mapd.experiments.evaluation import evaluate_multi_agent
+    from sb3_mapd.experiments.resume import RESUME_POINTS, ResumePoints, read_resume_point, resume_run
     from sb3_mapd.madps.callback import MADPSCallback
     from sb3_mapd.ppo import MultiAgentPPO
 
@@ -130,11 +140,35 @@ def run_one(
     pad = scenario_needs_padding(scenario)  # a _hetero scenario trains and is evaluated in the padded space O_P
     env = make_vec_env(scenario, n_envs=config.n_envs, seed=seed, pad=pad, **config.env_kwargs)
     types = np.asarray(env.get_attr("agent_types", indices=[0])[0])
-    model = MultiAgentPPO(config.policy, env, seed=seed, verbose=0, **config.model_kwargs)
-    monitor = ReturnMonitor()
+    key = {"method": spec, "scenario": scenario, "seed": seed, "n_timesteps": config.n_timesteps}
+    key["env_kwargs"] = config.env_kwargs
+    progress = read_resume_point(run_dir / "resume", key) if resume else None
+    resumed = None if progress is None else resume_run(progress, env, config.callbacks, int(env.n_agents))
+    before = {"train_seconds": 0.0, "cpu_seconds": 0.0, "resumed_at": []}
+    if resumed is None:
+        model = MultiAgentPPO(config.policy, env, seed=seed, verbose=0, **config.model_kwargs)
+    else:
+        model, config.callbacks = resumed
+        before = {key: progress[key] for key in before}
+        before["resumed_at"] = [*before["resumed_at"], int(model.num_timesteps)]
+    monitor = ReturnMonitor(seconds_before=before["train_seconds"])
+    if resumed is not None:
+        monitor.rows = [tuple(row) for row in progress["curve"]]
+        monitor.win_rows = [tuple(row) for row in progress["win_curve"]]
+    extra: list[BaseCallback] = []
+    if resume:
+        points = ResumePoints(run_dir / "resume", max(config.n_timesteps // RESUME_POINTS, 1), key, config.callbacks, monitor)
+        points.resumed_at, points.cpu_seconds_before = before["resumed_at"], before["cpu_seconds"]
+        extra.append(points)
     start, cpu_start = time.perf_counter(), time.process_time()
-    model.learn(config.n_timesteps, callback=[monitor, *config.callbacks, *callbacks], progress_bar=False)
-    train_seconds, cpu_seconds = time.perf_counter() - start, time.process_time() - cpu_start
+    model.learn(
+        config.n_timesteps - int(model.num_timesteps),
+        callback=[monitor, *config.callbacks, *callbacks, *extra],
+        progress_bar=False,
+        reset_num_timesteps=resumed is None,
+    )
+    train_seconds = before["train_seconds"] + time.perf_counter() - start
+    cpu_seconds = before["cpu_seconds"] + time.process_time() - cpu_start
     model.save(run_dir / "model.zip")
 
     eval_env = make_vec_env(scenario, n_envs=config.n_envs, seed=seed + EVAL_SEED_OFFSET, pad=pad, **config.env_kwargs)
@@ -167,6 +201,7 @@ def run_one(
         "mixed_copies": {name: mixed_copies(np.asarray(a), types) for name, a in assignment.items()},
         "assignment": assignment,
         "seps_clusters": seps_clusters(config.callbacks),
+        **({"resumed_at": before["resumed_at"]} if before["resumed_at"] else {}),
         "curve": monitor.rows,
         **({"win_curve": monitor.win_rows} if monitor.win_rows else {}),
     }
@@ -202,6 +237,8 @@ def run_one(
                 for r in madps.history
             ],
         }
+    if resume:
+        shutil.rmtree(run_dir / "resume", ignore_errors=True)  # the record is whole: the run needs no resume point
     return record
 
 

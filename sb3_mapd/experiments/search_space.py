@@ -70,6 +70,8 @@ class SearchSpace:
     :param warmup_timesteps: choices of the timesteps before the first round (>= 0).
     :param backoff: choices of the interval's growth factor after a round without change (>= 1).
     :param cvae_steps: choices of the CVAE's Adam steps per MAPD measurement (> 0).
+    :param movement_factor: choices of ``min_movement / epsilon1``, the movement a round waits for (>= 0; the validated
+        setting's 0.5 by default).
     """
 
     epsilon1: tuple[float, float] = (0.25, 4.0)
@@ -79,6 +81,7 @@ class SearchSpace:
     warmup_timesteps: tuple[int, ...] = (0, 187_500, 375_000, 750_000, 1_500_000)
     backoff: tuple[float, ...] = (1.0, 1.5, 2.0, 3.0)
     cvae_steps: tuple[int, ...] = (500, 1000, 1500, 3000)
+    movement_factor: tuple[float, ...] = (0.5,)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "epsilon1", _range("epsilon1", self.epsilon1, 0))
@@ -89,6 +92,8 @@ class SearchSpace:
         object.__setattr__(self, "warmup_timesteps", warmup)
         object.__setattr__(self, "backoff", _choices("backoff", self.backoff, lambda n, v: checked_float(n, v, minimum=1)))
         object.__setattr__(self, "cvae_steps", _choices("cvae_steps", self.cvae_steps, checked_int))
+        movement = _choices("movement_factor", self.movement_factor, lambda n, v: checked_float(n, v, minimum=0))
+        object.__setattr__(self, "movement_factor", movement)
 
     def as_dict(self) -> dict[str, list]:
         """:return: the space as plain lists (stored with a study, so that a continued study searches the same space)."""
@@ -100,8 +105,8 @@ class SearchSpace:
         :param trial: the trial that draws (its parameters are the raw draws: ``epsilon1``, ``epsilon2_factor``, ...).
         :param base: the MADPS callback kwargs of the zoo config (for ``max_round_freq``).
         :return: method-spec keys: ``epsilon1``, ``epsilon2``, ``epsilon0``, ``round_freq``, ``warmup_timesteps``,
-            ``backoff``, ``cvae_steps`` and, when the config's ``max_round_freq`` is below the drawn ``round_freq``,
-            ``max_round_freq = round_freq``.
+            ``backoff``, ``cvae_steps``, ``min_movement`` and, when the config's ``max_round_freq`` is below the drawn
+            ``round_freq``, ``max_round_freq = round_freq``.
         """
         epsilon1 = _significant(trial.suggest_float("epsilon1", *self.epsilon1, log=True))
         epsilon2 = max(_significant(epsilon1 * trial.suggest_float("epsilon2_factor", *self.epsilon2_factor)), 2 * epsilon1)
@@ -114,6 +119,7 @@ class SearchSpace:
             "warmup_timesteps": trial.suggest_categorical("warmup_timesteps", self.warmup_timesteps),
             "backoff": trial.suggest_categorical("backoff", self.backoff),
             "cvae_steps": trial.suggest_categorical("cvae_steps", self.cvae_steps),
+            "min_movement": _significant(epsilon1 * trial.suggest_categorical("movement_factor", self.movement_factor)),
         }
         max_round_freq = base.get("max_round_freq")
         if max_round_freq is not None and max_round_freq < settings["round_freq"]:
@@ -131,6 +137,7 @@ class SearchSpace:
                 key: getattr(self, key)[len(getattr(self, key)) // 2]
                 for key in ("round_freq", "warmup_timesteps", "backoff", "cvae_steps")
             },
+            "min_movement": _significant(epsilon1 * self.movement_factor[len(self.movement_factor) // 2]),
         }
         if base.get("max_round_freq") is not None and base["max_round_freq"] < middle["round_freq"]:
             middle["max_round_freq"] = middle["round_freq"]

@@ -3,7 +3,7 @@
 A method is an algo name (``nps``, ``fps``, ``fps_id``, ``seps``, ``madps``), optionally with overrides in
 brackets, e.g. ``madps[setting=paper]`` or ``madps[start=model,sharing=nps]``. Accepted keys: those of the MADPS
 callback (``epsilon1``, ``epsilon2``, ``epsilon0``, ``rule``, ``start``, ``round_freq``, ``warmup_timesteps``,
-``backoff``, ``max_round_freq``, ``setting``; intervals in timesteps), of its MAPD window (``window``,
+``backoff``, ``max_round_freq``, ``min_movement``, ``setting``; intervals in timesteps), of its MAPD window (``window``,
 ``n_samples``), of the CVAE (any :class:`sb3_mapd.mapd.CVAEConfig` field prefixed ``cvae_``, e.g.
 ``cvae_steps=3000``, so that ``batch_size`` stays the model's) and of the model (``init``, ``sharing``,
 ``learning_rate``, ``batch_size``, ...). The full spec names the method in every output.
@@ -41,6 +41,7 @@ CALLBACK_KEYS = (
     "warmup_timesteps",
     "backoff",
     "max_round_freq",
+    "min_movement",
     "setting",
 )
 #: Keys of a spec that go to the callback's MAPD window.

@@ -462,7 +462,10 @@ def _objective(trial, request: TuneRequest, scales: dict[str, ReturnScale]) -> f
             f"madps/{env}",
             {
                 **madps["thresholds"],
-                **{key: madps[key] for key in ("round_freq", "warmup_timesteps", "backoff", "max_round_freq", "rule")},
+                **{
+                    key: madps[key]
+                    for key in ("round_freq", "warmup_timesteps", "backoff", "max_round_freq", "min_movement", "rule")
+                },
                 "cvae_steps": madps["cvae"]["steps"],
                 "rounds": len(madps["rounds"]),
                 "copies": record["copies"],
