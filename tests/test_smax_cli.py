@@ -189,3 +189,29 @@ print(json.dumps(out))
         assert status == 2 and err.count("\n") == 1, err
         assert err.startswith(f"sb3-mapd {command}: error:") and err.strip().endswith("pip install sb3_mapd[smax]"), err
     assert not list(tmp_path.rglob("model.zip"))
+
+
+def test_smax_rows_carry_the_win_rate_iqm_and_madps_probability_of_a_higher_win_rate():
+    from sb3_mapd.experiments import load_records
+    from sb3_mapd.experiments.report import scenario_markdown, scenario_rows
+
+    records = load_records(Path(__file__).resolve().parents[1] / "benchmarks" / "results" / "smax_sharing" / "smax_3m")
+    rows = {row["method"]: row for row in scenario_rows(records, ["nps", "madps"])}
+    for row in rows.values():
+        low, high = row["win_rate_iqm_ci95"]
+        assert 0 <= low <= row["win_rate_iqm"] <= high <= 1
+        assert "training_win_rate_at" not in row  # 500k env steps: no milestone reached
+    p, p_low, p_high = rows["nps"]["focus_win_rate_improvement"]
+    assert 0 <= p_low <= p <= p_high <= 1 and "focus_win_rate_improvement" not in rows["madps"]
+    assert "win-rate IQM [95% CI]" in scenario_markdown(list(rows.values()), "madps")
+
+
+def test_the_training_win_rate_at_a_milestone_is_that_of_the_episodes_just_before_it():
+    from sb3_mapd.experiments.report import training_win_rate_at
+
+    # 5 agents: agent-steps / 5 = env steps; rows (agent-steps, win rate, episodes)
+    rows = [[4_700_000, 0.0, 10], [4_800_000, 0.5, 10], [4_900_000, 1.0, 30], [5_000_000, 0.8, 10], [5_100_000, 0.0, 9]]
+    record = {"win_curve": rows, "n_agents": 5, "n_timesteps": 5_100_000}
+    assert training_win_rate_at(record, 1_000_000) == (0.5 * 10 + 1.0 * 30 + 0.8 * 10) / 50  # (950k, 1M] env steps
+    assert training_win_rate_at({**record, "n_timesteps": 4_999_999}, 1_000_000) is None  # not reached
+    assert training_win_rate_at({**record, "win_curve": []}, 1_000_000) is None

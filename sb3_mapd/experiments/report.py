@@ -27,6 +27,33 @@ from sb3_mapd.experiments.stats import (
 
 #: Rollouts of the moving average drawn on learning curves.
 SMOOTHING = 5
+#: Env steps at which the training win rate is read off SMAX runs (those within a run's budget): the points at which
+#: issue 34's targets and the published IPPO / MAPPO numbers are stated.
+WIN_RATE_MILESTONES = (1_000_000, 3_000_000, 10_000_000)
+#: The training win rate at a milestone ``E`` is that of the episodes finished in ``((1 - width) E, E]`` env steps.
+WIN_RATE_WIDTH = 0.05
+
+
+def training_win_rate_at(record: dict[str, Any], env_steps: int, width: float = WIN_RATE_WIDTH) -> float | None:
+    """The fraction of training episodes won in ``((1 - width) env_steps, env_steps]`` env steps of a run.
+
+    :param record: a run record with ``win_curve`` rows ``(agent-steps, win rate, episodes)`` and ``n_agents``.
+    :param env_steps: the milestone.
+    :return: the win rate (episodes weighted), or ``None`` when the run did not reach the milestone or finished no
+        episode in the window.
+    """
+    rows = record.get("win_curve") or []
+    agents = int(record["n_agents"])
+    if not rows or record["n_timesteps"] < env_steps * agents:
+        return None
+    inside = [(rate, episodes) for steps, rate, episodes in rows if (1 - width) * env_steps < steps / agents <= env_steps]
+    episodes = sum(n for _, n in inside)
+    return sum(rate * n for rate, n in inside) / episodes if episodes else None
+
+
+def _win_rates(records: Sequence[dict[str, Any]], method: str) -> np.ndarray:
+    """Final evaluation win rates of a method's runs ``[runs, 1]``."""
+    return np.asarray([[r["win_rate"]] for r in records if r["method"] == method], dtype=np.float64)
 
 
 def _scores(records: Sequence[dict[str, Any]], method: str) -> np.ndarray:
@@ -87,6 +114,19 @@ def scenario_rows(records: Sequence[dict[str, Any]], methods: Sequence[str], foc
         if all("win_rate" in r for r in runs):  # envs that report won battles (SMAX)
             row["win_rate_mean"], row["win_rate_ci95"] = mean_ci([r["win_rate"] for r in runs])
             row["win_rate_per_seed"] = [r["win_rate"] for r in runs]
+            point, low, high = iqm_with_ci({method: _win_rates(records, method)})[method]
+            row["win_rate_iqm"], row["win_rate_iqm_ci95"] = point, [low, high]
+            if "focus_improvement" in row and all("win_rate" in r for r in records if r["method"] == focus):
+                row["focus_win_rate_improvement"] = list(
+                    probability_of_improvement(_win_rates(records, focus), _win_rates(records, method))
+                )
+            milestones = {}
+            for env_steps in WIN_RATE_MILESTONES:
+                values = [training_win_rate_at(r, env_steps) for r in runs]
+                if values and all(v is not None for v in values):
+                    milestones[str(env_steps)] = {"mean": float(np.mean(values)), "per_seed": values}
+            if milestones:
+                row["training_win_rate_at"] = milestones
         rows.append(row)
     return rows
 
@@ -95,15 +135,24 @@ def _fmt(mean: float, ci: float) -> str:
     return f"{mean:.2f} ± {ci:.2f}" if math.isfinite(ci) else f"{mean:.2f}"
 
 
+def _win_iqm_cells(row: dict[str, Any]) -> str:
+    low, high = row["win_rate_iqm_ci95"]
+    at = row.get("training_win_rate_at", {})
+    milestones = " / ".join(f"{at[str(e)]['mean']:.2f}" if str(e) in at else "–" for e in WIN_RATE_MILESTONES[:2])
+    return f" {row['win_rate_iqm']:.2f} [{low:.2f}, {high:.2f}] | {milestones} |"
+
+
 def scenario_markdown(rows: Sequence[dict[str, Any]], focus: str | None) -> str:
     """The scenario table in markdown; with a win-rate column (mean ± 95% CI over seeds) when every row has one."""
     focus_label = focus or "MADPS"
     wins = bool(rows) and all("win_rate_mean" in row for row in rows)
+    win_iqm = wins and all("win_rate_iqm" in row for row in rows)
     lines = [
         f"| method | runs | IQM [95% CI] | mean ± 95% CI | last-10% training | P({focus_label} > method) [95% CI] "
         "| shallow/deep copies per seed | mixed-color copies | CPU speed vs FPS (median, range) |"
-        + (" win rate ± 95% CI |" if wins else ""),
-        "|---|---:|---:|---:|---:|---:|---|---:|---:|" + ("---:|" if wins else ""),
+        + (" win rate ± 95% CI |" if wins else "")
+        + (" win-rate IQM [95% CI] | training win rate at 1M / 3M env steps |" if win_iqm else ""),
+        "|---|---:|---:|---:|---:|---:|---|---:|---:|" + ("---:|" if wins else "") + ("---:|---:|" if win_iqm else ""),
     ]
     for row in rows:
         low, high = row["iqm_ci95"]
@@ -121,6 +170,7 @@ def scenario_markdown(rows: Sequence[dict[str, Any]], focus: str | None) -> str:
             f"| {_fmt(row['eval_mean'], row['eval_ci95'])} | {_fmt(row['last10_mean'], row['last10_ci95'])} | {improvement} "
             f"| {copies} | {row['mixed_copies']} | {speed} |"
             + (f" {_fmt(row['win_rate_mean'], row['win_rate_ci95'])} |" if wins else "")
+            + (_win_iqm_cells(row) if win_iqm else "")
         )
     return "\n".join(lines) + "\n"
 

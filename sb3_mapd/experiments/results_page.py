@@ -282,12 +282,23 @@ def comparison_section(root: Path, comparison: Comparison) -> list[str]:
         row = rows[scenario].get(method)
         if row is None:
             return "–"
+        if comparison.win_rate and "win_rate_iqm" in row:  # SMAX: the win rate is the score
+            text = f"{_interval(row['win_rate_iqm'], *row['win_rate_iqm_ci95'], digits=2)} (n={len(row['seeds'])})"
+            at = row.get("training_win_rate_at", {})
+            return text + "".join(f"; {int(e) // 10**6}M: {at[e]['mean']:.2f}" for e in sorted(at, key=int))
         text = f"{_interval(row['iqm'], *row['iqm_ci95'], digits=2 if comparison.win_rate else 1)} (n={len(row['seeds'])})"
         if comparison.win_rate and "win_rate_mean" in row:
             text += f", won {row['win_rate_mean']:.2f}"
         return text
 
-    lines += ["IQM of the final evaluation return [95% CI] (n seeds)" + (", mean win rate" if comparison.win_rate else "")]
+    by_win_rate = comparison.win_rate and all("win_rate_iqm" in row for s in comparison.scenarios for row in rows[s].values())
+    if by_win_rate:
+        lines += [
+            "IQM of the final evaluation win rate [95% CI] (n seeds); then the mean training win rate at 1M / 3M env "
+            "steps where the runs reached them"
+        ]
+    else:
+        lines += ["IQM of the final evaluation return [95% CI] (n seeds)" + (", mean win rate" if comparison.win_rate else "")]
     lines += [""] + _table(["method", *names], [[_label(m), *(cell(s, m) for s in comparison.scenarios)] for m in methods])
 
     summary_path = folder / "summary.json"
@@ -296,9 +307,11 @@ def comparison_section(root: Path, comparison: Comparison) -> list[str]:
     others = [m for m in methods if m != FOCUS]
     if others and any(FOCUS in rows[s] for s in comparison.scenarios):
 
+        key = "focus_win_rate_improvement" if by_win_rate else "focus_improvement"  # of the score the table shows
+
         def p_cell(scenario: str, method: str) -> str:
             row = rows[scenario].get(method)
-            return _probability(row["focus_improvement"]) if row and "focus_improvement" in row else "–"
+            return _probability(row[key]) if row and key in row else "–"
 
         header = ["P(MADPS > method) [95% CI]", *names] + (["over the six (normalised, first 3 seeds)"] if aggregate else [])
         table = []
