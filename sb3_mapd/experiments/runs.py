@@ -132,6 +132,7 @@ def run_one(
     from sb3_mapd.ppo import MultiAgentPPO
 
     th.set_num_threads(1)
+    commit = code_commit()  # the code the run starts with (HEAD may move while it trains)
     algo, overrides = parse_method(spec)
     config = build_config(algo, overrides, scenario, timesteps)
     config.env_kwargs = {**config.env_kwargs, **(env_kwargs or {})}
@@ -183,7 +184,7 @@ def run_one(
         "budget": timesteps,
         "env_kwargs": dict(env_kwargs or {}),
         "eval_episodes_requested": eval_episodes,
-        "commit": code_commit(),
+        "commit": commit,
         "machine": machine_description(),
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
         "n_timesteps": int(model.num_timesteps),
