@@ -16,11 +16,10 @@ from sb3_mapd.commands.common import load_model
 from sb3_mapd.common.files import StateFileError
 
 #: 48 timesteps per rollout (8 steps x 6 agents); rounds every rollout, backing off to 192 once nothing changes; a
-#: threshold no distance reaches fuses every agent in the first round (the same structure however the data fall), with
-#: no wait for movement.
+#: threshold no distance is below fuses no agent (the same structure however the data fall), with no wait for movement.
 CONF = (
     "6a_2c:\n  n_envs: 1\n  n_timesteps: 480\n  sharing: nps\n  init: different\n  callback:\n"
-    "    - sb3_mapd.MADPSCallback: {epsilon1: 1000, start: model, round_freq: 48, warmup_timesteps: 0, backoff: 2,\n"
+    "    - sb3_mapd.MADPSCallback: {epsilon1: 1.0e-9, start: model, round_freq: 48, warmup_timesteps: 0, backoff: 2,\n"
     "        max_round_freq: 192, min_movement: 0, mapd_kwargs: {window: 8, n_samples: 32, config: {cvae: {steps: 20}}}}\n"
 )
 PARAMS = ["--params", "n_steps:8", "batch_size:48", "n_epochs:1"]
@@ -82,7 +81,7 @@ def test_trained_agent_of_a_checkpoint_continues_the_schedule_as_the_uninterrupt
     uninterrupted = MADPSCallback.load(whole / "madps_state.npz", n_agents=6)
     resumed = MADPSCallback.load(resumed_dir / "madps_state.npz", n_agents=6)
     timesteps = [r.timestep for r in uninterrupted.history]
-    assert timesteps[0] == 48 and timesteps[-1] > 240 and len(timesteps) >= 4
+    assert timesteps[0] == 48 and timesteps[-1] > 240 and len(timesteps) >= 3
     assert any(b - a > 48 for a, b in zip(timesteps, timesteps[1:]))  # the interval backed off: state to carry over
     assert [r.timestep for r in resumed.history] == timesteps
     assert resumed.interval == uninterrupted.interval

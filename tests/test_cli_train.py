@@ -84,7 +84,7 @@ def test_save_freq_writes_checkpoints_and_trained_agent_continues_the_madps_sche
     conf = write_config(
         tmp_path,
         "6a_2c:\n  n_envs: 2\n  n_timesteps: 480\n  sharing: nps\n  init: different\n  callback:\n"
-        "    - sb3_mapd.MADPSCallback: {epsilon1: 0.3, start: model, round_freq: 96, warmup_timesteps: 0, backoff: 1,\n"
+        "    - sb3_mapd.MADPSCallback: {epsilon1: 1.0e-9, start: model, round_freq: 96, warmup_timesteps: 0, backoff: 1,\n"
         "        min_movement: 0, mapd_kwargs: {window: 8, n_samples: 64}}\n",
     )
     common = ["--algo", "madps", "--env", "6a_2c", "--conf", str(conf), "--eval-episodes", "1", "--no-progress-bar"]

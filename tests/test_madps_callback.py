@@ -144,7 +144,7 @@ def _chunked_run(small_ppo: Mapping[str, int], chunks: int, rule: str = "layerwi
     model = MultiAgentPPO(
         "MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), sharing="nps", init="different", seed=0, **small_ppo
     )
-    callback = quick(epsilon1=0.3, rule=rule, mapd_kwargs=FAST_MAPD)
+    callback = quick(epsilon1=1e-9, rule=rule, mapd_kwargs=FAST_MAPD)  # no pair fuses: a round at every rollout
     for _ in range(chunks):
         model.learn(ROLLOUT * 6 // chunks, callback=callback, reset_num_timesteps=False)
     return model, callback
@@ -262,7 +262,7 @@ def test_save_load_continues_the_schedule_history_window_and_thresholds(tmp_path
     model = MultiAgentPPO(
         "MultiAgentPolicy", make_vec_env("6a_2c", n_envs=2, seed=0), sharing="nps", init="different", seed=0, **small_ppo
     )
-    callback = quick(epsilon1=0.3, mapd_kwargs=FAST_MAPD)
+    callback = quick(epsilon1=1e-9, mapd_kwargs=FAST_MAPD)  # as _chunked_run's
     model.learn(ROLLOUT * 3, callback=callback)
     model.save(tmp_path / "model.zip")
     state_file = callback.save(tmp_path / "madps_state")

@@ -19,7 +19,7 @@ FAST_MAPD = {"window": 8, "n_samples": 64, "config": MAPDConfig(cvae=CVAEConfig(
 
 def _model(small_ppo: Mapping[str, int], **kwargs) -> MultiAgentPPO:
     env = make_vec_env("6a_2c", n_envs=2, seed=0)
-    return MultiAgentPPO("MultiAgentPolicy", env, sharing="nps", seed=0, **{**small_ppo, **kwargs})
+    return MultiAgentPPO("MultiAgentPolicy", env, **{"sharing": "nps", "seed": 0, **small_ppo, **kwargs})
 
 
 def _callback(**kwargs) -> MADPSCallback:
@@ -83,7 +83,7 @@ def test_a_round_waits_until_the_agents_have_moved_and_backs_off_meanwhile(small
 
 def test_once_moved_a_round_applies_the_rule_in_the_same_rollout_and_no_check_follows(small_ppo):
     model = _model(small_ppo)
-    callback = _callback(epsilon1=1000.0, min_movement=1e-12)
+    callback = _callback(epsilon1=1e-6, min_movement=1e-12)  # no pair fuses: the rounds go on
     model.learn(ROLLOUT * 4, callback=callback)
     assert [t for t, _ in callback.movement] == [ROLLOUT] and callback.moved_at == ROLLOUT
     assert [r.timestep for r in callback.history] == [ROLLOUT, 2 * ROLLOUT, 3 * ROLLOUT]
@@ -128,3 +128,16 @@ def test_save_and_load_keep_the_checks_and_refuse_a_tampered_file(small_ppo, tmp
     np.savez(tmp_path / "tampered.npz", **state)
     with pytest.raises(ValueError, match=r"tampered.npz'.*movement checks must have .* finite distances >= 0"):
         MADPSCallback.load(tmp_path / "tampered.npz", n_agents=6)
+
+
+def test_once_every_agent_shares_one_copy_no_round_is_run_or_measured(small_ppo):
+    model = _model(small_ppo, sharing="fps")
+    callback = _callback(min_movement=0)
+    model.learn(ROLLOUT * 3, callback=callback)
+    assert callback.settled and callback.history == [] and callback.mapd.history == []
+    fused = _model(small_ppo)  # independent copies, all fused by the first round (a threshold no distance reaches)
+    callback = _callback(epsilon1=1000.0, min_movement=0)
+    fused.learn(ROLLOUT * 4, callback=callback)
+    last = callback.history[-1]
+    assert callback.settled and len(set(last.shallow)) == len(set(last.deep)) == 1
+    assert len(callback.history) < 3  # 3 rounds were due: those after the one that fused the last agents were not run

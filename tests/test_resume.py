@@ -10,9 +10,12 @@ from sb3_mapd import MADPSCallback
 from sb3_mapd.experiments.runs import run_one
 from sb3_mapd.experiments.specs import method_slug
 
-#: MADPS on 15a_3c with one update per 750 timesteps, a round every 750 from the start, no wait for movement; 4,500
-#: timesteps, so a resume point every 450 (at the rollout starts 750, 1500, ...).
-SPEC = "madps[n_envs=1,batch_size=750,n_epochs=1,round_freq=750,warmup_timesteps=0,min_movement=0,cvae_steps=50]"
+#: MADPS on 15a_3c with one update per 750 timesteps, a round every 750 from the start, no wait for movement and no
+#: fusion (the rounds go on); 4,500 timesteps, so a resume point every 450 (at the rollout starts 750, 1500, ...).
+SPEC = (
+    "madps[n_envs=1,batch_size=750,n_epochs=1,round_freq=750,warmup_timesteps=0,backoff=1,min_movement=0,epsilon1=1e-9,"
+    "cvae_steps=50]"
+)
 BUDGET = 4500
 
 

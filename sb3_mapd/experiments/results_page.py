@@ -306,7 +306,6 @@ def comparison_section(root: Path, comparison: Comparison) -> list[str]:
     aggregate = summary is not None and set(summary.get("aggregate_scenarios", ())) == set(comparison.scenarios)
     others = [m for m in methods if m != FOCUS]
     if others and any(FOCUS in rows[s] for s in comparison.scenarios):
-
         key = "focus_win_rate_improvement" if by_win_rate else "focus_improvement"  # of the score the table shows
 
         def p_cell(scenario: str, method: str) -> str:

@@ -31,6 +31,9 @@ policy for a distance below ε1 to mean something: until the agents' mean MAPD f
 :mod:`sb3_mapd.madps.movement`), the round changes nothing and the interval backs off as after a round without
 change. Once reached, the check is not made again. The checks are kept in :attr:`MADPSCallback.movement`.
 
+**Settled.** Once every agent shares one shallow and one deep copy, MAPD between any two is 0 and no round can
+divide them: no further round is run or measured (:attr:`MADPSCallback.settled`).
+
 **Timing.** A round runs at the start of a rollout, so the policy never changes in the middle of the data PPO
 trains on: the rollout after a round is collected and trained with the new structure. The distance matrix is
 measured right then on the MAPD window (the last ``window`` steps of every slot), with the current policy.
@@ -251,11 +254,20 @@ class MADPSCallback(BaseCallback):
     def _on_rollout_start(self) -> None:
         now = int(self.num_timesteps)
         if now - self._last_round >= self.interval and now >= self._warmup and self.mapd.n_stored > 0:
+            if self.settled:
+                return
             if self.moved_at is None and not self.check_movement():
                 self._last_round = now  # the round waits: it changes nothing, and the interval backs off
                 self.interval = min(int(self.interval * self.backoff), self._max_round_freq)
                 return
             self.run_round()
+
+    @property
+    def settled(self) -> bool:
+        """:return: whether every agent shares one shallow and one deep copy: MAPD between them is then 0, so no
+        round can change anything, and none is run (nor measured) any more"""
+        sharing = self.model.policy.sharing
+        return sharing.n_copies("shallow") == 1 and sharing.n_copies("deep") == 1
 
     # -- the wait for movement
     def check_movement(self) -> bool:
