@@ -78,6 +78,8 @@ class CaseStudy:
 
 SIX = ("15a_3c", "15a_3c_shuffle", "30a_3c", "30a_5c", "30a_5c_super", "30a_3c_shuffle")
 FIVE = ("nps", "fps", "fps_id", "seps", "madps")
+#: The SMAX maps of the 3M-env-step comparison that have records (the script runs 2s3z, 6h_vs_8z, 3s5z_vs_3s6z).
+SMAX_MAPS = ("smax:2s3z",)
 _COMPARE = "python benchmarks/compare_sharing.py"
 
 COMPARISONS: tuple[Comparison, ...] = (
@@ -115,7 +117,23 @@ COMPARISONS: tuple[Comparison, ...] = (
         ),
     ),
     Comparison(
-        title="SMAX (JaxMARL's StarCraft micromanagement)",
+        title="SMAX at 3M env steps (JaxMARL's StarCraft micromanagement, the IPPO-like zoo entry)",
+        folder="benchmarks/results/smax_ippo",
+        scenarios=SMAX_MAPS,
+        methods=FIVE,
+        command="bash benchmarks/smax_comparison.sh   # runs cached per seed; a killed run resumes from its last point",
+        note=(
+            "Every method with its zoo config's `smax_default` entry (JaxMARL-IPPO-like: MLP 128 × 2, 32 copies × 128 "
+            "steps, 4 epochs × 4 minibatches, lr 0.004 annealed to 0, clip 0.05), 3M env steps per run, and the MADPS "
+            "setting of the spread scenarios (the wait for movement included). Score: the win rate of 32 deterministic "
+            "evaluation episodes; IQM with its 95% stratified-bootstrap interval (rliable). The training win rate at "
+            "1M and 3M env steps is that of the training episodes in the last 5% before them. Maps and methods without "
+            "records are not run yet (docs/lab_notebook.md, \"SMAX at 3M env steps\")."
+        ),
+        win_rate=True,
+    ),
+    Comparison(
+        title="SMAX, earlier configs (JaxMARL's StarCraft micromanagement)",
         folder="benchmarks/results/smax_sharing",
         scenarios=("smax:3m", "smax:3s5z_vs_3s6z"),
         methods=("nps", "fps", "fps_id", "seps", "madps", "madps[sharing=nps]", "madps[sharing=seps]"),
@@ -372,8 +390,9 @@ def _smax_statement(
         budgets = sorted({(r["n_timesteps"], r["n_agents"]) for r in runs if r.get("scenario") == scenario})
         budget = ", ".join(f"{steps:,} agent-steps = {steps // agents:,} env steps" for steps, agents in budgets)
         wins = [row["win_rate_mean"] for row in rows[scenario].values() if "win_rate_mean" in row]
-        lows = [row["iqm_ci95"][0] for row in rows[scenario].values()]
-        highs = [row["iqm_ci95"][1] for row in rows[scenario].values()]
+        key = "win_rate_iqm_ci95" if all("win_rate_iqm_ci95" in row for row in rows[scenario].values()) else "iqm_ci95"
+        lows = [row[key][0] for row in rows[scenario].values()]
+        highs = [row[key][1] for row in rows[scenario].values()]
         overlap = max(lows) <= min(highs)
         won = "no method wins a battle" if wins and max(wins) == 0 else f"mean win rates {min(wins):.2f}–{max(wins):.2f}"
         order = (
