@@ -183,12 +183,15 @@ def plot_curves(
     key: str = "curve",
     column: int = 2,
     ylabel: str = "mean episode return per agent (training)",
+    env_steps: bool = False,
 ) -> None:
     """Mean training curve over runs with a 95% bootstrap band, per method, on the common rollout grid.
 
     :param key: the record's curve (``"curve"``: returns; ``"win_curve"``: win rates).
     :param column: the plotted entry of a curve row (its first entry is the agent-steps).
     :param ylabel: the y-axis label.
+    :param env_steps: the x-axis in env steps (agent-steps / the run's agents; SMAX papers count those) instead of
+        agent-steps.
     """
     import matplotlib
 
@@ -206,12 +209,14 @@ def plot_curves(
         width = min(SMOOTHING, length)
         kernel = np.ones(width) / width
         steps = np.asarray([row[0] for row in runs[0][key][:length]], dtype=np.float64)[width - 1 :]  # [T']
+        if env_steps:
+            steps = steps / int(runs[0]["n_agents"])
         curves = np.stack([np.convolve([row[column] for row in r[key][:length]], kernel, mode="valid") for r in runs])
         mean, band = bootstrap_curve(curves)  # [T'], [2, T']
         (line,) = axis.plot(steps, mean, label=f"{method} (n={len(runs)})")
         if len(runs) > 1:
             axis.fill_between(steps, band[0], band[1], color=line.get_color(), alpha=0.2)
-    axis.set_xlabel("agent-steps")
+    axis.set_xlabel("env steps" if env_steps else "agent-steps")
     axis.set_ylabel(ylabel)
     axis.set_title(f"{title}: mean, 95% bootstrap CI over seeds")
     axis.grid(alpha=0.3)
@@ -256,7 +261,9 @@ def write_scenario_report(
     table = scenario_markdown(rows, focus)
     plot_curves(records, methods, scenario, out / "learning_curves.png")
     if any(r.get("win_curve") for r in records):
-        plot_curves(records, methods, scenario, out / "win_rate_curves.png", "win_curve", 1, "win rate (training episodes)")
+        plot_curves(
+            records, methods, scenario, out / "win_rate_curves.png", "win_curve", 1, "win rate (training episodes)", True
+        )
     budgets = sorted({r["n_timesteps"] for r in records})
     header = (
         f"# {scenario}\n\nBudget {', '.join(f'{b:,}' for b in budgets)} agent-steps; score = final deterministic evaluation, "

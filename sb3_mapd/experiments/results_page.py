@@ -128,7 +128,7 @@ COMPARISONS: tuple[Comparison, ...] = (
             "setting of the spread scenarios (the wait for movement included). Score: the win rate of 32 deterministic "
             "evaluation episodes; IQM with its 95% stratified-bootstrap interval (rliable). The training win rate at "
             "1M and 3M env steps is that of the training episodes in the last 5% before them. Maps and methods without "
-            "records are not run yet (docs/lab_notebook.md, \"SMAX at 3M env steps\")."
+            'records are not run yet (docs/lab_notebook.md, "SMAX at 3M env steps").'
         ),
         win_rate=True,
     ),
