@@ -79,7 +79,7 @@ class CaseStudy:
 SIX = ("15a_3c", "15a_3c_shuffle", "30a_3c", "30a_5c", "30a_5c_super", "30a_3c_shuffle")
 FIVE = ("nps", "fps", "fps_id", "seps", "madps")
 #: The SMAX maps of the 3M-env-step comparison that have records (the script runs 2s3z, 6h_vs_8z, 3s5z_vs_3s6z).
-SMAX_MAPS = ("smax:2s3z",)
+SMAX_MAPS = ("smax:2s3z", "smax:6h_vs_8z")
 _COMPARE = "python benchmarks/compare_sharing.py"
 
 COMPARISONS: tuple[Comparison, ...] = (
