@@ -215,3 +215,18 @@ def test_the_training_win_rate_at_a_milestone_is_that_of_the_episodes_just_befor
     assert training_win_rate_at(record, 1_000_000) == (0.5 * 10 + 1.0 * 30 + 0.8 * 10) / 50  # (950k, 1M] env steps
     assert training_win_rate_at({**record, "n_timesteps": 4_999_999}, 1_000_000) is None  # not reached
     assert training_win_rate_at({**record, "win_curve": []}, 1_000_000) is None
+
+
+def test_the_final_sharing_is_reported_by_agent_type():
+    from sb3_mapd.experiments.report import structure_by_type, structure_markdown
+
+    record = {
+        "method": "madps",
+        "seed": 0,
+        "agent_types": [0, 0, 1, 1, 1],
+        "assignment": {"shallow": [2, 2, 2, 0, 0], "deep": [0, 1, 2, 2, 4]},
+    }
+    assert structure_by_type(record) == {"shallow": ["2×t0 + 1×t1", "2×t1"], "deep": ["1×t0", "1×t0", "2×t1", "1×t1"]}
+    table = structure_markdown([record, {**record, "method": "fps"}], ["fps", "madps"])
+    assert "| madps | 0 | 2×t0 + 1×t1; 2×t1 | 1×t0; 1×t0; 2×t1; 1×t1 |" in table and "| fps |" not in table
+    assert structure_markdown([{**record, "method": "nps"}], ["nps"]) == ""

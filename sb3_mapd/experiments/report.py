@@ -241,6 +241,46 @@ def _env_and_code_line(records: Sequence[dict[str, Any]]) -> str:
     return line
 
 
+def structure_by_type(record: dict[str, Any]) -> dict[str, list[str]]:
+    """The final sharing of a run by agent type: for each layer group, one entry per copy in use naming how many
+    agents of each type it holds, e.g. ``["2×t0 + 3×t1"]`` (one copy for 2 agents of type 0 and 3 of type 1).
+
+    :param record: a run record with ``assignment`` (group -> copy of every agent) and ``agent_types``.
+    :return: group -> the copies' contents, in the order of their first agent.
+    """
+    types = record["agent_types"]
+    result = {}
+    for group, assignment in record["assignment"].items():
+        copies: dict[int, list[int]] = {}
+        for agent, copy in enumerate(assignment):
+            copies.setdefault(copy, []).append(types[agent])
+        result[group] = [" + ".join(f"{members.count(t)}×t{t}" for t in sorted(set(members))) for members in copies.values()]
+    return result
+
+
+def structure_markdown(records: Sequence[dict[str, Any]], methods: Sequence[str]) -> str:
+    """The final sharing by agent type of every run of the methods that restructure (MADPS, SePS), as a markdown table
+    (empty when there is none)."""
+    runs = [r for m in methods for r in sorted(records, key=lambda r: r["seed"]) if r["method"] == m]
+    runs = [r for r in runs if r["method"].split("[", 1)[0] in ("madps", "seps") and "assignment" in r]
+    if not runs:
+        return ""
+    lines = [
+        "",
+        "Final sharing by agent type (t<i>: the env's type index; one entry per copy in use):",
+        "",
+        "| method | seed | shallow | deep |",
+        "|---|---:|---|---|",
+    ]
+    for record in runs:
+        structure = structure_by_type(record)
+        lines.append(
+            f"| {record['method']} | {record['seed']} | {'; '.join(structure.get('shallow', []))} "
+            f"| {'; '.join(structure.get('deep', []))} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 def write_scenario_report(
     records: Sequence[dict[str, Any]], methods: Sequence[str], scenario: str, out: str | Path, focus: str | None = None
 ) -> str:
@@ -258,7 +298,7 @@ def write_scenario_report(
             writer.writerows((t, f"{s:.2f}", f"{m:.4f}", e) for t, s, m, e in record["curve"])
     focus = _focus(methods, focus)
     rows = scenario_rows(records, methods, focus)
-    table = scenario_markdown(rows, focus)
+    table = scenario_markdown(rows, focus) + structure_markdown(records, methods)
     plot_curves(records, methods, scenario, out / "learning_curves.png")
     if any(r.get("win_curve") for r in records):
         plot_curves(
