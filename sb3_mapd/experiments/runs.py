@@ -10,6 +10,7 @@ unfinished one leaves no file and is run again from its start.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -78,9 +79,11 @@ class ReturnMonitor(BaseCallback):
             self._wins = []
 
 
+@functools.cache
 def code_commit() -> str | None:
     """:return: the git commit of the checkout the package is imported from (``+dirty`` if it has local changes),
-    or ``None`` outside a checkout."""
+    or ``None`` outside a checkout; read once per process, at the first call, so that a long-lived worker names the
+    code it imported and not a HEAD that moved since."""
     folder = Path(__file__).resolve().parent
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=folder, capture_output=True, text=True, check=True)
@@ -132,7 +135,7 @@ def run_one(
     from sb3_mapd.ppo import MultiAgentPPO
 
     th.set_num_threads(1)
-    commit = code_commit()  # the code the run starts with (HEAD may move while it trains)
+    commit = code_commit()  # the code this process runs (HEAD may move while it trains)
     algo, overrides = parse_method(spec)
     config = build_config(algo, overrides, scenario, timesteps)
     config.env_kwargs = {**config.env_kwargs, **(env_kwargs or {})}
