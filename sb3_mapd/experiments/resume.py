@@ -35,8 +35,9 @@ from sb3_mapd.seps.callback import SePSCallback
 
 #: Resume points per run (every tenth of the budget).
 RESUME_POINTS = 10
-#: The stateful callbacks a resume point holds, by the file name of their state.
-STATEFUL: dict[str, type] = {"madps": MADPSCallback, "seps": SePSCallback, "mapd": MAPDCallback}
+#: The callbacks whose state is saved beside a model (a resume point, a checkpoint of ``train``), by the name of their
+#: state file.
+STATEFUL: dict[str, type] = {"madps": MADPSCallback, "mapd": MAPDCallback, "seps": SePSCallback}
 #: The file that names the current resume point.
 LATEST = "latest.json"
 
@@ -59,6 +60,8 @@ class ResumePoints(BaseCallback):
     :param key: what defines the run (compared when a run resumes)
     :param callbacks: the run's callbacks (the stateful ones are saved)
     :param monitor: the run's return monitor (its rows and its training seconds are saved)
+    :param resumed_at: the timesteps the run resumed at so far
+    :param cpu_seconds_before: the run's CPU seconds before this ``learn`` (a resumed run's)
     """
 
     def __init__(
@@ -68,13 +71,12 @@ class ResumePoints(BaseCallback):
         key: Mapping[str, Any],
         callbacks: Sequence[BaseCallback],
         monitor: Any,
+        resumed_at: Sequence[int] = (),
+        cpu_seconds_before: float = 0.0,
     ):
         super().__init__()
         self.folder, self.save_freq, self.key, self.callbacks = folder, save_freq, dict(key), list(callbacks)
-        self.monitor = monitor
-        #: The timesteps the run resumed at so far, and its CPU seconds before this ``learn`` (a resumed run's).
-        self.resumed_at: list[int] = []
-        self.cpu_seconds_before = 0.0
+        self.monitor, self.resumed_at, self.cpu_seconds_before = monitor, list(resumed_at), cpu_seconds_before
         self._next = save_freq
         self._cpu_start = time.process_time()
 

@@ -131,7 +131,7 @@ def run_one(
     from sb3_mapd.envs.make import env_folder_name, make_vec_env, scenario_needs_padding
     from sb3_mapd.experiments.evaluation import evaluate_multi_agent
     from sb3_mapd.experiments.resume import RESUME_POINTS, ResumePoints, read_resume_point, resume_run
-    from sb3_mapd.madps.callback import MADPSCallback
+    from sb3_mapd.madps.callback import THRESHOLD_NAMES, MADPSCallback
     from sb3_mapd.ppo import MultiAgentPPO
 
     th.set_num_threads(1)
@@ -161,9 +161,12 @@ def run_one(
         monitor.win_rows = [tuple(row) for row in progress["win_curve"]]
     extra: list[BaseCallback] = []
     if resume:
-        points = ResumePoints(run_dir / "resume", max(config.n_timesteps // RESUME_POINTS, 1), key, config.callbacks, monitor)
-        points.resumed_at, points.cpu_seconds_before = before["resumed_at"], before["cpu_seconds"]
-        extra.append(points)
+        save_freq = max(config.n_timesteps // RESUME_POINTS, 1)
+        extra.append(
+            ResumePoints(
+                run_dir / "resume", save_freq, key, config.callbacks, monitor, before["resumed_at"], before["cpu_seconds"]
+            )
+        )
     start, cpu_start = time.perf_counter(), time.process_time()
     model.learn(
         config.n_timesteps - int(model.num_timesteps),
@@ -213,7 +216,7 @@ def run_one(
     if madps is not None:
         madps.save(run_dir / "madps_history.npz")
         record["madps"] = {
-            "thresholds": {k: getattr(madps.thresholds, k) for k in ("epsilon1", "epsilon2", "epsilon0")},
+            "thresholds": {k: getattr(madps.thresholds, k) for k in THRESHOLD_NAMES},
             "rule": madps.rule,
             "start": madps.start,
             "round_freq": madps.interval_timesteps["round_freq"],

@@ -26,24 +26,12 @@ from sb3_mapd.experiments.zoo import (
     config_path,
     read_hyperparams,
 )
-from sb3_mapd.madps.callback import MADPSCallback
+from sb3_mapd.madps.callback import SETTING_NAMES, MADPSCallback
 from sb3_mapd.mapd.cvae import CVAEConfig
 from sb3_mapd.mapd.measure import MAPDConfig
 
-#: Keys of a spec that go to :class:`sb3_mapd.MADPSCallback`.
-CALLBACK_KEYS = (
-    "epsilon1",
-    "epsilon2",
-    "epsilon0",
-    "rule",
-    "start",
-    "round_freq",
-    "warmup_timesteps",
-    "backoff",
-    "max_round_freq",
-    "min_movement",
-    "setting",
-)
+#: Keys of a spec that go to :class:`sb3_mapd.MADPSCallback`: its scalar settings.
+CALLBACK_KEYS = SETTING_NAMES
 #: Keys of a spec that go to the callback's MAPD window.
 MAPD_KEYS = ("window", "n_samples")
 #: Keys of a spec that go to the callback's CVAE: ``cvae_<CVAEConfig field>``.

@@ -67,6 +67,22 @@ from sb3_mapd.seps.callback import SePSCallback
 
 #: The interval of a MAPD callback that measures only when a round asks.
 NEVER = 2**62
+#: The callback's scalar settings, as its constructor, its :meth:`MADPSCallback.settings` and a method spec name them.
+SETTING_NAMES = (
+    "epsilon1",
+    "epsilon2",
+    "epsilon0",
+    "rule",
+    "start",
+    "round_freq",
+    "warmup_timesteps",
+    "backoff",
+    "max_round_freq",
+    "min_movement",
+    "setting",
+)
+#: Of those, the thresholds (held by :attr:`MADPSCallback.thresholds`).
+THRESHOLD_NAMES = ("epsilon1", "epsilon2", "epsilon0")
 
 
 @dataclass
@@ -258,9 +274,13 @@ class MADPSCallback(BaseCallback):
                 return
             if self.moved_at is None and not self.check_movement():
                 self._last_round = now  # the round waits: it changes nothing, and the interval backs off
-                self.interval = min(int(self.interval * self.backoff), self._max_round_freq)
+                self.interval = self._backed_off()
                 return
             self.run_round()
+
+    def _backed_off(self) -> int:
+        """:return: the interval after a round that changes nothing (grown by ``backoff``, up to ``max_round_freq``)"""
+        return min(int(self.interval * self.backoff), self._max_round_freq)
 
     @property
     def settled(self) -> bool:
@@ -311,8 +331,7 @@ class MADPSCallback(BaseCallback):
         record = MADPSRecord(int(self.num_timesteps), matrix, sharing.shallow, sharing.deep, decision.operations)
         self.history.append(record)
         self._last_round = int(self.num_timesteps)
-        grown = min(int(self.interval * self.backoff), self._max_round_freq)
-        self.interval = self._round_freq if decision.changed else grown
+        self.interval = self._round_freq if decision.changed else self._backed_off()
         self._log_structure(record)
         return record
 
@@ -335,20 +354,7 @@ class MADPSCallback(BaseCallback):
     def settings(self) -> dict[str, Any]:
         """:return: the constructor's arguments, JSON-ready (intervals as given: ``None`` scales with N again)."""
         return {
-            **{name: getattr(self.thresholds, name) for name in ("epsilon1", "epsilon2", "epsilon0")},
-            **{
-                name: getattr(self, name)
-                for name in (
-                    "rule",
-                    "start",
-                    "round_freq",
-                    "warmup_timesteps",
-                    "backoff",
-                    "max_round_freq",
-                    "min_movement",
-                    "setting",
-                )
-            },
+            **{name: getattr(self.thresholds if name in THRESHOLD_NAMES else self, name) for name in SETTING_NAMES},
             "seps_kwargs": None
             if self.seps is None
             else {"pretrain_steps": self.seps.pretrain_steps, "config": self.seps.settings()["config"]},

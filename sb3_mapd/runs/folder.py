@@ -32,15 +32,11 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_mapd.common.files import StateFileError, atomic_write, atomic_write_text
 from sb3_mapd.envs.make import env_folder_name
+from sb3_mapd.experiments.resume import STATEFUL, stateful_indices
 from sb3_mapd.experiments.zoo import ConfigError
-from sb3_mapd.madps.callback import MADPSCallback
-from sb3_mapd.mapd.callback import MAPDCallback
-from sb3_mapd.seps.callback import SePSCallback
 
 #: The run's model, in its folder.
 MODEL_FILE = "model.zip"
-#: The callbacks whose state is saved beside a model, by the name of their state file.
-STATEFUL = {"madps": MADPSCallback, "mapd": MAPDCallback, "seps": SePSCallback}
 #: The algo a state file stands for, for models saved without ``run.json``.
 STATE_ALGO = {"madps": "madps", "seps": "seps"}
 
@@ -95,12 +91,7 @@ def info_path(model_path: Path) -> Path:
 
 def stateful_callbacks(callbacks: list[BaseCallback]) -> dict[str, BaseCallback]:
     """:return: the first callback of every kind of :data:`STATEFUL` among ``callbacks``, by kind"""
-    found: dict[str, BaseCallback] = {}
-    for callback in callbacks:
-        for kind, cls in STATEFUL.items():
-            if isinstance(callback, cls) and kind not in found:
-                found[kind] = callback
-    return found
+    return {kind: callbacks[index] for kind, index in stateful_indices(callbacks).items()}
 
 
 def check_final_names(run_dir: Path) -> None:
@@ -288,9 +279,10 @@ def continued_callbacks(
             f"continue it with --algo {model_algo}"
         )
     result, loaded = list(callbacks), []
+    indices = stateful_indices(result)
     for kind, path in present.items():
         cls = STATEFUL[kind]
-        index = next((i for i, cb in enumerate(result) if isinstance(cb, cls)), None)
+        index = indices.get(kind)
         if index is None:
             raise ConfigError(
                 f"--trained-agent={str(model_path)!r} has a {cls.__name__} state ({path.name}) but the config of "
