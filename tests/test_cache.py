@@ -178,3 +178,62 @@ def test_a_real_comparison_reruns_a_damaged_run(tmp_path: Path, capsys):
     assert "cannot be read as JSON" in capsys.readouterr().err
     record = json.loads(path.read_text())
     assert record["scenario"] == "15a_3c" and record["n_timesteps"] == 750 and record["method"] == METHOD
+
+
+def test_a_run_asked_for_with_other_evaluation_episodes_and_no_model_is_trained_again(tmp_path: Path, runs: list):
+    out = tmp_path / "out"
+    RunCache(out / "runs").put(fake_record())  # evaluated with 1 episode; no model under --runs
+    assert compare(out, "15a_3c", "--eval-episodes", "2") == 0  # the later --eval-episodes wins
+    assert runs == [(METHOD, "15a_3c", 0)]
+    assert json.loads(RunCache(out / "runs").path(METHOD, 0).read_text())["eval_episodes_requested"] == 2
+
+
+def test_a_run_asked_for_with_other_evaluation_episodes_is_evaluated_again_from_its_model(tmp_path: Path, capsys):
+    """A real one-rollout run, then the same comparison with more evaluation episodes: the saved model is evaluated
+    again and nothing is trained (the pool is not called); a model that is not the run's is not used."""
+    from sb3_mapd.experiments import run_comparison
+
+    common = {"seeds": 1, "timesteps": 750, "jobs": 1, "out": tmp_path / "out", "runs_dir": tmp_path / "models"}
+    (first,) = run_comparison("15a_3c", [METHOD], eval_episodes=1, verbose=0, **common)
+    assert first["eval_episodes"] == 1 and "reevaluated" not in first
+
+    def no_training(arguments: list[tuple], jobs: int):
+        assert not arguments, f"trained again: {arguments}"
+        return iter(())
+
+    original = compare_module._run_locally
+    compare_module._run_locally = no_training
+    try:
+        (again,) = run_comparison("15a_3c", [METHOD], eval_episodes=3, verbose=1, **common)
+    finally:
+        compare_module._run_locally = original
+    assert "re-evaluated" in capsys.readouterr().out
+    assert again["eval_episodes_requested"] == 3 and again["eval_episodes"] == 3 and len(again["eval_episode_returns"]) == 3
+    training = ("commit", "n_timesteps", "train_seconds", "cpu_seconds", "curve", "assignment", "date")
+    assert {k: again[k] for k in training} == {k: first[k] for k in training}  # the training fields are the run's own
+    (earlier,) = again["reevaluated"]["earlier"]
+    assert earlier == {"eval_episodes_requested": 1, "eval_mean_return": first["eval_mean_return"], "eval_episodes": 1}
+    stored = json.loads(RunCache(tmp_path / "out" / "runs").path(METHOD, 0).read_text())
+    assert stored["eval_episodes_requested"] == 3 and "3" in (tmp_path / "out" / "results.md").read_text()
+    # evaluated again with 1 episode: the first evaluation's numbers come back (the same env seeds, a deterministic policy)
+    (back,) = run_comparison("15a_3c", [METHOD], eval_episodes=1, verbose=0, **common)
+    assert back["eval_mean_return"] == pytest.approx(first["eval_mean_return"]) and len(back["reevaluated"]["earlier"]) == 2
+
+    # a model of another run in the run's place (other timesteps) is not used: the run trains again
+    stored["n_timesteps"] = 1500
+    RunCache(tmp_path / "out" / "runs").put({**stored, "eval_episodes_requested": 5})
+    asked = []
+    compare_module._run_locally = lambda arguments, jobs: asked.extend(arguments) or iter(())
+    try:
+        run_comparison("15a_3c", [METHOD], eval_episodes=2, verbose=0, **common)
+    finally:
+        compare_module._run_locally = original
+    assert [a[:3] for a in asked] == [(METHOD, "15a_3c", 0)]
+
+
+def test_a_comparison_of_one_more_seed_reports_every_cached_seed_of_the_method(tmp_path: Path, runs: list):
+    out = tmp_path / "out"
+    RunCache(out / "runs").put(fake_record(seed=0, eval_mean_return=-1.0))
+    assert compare(out, "15a_3c", "--first-seed", "1") == 0 and runs == [(METHOD, "15a_3c", 1)]
+    (row,) = json.loads((out / "results.json").read_text())["rows"]
+    assert row["seeds"] == [0, 1]  # the cached seed 0 is in the table beside the new seed 1

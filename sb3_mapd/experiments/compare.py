@@ -21,7 +21,7 @@ from sb3_mapd.common.validation import checked_choice, checked_int
 from sb3_mapd.envs.make import check_env_name, env_folder_name, make_vec_env
 from sb3_mapd.experiments.bounded import shown
 from sb3_mapd.experiments.report import write_scenario_report
-from sb3_mapd.experiments.runs import RunCache, read_record, run_one
+from sb3_mapd.experiments.runs import RunCache, read_record, reevaluate_run, run_one
 from sb3_mapd.experiments.specs import build_config, parse_method
 from sb3_mapd.experiments.zoo import ConfigError
 
@@ -112,7 +112,9 @@ def run_comparison(
     :param env_kwargs: env options of every run (e.g. ``{"landmark_distance_obs": "own"}``), on top of each zoo config's
         ``env_kwargs``. A cache folder holds runs of one scenario and one set of options: ``out`` with runs of another
         scenario or other options is refused. A cached run is used only if its scenario, env options, method, budget,
-        seed and evaluation episodes all match; a damaged cache file is named in a warning and its run is run again.
+        seed and evaluation episodes all match; one that differs in its evaluation episodes alone is evaluated again
+        from its model in ``runs_dir`` (nothing is trained; the record lists the evaluations it replaces), and trained
+        again only when that model is missing. A damaged cache file is named in a warning and its run is run again.
     :return: the run records, in method then seed order.
     """
     seeds = checked_int("seeds", seeds)
@@ -137,6 +139,8 @@ def run_comparison(
             stored = None
             if not rerun:
                 stored = cache.get(method, seed, timesteps, eval_episodes, scenario=scenario, env_kwargs=env_kwargs)
+            if stored is None and not rerun:
+                stored = _reevaluated(cache, method, seed, timesteps, eval_episodes, scenario, env_kwargs, runs_dir, verbose)
             if stored is not None:
                 records.append(stored)
             else:
@@ -171,11 +175,44 @@ def run_comparison(
         if r["budget"] == timesteps and r["eval_episodes_requested"] == eval_episodes and (r["method"], r["seed"]) not in have
     ]
     others = sorted({r["method"] for r in cached} - set(methods))
-    report = records + [r for r in cached if r["method"] in others]
+    report = records + cached  # the other seeds of these methods too: --first-seed adds a seed to the table
     table = write_scenario_report(report, methods + others, scenario, out, focus)
     if verbose:
         print(table)
     return records
+
+
+def _reevaluated(
+    cache: RunCache,
+    method: str,
+    seed: int,
+    timesteps: int | None,
+    eval_episodes: int,
+    scenario: str,
+    env_kwargs: Mapping[str, Any],
+    runs_dir: str | Path,
+    verbose: int,
+) -> dict[str, Any] | None:
+    """A cached run evaluated with other episodes than asked: evaluated again from its saved model and stored.
+
+    :return: its new record, or ``None`` when there is no such run or its model is not in ``runs_dir`` (it is then
+        trained again).
+    """
+    trained = cache.get_trained(method, seed, timesteps, scenario=scenario, env_kwargs=env_kwargs)
+    if trained is None:
+        return None
+    record = reevaluate_run(trained, runs_dir, eval_episodes)
+    if record is None:
+        return None
+    cache.put(record)
+    if verbose:
+        print(
+            f"re-evaluated {method} s{seed} from its model: {record['eval_episodes']} episodes "
+            f"({trained['eval_episodes']} before), eval {record['eval_mean_return']:.2f} "
+            f"({trained['eval_mean_return']:.2f} before)",
+            flush=True,
+        )
+    return record
 
 
 def check_ray_address(address: str | None, timeout: float = RAY_CONNECT_TIMEOUT) -> None:

@@ -129,7 +129,6 @@ def run_one(
     import torch as th
 
     from sb3_mapd.envs.make import env_folder_name, make_vec_env, scenario_needs_padding
-    from sb3_mapd.experiments.evaluation import evaluate_multi_agent
     from sb3_mapd.experiments.resume import RESUME_POINTS, ResumePoints, read_resume_point, resume_run
     from sb3_mapd.madps.callback import THRESHOLD_NAMES, MADPSCallback
     from sb3_mapd.ppo import MultiAgentPPO
@@ -178,8 +177,6 @@ def run_one(
     cpu_seconds = before["cpu_seconds"] + time.process_time() - cpu_start
     model.save(run_dir / "model.zip")
 
-    eval_env = make_vec_env(scenario, n_envs=config.n_envs, seed=seed + EVAL_SEED_OFFSET, pad=pad, **config.env_kwargs)
-    evaluation = evaluate_multi_agent(model, eval_env, n_episodes=eval_episodes)
     sharing = model.policy.sharing
     assignment = {name: a.tolist() for name, a in sharing.as_dict().items()}
     record: dict[str, Any] = {
@@ -200,10 +197,7 @@ def run_one(
         "agent_steps_per_second": model.num_timesteps / train_seconds,
         "cpu_seconds": cpu_seconds,
         "agent_steps_per_cpu_second": model.num_timesteps / cpu_seconds,
-        "eval_mean_return": evaluation.mean,
-        "eval_episode_returns": [round(float(r), 4) for r in evaluation.episode_returns.mean(axis=1)],
-        "eval_episodes": int(evaluation.episode_returns.shape[0]),
-        **({} if evaluation.win_rate is None else {"win_rate": evaluation.win_rate}),
+        **evaluation_fields(model, scenario, seed, config.n_envs, config.env_kwargs, eval_episodes),
         "copies": {name: int(sharing.n_copies(name)) for name in sharing.group_names},
         "mixed_copies": {name: mixed_copies(np.asarray(a), types) for name, a in assignment.items()},
         "assignment": assignment,
@@ -247,6 +241,85 @@ def run_one(
     if resume:
         shutil.rmtree(run_dir / "resume", ignore_errors=True)  # the record is whole: the run needs no resume point
     return record
+
+
+def evaluation_fields(
+    model: Any, scenario: str, seed: int, n_envs: int, env_kwargs: Mapping[str, Any], eval_episodes: int
+) -> dict[str, Any]:
+    """The final deterministic evaluation of a run, as record fields.
+
+    :param model: the trained model.
+    :param scenario: the run's scenario (a ``_hetero`` one is evaluated in the padded space, as it trained).
+    :param seed: the run's seed; the evaluation env copies are seeded ``seed +`` :data:`EVAL_SEED_OFFSET`.
+    :param n_envs: env copies, as in training.
+    :param env_kwargs: the env options the run trained with.
+    :param eval_episodes: episodes to evaluate (at least; every copy plays the same number).
+    :return: ``eval_mean_return``, ``eval_episode_returns`` (the agent mean of each episode), ``eval_episodes`` and,
+        on an env that reports wins, ``win_rate``.
+    """
+    from sb3_mapd.envs.make import make_vec_env, scenario_needs_padding
+    from sb3_mapd.experiments.evaluation import evaluate_multi_agent
+
+    pad = scenario_needs_padding(scenario)
+    eval_env = make_vec_env(scenario, n_envs=n_envs, seed=seed + EVAL_SEED_OFFSET, pad=pad, **env_kwargs)
+    try:
+        evaluation = evaluate_multi_agent(model, eval_env, n_episodes=eval_episodes)
+    finally:
+        eval_env.close()
+    return {
+        "eval_mean_return": evaluation.mean,
+        "eval_episode_returns": [round(float(r), 4) for r in evaluation.episode_returns.mean(axis=1)],
+        "eval_episodes": int(evaluation.episode_returns.shape[0]),
+        **({} if evaluation.win_rate is None else {"win_rate": evaluation.win_rate}),
+    }
+
+
+#: The fields of a record that its final evaluation gives (replaced by :func:`reevaluate_run`).
+EVALUATION_FIELDS = ("eval_episodes_requested", "eval_mean_return", "eval_episode_returns", "eval_episodes", "win_rate")
+
+
+def reevaluate_run(record: Mapping[str, Any], runs_dir: str | Path, eval_episodes: int) -> dict[str, Any] | None:
+    """Evaluate a finished run again from its saved model, with another number of episodes; nothing is trained.
+
+    The model is the run's only if it is where :func:`run_one` saved it and has the record's timesteps and final
+    sharing; otherwise ``None`` is returned and the run must be trained again. The new record keeps every training
+    field (its ``commit`` is still the code that trained it) and lists the evaluations it replaces, with the code and
+    date of this one, under ``reevaluated``. Sets torch to one thread, as :func:`run_one` does.
+
+    :param record: the finished run's record.
+    :param runs_dir: the folder :func:`run_one` saved the run's model under.
+    :param eval_episodes: episodes of the new evaluation.
+    :return: the record with the new evaluation, or ``None`` when the run's model is not there.
+    """
+    import torch as th
+
+    from sb3_mapd.envs.make import env_folder_name
+    from sb3_mapd.ppo import MultiAgentPPO
+
+    spec, scenario, seed = record["method"], record["scenario"], record["seed"]
+    path = Path(runs_dir) / env_folder_name(scenario) / method_slug(spec) / f"s{seed}" / "model.zip"
+    if not path.is_file():
+        return None
+    th.set_num_threads(1)
+    model = MultiAgentPPO.load(path, device="cpu")
+    assignment = {name: a.tolist() for name, a in model.policy.sharing.as_dict().items()}
+    if int(model.num_timesteps) != record["n_timesteps"] or assignment != record.get("assignment"):
+        return None  # a model of another run (an earlier budget, a rerun) is in its place
+    algo, overrides = parse_method(spec)
+    config = build_config(algo, overrides, scenario, record["budget"])
+    env_kwargs = {**config.env_kwargs, **(record.get("env_kwargs") or {})}
+    earlier = {key: record[key] for key in EVALUATION_FIELDS if key in record and key != "eval_episode_returns"}
+    redone = {key: value for key, value in record.items() if key not in EVALUATION_FIELDS}
+    redone.update(evaluation_fields(model, scenario, seed, config.n_envs, env_kwargs, eval_episodes))
+    redone["eval_episodes_requested"] = eval_episodes
+    history = record.get("reevaluated", {}).get("earlier", [])
+    redone["reevaluated"] = {
+        "commit": code_commit(),
+        "machine": machine_description(),
+        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "earlier": [*history, earlier],
+    }
+    return redone
 
 
 def seps_clusters(callbacks: list) -> list[int] | None:
@@ -386,6 +459,17 @@ class RunCache:
         if record is None or record_key(record) != wanted:
             return None
         return record
+
+    def get_trained(
+        self, spec: str, seed: int, budget: int | None, *, scenario: str, env_kwargs: Mapping[str, Any] | None = None
+    ) -> dict[str, Any] | None:
+        """:return: the stored record of this run as trained, whatever its evaluation episodes (every field of
+        :data:`DEFINING_FIELDS` but ``eval_episodes_requested`` matches), or ``None``."""
+        path = self.path(spec, seed)
+        record = self._read(path) if path.is_file() else None
+        if record is None:
+            return None
+        return self.get(spec, seed, budget, record["eval_episodes_requested"], scenario=scenario, env_kwargs=env_kwargs)
 
     def records(self) -> list[dict[str, Any]]:
         """:return: every record in the folder that is not damaged (the damaged ones noted in :attr:`damaged`)."""
