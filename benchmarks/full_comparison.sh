@@ -5,17 +5,20 @@
 # table (other starts on 15a_3c, the paper's rule and SePS's clusters in every group on 15a_3c and 30a_5c_super).
 # Two runs at a time, one torch thread each. Finished runs are cached under $OUT/<scenario>/runs: run this again to
 # continue after a stop. Then every scenario's report is written from all its cached runs, the cross-scenario
-# summary and performance profiles from the five methods, and RESULTS.md from the summaries.
+# summary and performance profiles from the five methods, and RESULTS.md from the summaries. Each run is scored by
+# 160 deterministic evaluation episodes (docs/decisions.md, "Evaluation episodes"); the committed records of the
+# six predate that and hold 32 (EVAL_EPISODES=32 reads them back as they are).
 #
 #   OUT=benchmarks/results/sharing_other_cpu bash benchmarks/full_comparison.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PYTHON=${PYTHON:-.venv/bin/python}
 OUT=${OUT:-benchmarks/results/sharing}
+EVAL_EPISODES=${EVAL_EPISODES:-160}
 BASE=(nps fps fps_id)
 CONFIG=(seps madps)
 SIX=(15a_3c 15a_3c_shuffle 30a_3c 30a_5c 30a_5c_super 30a_3c_shuffle)
-run() { "$PYTHON" benchmarks/compare_sharing.py --jobs 2 --out "$OUT" "$@"; }
+run() { "$PYTHON" benchmarks/compare_sharing.py --jobs 2 --eval-episodes "$EVAL_EPISODES" --out "$OUT" "$@"; }
 for scenario in 15a_3c 15a_3c_shuffle; do
     run --scenarios "$scenario" --seeds 5 --methods "${BASE[@]}"
     run --scenarios "$scenario" --seeds 10 --methods "${CONFIG[@]}"

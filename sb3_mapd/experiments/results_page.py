@@ -78,8 +78,10 @@ class CaseStudy:
 
 SIX = ("15a_3c", "15a_3c_shuffle", "30a_3c", "30a_5c", "30a_5c_super", "30a_3c_shuffle")
 FIVE = ("nps", "fps", "fps_id", "seps", "madps")
-#: The SMAX maps of the 3M-env-step comparison that have records (the script runs 2s3z, 6h_vs_8z, 3s5z_vs_3s6z).
-SMAX_MAPS = ("smax:2s3z", "smax:6h_vs_8z")
+#: Spread scenarios outside the six that no config names (equal, ``_super`` and ``_shuffle`` colors).
+BEYOND = ("20a_4c", "24a_4c_super", "18a_3c_shuffle")
+#: The SMAX maps of the 3M-env-step comparison (those of benchmarks/smax_comparison.sh).
+SMAX_MAPS = ("smax:2s3z", "smax:6h_vs_8z", "smax:3s5z_vs_3s6z")
 _COMPARE = "python benchmarks/compare_sharing.py"
 
 COMPARISONS: tuple[Comparison, ...] = (
@@ -88,14 +90,14 @@ COMPARISONS: tuple[Comparison, ...] = (
         folder="benchmarks/results/sharing_other_cpu",
         scenarios=SIX,
         methods=FIVE,
-        command="OUT=benchmarks/results/sharing_other_cpu bash benchmarks/full_comparison.sh   # runs cached per seed",
+        command="OUT=benchmarks/results/sharing_other_cpu EVAL_EPISODES=32 bash benchmarks/full_comparison.sh   # cached",
         note=(
             "Every method of §6 with the hyper-parameters of its `zoo_configs/<method>.yml`, at the configs' budgets "
             "(2M agent-steps with 15 agents, 4M with 30), 10 / 6 seeds for SePS and MADPS and 5 / 3 for the others. "
             "MADPS is the config of `zoo_configs/madps.yml`: the paper's start within SePS's clusters, the clusters "
             "rule, one ε and one schedule for every scenario (`docs/decisions.md` says why). Score: the final "
-            "deterministic evaluation return per agent (32 episodes); IQM with its 95% stratified-bootstrap interval "
-            "(rliable)."
+            "deterministic evaluation return per agent (32 episodes; the script evaluates 160 since, and its rerun on "
+            "the final code is to use them); IQM with its 95% stratified-bootstrap interval (rliable)."
         ),
         figure=True,
     ),
@@ -104,9 +106,7 @@ COMPARISONS: tuple[Comparison, ...] = (
         folder="benchmarks/results/sharing",
         scenarios=SIX,
         methods=FIVE,
-        command=(
-            "bash benchmarks/full_comparison.sh   # the five methods; the other variants by the commands of the lab notebook"
-        ),
+        command=("EVAL_EPISODES=32 bash benchmarks/full_comparison.sh   # the five methods; the variants: the lab notebook's"),
         note=(
             "The same methods, seeds and budgets, run earlier on an Intel Xeon. MKL picks its kernels by CPU, so a seed "
             "trains other floats there: the two tables are two draws of the same seeds, and where they disagree on the "
@@ -114,6 +114,21 @@ COMPARISONS: tuple[Comparison, ...] = (
             "recorded rounds, the clusters rule makes the same decisions in all of them (docs/lab_notebook.md, "
             '"Dividing a copy that holds two jobs"). These records predate the CPU field of run records; the lab '
             "notebook names the machine."
+        ),
+    ),
+    Comparison(
+        title="Colored spread beyond the paper (three scenarios outside the six, the configs' default entries)",
+        folder="benchmarks/results/sharing_beyond",
+        scenarios=BEYOND,
+        methods=("nps", "seps", "madps"),
+        command="bash benchmarks/beyond_comparison.sh   # runs cached per seed",
+        note=(
+            "Scenarios that no config names, chosen as a user would (equal, `_super` and `_shuffle` colors; 18–24 "
+            "agents), so that nothing of the MADPS config was chosen with them in view: every method takes its "
+            "config's `default` entry, with the budget scaled to the number of agents (2M agent-steps per 15 agents), "
+            "3 seeds each. Score: the final deterministic evaluation return per agent over 160 episodes (5 times the "
+            'tables above: docs/decisions.md, "Evaluation episodes"); IQM with its 95% stratified-bootstrap interval. '
+            'What happens round by round is in docs/lab_notebook.md, "Beyond the six scenarios".'
         ),
     ),
     Comparison(
@@ -252,6 +267,12 @@ def _probability(values: Sequence[float]) -> str:
     return f"{p:.2f} [{low:.2f}, {high:.2f}]"
 
 
+def _count(n: int) -> str:
+    """:return: ``n`` as a word where the page says it so (``"six"``), else its digits."""
+    words = ("zero", "one", "two", "three", "four", "five", "six", "seven", "eight", "nine", "ten")
+    return words[n] if n < len(words) else str(n)
+
+
 def _label(method: str) -> str:
     return LABELS.get(method, f"`{method}`")
 
@@ -330,7 +351,8 @@ def comparison_section(root: Path, comparison: Comparison) -> list[str]:
             row = rows[scenario].get(method)
             return _probability(row[key]) if row and key in row else "–"
 
-        header = ["P(MADPS > method) [95% CI]", *names] + (["over the six (normalised, first 3 seeds)"] if aggregate else [])
+        over = f"over the {_count(len(comparison.scenarios))} (normalised, first 3 seeds)"
+        header = ["P(MADPS > method) [95% CI]", *names] + ([over] if aggregate else [])
         table = []
         for method in others:
             cells = [p_cell(s, method) for s in comparison.scenarios]
@@ -371,7 +393,8 @@ def comparison_section(root: Path, comparison: Comparison) -> list[str]:
             "",
             f"![performance profiles of the five methods]({comparison.folder}/performance_profiles.png)",
             "",
-            "Performance profiles over the six scenarios (scores normalised per scenario, 0 = the worst method's mean, "
+            f"Performance profiles over the {_count(len(comparison.scenarios))} scenarios (scores normalised per scenario, "
+            "0 = the worst method's mean, "
             "1 = the best's; the first 3 seeds of each), with 95% stratified-bootstrap bands.",
         ]
     files = [f"{comparison.folder}/<scenario>/results.json", f"{comparison.folder}/<scenario>/runs/"]
@@ -524,25 +547,28 @@ def speed_section(root: Path) -> list[str]:
 
 
 def _glance(root: Path, comparison: Comparison) -> list[str]:
-    """Two lines for the top of the page, from the first comparison's summaries."""
+    """The line of one spread comparison at the top of the page, from its summaries."""
     folder = root / comparison.folder
     rows = {s: _rows(folder, s) for s in comparison.scenarios}
     with_both = [s for s in comparison.scenarios if FOCUS in rows[s] and "seps" in rows[s]]
     above = sum(rows[s][FOCUS]["iqm"] > rows[s]["seps"]["iqm"] for s in with_both)
+    baselines = [m for m in ("nps", "fps", "fps_id") if any(m in rows[s] for s in comparison.scenarios)]
     above_baselines = sum(
-        all(rows[s][FOCUS]["iqm"] > rows[s][m]["iqm"] for m in ("nps", "fps", "fps_id") if m in rows[s])
+        all(rows[s][FOCUS]["iqm"] > rows[s][m]["iqm"] for m in baselines if m in rows[s])
         for s in comparison.scenarios
         if FOCUS in rows[s]
     )
+    names = [LABELS[m] for m in baselines]
+    named = names[0] if len(names) == 1 else f"{', '.join(names[:-1])} and {names[-1]}"
     lines = [
         f"- Colored spread ({comparison.title.split('(')[-1].rstrip(')')}): MADPS's IQM is above SePS's on {above} of "
-        f"{len(with_both)} scenarios and above NPS, FPS and FPS-id on {above_baselines} of {len(comparison.scenarios)}."
+        f"{len(with_both)} scenarios and above {named} on {above_baselines} of {len(comparison.scenarios)}."
     ]
     summary_path = folder / "summary.json"
     if summary_path.is_file():
         improvement = _read_json(summary_path).get("improvement", {})
         if "seps" in improvement:
-            lines[-1] += f" P(MADPS > SePS) over the six: {_probability(improvement['seps'])}."
+            lines[-1] += f" P(MADPS > SePS) over the {_count(len(comparison.scenarios))}: {_probability(improvement['seps'])}."
     return lines
 
 
