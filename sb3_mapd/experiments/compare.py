@@ -139,8 +139,9 @@ def run_comparison(
             stored = None
             if not rerun:
                 stored = cache.get(method, seed, timesteps, eval_episodes, scenario=scenario, env_kwargs=env_kwargs)
-            if stored is None and not rerun:
-                stored = _reevaluated(cache, method, seed, timesteps, eval_episodes, scenario, env_kwargs, runs_dir, verbose)
+                if stored is None:  # trained before, evaluated with other episodes: evaluated again if its model is kept
+                    request = (method, seed, timesteps, eval_episodes, scenario, env_kwargs)
+                    stored = _reevaluated(cache, *request, runs_dir, verbose)
             if stored is not None:
                 records.append(stored)
             else:
