@@ -106,7 +106,7 @@ COMPARISONS: tuple[Comparison, ...] = (
         folder="benchmarks/results/sharing",
         scenarios=SIX,
         methods=FIVE,
-        command=("EVAL_EPISODES=32 bash benchmarks/full_comparison.sh   # the five methods; the variants: the lab notebook's"),
+        command="EVAL_EPISODES=32 bash benchmarks/full_comparison.sh   # the five methods; the variants: the lab notebook's",
         note=(
             "The same methods, seeds and budgets, run earlier on an Intel Xeon. MKL picks its kernels by CPU, so a seed "
             "trains other floats there: the two tables are two draws of the same seeds, and where they disagree on the "
@@ -394,8 +394,7 @@ def comparison_section(root: Path, comparison: Comparison) -> list[str]:
             f"![performance profiles of the five methods]({comparison.folder}/performance_profiles.png)",
             "",
             f"Performance profiles over the {_count(len(comparison.scenarios))} scenarios (scores normalised per scenario, "
-            "0 = the worst method's mean, "
-            "1 = the best's; the first 3 seeds of each), with 95% stratified-bootstrap bands.",
+            "0 = the worst method's mean, 1 = the best's; the first 3 seeds of each), with 95% stratified-bootstrap bands.",
         ]
     files = [f"{comparison.folder}/<scenario>/results.json", f"{comparison.folder}/<scenario>/runs/"]
     if summary is not None:
@@ -559,10 +558,11 @@ def _glance(root: Path, comparison: Comparison) -> list[str]:
         if FOCUS in rows[s]
     )
     names = [LABELS[m] for m in baselines]
-    named = names[0] if len(names) == 1 else f"{', '.join(names[:-1])} and {names[-1]}"
+    named = " and ".join(filter(None, (", ".join(names[:-1]), names[-1] if names else "")))
+    against = f" and above {named} on {above_baselines} of {len(comparison.scenarios)}" if names else ""
     lines = [
         f"- Colored spread ({comparison.title.split('(')[-1].rstrip(')')}): MADPS's IQM is above SePS's on {above} of "
-        f"{len(with_both)} scenarios and above {named} on {above_baselines} of {len(comparison.scenarios)}."
+        f"{len(with_both)} scenarios{against}."
     ]
     summary_path = folder / "summary.json"
     if summary_path.is_file():
