@@ -9,6 +9,11 @@ reset in ``learn``; see :mod:`sb3_mapd.common.masking`), every rollout step read
 the rollout buffer next to the agent identities, and ``train`` evaluates the stored actions under the stored masks.
 Without masks nothing of this runs.
 
+A centralised critic (``policy_kwargs=dict(centralised_critic=True)``, MAPPO's critic) reads the world state of every
+slot's copy: the model sizes it from the env's ``state_space``, every rollout step reads ``get_states()`` and stores the
+states next to the observations, truncated episodes are bootstrapped from the ``terminal_state`` of their last step,
+and ``train`` evaluates the critic on the stored states (:mod:`sb3_mapd.envs.states`). Without it nothing of this runs.
+
 Agents whose observation spaces differ train in the padded common space ``O_P`` (``make_vec_env(..., pad=True)``): the
 model reads every agent's true observation shape from the vec env (:func:`resolve_observation_shapes`), hands it to
 the policy and saves it, so ``predict`` and MAPD accept true-size observations after a reload too.
@@ -45,6 +50,7 @@ from sb3_mapd.common.safe_load import (
 )
 from sb3_mapd.common.validation import checked_float, checked_int
 from sb3_mapd.envs.slots import find_multi_agent_vec_env
+from sb3_mapd.envs.states import state_dim_of, terminal_states, vec_env_states
 from sb3_mapd.policies.policy import MultiAgentPolicy, SharingSpec, initial_assignments
 
 
@@ -208,7 +214,8 @@ class MultiAgentPPO(PPO):
     :param stats_window_size: episodes averaged in the rollout logs (>= 1).
     :param tensorboard_log: TensorBoard folder, or ``None``.
     :param policy_kwargs: keyword arguments of the policy (``shallow_arch``, ``deep_arch``, ``critic_arch``,
-        ``activation_fn``, ``optimizer_class``, ...); ``n_agents``, ``sharing`` and ``init`` come from the model.
+        ``centralised_critic``, ``activation_fn``, ``optimizer_class``, ...); ``n_agents``, ``sharing`` and ``init`` come
+        from the model, and with ``centralised_critic=True`` ``state_dim`` from the env's ``state_space``.
     :param verbose: 0 silent, 1 training information, 2 debug.
     :param seed: seed of the random generators (python, numpy, torch, the action space).
     :param device: ``"cpu"`` (default, the only device tested); ``"cuda"``, or ``"auto"`` on a machine with a GPU,
@@ -388,13 +395,36 @@ class MultiAgentPPO(PPO):
         }
         if self.observation_shapes is not None:
             self.policy_kwargs["observation_shapes"] = [list(shape) for shape in self.observation_shapes]
+        if self.policy_kwargs.get("centralised_critic"):
+            state_dim = self.policy_kwargs.get("state_dim")  # saved with a model
+            if self.env is not None:
+                state_dim = self._checked_state_dim(self.env, state_dim)
+            self.policy_kwargs["state_dim"] = state_dim
+            self.rollout_buffer_kwargs["state_dim"] = state_dim
         super()._setup_model()
+
+    @property
+    def state_dim(self) -> int | None:
+        """``W``, the size of the world state a centralised critic reads; ``None`` for a critic of observations."""
+        return self.policy_kwargs.get("state_dim") if self.policy_kwargs.get("centralised_critic") else None
+
+    @staticmethod
+    def _checked_state_dim(env: VecEnv, expected: int | None) -> int:
+        """:return: the size of the env's world state
+        :raises ValueError: if the env declares none, or one of another size than ``expected``
+        """
+        state_dim = state_dim_of(env)
+        if expected is not None and int(expected) != state_dim:
+            raise ValueError(f"the env's world state has {state_dim} entries, the model's centralised critic reads {expected}")
+        return state_dim
 
     def set_env(self, env: VecEnv, force_reset: bool = True) -> None:
         n_agents, slot_agent_ids = resolve_slot_agents(env, self.n_agents)
         if n_agents != self.n_agents:
             raise ValueError(f"the new env holds {n_agents} agents, the model was built for {self.n_agents}")
         resolve_observation_shapes(env, self.observation_shapes)
+        if self.state_dim is not None:
+            self._checked_state_dim(env, self.state_dim)
         super().set_env(env, force_reset=force_reset)
         self.slot_agent_ids = slot_agent_ids
         self._action_masking = None  # the new env is asked at the next learn
@@ -417,6 +447,7 @@ class MultiAgentPPO(PPO):
             n_envs=self.env.num_envs,
             slot_agent_ids=self.slot_agent_ids,
             action_masks=action_masks,
+            state_dim=self.state_dim,
         )
 
     @property
@@ -454,6 +485,11 @@ class MultiAgentPPO(PPO):
         """SB3's set-up (which resets the env), then the action-mask detection on the reset env."""
         total_timesteps, callback = super()._setup_learn(total_timesteps, *args, **kwargs)
         self._resolve_action_masking()
+        if self.state_dim is not None:
+            states = vec_env_states(self.env)  # fail now, not after the first rollout step
+            if states.shape != (self.env.num_envs, self.state_dim):
+                expected = (self.env.num_envs, self.state_dim)
+                raise ValueError(f"the env's states have shape {states.shape}: expected {expected}")
         return total_timesteps, callback
 
     def predict(
@@ -486,8 +522,10 @@ class MultiAgentPPO(PPO):
     ) -> bool:
         """SB3's rollout loop with the agent index of each slot passed to the policy, and truncated episodes
         bootstrapped in one batched value call; with action masks (see :attr:`action_masking`), every step samples
-        under the masks the env reports for the current observations and stores them. The policy's layers gather the
-        agents' copies once for the rollout (:meth:`MultiAgentPolicy.reusing_gathers`), not at every step."""
+        under the masks the env reports for the current observations and stores them; with a centralised critic, every
+        step reads and stores the world states (the last step's ``terminal_state`` for a truncated episode). The
+        policy's layers gather the agents' copies once for the rollout (:meth:`MultiAgentPolicy.reusing_gathers`), not at
+        every step."""
         with self.policy.reusing_gathers():
             assert self._last_obs is not None, "No previous observation was provided"
             self._resolve_action_masking()
@@ -497,7 +535,8 @@ class MultiAgentPPO(PPO):
             n_actions = int(self.action_space.n) if masking else 0
             self.policy.set_training_mode(False)
             slot_agents = th.as_tensor(self.slot_agent_ids, device=self.device)  # [S]
-            action_masks = None
+            centralised = self.state_dim is not None
+            action_masks = states = None
             n_steps = 0
             rollout_buffer.reset()
             callback.on_rollout_start()
@@ -505,9 +544,13 @@ class MultiAgentPPO(PPO):
             while n_steps < n_rollout_steps:
                 if masking:
                     action_masks = check_action_masks(vec_env_action_masks(env), env.num_envs, n_actions)  # [S, A]
+                if centralised:
+                    states = vec_env_states(env)  # [S, W]
                 with th.no_grad():
                     obs_tensor = obs_as_tensor(self._last_obs, self.device)  # [S, D]
-                    actions, values, log_probs = self.policy(obs_tensor, agent_ids=slot_agents, action_masks=action_masks)
+                    actions, values, log_probs = self.policy(
+                        obs_tensor, agent_ids=slot_agents, action_masks=action_masks, states=states
+                    )
                 actions = actions.cpu().numpy()
                 clipped_actions = actions
                 if isinstance(self.action_space, spaces.Box):
@@ -531,20 +574,31 @@ class MultiAgentPPO(PPO):
                 ]
                 if truncated:
                     terminal_obs = np.stack([infos[slot]["terminal_observation"] for slot in truncated])  # [T, D]
+                    terminal_state = terminal_states(infos, truncated) if centralised else None  # [T, W]
                     with th.no_grad():
                         terminal_values = self.policy.predict_values(
-                            obs_as_tensor(terminal_obs, self.device), agent_ids=slot_agents[truncated]
+                            obs_as_tensor(terminal_obs, self.device), agent_ids=slot_agents[truncated], states=terminal_state
                         )  # [T, 1]
                     rewards[truncated] += self.gamma * terminal_values.flatten().cpu().numpy()
 
                 rollout_buffer.add(
-                    self._last_obs, actions, rewards, self._last_episode_starts, values, log_probs, action_masks=action_masks
+                    self._last_obs,
+                    actions,
+                    rewards,
+                    self._last_episode_starts,
+                    values,
+                    log_probs,
+                    action_masks=action_masks,
+                    states=states,
                 )
                 self._last_obs = new_obs
                 self._last_episode_starts = dones
 
             with th.no_grad():
-                values = self.policy.predict_values(obs_as_tensor(new_obs, self.device), agent_ids=slot_agents)  # [S, 1]
+                last_states = vec_env_states(env) if centralised else None  # [S, W]
+                values = self.policy.predict_values(
+                    obs_as_tensor(new_obs, self.device), agent_ids=slot_agents, states=last_states
+                )  # [S, 1]
             rollout_buffer.compute_returns_and_advantage(last_values=values, dones=dones)
             callback.update_locals(locals())
             callback.on_rollout_end()
@@ -584,7 +638,11 @@ class MultiAgentPPO(PPO):
             for batch in self.rollout_buffer.get(self.batch_size):
                 actions = batch.actions.long().flatten() if isinstance(self.action_space, spaces.Discrete) else batch.actions
                 values, log_prob, entropy = self.policy.evaluate_actions(
-                    batch.observations, actions, agent_ids=batch.agent_ids, action_masks=batch.action_masks
+                    batch.observations,
+                    actions,
+                    agent_ids=batch.agent_ids,
+                    action_masks=batch.action_masks,
+                    states=batch.states,
                 )
                 values = values.flatten()  # [B]
                 advantages = batch.advantages  # [B]

@@ -28,6 +28,7 @@ CASES: dict[str, dict[str, Any]] = {
     "madps": {"sharing": "madps"},
     "mapping": {"sharing": {"shallow": [0, 0, 0, 1, 1, 1], "deep": [0, 1, 2, 0, 1, 2]}},
     "continuous": {"sharing": "madps", "env_kwargs": {"continuous_actions": True}},
+    "centralised_critic": {"sharing": "madps", "policy_kwargs": {"centralised_critic": True}},
     "fuse_divide": {"sharing": "madps", "restructure": True},
 }
 
@@ -66,10 +67,13 @@ def observations(model: MultiAgentPPO) -> np.ndarray:
 
 def outputs(model: MultiAgentPPO, obs: np.ndarray) -> dict[str, th.Tensor]:
     """What the policy computes for ``obs``: the deterministic actions, their log-probabilities, the entropies and the
-    values, each agent's rows through its own copies."""
+    values, each agent's rows through its own copies (a centralised critic's on fixed random states)."""
     policy = model.policy
     ids = th.as_tensor(np.resize(model.slot_agent_ids, len(obs)))  # [B]
     obs_tensor = th.as_tensor(obs, dtype=th.float32)  # [B, D]
+    states = None
+    if policy.centralised_critic:
+        states = th.as_tensor(np.random.default_rng(0).normal(size=(len(obs), policy.state_dim)), dtype=th.float32)  # [B, W]
     with th.no_grad():
         distribution = policy.get_distribution(obs_tensor, agent_ids=ids)
         actions = distribution.get_actions(deterministic=True)  # [B] or [B, A]
@@ -77,7 +81,7 @@ def outputs(model: MultiAgentPPO, obs: np.ndarray) -> dict[str, th.Tensor]:
             "actions": actions,
             "log_prob": distribution.log_prob(actions),  # [B]
             "entropy": distribution.entropy(),  # [B]
-            "values": policy.predict_values(obs_tensor, agent_ids=ids),  # [B, 1]
+            "values": policy.predict_values(obs_tensor, agent_ids=ids, states=states),  # [B, 1]
         }
 
 

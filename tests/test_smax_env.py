@@ -222,6 +222,7 @@ def test_batched_env_matches_supersuit_across_episode_ends():
         masks = batched.get_action_masks()  # [S, A]
         assert masks.dtype == np.bool_ and masks.shape == (9, 8)
         assert np.array_equal(masks, supersuit.get_action_masks())
+        assert np.array_equal(batched.get_states(), supersuit.get_states())  # [S, W]
         actions = masked_random_actions(masks, rng)
         obs_b, rewards_b, dones_b, infos_b = batched.step(actions)
         obs_s, rewards_s, dones_s, infos_s = supersuit.step(actions)
@@ -230,6 +231,7 @@ def test_batched_env_matches_supersuit_across_episode_ends():
         assert np.array_equal(dones_b, dones_s) and dones_b.dtype == dones_s.dtype == np.bool_
         for slot in np.flatnonzero(dones_b):
             assert np.array_equal(infos_b[slot]["terminal_observation"], infos_s[slot]["terminal_observation"])
+            assert np.array_equal(infos_b[slot]["terminal_state"], infos_s[slot]["terminal_state"])
             assert infos_b[slot]["TimeLimit.truncated"] is infos_s[slot]["TimeLimit.truncated"]
             assert infos_b[slot]["won"] is infos_s[slot]["won"]
             ends["truncated" if infos_b[slot]["TimeLimit.truncated"] else "terminated"] += 1

@@ -12,7 +12,9 @@ scattering it into a padded layout. Otherwise minibatches are SB3's uniform perm
 
 With ``action_masks=True`` the buffer also stores the action mask of every step (bool ``[n_steps, n_envs, A]``, as
 sb3-contrib's ``MaskableRolloutBuffer``) and each minibatch carries the masks of its rows; without, ``action_masks`` of
-the minibatches is ``None`` and nothing else changes.
+the minibatches is ``None`` and nothing else changes. With ``state_dim=W`` it stores the world state of every slot's
+copy at every step (float32 ``[n_steps, n_envs, W]``, what a centralised critic reads) and each minibatch carries
+the states of its rows as ``states``; without, ``states`` is ``None``.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ class MultiAgentRolloutBufferSamples(NamedTuple):
     returns: th.Tensor
     agent_ids: th.Tensor
     action_masks: th.Tensor | None = None
+    states: th.Tensor | None = None
 
 
 class MultiAgentRolloutBuffer(RolloutBuffer):
@@ -47,10 +50,13 @@ class MultiAgentRolloutBuffer(RolloutBuffer):
     :param slot_agent_ids: agent index of each vec-env slot ``[n_envs]``.
     :param action_masks: also store the action mask of every step (``Discrete`` action spaces only); each
         minibatch then carries them as ``action_masks`` (bool ``[batch, A]``).
+    :param state_dim: also store the world state ``[W]`` of every slot's copy at every step; each minibatch then
+        carries them as ``states`` (float32 ``[batch, W]``). ``None``: no states.
     :param kwargs: passed on to ``RolloutBuffer`` (device, gamma, gae_lambda, n_envs).
     """
 
     action_masks: np.ndarray | None
+    states: np.ndarray | None
 
     def __init__(
         self,
@@ -59,9 +65,14 @@ class MultiAgentRolloutBuffer(RolloutBuffer):
         action_space: spaces.Space,
         slot_agent_ids: np.ndarray | None = None,
         action_masks: bool = False,
+        state_dim: int | None = None,
         **kwargs,
     ):
         self.mask_dim = self._mask_dim(action_space, action_masks)
+        whole = isinstance(state_dim, int | np.integer) and not isinstance(state_dim, bool)
+        if state_dim is not None and (not whole or state_dim < 1):
+            raise ValueError(f"state_dim={state_dim!r}: expected a positive integer (the size of the world state) or None")
+        self.state_dim = None if state_dim is None else int(state_dim)
         super().__init__(buffer_size, observation_space, action_space, **kwargs)
         if slot_agent_ids is None:
             raise ValueError("slot_agent_ids is required: the agent index of each vec-env slot")
@@ -91,13 +102,28 @@ class MultiAgentRolloutBuffer(RolloutBuffer):
             self.action_masks = np.ones((self.buffer_size, self.n_envs, self.mask_dim), dtype=bool)  # [T, S, A]
         else:
             self.action_masks = None
+        if self.state_dim is not None:
+            self.states = np.zeros((self.buffer_size, self.n_envs, self.state_dim), dtype=np.float32)  # [T, S, W]
+        else:
+            self.states = None
         super().reset()
 
-    def add(self, *args, action_masks: np.ndarray | None = None, **kwargs) -> None:
-        """SB3's ``add``, with the action masks of the step (bool ``[n_envs, A]``) when the buffer stores them.
+    def add(self, *args, action_masks: np.ndarray | None = None, states: np.ndarray | None = None, **kwargs) -> None:
+        """SB3's ``add``, with the action masks of the step (bool ``[n_envs, A]``) and the world states of its
+        observations (float32 ``[n_envs, W]``) when the buffer stores them.
 
-        :raises ValueError: for masks given to a buffer without masks, missing masks, or masks of a wrong shape
+        :raises ValueError: for masks or states given to a buffer without them, missing ones, or a wrong shape
         """
+        if self.state_dim is None:
+            if states is not None:
+                raise ValueError("states given to a MultiAgentRolloutBuffer built without state_dim")
+        else:
+            if states is None:
+                raise ValueError(f"this MultiAgentRolloutBuffer stores states: pass states=[n_envs, {self.state_dim}]")
+            array = np.asarray(states)
+            if array.shape != (self.n_envs, self.state_dim):
+                raise ValueError(f"states of shape {array.shape}: expected ({self.n_envs}, {self.state_dim})")
+            self.states[self.pos] = array  # [S, W]
         if self.mask_dim is None:
             if action_masks is not None:
                 raise ValueError("action_masks given to a MultiAgentRolloutBuffer built with action_masks=False")
@@ -117,6 +143,8 @@ class MultiAgentRolloutBuffer(RolloutBuffer):
         names = ["observations", "actions", "values", "log_probs", "advantages", "returns"]
         if self.action_masks is not None:
             names.append("action_masks")
+        if self.states is not None:
+            names.append("states")
         for name in names:
             self.__dict__[name] = self.swap_and_flatten(self.__dict__[name])
         self.generator_ready = True
@@ -160,4 +188,5 @@ class MultiAgentRolloutBuffer(RolloutBuffer):
             self.row_agent_ids(batch_inds),
         )
         masks = None if self.action_masks is None else self.to_torch(self.action_masks[batch_inds])  # [B, A]
-        return MultiAgentRolloutBufferSamples(*tuple(map(self.to_torch, data)), action_masks=masks)
+        states = None if self.states is None else self.to_torch(self.states[batch_inds])  # [B, W]
+        return MultiAgentRolloutBufferSamples(*tuple(map(self.to_torch, data)), action_masks=masks, states=states)

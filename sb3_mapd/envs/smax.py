@@ -275,6 +275,7 @@ class SMAXKernel:
             next_masks,  # [E, N, A]
             next_world,  # [E, W]
             obs,  # [E, N, D] final observations of the step, before any reset
+            world,  # [E, W] the world state after the step, before any reset
             reward,  # [E]
             terminated,  # [E]
             truncated,  # [E]
@@ -301,8 +302,9 @@ class SMAXKernel:
         """Step, and reset the copies whose episode ended (their next key from their own key chain).
 
         :param actions: ``int32 [E, N]``
-        :return: ``(keys, states, obs, masks, world, final_obs, reward, terminated, truncated, won)``: ``obs``, ``masks``
-            and ``world`` are those after the resets, ``final_obs [E, N, D]`` the observations the step ended with
+        :return: ``(keys, states, obs, masks, world, final_obs, final_world, reward, terminated, truncated, won)``:
+            ``obs``, ``masks`` and ``world`` are those after the resets, ``final_obs [E, N, D]`` and ``final_world [E, W]``
+            the observations and world state the step ended with
         """
         return self._jit_step_autoreset(keys, states, actions)
 

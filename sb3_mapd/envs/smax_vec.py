@@ -8,10 +8,12 @@ the same step (from its own key chain, as the parallel env's ``reset()`` without
 seeds and actions both give identical observations, rewards and dones (tested).
 
 Differences to the SuperSuit path: infos are empty except in the slots of copies whose episode just ended (there:
-``terminal_observation``, ``TimeLimit.truncated`` and ``won``); the action masks of all slots come from
-:meth:`SMAXVecEnv.get_action_masks` (``bool [S, A]``), or per slot from ``env_method("action_masks")`` as sb3-contrib's
-``MaskablePPO`` asks for them; ``get_attr`` reads the configuration (``agent_types``, ``unit_types``, ``map_name``, ...),
-not per-copy episode state; ``env_method`` supports ``action_masks`` and ``state``; everything runs in this process.
+``terminal_observation``, ``terminal_state``, ``TimeLimit.truncated`` and ``won``); :meth:`SMAXVecEnv.get_states`
+gives the world state of every slot's copy (``float32 [S, W]``, :mod:`sb3_mapd.envs.states`); the action masks of all
+slots come from :meth:`SMAXVecEnv.get_action_masks` (``bool [S, A]``), or per slot from ``env_method("action_masks")``
+as sb3-contrib's ``MaskablePPO`` asks for them; ``get_attr`` reads the configuration (``agent_types``, ``unit_types``,
+``map_name``, ...), not per-copy episode state; ``env_method`` supports ``action_masks`` and ``state``; everything runs
+in this process.
 
 One step is one call of the compiled kernel and one transfer of its outputs to numpy; there is no Python loop over
 copies or agents except to fill the infos of the copies that just finished.
@@ -29,6 +31,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvS
 from sb3_mapd.common.validation import checked_int
 from sb3_mapd.envs.slots import ACTION_MASKS_METHOD, MultiAgentSlots
 from sb3_mapd.envs.smax import SMAXParallelEnv, checked_seed, seed_keys
+from sb3_mapd.envs.states import TERMINAL_STATE_KEY
 
 
 class SMAXVecEnv(MultiAgentSlots, VecEnv):
@@ -113,7 +116,9 @@ class SMAXVecEnv(MultiAgentSlots, VecEnv):
             raise RuntimeError("step_wait() called without step_async()")
         kernel, actions, self._actions = self._kernel, self._actions, None
         self._keys, self._states, *outputs = kernel.step_autoreset(self._keys, self._states, actions)
-        obs, masks, self._world, final_obs, reward, terminated, truncated, won = kernel.jax.device_get(tuple(outputs))
+        obs, masks, self._world, final_obs, final_world, reward, terminated, truncated, won = kernel.jax.device_get(
+            tuple(outputs)
+        )
         n_slots, n_agents = self.num_envs, self.n_agents
         self._masks = masks.reshape(n_slots, self.n_actions)  # [S, A]
         done_copies = terminated | truncated  # [E]
@@ -126,6 +131,7 @@ class SMAXVecEnv(MultiAgentSlots, VecEnv):
                 copy = slot // n_agents
                 infos[slot] = {
                     "terminal_observation": final_slots[slot],
+                    TERMINAL_STATE_KEY: final_world[copy],
                     "TimeLimit.truncated": bool(time_limit[copy]),
                     "won": bool(won[copy]),
                 }
@@ -139,6 +145,14 @@ class SMAXVecEnv(MultiAgentSlots, VecEnv):
         if not self._has_reset:
             raise RuntimeError("get_action_masks() called before reset()")
         return self._masks.copy()
+
+    # -- world states
+
+    def get_states(self) -> np.ndarray:
+        """:return: the world state of every slot's copy for the current observations, ``float32 [S, W]``"""
+        if not self._has_reset:
+            raise RuntimeError("get_states() called before reset()")
+        return self._world[self.copy_ids]  # [S, W]
 
     # -- the SB3 VecEnv methods that reach the envs
 

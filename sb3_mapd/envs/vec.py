@@ -14,6 +14,9 @@ SuperSuit turns a parallel env with ``N`` agents into a vector env of ``N`` slot
 - action masks reported in ``infos[agent]["action_mask"]`` have no vector-env accessor; here
   ``get_action_masks()`` stacks them (``bool [S, A]``) and ``env_method("action_masks")`` gives them per slot, as
   sb3-contrib's ``MaskablePPO`` asks for them.
+- the env's ``state()`` is lost when SuperSuit resets a finished copy; here the infos of its last step carry it
+  (``terminal_state``) and ``get_states()`` gives every slot's current one (:mod:`sb3_mapd.envs.states`), what a
+  centralised critic reads.
 
 With ``pad=True`` the agents' observation and action spaces are padded into a common space exactly as SuperSuit's
 ``pad_observations_v0`` / ``pad_action_space_v0`` pad them (:class:`~sb3_mapd.envs.padding.PaddedParallelEnv`, which
@@ -40,6 +43,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvS
 
 from sb3_mapd.envs.padding import PaddedParallelEnv
 from sb3_mapd.envs.slots import ACTION_MASKS_METHOD, MultiAgentSlots
+from sb3_mapd.envs.states import TerminalStateParallelEnv, has_working_state
 
 
 class MultiAgentVecEnv(MultiAgentSlots, VecEnvWrapper):
@@ -160,6 +164,21 @@ class MultiAgentVecEnv(MultiAgentSlots, VecEnvWrapper):
         except KeyError:
             raise ValueError("the env reports no infos['action_mask']: it has no action masks") from None
 
+    def get_states(self) -> np.ndarray:
+        """The state (``state()``) of every slot's copy for the current observations.
+
+        :return: ``float32 [S, W]``
+        :raises RuntimeError: before the first reset
+        :raises NotImplementedError: with worker processes (``num_cpus > 1``), whose copies this process cannot read
+        """
+        if self._latest_infos is None:
+            raise RuntimeError("get_states() called before reset()")
+        copies = self._copy_envs()
+        if copies is None:
+            raise NotImplementedError("get_states() needs the copies in this process: build the vec env with num_cpus=0")
+        states = np.stack([np.asarray(copy.state(), dtype=np.float32) for copy in copies])  # [E, W]
+        return states[self.copy_ids]  # [S, W]
+
     def _slot_envs(self, indices: VecEnvIndices) -> tuple[list[int], list[ParallelEnv] | None]:
         slots = list(self._get_indices(indices))
         copies = self._copy_envs()
@@ -241,6 +260,8 @@ def supersuit_vec_env(
         if any(shape != env.padded_shape for shape in env.observation_shapes):
             observation_shapes = env.observation_shapes
     _check_homogeneous(env, pad)
+    if has_working_state(env):
+        env = TerminalStateParallelEnv(env)
     slots = ss.pettingzoo_env_to_vec_env_v1(env)
     stacked = ss.concat_vec_envs_v1(slots, n_envs, num_cpus=num_cpus, base_class="stable_baselines3")
     venv = MultiAgentVecEnv(stacked, env, n_envs, observation_shapes)

@@ -5,8 +5,10 @@ brackets, e.g. ``madps[setting=paper]`` or ``madps[start=model,sharing=nps]``. A
 callback (``epsilon1``, ``epsilon2``, ``epsilon0``, ``rule``, ``start``, ``round_freq``, ``warmup_timesteps``,
 ``backoff``, ``max_round_freq``, ``min_movement``, ``setting``; intervals in timesteps), of its MAPD window (``window``,
 ``n_samples``), of the CVAE (any :class:`sb3_mapd.mapd.CVAEConfig` field prefixed ``cvae_``, e.g.
-``cvae_steps=3000``, so that ``batch_size`` stays the model's) and of the model (``init``, ``sharing``,
-``learning_rate``, ``batch_size``, ...). The full spec names the method in every output.
+``cvae_steps=3000``, so that ``batch_size`` stays the model's), of the model (``init``, ``sharing``,
+``learning_rate``, ``batch_size``, ...) and of its policy (:data:`POLICY_KEYS`: ``fps[centralised_critic=true]`` is FPS
+with MAPPO's critic of the world state, merged into the config's ``policy_kwargs``). The full spec names the method in
+every output.
 """
 
 from __future__ import annotations
@@ -36,6 +38,8 @@ CALLBACK_KEYS = SETTING_NAMES
 MAPD_KEYS = ("window", "n_samples")
 #: Keys of a spec that go to the callback's CVAE: ``cvae_<CVAEConfig field>``.
 CVAE_KEYS = tuple(f"cvae_{f.name}" for f in fields(CVAEConfig))
+#: Keys of a spec that go to the policy: merged into the config's ``policy_kwargs``.
+POLICY_KEYS = ("centralised_critic",)
 
 
 def parse_method(spec: str) -> tuple[str, dict[str, Any]]:
@@ -155,13 +159,19 @@ def build_config(algo: str, overrides: dict[str, Any], scenario: str, timesteps:
             f"group) would replace the model's shallow group; write madps[start=model,sharing={overrides['sharing']}] for "
             "MADPS from that sharing, or madps[start=seps] for SePS's clusters in every group"
         )
-    model_overrides = {key: value for key, value in overrides.items() if key not in madps_keys}
+    policy_overrides = {key: value for key, value in overrides.items() if key in POLICY_KEYS}
+    for key, value in policy_overrides.items():
+        if not isinstance(value, bool):
+            raise ConfigError(f"method {algo}: {key}={shown(value)}, expected true or false")
+    model_overrides = {key: value for key, value in overrides.items() if key not in madps_keys | set(POLICY_KEYS)}
     unknown = sorted(set(model_overrides) - set(MODEL_KEYS) - {"n_envs"})
     if unknown:
         raise ConfigError(f"unknown override key(s) {unknown} for {algo}")
     if timesteps is not None:
         model_overrides["n_timesteps"] = timesteps
     config = build_run_config(algo, scenario, overrides=model_overrides)
+    if policy_overrides:
+        config.model_kwargs["policy_kwargs"] = {**(config.model_kwargs.get("policy_kwargs") or {}), **policy_overrides}
     madps_overrides = {key: value for key, value in overrides.items() if key in madps_keys}
     if madps_overrides:
         base = madps_config_kwargs(algo, scenario)

@@ -9,6 +9,11 @@ Action masks (discrete actions only) ride along as ``action_masks`` (bool ``[B, 
 distribution is then sb3-contrib's ``MaskableCategoricalDistribution``, whose masked actions have probability 0.
 Without masks the policy takes SB3's ``CategoricalDistribution`` path unchanged.
 
+A *centralised critic* (``centralised_critic=True``, MAPPO's critic) reads the world state of the row's env copy
+(``states``, float32 ``[B, W]``: the env's ``state()``, :mod:`sb3_mapd.envs.states`) with the agent's one-hot id
+appended, instead of the agent's own observation; the actor still reads only the observation. Its copies are shared
+and divided like those of any other critic.
+
 Agents whose observation spaces differ share one padded observation space ``O_P`` (SuperSuit's zero-padding at the
 end, :mod:`sb3_mapd.envs.padding`); the policy then keeps every agent's true observation shape
 (``observation_shapes``, saved with the model), so :meth:`MultiAgentPolicy.predict` and
@@ -131,6 +136,11 @@ class MultiAgentPolicy(ActorCriticPolicy):
     :param activation_fn: activation between layers (ReLU, as the paper).
     :param ortho_init: orthogonal initialisation with SB3's gains (sqrt(2) hidden, 0.01 policy head, 1 value).
     :param log_std_init: initial log standard deviation for continuous actions (one per copy and action).
+    :param centralised_critic: the critic reads the world state of each row's copy and the agent's one-hot id
+        (``[W + N]``) instead of the observation (MAPPO); ``forward``, ``evaluate_actions`` and ``predict_values`` then
+        take ``states [B, W]``. Needs ``state_dim``.
+    :param state_dim: ``W``, the size of the world state (set by :class:`~sb3_mapd.MultiAgentPPO` from the env's
+        ``state_space``); only with ``centralised_critic``.
     :param observation_shapes: every agent's true observation shape when ``observation_space`` is the padded common
         space ``O_P`` of agents whose spaces differ (``N`` shapes of the rank of ``observation_space``, none larger
         than it, their largest sizes making it up); ``None`` when every agent observes ``observation_space`` itself.
@@ -156,9 +166,22 @@ class MultiAgentPolicy(ActorCriticPolicy):
         use_sde: bool = False,
         net_arch: Any = None,
         observation_shapes: Sequence[Sequence[int]] | None = None,
+        centralised_critic: bool = False,
+        state_dim: int | None = None,
         **kwargs: Any,
     ):
         n_agents = checked_int("n_agents", n_agents)
+        if not isinstance(centralised_critic, bool | np.bool_):
+            raise ValueError(f"centralised_critic={centralised_critic!r}: expected True or False")
+        if centralised_critic:
+            if state_dim is None:
+                raise ValueError(
+                    "centralised_critic=True needs state_dim, the size of the env's world state (MultiAgentPPO sets it "
+                    "from the env's state_space)"
+                )
+            state_dim = checked_int("state_dim", state_dim)
+        elif state_dim is not None:
+            raise ValueError(f"state_dim={state_dim!r} is used only by a centralised critic: pass centralised_critic=True")
         if not isinstance(action_space, spaces.Discrete | spaces.Box):
             raise ValueError(f"action space {action_space} is not supported: expected Discrete or Box")
         if isinstance(action_space, spaces.Box) and len(action_space.shape) != 1:
@@ -188,6 +211,8 @@ class MultiAgentPolicy(ActorCriticPolicy):
         self.deep_arch = [int(w) for w in deep_arch]
         self.critic_arch = [int(w) for w in critic_arch]
         self.critic_follows = critic_follows
+        self.centralised_critic = bool(centralised_critic)
+        self.state_dim = state_dim
         super().__init__(
             observation_space,
             action_space,
@@ -214,7 +239,8 @@ class MultiAgentPolicy(ActorCriticPolicy):
             width = self.deep_arch[-1]
         deep_modules["head"] = StackedLinear(n, width, action_dim)
         extras = {"log_std": nn.Parameter(th.full((n, action_dim), float(self.log_std_init)))} if continuous else None
-        critic = StackedMLP(n, [in_dim, *self.critic_arch, 1], act)
+        critic_in_dim = self.state_dim + n if self.centralised_critic else in_dim
+        critic = StackedMLP(n, [critic_in_dim, *self.critic_arch, 1], act)
 
         critic_assignment = self._initial.get("critic")
         if critic_assignment is None:
@@ -289,6 +315,8 @@ class MultiAgentPolicy(ActorCriticPolicy):
             critic_arch=self.critic_arch,
             critic_follows=self.critic_follows,
         )
+        if self.centralised_critic:
+            data.update(centralised_critic=True, state_dim=self.state_dim)
         if self.observation_shapes is not None:
             data["observation_shapes"] = [list(shape) for shape in self.observation_shapes]
         return data
@@ -355,6 +383,32 @@ class MultiAgentPolicy(ActorCriticPolicy):
         log_std = deep.extras["log_std"][deep.assignment].unsqueeze(1) if "log_std" in deep.extras else None  # [N, 1, A]
         return out, log_std
 
+    def _states_for(self, states: th.Tensor | np.ndarray | None, n_rows: int) -> th.Tensor | None:
+        """The world states of a batch as a float tensor ``[B, W]`` for a centralised critic, ``None`` otherwise.
+
+        :raises ValueError: for missing states with a centralised critic, states given to a critic of observations, or
+            states of a wrong shape
+        """
+        if not self.centralised_critic:
+            if states is not None:
+                raise ValueError("states were given but this policy's critic reads observations (centralised_critic=False)")
+            return None
+        if states is None:
+            raise ValueError(
+                f"this policy's critic is centralised: pass states=[{n_rows}, {self.state_dim}], the world state of each "
+                "row's env copy"
+            )
+        tensor = th.as_tensor(states, device=self.device)
+        if tensor.dim() == 1 and n_rows == 1:
+            tensor = tensor.unsqueeze(0)
+        if tuple(tensor.shape) != (n_rows, self.state_dim):
+            raise ValueError(f"states of shape {tuple(tensor.shape)}: expected ({n_rows}, {self.state_dim}), one per row")
+        return tensor.to(th.float32)  # [B, W]
+
+    def _critic_inputs(self, states: th.Tensor, agent_ids: th.Tensor) -> th.Tensor:
+        """A centralised critic's input: the world state and the agent's one-hot id, ``[B, W + N]``."""
+        return th.cat([states, nn.functional.one_hot(agent_ids, self.n_agents).to(states.dtype)], dim=1)
+
     def _critic(self, x: th.Tensor) -> th.Tensor:
         critic = self.groups["critic"]
         return critic.nets["body"](x, critic.plan)  # [N, B, 1]
@@ -410,9 +464,12 @@ class MultiAgentPolicy(ActorCriticPolicy):
         agent_ids: th.Tensor | np.ndarray | int | None,
         with_actor: bool = True,
         with_critic: bool = True,
+        states: th.Tensor | np.ndarray | None = None,
     ) -> tuple[th.Tensor | None, th.Tensor | None, th.Tensor | None]:
-        """Actor outputs ``[B, A]``, log std ``[B, A]`` and values ``[B, 1]`` for a flat batch."""
+        """Actor outputs ``[B, A]``, log std ``[B, A]`` and values ``[B, 1]`` for a flat batch (a centralised critic
+        reads ``states [B, W]``)."""
         ids, layout = self._rows_of_agents(obs.shape[0], agent_ids)
+        critic_states = self._states_for(states, obs.shape[0]) if with_critic else None
         x = layout.to_agent_major(self._agent_inputs(obs, ids))  # [N, B_max, D]
         out = log_std = values = None
         if with_actor:
@@ -421,6 +478,8 @@ class MultiAgentPolicy(ActorCriticPolicy):
             if log_std_major is not None:
                 log_std = layout.from_agent_major(log_std_major.expand_as(out_major))  # [B, A]
         if with_critic:
+            if critic_states is not None:
+                x = layout.to_agent_major(self._critic_inputs(critic_states, ids))  # [N, B_max, W + N]
             values = layout.from_agent_major(self._critic(x))  # [B, 1]
         return out, log_std, values
 
@@ -431,13 +490,15 @@ class MultiAgentPolicy(ActorCriticPolicy):
         deterministic: bool = False,
         agent_ids: th.Tensor | np.ndarray | int | None = None,
         action_masks: MaskLike | None = None,
+        states: th.Tensor | np.ndarray | None = None,
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """Actions, values and log-probabilities of the actions (SB3's ``forward``).
 
         :param action_masks: bool ``[B, A]`` (True = available), or ``None`` for no masking
+        :param states: the world states ``[B, W]`` of the rows' copies, for a centralised critic only
         """
         masks = self._masks_for(action_masks, obs.shape[0])
-        out, log_std, values = self._flat_heads(obs, agent_ids)
+        out, log_std, values = self._flat_heads(obs, agent_ids, states=states)
         distribution = self._distribution(out, log_std, masks)
         actions = distribution.get_actions(deterministic=deterministic)
         log_prob = distribution.log_prob(actions)
@@ -450,13 +511,15 @@ class MultiAgentPolicy(ActorCriticPolicy):
         actions: th.Tensor,
         agent_ids: th.Tensor | np.ndarray | int | None = None,
         action_masks: MaskLike | None = None,
+        states: th.Tensor | np.ndarray | None = None,
     ) -> tuple[th.Tensor, th.Tensor, th.Tensor | None]:
         """Values, log-probabilities and entropy of ``actions`` (SB3's ``evaluate_actions``).
 
         :param action_masks: bool ``[B, A]`` masks the actions were sampled under, or ``None``
+        :param states: the world states ``[B, W]`` of the rows' copies, for a centralised critic only
         """
         masks = self._masks_for(action_masks, obs.shape[0])
-        out, log_std, values = self._flat_heads(obs, agent_ids)
+        out, log_std, values = self._flat_heads(obs, agent_ids, states=states)
         distribution = self._distribution(out, log_std, masks)
         return values, distribution.log_prob(actions), distribution.entropy()
 
@@ -471,8 +534,14 @@ class MultiAgentPolicy(ActorCriticPolicy):
         out, log_std, _ = self._flat_heads(obs, agent_ids, with_critic=False)
         return self._distribution(out, log_std, masks)
 
-    def predict_values(self, obs: PyTorchObs, agent_ids: th.Tensor | np.ndarray | int | None = None) -> th.Tensor:
-        _, _, values = self._flat_heads(obs, agent_ids, with_actor=False)
+    def predict_values(
+        self,
+        obs: PyTorchObs,
+        agent_ids: th.Tensor | np.ndarray | int | None = None,
+        states: th.Tensor | np.ndarray | None = None,
+    ) -> th.Tensor:
+        """The critic's values ``[B, 1]``; a centralised critic reads ``states [B, W]``."""
+        _, _, values = self._flat_heads(obs, agent_ids, with_actor=False, states=states)
         return values
 
     def _predict(
