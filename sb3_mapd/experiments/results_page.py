@@ -142,8 +142,13 @@ COMPARISONS: tuple[Comparison, ...] = (
             "steps, 4 epochs × 4 minibatches, lr 0.004 annealed to 0, clip 0.05), 3M env steps per run, and the MADPS "
             "setting of the spread scenarios (the wait for movement included). Score: the win rate of 32 deterministic "
             "evaluation episodes; IQM with its 95% stratified-bootstrap interval (rliable). The training win rate at "
-            "1M and 3M env steps is that of the training episodes in the last 5% before them. Maps and methods without "
-            'records are not run yet (docs/lab_notebook.md, "SMAX at 3M env steps").'
+            "1M and 3M env steps is that of the training episodes in the last 5% before them; the curves of training "
+            "win rate against env steps are `benchmarks/results/smax_ippo/<map>/win_rate_curves.png`. For scale, the "
+            "field's published IPPO / MAPPO runs on JaxMARL's SMAX (recurrent GRU-128 policies, 128 copies × 128 steps) "
+            "are at about 0.9 on 2s3z within 1M env steps and about 1.0 on 6h_vs_8z by 2–3M, and on 3s5z_vs_3s6z at "
+            "about 0.35 (MAPPO) after 10M in JaxMARL's first report and 0.7–0.75 in Mava's tuned runs: all read off the "
+            "plots of those reports, not tables. Maps and methods without records are not run yet "
+            '(docs/lab_notebook.md, "SMAX at 3M env steps").'
         ),
         win_rate=True,
     ),
