@@ -242,6 +242,15 @@ def test_centralised_model_trains_and_its_values_move(small_model, small_ppo):
     assert any(not th.equal(b, a) for b, a in zip(before, after))
 
 
+@pytest.mark.parametrize("sharing", ["nps", "fps", "fps_id", "madps"])
+def test_every_sharing_scheme_trains_with_a_centralised_critic(small_model, small_ppo, sharing):
+    model = small_model(sharing=sharing, policy_kwargs=CENTRALISED)
+    model.learn(small_ppo["n_steps"] * 12)
+    critic = model.policy.groups["critic"]
+    assert critic.nets["body"].layers[0].in_features == 28 + 6
+    np.testing.assert_array_equal(critic.assignment, model.policy.groups["deep"].assignment)  # it follows the deep group
+
+
 def test_set_env_refuses_an_env_whose_state_differs(small_model):
     model = small_model(sharing="fps", policy_kwargs=CENTRALISED)
     with pytest.raises(ValueError, match="the env's world state has 30 entries, the model's centralised critic reads 28"):
