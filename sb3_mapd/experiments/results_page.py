@@ -32,7 +32,16 @@ COMMAND = "python -m sb3_mapd results"
 #: The focus method of every comparison: the probabilities of improvement are P(MADPS > method).
 FOCUS = "madps"
 #: Names of the five methods of the paper's comparison in the tables.
-LABELS = {"nps": "NPS", "fps": "FPS", "fps_id": "FPS-id", "seps": "SePS", "madps": "MADPS (the config)"}
+#: FPS with MAPPO's critic of the world state (``policy_kwargs`` ``centralised_critic=True``).
+FPS_CENTRALISED = "fps[centralised_critic=true]"
+LABELS = {
+    "nps": "NPS",
+    "fps": "FPS",
+    "fps_id": "FPS-id",
+    "seps": "SePS",
+    "madps": "MADPS (the config)",
+    FPS_CENTRALISED: "FPS, centralised critic",
+}
 
 
 @dataclass(frozen=True)
@@ -135,7 +144,7 @@ COMPARISONS: tuple[Comparison, ...] = (
         title="SMAX at 3M env steps (JaxMARL's StarCraft micromanagement, the IPPO-like zoo entry)",
         folder="benchmarks/results/smax_ippo",
         scenarios=SMAX_MAPS,
-        methods=FIVE,
+        methods=(*FIVE, FPS_CENTRALISED),
         command="bash benchmarks/smax_comparison.sh   # runs cached per seed; a killed run resumes from its last point",
         note=(
             "Every method with its zoo config's `smax_default` entry (JaxMARL-IPPO-like: MLP 128 × 2, 32 copies × 128 "
@@ -147,7 +156,9 @@ COMPARISONS: tuple[Comparison, ...] = (
             "field's published IPPO / MAPPO runs on JaxMARL's SMAX (recurrent GRU-128 policies, 128 copies × 128 steps) "
             "are at about 0.9 on 2s3z within 1M env steps and about 1.0 on 6h_vs_8z by 2–3M, and on 3s5z_vs_3s6z at "
             "about 0.35 (MAPPO) after 10M in JaxMARL's first report and 0.7–0.75 in Mava's tuned runs: all read off the "
-            "plots of those reports, not tables. Maps and methods without records are not run yet "
+            "plots of those reports, not tables. *FPS, centralised critic* is FPS whose critic reads SMAX's world state "
+            "and the agent's one-hot id (MAPPO's critic, `policy_kwargs: centralised_critic=True`), run on "
+            "3s5z_vs_3s6z only. Maps and methods without records are not run yet "
             '(docs/lab_notebook.md, "SMAX at 3M env steps").'
         ),
         win_rate=True,
@@ -293,7 +304,12 @@ def _cpus(records: Sequence[Mapping[str, Any]]) -> str:
 
 
 def _commits(records: Sequence[Mapping[str, Any]]) -> str:
-    return ", ".join(f"`{commit[:7]}`" for commit in sorted({str(r.get("commit")) for r in records}))
+    """The records' code commits, short; ``+dirty`` kept (a run started from a tree with uncommitted changes)."""
+
+    def short(commit: str) -> str:
+        return commit[:7] + ("+dirty" if commit.endswith("+dirty") else "")
+
+    return ", ".join(f"`{short(commit)}`" for commit in sorted({str(r.get("commit")) for r in records}))
 
 
 def _provenance(files: Sequence[str], commits: str, cpus: str, command: str) -> list[str]:
