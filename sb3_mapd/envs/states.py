@@ -10,7 +10,7 @@ in the slot layout (:mod:`sb3_mapd.envs.slots`):
   critic that reads states.
 
 The batched SMAX env computes the state in its jitted step. Under SuperSuit, :class:`TerminalStateParallelEnv`
-(applied by :func:`sb3_mapd.envs.vec.supersuit_vec_env` to every env whose ``state()`` works) records the state of an
+(applied by :func:`sb3_mapd.envs.vec.supersuit_vec_env` to every env that declares a ``state_space``) records the state of an
 episode's last step before SuperSuit resets the copy; ``get_states()`` reads the copies of this process, so it needs
 ``num_cpus`` 0 or 1.
 """
@@ -31,7 +31,7 @@ VEC_ENV_STATES_METHOD = "get_states"
 TERMINAL_STATE_KEY = "terminal_state"
 
 
-def has_working_state(env: ParallelEnv) -> bool:
+def declares_state_space(env: ParallelEnv) -> bool:
     """:param env: a parallel env
     :return: whether it declares a ``Box`` ``state_space`` (PettingZoo's base ``state()`` raises ``NotImplementedError``)
     """
@@ -117,7 +117,8 @@ def terminal_states(infos: list[dict[str, Any]], slots: np.ndarray | list[int]) 
         if state is None:
             raise ValueError(
                 f"the infos of slot {slot}, whose episode ended, hold no {TERMINAL_STATE_KEY!r}: a centralised critic "
-                "bootstraps truncated episodes from it; build the env with sb3_mapd.make_vec_env"
+                "bootstraps truncated episodes from it; build the env with sb3_mapd.make_vec_env, from a parallel env "
+                "whose agents list is empty after an episode's last step (PettingZoo's convention)"
             )
         rows.append(state)
     return np.stack(rows).astype(np.float32, copy=False)  # [T, W]

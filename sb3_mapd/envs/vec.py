@@ -43,7 +43,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvS
 
 from sb3_mapd.envs.padding import PaddedParallelEnv
 from sb3_mapd.envs.slots import ACTION_MASKS_METHOD, MultiAgentSlots
-from sb3_mapd.envs.states import TerminalStateParallelEnv, has_working_state
+from sb3_mapd.envs.states import TerminalStateParallelEnv, declares_state_space
 
 
 class MultiAgentVecEnv(MultiAgentSlots, VecEnvWrapper):
@@ -260,7 +260,7 @@ def supersuit_vec_env(
         if any(shape != env.padded_shape for shape in env.observation_shapes):
             observation_shapes = env.observation_shapes
     _check_homogeneous(env, pad)
-    if has_working_state(env):
+    if declares_state_space(env):
         env = TerminalStateParallelEnv(env)
     slots = ss.pettingzoo_env_to_vec_env_v1(env)
     stacked = ss.concat_vec_envs_v1(slots, n_envs, num_cpus=num_cpus, base_class="stable_baselines3")
