@@ -13,6 +13,7 @@ from sb3_mapd.cli import main
 from sb3_mapd.experiments import RunCache, load_records
 from sb3_mapd.experiments import compare as compare_module
 from sb3_mapd.experiments.runs import DamagedRecordError
+from sb3_mapd.experiments.specs import method_slug
 
 METHOD = "nps[n_envs=1,batch_size=750]"  # one rollout of 15a_3c: 750 agent-steps
 REQUEST = {"scenario": "15a_3c", "env_kwargs": {}, "method": METHOD, "budget": 750, "seed": 0, "eval_episodes": 1}
@@ -223,6 +224,19 @@ def test_a_run_asked_for_with_other_evaluation_episodes_is_evaluated_again_from_
     stored["n_timesteps"] = 1500
     RunCache(tmp_path / "out" / "runs").put({**stored, "eval_episodes_requested": 5})
     asked = []
+    compare_module._run_locally = lambda arguments, jobs: asked.extend(arguments) or iter(())
+    try:
+        run_comparison("15a_3c", [METHOD], eval_episodes=2, verbose=0, **common)
+    finally:
+        compare_module._run_locally = original
+    assert [a[:3] for a in asked] == [(METHOD, "15a_3c", 0)]
+
+    # a model of another run with the same timesteps and sharing (a rerun elsewhere) is not used: the bytes differ
+    assert len(stored["model_sha256"]) == 64
+    RunCache(tmp_path / "out" / "runs").put({**stored, "n_timesteps": first["n_timesteps"], "eval_episodes_requested": 5})
+    with open(tmp_path / "models" / "15a_3c" / method_slug(METHOD) / "s0" / "model.zip", "ab") as handle:
+        handle.write(b"\0")
+    asked.clear()
     compare_module._run_locally = lambda arguments, jobs: asked.extend(arguments) or iter(())
     try:
         run_comparison("15a_3c", [METHOD], eval_episodes=2, verbose=0, **common)

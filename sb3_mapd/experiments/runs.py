@@ -11,6 +11,7 @@ unfinished one leaves no file and is run again from its start.
 from __future__ import annotations
 
 import functools
+import hashlib
 import json
 import math
 import os
@@ -176,6 +177,7 @@ def run_one(
     train_seconds = before["train_seconds"] + time.perf_counter() - start
     cpu_seconds = before["cpu_seconds"] + time.process_time() - cpu_start
     model.save(run_dir / "model.zip")
+    model_sha256 = file_sha256(run_dir / "model.zip")
 
     sharing = model.policy.sharing
     assignment = {name: a.tolist() for name, a in sharing.as_dict().items()}
@@ -190,6 +192,7 @@ def run_one(
         "commit": commit,
         "machine": machine_description(),
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "model_sha256": model_sha256,
         "n_timesteps": int(model.num_timesteps),
         "n_agents": int(model.n_agents),
         "agent_types": types.tolist(),
@@ -243,6 +246,15 @@ def run_one(
     return record
 
 
+def file_sha256(path: str | Path) -> str:
+    """:return: the SHA-256 of a file's bytes, hex"""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
 def evaluation_fields(
     model: Any, scenario: str, seed: int, n_envs: int, env_kwargs: Mapping[str, Any], eval_episodes: int
 ) -> dict[str, Any]:
@@ -281,8 +293,10 @@ EVALUATION_FIELDS = ("eval_episodes_requested", "eval_mean_return", "eval_episod
 def reevaluate_run(record: Mapping[str, Any], runs_dir: str | Path, eval_episodes: int) -> dict[str, Any] | None:
     """Evaluate a finished run again from its saved model, with another number of episodes; nothing is trained.
 
-    The model is the run's only if it is where :func:`run_one` saved it and has the record's timesteps and final
-    sharing; otherwise ``None`` is returned and the run must be trained again. The new record keeps every training
+    The model is the run's only if it is where :func:`run_one` saved it and is the file the record names
+    (``model_sha256``; comparisons with other ``--out`` folders share one ``runs_dir``, so a later run of the same
+    method, scenario and seed overwrites it), or, for records from before that field, has the record's timesteps and
+    final sharing; otherwise ``None`` is returned and the run must be trained again. The new record keeps every training
     field (its ``commit`` is still the code that trained it) and lists the evaluations it replaces, with the code and
     date of this one, under ``reevaluated``. Sets torch to one thread, as :func:`run_one` does.
 
@@ -300,6 +314,8 @@ def reevaluate_run(record: Mapping[str, Any], runs_dir: str | Path, eval_episode
     path = Path(runs_dir) / env_folder_name(scenario) / method_slug(spec) / f"s{seed}" / "model.zip"
     if not path.is_file():
         return None
+    if "model_sha256" in record and file_sha256(path) != record["model_sha256"]:
+        return None  # another run's model in its place
     th.set_num_threads(1)
     model = MultiAgentPPO.load(path, device="cpu")
     assignment = {name: a.tolist() for name, a in model.policy.sharing.as_dict().items()}
